@@ -1,0 +1,71 @@
+"""The sliding-mode (SM) speed law of Tram et al. 2018, used by background cars and the SM ego.
+
+    x1 = p_target - p,  x2 = v_target - v,  sigma = c1*x1 + c2*x2
+    a_sm = (c1*x2 + mu*sat(sigma / phi)) / c2        a_p = K*(v_set - v)
+    a = clip(min(a_sm, a_p), a_min, a_max)
+
+Sign reading: with x2 = v_target - v (so dx2/dt = -a), this a_sm gives d(sigma)/dt =
+-mu*sat(sigma/phi): sigma is driven to 0, after which v = v_target + (c1/c2)*(p_target - p), an
+exponential approach to the target at rate c1/c2. The paper prints -c1*x2, which is the same
+law with x2 defined as v - v_target. sat() is sign() with a boundary layer phi, which removes
+chattering (the paper's sign() makes the acceleration jump between +-mu/c2 every step).
+"""
+
+from dataclasses import dataclass
+
+
+@dataclass
+class SlidingModeConfig:
+    """Gains of the SM law (unpublished in the paper; tuned here, see tests/test_sliding_mode)."""
+
+    c1: float = 0.3  # [1/s] position weight; c1/c2 is the approach rate on the surface
+    c2: float = 1.0  # [-] speed weight
+    mu: float = 1.5  # [m/s^2 * c2] reaching gain: how hard sigma is pushed to zero
+    boundary_layer: float = 1.0  # [m/s] width phi of the linear zone around sigma = 0
+    k_speed: float = 0.6  # [1/s] gain K of the proportional speed law a_p
+    a_min_mps2: float = -5.0  # [m/s^2] paper's comfort bound
+    a_max_mps2: float = 5.0  # [m/s^2]
+    follow_gap_m: float = 2.0  # [m] standstill gap (bumper to bumper) when following
+    follow_time_gap_s: float = 1.0  # [s] extra gap per m/s of own speed when following
+
+
+def _sat(x: float) -> float:
+    return -1.0 if x < -1.0 else 1.0 if x > 1.0 else x
+
+
+def sliding_mode_accel(
+    cfg: SlidingModeConfig, p: float, v: float, p_target: float, v_target: float
+) -> float:
+    """a_sm: drive (p, v) onto the surface through (p_target, v_target). Unsaturated."""
+    x1, x2 = p_target - p, v_target - v
+    sigma = cfg.c1 * x1 + cfg.c2 * x2
+    return (cfg.c1 * x2 + cfg.mu * _sat(sigma / cfg.boundary_layer)) / cfg.c2
+
+
+def speed_accel(cfg: SlidingModeConfig, v: float, v_set: float) -> float:
+    """a_p: proportional law towards the set speed."""
+    return cfg.k_speed * (v_set - v)
+
+
+def saturate(cfg: SlidingModeConfig, a: float) -> float:
+    return min(max(a, cfg.a_min_mps2), cfg.a_max_mps2)
+
+
+def sm_command(
+    cfg: SlidingModeConfig,
+    p: float,
+    v: float,
+    v_set: float,
+    p_target: float | None = None,
+    v_target: float = 0.0,
+) -> float:
+    """The full law: min(a_sm, a_p), saturated; without a target it is the P law alone."""
+    a = speed_accel(cfg, v, v_set)
+    if p_target is not None:
+        a = min(a, sliding_mode_accel(cfg, p, v, p_target, v_target))
+    return saturate(cfg, a)
+
+
+def follow_target(cfg: SlidingModeConfig, lead_rear_m: float, own_speed_mps: float) -> float:
+    """Target front position behind a leader whose rear bumper is at lead_rear_m."""
+    return lead_rear_m - cfg.follow_gap_m - cfg.follow_time_gap_s * own_speed_mps

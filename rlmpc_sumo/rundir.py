@@ -1,0 +1,63 @@
+"""Run folders: every run writes its config, command line, seed and git revision next to its
+results, so any number in a CSV can be traced back to the exact code and settings."""
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from rlmpc_sumo.errors import ConfigError
+
+
+def git_revision() -> str:
+    """The current commit (with '-dirty' if the tree has changes), or 'unknown'."""
+    root = Path(__file__).resolve().parents[1]
+    try:
+        rev = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+        ).stdout.strip()
+        return rev + ("-dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def prepare_run_dir(path: Path, resume: bool = False) -> Path:
+    """Create the run folder (must be writable); refuse to mix a new run into an old one."""
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".write_test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise ConfigError(
+            f"cannot write to output folder {path}: {exc.strerror}; choose another --out"
+        ) from None
+    if not resume and any(path.glob("*.csv")):
+        raise ConfigError(
+            f"{path} already holds results; choose a new --out"
+            + (" or pass --resume" if (path / "checkpoints").exists() else "")
+        )
+    return path
+
+
+def write_run_info(path: Path, config, seed: int, extra: dict | None = None) -> None:
+    """config.json (the resolved config) and run.json (command, seed, git revision)."""
+    cfg = dataclasses.asdict(config) if dataclasses.is_dataclass(config) else config
+    (Path(path) / "config.json").write_text(json.dumps(cfg, indent=2, sort_keys=True) + "\n")
+    info = {
+        "command": " ".join([Path(sys.argv[0]).name] + sys.argv[1:]),
+        "seed": seed,
+        "git_revision": git_revision(),
+        "cwd": os.getcwd(),
+        **(extra or {}),
+    }
+    (Path(path) / "run.json").write_text(json.dumps(info, indent=2) + "\n")

@@ -1,0 +1,125 @@
+"""Crossing geometry read from a generated .net.xml (not from the spec, so tests can compare).
+
+For every crossing road i: where its path crosses the ego path, measured along the ego route
+and along the crossing road's own route, and the paper's delta for each car: the distance from
+the crossing point back to where the intersection (the junction) starts on that car's route.
+"""
+
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import sumolib
+from sumolib.geomhelper import intersectsAtLengths2D
+
+from rlmpc_sumo.errors import ScenarioError
+from rlmpc_sumo.scenario.network import crossing_edges, ego_edges, scenario_files
+from rlmpc_sumo.scenario.spec import ScenarioSpec
+
+
+@dataclass(frozen=True)
+class CrossingGeometry:
+    """One crossing road, as the generated network has it."""
+
+    index: int  # position of this crossing road in the spec
+    p_cross_ego_m: float  # [m] crossing point along the ego route (from the route start)
+    p_cross_own_m: float  # [m] crossing point along the crossing road's route
+    delta_ego_m: float  # [m] crossing point minus junction start, on the ego route
+    delta_own_m: float  # [m] crossing point minus junction start, on the crossing route
+    route_length_m: float  # [m] length of the crossing road's route
+    route_edges: tuple[str, ...]  # edge ids of the crossing route
+    width_m: float  # [m] lane width of the crossing road
+
+
+@dataclass(frozen=True)
+class ScenarioGeometry:
+    """The ego route and all crossings of one generated scenario."""
+
+    name: str
+    ego_route_length_m: float  # [m]
+    ego_route_edges: tuple[str, ...]
+    ego_lane_width_m: float  # [m]
+    crossings: tuple[CrossingGeometry, ...]
+    net_file: Path
+    sumocfg_file: Path
+
+
+def _route_lanes(net, edge_ids: list[str]) -> list:
+    """Lanes along a route in driving order, internal junction lanes included."""
+    lanes = []
+    for a, b in zip(edge_ids, edge_ids[1:] + [None], strict=True):
+        lane = net.getEdge(a).getLane(0)
+        lanes.append(lane)
+        if b is not None:
+            conns = [c for c in lane.getOutgoing() if c.getToLane().getEdge().getID() == b]
+            lanes.append(net.getLane(conns[0].getViaLaneID()))
+    return lanes
+
+
+def _polyline_and_starts(lanes) -> tuple[list, list[float]]:
+    """The route's shape and each lane's start position along the route."""
+    shape, starts, pos = [], [], 0.0
+    for lane in lanes:
+        starts.append(pos)
+        pts = lane.getShape()
+        shape.extend(pts if not shape else pts[1:])
+        pos += lane.getLength()
+    return shape, starts + [pos]
+
+
+def _junction_start(lanes, starts, junction_id: str) -> float:
+    for lane, start in zip(lanes, starts, strict=False):
+        if lane.getEdge().getFunction() == "internal" and lane.getID().startswith(
+            f":{junction_id}_"
+        ):
+            return start
+    raise ScenarioError(f"no internal lane of junction {junction_id} on the route")
+
+
+@lru_cache(maxsize=32)
+def _read_geometry(spec: ScenarioSpec, folder: str) -> ScenarioGeometry:
+    files = scenario_files(spec.name, Path(folder))
+    if not files["net.xml"].is_file():
+        raise ScenarioError(
+            f"network {files['net.xml']} is missing; run "
+            f"`rlmpc-sumo scenarios generate {spec.name}`"
+        )
+    net = sumolib.net.readNet(str(files["net.xml"]), withInternal=True)
+    ego_lanes = _route_lanes(net, ego_edges(spec))
+    ego_shape, ego_starts = _polyline_and_starts(ego_lanes)
+    crossings = []
+    for i, c in enumerate(spec.crossings):
+        lanes = _route_lanes(net, crossing_edges(i))
+        shape, starts = _polyline_and_starts(lanes)
+        on_ego = intersectsAtLengths2D(ego_shape, shape)
+        on_own = intersectsAtLengths2D(shape, ego_shape)
+        if len(on_ego) != 1 or len(on_own) != 1:
+            raise ScenarioError(
+                f"{spec.name}: crossing {i} meets the ego route {len(on_ego)} times, expected once"
+            )
+        crossings.append(
+            CrossingGeometry(
+                index=i,
+                p_cross_ego_m=on_ego[0],
+                p_cross_own_m=on_own[0],
+                delta_ego_m=on_ego[0] - _junction_start(ego_lanes, ego_starts, f"c{i}"),
+                delta_own_m=on_own[0] - _junction_start(lanes, starts, f"c{i}"),
+                route_length_m=starts[-1],
+                route_edges=tuple(crossing_edges(i)),
+                width_m=c.lane_width_m,
+            )
+        )
+    return ScenarioGeometry(
+        spec.name,
+        ego_starts[-1],
+        tuple(ego_edges(spec)),
+        spec.ego.lane_width_m,
+        tuple(crossings),
+        files["net.xml"],
+        files["sumocfg"],
+    )
+
+
+def read_geometry(spec: ScenarioSpec, folder: Path) -> ScenarioGeometry:
+    """Geometry of `spec` from its generated network in `folder` (cached per process)."""
+    return _read_geometry(spec, str(Path(folder).resolve()))

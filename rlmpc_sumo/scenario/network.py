@@ -1,0 +1,166 @@
+"""Scenario spec -> SUMO files (.nod/.edg/.con/.rou.xml, .net.xml via netconvert, .sumocfg).
+
+Design choices, each pinned by a test:
+- crossing nodes are `priority` junctions (an `unregulated` one never reports collisions) with
+  radius 0, so the junction is exactly the square where the two lanes overlap;
+- only straight connections exist (no turns), so each junction has exactly two internal lanes;
+- one-way edges with spreadType="center" put the lane on the node line (y = 0 for the ego).
+Output is deterministic: netconvert runs in the output folder on relative names, and the
+timestamp line of its header comment is removed.
+"""
+
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import sumolib
+
+from rlmpc_sumo.errors import ScenarioError
+from rlmpc_sumo.scenario.spec import ScenarioSpec
+
+CAR_LENGTH_M = 4.0  # [m] paper
+CAR_WIDTH_M = 2.0  # [m] paper
+VTYPE_ID = "car"
+
+
+def ego_edges(spec: ScenarioSpec) -> list[str]:
+    """Edge ids of the ego route, in driving order."""
+    return [f"ego_{i}" for i in range(len(spec.crossings) + 1)]
+
+
+def crossing_edges(index: int) -> list[str]:
+    """Edge ids of crossing road `index`, in driving order."""
+    return [f"x{index}_in", f"x{index}_out"]
+
+
+def _nodes_xml(spec: ScenarioSpec) -> str:
+    ego = spec.ego
+    last = spec.crossings[-1].offset_m
+    rows = [f'  <node id="ego_start" x="{-ego.approach_m}" y="0.0" type="dead_end"/>']
+    for i, c in enumerate(spec.crossings):
+        sign = -1.0 if c.from_side == "right" else 1.0  # traffic from the right starts south
+        rows.append(f'  <node id="c{i}" x="{c.offset_m}" y="0.0" type="priority" radius="0"/>')
+        rows.append(
+            f'  <node id="x{i}_start" x="{c.offset_m}" y="{sign * c.approach_m}" type="dead_end"/>'
+        )
+        rows.append(
+            f'  <node id="x{i}_end" x="{c.offset_m}" y="{-sign * c.exit_m}" type="dead_end"/>'
+        )
+    rows.append(f'  <node id="ego_end" x="{last + ego.exit_m}" y="0.0" type="dead_end"/>')
+    return "<nodes>\n" + "\n".join(rows) + "\n</nodes>\n"
+
+
+def _edge(edge_id: str, src: str, dst: str, width: float, speed: float, prio: int) -> str:
+    return (
+        f'  <edge id="{edge_id}" from="{src}" to="{dst}" numLanes="1" speed="{speed}" '
+        f'width="{width}" spreadType="center" priority="{prio}"/>'
+    )
+
+
+def _edges_xml(spec: ScenarioSpec) -> str:
+    ego = spec.ego
+    chain = ["ego_start"] + [f"c{i}" for i in range(len(spec.crossings))] + ["ego_end"]
+    rows = [
+        _edge(e, chain[i], chain[i + 1], ego.lane_width_m, ego.speed_limit_mps, 2)
+        for i, e in enumerate(ego_edges(spec))
+    ]
+    for i, c in enumerate(spec.crossings):
+        e_in, e_out = crossing_edges(i)
+        rows.append(_edge(e_in, f"x{i}_start", f"c{i}", c.lane_width_m, c.speed_limit_mps, 1))
+        rows.append(_edge(e_out, f"c{i}", f"x{i}_end", c.lane_width_m, c.speed_limit_mps, 1))
+    return "<edges>\n" + "\n".join(rows) + "\n</edges>\n"
+
+
+def _connections_xml(spec: ScenarioSpec) -> str:
+    pairs = list(zip(ego_edges(spec)[:-1], ego_edges(spec)[1:], strict=True))
+    pairs += [tuple(crossing_edges(i)) for i in range(len(spec.crossings))]
+    rows = [f'  <connection from="{a}" to="{b}"/>' for a, b in pairs]
+    return "<connections>\n" + "\n".join(rows) + "\n</connections>\n"
+
+
+def _routes_xml(spec: ScenarioSpec) -> str:
+    # High limits: the vType must never cap the speeds Python commands.
+    rows = [
+        f'  <vType id="{VTYPE_ID}" length="{CAR_LENGTH_M}" width="{CAR_WIDTH_M}" '
+        'minGap="0.0" maxSpeed="60" accel="50" decel="50" emergencyDecel="50" sigma="0"/>',
+        f'  <route id="ego_route" edges="{" ".join(ego_edges(spec))}"/>',
+    ]
+    rows += [
+        f'  <route id="x{i}_route" edges="{" ".join(crossing_edges(i))}"/>'
+        for i in range(len(spec.crossings))
+    ]
+    return "<routes>\n" + "\n".join(rows) + "\n</routes>\n"
+
+
+def _sumocfg_xml(name: str) -> str:
+    return f"""<configuration>
+  <input>
+    <net-file value="{name}.net.xml"/>
+    <route-files value="{name}.rou.xml"/>
+  </input>
+</configuration>
+"""
+
+
+def scenario_files(name: str, folder: Path) -> dict[str, Path]:
+    """Paths of every file a scenario folder holds."""
+    return {
+        ext: Path(folder) / f"{name}.{ext}"
+        for ext in ("nod.xml", "edg.xml", "con.xml", "rou.xml", "net.xml", "sumocfg")
+    }
+
+
+def generate_network(spec: ScenarioSpec, folder: Path) -> dict[str, Path]:
+    """Write all SUMO files for `spec` into `folder` (created); atomic: all or nothing."""
+    folder = Path(folder)
+    tmp = folder.parent / f".{folder.name}.tmp"
+    shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        tmp.mkdir(parents=True)
+    except OSError as exc:
+        raise ScenarioError(
+            f"cannot create {tmp}: {exc.strerror}; choose a writable --out"
+        ) from None
+    try:
+        files = scenario_files(spec.name, tmp)
+        files["nod.xml"].write_text(_nodes_xml(spec))
+        files["edg.xml"].write_text(_edges_xml(spec))
+        files["con.xml"].write_text(_connections_xml(spec))
+        files["rou.xml"].write_text(_routes_xml(spec))
+        files["sumocfg"].write_text(_sumocfg_xml(spec.name))
+        _run_netconvert(spec.name, tmp)
+        if folder.exists():
+            shutil.rmtree(folder)
+        tmp.rename(folder)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return scenario_files(spec.name, folder)
+
+
+def _run_netconvert(name: str, folder: Path) -> None:
+    cmd = [
+        sumolib.checkBinary("netconvert"),
+        "-n",
+        f"{name}.nod.xml",
+        "-e",
+        f"{name}.edg.xml",
+        "-x",
+        f"{name}.con.xml",
+        "-o",
+        f"{name}.net.xml",
+        "--no-turnarounds",
+        "--offset.disable-normalization",
+        "--no-warnings",
+    ]
+    result = subprocess.run(cmd, cwd=folder, capture_output=True, text=True)
+    if result.returncode != 0:
+        raise ScenarioError(f"netconvert failed for scenario {name!r}:\n{result.stderr.strip()}")
+    net = folder / f"{name}.net.xml"
+    text = re.sub(
+        r"<!-- generated on [^\n]*\n",
+        "<!-- generated by Eclipse SUMO netconvert\n",
+        net.read_text(),
+        count=1,
+    )
+    net.write_text(text)

@@ -1,0 +1,198 @@
+"""Scenario specs: a human-readable TOML file per scenario, validated into dataclasses.
+
+A spec describes the ego's straight route (driving east along y = 0) and any number of straight
+crossing roads at right angles to it. Example (`sumo_scenarios/double_d8.toml`):
+
+    name = "double_d8"
+    [ego]
+    approach_m = 100.0      # route length before the first crossing point
+    exit_m = 30.0           # route length after the last crossing point
+    lane_width_m = 3.2
+    speed_limit_mps = 30.0
+    [[crossing]]
+    offset_m = 0.0          # crossing point along the ego route, from the first crossing
+    from_side = "right"     # traffic comes from the ego's right (drives north) or "left"
+    [[crossing]]
+    offset_m = 8.0
+    from_side = "left"
+
+Every crossing field except offset_m has a default (see CrossingSpec).
+"""
+
+import tomllib
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+from rlmpc_sumo.errors import ScenarioError
+
+SCENARIO_DIR = Path(__file__).resolve().parents[2] / "sumo_scenarios"
+
+
+@dataclass(frozen=True)
+class EgoRouteSpec:
+    """The ego's straight route, driving east."""
+
+    approach_m: float = 100.0  # [m] route length before the first crossing point
+    exit_m: float = 30.0  # [m] route length after the last crossing point
+    lane_width_m: float = 3.2  # [m]
+    speed_limit_mps: float = 30.0  # [m/s] also the MPC's speed reference and v_max
+
+
+@dataclass(frozen=True)
+class CrossingSpec:
+    """One one-lane, one-way road crossing the ego route at right angles."""
+
+    offset_m: float  # [m] crossing point along the ego route, measured from the first crossing
+    from_side: str = "right"  # "right": traffic drives north; "left": traffic drives south
+    lane_width_m: float = 3.2  # [m]
+    speed_limit_mps: float = 30.0  # [m/s]
+    approach_m: float = 100.0  # [m] road length before the crossing point
+    exit_m: float = 50.0  # [m] road length after the crossing point
+
+
+@dataclass(frozen=True)
+class ScenarioSpec:
+    """A whole scenario: the ego route and its crossing roads, ordered along the ego route."""
+
+    name: str
+    ego: EgoRouteSpec
+    crossings: tuple[CrossingSpec, ...]
+    description: str = ""
+
+    @property
+    def d_cross_m(self) -> float | None:
+        """[m] spacing of the first two crossings, None for a single crossing."""
+        if len(self.crossings) < 2:
+            return None
+        return self.crossings[1].offset_m - self.crossings[0].offset_m
+
+
+def _build(cls, table: dict, where: str):
+    """Construct a spec dataclass from a TOML table, naming unknown/missing/mistyped fields."""
+    if not isinstance(table, dict):
+        raise ScenarioError(f"{where}: expected a table, got {type(table).__name__}")
+    known = {f.name: f for f in fields(cls)}
+    unknown = sorted(set(table) - set(known))
+    if unknown:
+        raise ScenarioError(f"{where}: unknown field(s) {unknown}; allowed: {sorted(known)}")
+    values = {}
+    for name, value in table.items():
+        expected = known[name].type
+        if expected is float:
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ScenarioError(f"{where}.{name}: expected a number, got {value!r}")
+            value = float(value)
+        elif expected is str and not isinstance(value, str):
+            raise ScenarioError(f"{where}.{name}: expected a string, got {value!r}")
+        values[name] = value
+    try:
+        return cls(**values)
+    except TypeError as exc:  # a required field is missing
+        raise ScenarioError(f"{where}: {exc}".replace("__init__() ", "")) from None
+
+
+def _validate(spec: ScenarioSpec, where: str) -> None:
+    """Reject contradictory geometry with a message that says how to fix it."""
+    if not spec.crossings:
+        raise ScenarioError(f"{where}: a scenario needs at least one [[crossing]] table")
+    for value, label in [
+        (spec.ego.approach_m, "ego.approach_m"),
+        (spec.ego.exit_m, "ego.exit_m"),
+        (spec.ego.lane_width_m, "ego.lane_width_m"),
+        (spec.ego.speed_limit_mps, "ego.speed_limit_mps"),
+    ]:
+        if value <= 0:
+            raise ScenarioError(f"{where}: {label} must be positive, got {value}")
+    if spec.crossings[0].offset_m != 0.0:
+        raise ScenarioError(
+            f"{where}: the first crossing must have offset_m = 0 (offsets are "
+            f"measured from it), got {spec.crossings[0].offset_m}"
+        )
+    for i, c in enumerate(spec.crossings):
+        tag = f"{where}: crossing[{i}]"
+        if c.from_side not in ("right", "left"):
+            raise ScenarioError(f"{tag}.from_side must be 'right' or 'left', got {c.from_side!r}")
+        if min(c.lane_width_m, c.speed_limit_mps, c.approach_m, c.exit_m) <= 0:
+            raise ScenarioError(
+                f"{tag}: lane_width_m, speed_limit_mps, approach_m and exit_m must be positive"
+            )
+        if c.approach_m < 60.0:
+            raise ScenarioError(
+                f"{tag}.approach_m must be >= 60 m so cars can spawn up to 55 m "
+                f"before the crossing, got {c.approach_m}"
+            )
+        if i > 0:
+            prev = spec.crossings[i - 1]
+            gap = c.offset_m - prev.offset_m
+            need = (c.lane_width_m + prev.lane_width_m) / 2
+            if gap <= need:
+                raise ScenarioError(
+                    f"{tag}.offset_m: crossings must be ordered along the ego "
+                    f"route and {need} m apart at least (lane widths), got a "
+                    f"spacing of {gap} m"
+                )
+    if spec.ego.approach_m < 60.0:
+        raise ScenarioError(
+            f"{where}: ego.approach_m must be >= 60 m so the ego can spawn up to "
+            f"55 m before the first crossing, got {spec.ego.approach_m}"
+        )
+
+
+def parse_spec(text: str, where: str) -> ScenarioSpec:
+    """Parse and validate spec text; `where` names the source in error messages."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{where}: not valid TOML: {exc}") from None
+    unknown = sorted(set(data) - {"name", "description", "ego", "crossing"})
+    if unknown:
+        raise ScenarioError(
+            f"{where}: unknown top-level field(s) {unknown}; allowed: name, "
+            "description, [ego], [[crossing]]"
+        )
+    name = data.get("name")
+    if not isinstance(name, str) or not name.replace("_", "").isalnum():
+        raise ScenarioError(
+            f"{where}: 'name' must be a string of letters, digits and '_', got {name!r}"
+        )
+    ego = _build(EgoRouteSpec, data.get("ego", {}), f"{where} [ego]")
+    raw = data.get("crossing", [])
+    if not isinstance(raw, list):
+        raise ScenarioError(f"{where}: 'crossing' must be an array of tables ([[crossing]])")
+    crossings = tuple(
+        _build(CrossingSpec, t, f"{where} [[crossing]] #{i}") for i, t in enumerate(raw)
+    )
+    spec = ScenarioSpec(name, ego, crossings, str(data.get("description", "")))
+    _validate(spec, where)
+    return spec
+
+
+def load_spec(path: Path) -> ScenarioSpec:
+    """Read a spec file, raising ScenarioError with the path if it is missing or invalid."""
+    path = Path(path)
+    if not path.is_file():
+        raise ScenarioError(f"scenario spec {path} does not exist")
+    spec = parse_spec(path.read_text(), str(path))
+    if spec.name != path.stem:
+        raise ScenarioError(f"{path}: name = {spec.name!r} must match the file name {path.stem!r}")
+    return spec
+
+
+def available_scenarios(scenario_dir: Path = SCENARIO_DIR) -> list[str]:
+    """Names of the committed scenario specs."""
+    return sorted(p.stem for p in Path(scenario_dir).glob("*.toml"))
+
+
+def resolve_spec(name_or_path: str, scenario_dir: Path = SCENARIO_DIR) -> ScenarioSpec:
+    """A scenario by name (from sumo_scenarios/) or by path to a .toml file."""
+    candidate = Path(name_or_path)
+    if candidate.suffix == ".toml":
+        return load_spec(candidate)
+    path = Path(scenario_dir) / f"{name_or_path}.toml"
+    if not path.is_file():
+        raise ScenarioError(
+            f"unknown scenario {name_or_path!r}; available: "
+            f"{', '.join(available_scenarios(scenario_dir))} (or a path to a "
+            ".toml spec)"
+        )
+    return load_spec(path)

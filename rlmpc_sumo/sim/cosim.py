@@ -1,0 +1,238 @@
+"""One episode of co-simulation: spawn, then per step move the ego and traffic, mirror both into
+SUMO, and detect the outcome. Controllers stay outside: `step` takes the ego's jerk.
+
+Per step: ego model integrates the jerk -> traffic SM accelerations -> both commanded to SUMO as
+speeds (p_next - p)/dt -> SUMO step -> mirror check, arrivals, collisions (SUMO and Python) ->
+outcome. SUMO is authoritative for nothing but collisions and arrivals; the Python model is
+the state, and the mirror check raises if SUMO ever disagrees with it.
+"""
+
+import math
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numpy as np
+
+from rlmpc_sumo.errors import SimulationError
+from rlmpc_sumo.scenario.geometry import ScenarioGeometry
+from rlmpc_sumo.scenario.network import CAR_LENGTH_M, CAR_WIDTH_M
+from rlmpc_sumo.sim.collision import crossing_gap_m
+from rlmpc_sumo.sim.ego import EgoModel, EgoState
+from rlmpc_sumo.sim.sumo_session import SumoConfig, SumoSession
+from rlmpc_sumo.sim.traffic import BackgroundCar, TrafficConfig, spawn_traffic, traffic_accels
+
+EGO_ID = "ego"
+ARRIVAL_EPS_M = 0.1  # [m] SUMO removes a car once its front is within POSITION_EPS of its end
+
+
+class Outcome(StrEnum):
+    RUNNING = "running"
+    SUCCESS = "success"
+    COLLISION = "collision"
+    TIMEOUT = "timeout"
+
+
+@dataclass
+class EpisodeConfig:
+    """Episode spawning of the ego and ending rules."""
+
+    timeout_s: float = 25.0  # [s] tau_m (paper)
+    ego_spawn_speed_mps: tuple[float, float] = (10.0, 30.0)  # [m/s] uniform range (paper)
+    ego_spawn_distance_m: tuple[float, float] = (10.0, 55.0)  # [m] to first crossing (paper)
+    safety_margin_m: float = 0.0  # [m] Python check: gap below this is a collision
+    mirror_tolerance_m: float = 1e-6  # [m] SUMO vs model position; larger is an error
+
+
+@dataclass
+class EgoTrack:
+    """The ego's crossing times and extremes over an episode."""
+
+    entered_s: dict[int, float] = field(default_factory=dict)  # crossing -> [s]
+    left_s: dict[int, float] = field(default_factory=dict)  # crossing -> [s]
+    max_abs_accel: float = 0.0  # [m/s^2]
+    max_abs_jerk: float = 0.0  # [m/s^3]
+    min_gap_m: float = math.inf  # [m] smallest gap to any background car
+
+
+class CoSimulation:
+    """Ego + background traffic in one SUMO session; reset per episode, step per control tick."""
+
+    def __init__(
+        self,
+        geometry: ScenarioGeometry,
+        sumo_cfg: SumoConfig | None = None,
+        traffic_cfg: TrafficConfig | None = None,
+        episode_cfg: EpisodeConfig | None = None,
+    ):
+        self.geometry = geometry
+        self.sumo_cfg = sumo_cfg or SumoConfig()
+        self.traffic_cfg = traffic_cfg or TrafficConfig()
+        self.episode_cfg = episode_cfg or EpisodeConfig()
+        self.dt_s = self.sumo_cfg.step_length_s
+        self.max_steps = math.ceil(self.episode_cfg.timeout_s / self.dt_s - 1e-9)
+        self.session = SumoSession(geometry, self.sumo_cfg)
+        self.session.start()
+        self.ego: EgoModel | None = None
+        self.cars: list[BackgroundCar] = []
+        self.step_count = 0
+        self.outcome = Outcome.RUNNING
+        self.collision_sumo = False
+        self.collision_python = False
+        self.colliders: set[str] = set()  # background cars the ego collided with
+
+    def close(self) -> None:
+        self.session.close()
+
+    # --- reset -----------------------------------------------------------------------------
+    def reset(
+        self,
+        rng: np.random.Generator,
+        ego_state: EgoState | None = None,
+        cars: list[BackgroundCar] | None = None,
+        geometry: ScenarioGeometry | None = None,
+    ) -> None:
+        """Spawn a new episode (random, or the given ego state and cars) and insert it in SUMO.
+
+        `geometry` switches to another scenario's network first (same process, same session).
+        """
+        cfg = self.episode_cfg
+        if geometry is not None and geometry is not self.geometry:
+            self.geometry = geometry
+            self.session.switch(geometry)
+        if ego_state is None:
+            v0 = float(rng.uniform(*cfg.ego_spawn_speed_mps))
+            d0 = float(rng.uniform(*cfg.ego_spawn_distance_m))
+            ego_state = EgoState(self.geometry.crossings[0].p_cross_ego_m - d0, v0, 0.0)
+        self.cars = (
+            cars
+            if cars is not None
+            else spawn_traffic(rng, self.geometry.crossings, self.traffic_cfg)
+        )
+        self.ego = EgoModel(self.dt_s, ego_state)
+        self._ego_depart_m = ego_state.position_m
+        self._car_depart_m = {c.veh_id: c.position_m for c in self.cars}
+        self.session.clear()
+        self.session.add_car(EGO_ID, "ego_route", ego_state.position_m, ego_state.speed_mps)
+        for car in self.cars:
+            self.session.add_car(
+                car.veh_id, f"x{car.crossing.index}_route", car.position_m, car.speed_mps
+            )
+        self.session.step()  # insertion step: cars appear at their spawn spots, not moved
+        self.session.check_inserted([EGO_ID] + [c.veh_id for c in self.cars])
+        self.step_count = 0
+        self.outcome = Outcome.RUNNING
+        self.collision_sumo = self.collision_python = False
+        self.colliders = set()
+        self.track = EgoTrack()
+        self.track.min_gap_m = self._min_gap()
+
+    # --- step ------------------------------------------------------------------------------
+    @property
+    def time_s(self) -> float:
+        return self.step_count * self.dt_s
+
+    def ego_passed(self, crossing_index: int) -> bool:
+        """True once the ego's rear bumper is beyond the crossing car's lane."""
+        c = self.geometry.crossings[crossing_index]
+        return self.ego.state.position_m - CAR_LENGTH_M > c.p_cross_ego_m + CAR_WIDTH_M / 2
+
+    def step(self, ego_jerk_mps3: float) -> Outcome:
+        """Advance one control step with the given ego jerk; returns the outcome so far."""
+        if self.outcome is not Outcome.RUNNING:
+            raise SimulationError(f"episode already ended ({self.outcome}); call reset()")
+        if not math.isfinite(ego_jerk_mps3):
+            raise SimulationError(f"ego jerk must be finite, got {ego_jerk_mps3}")
+        before = self.ego.state
+        after = self.ego.step(ego_jerk_mps3)
+        self.session.set_speed(EGO_ID, (after.position_m - before.position_m) / self.dt_s)
+        self._move_traffic()
+        self.session.step()
+        self.step_count += 1
+        self._update_track(ego_jerk_mps3)
+        self.outcome = self._judge()
+        return self.outcome
+
+    def _move_traffic(self) -> None:
+        active = [c for c in self.cars if c.in_network]
+        passed = {c.index: self.ego_passed(c.index) for c in self.geometry.crossings}
+        for car, a in zip(active, traffic_accels(active, passed, self.traffic_cfg), strict=True):
+            v_next = max(0.0, car.speed_mps + a * self.dt_s)
+            car.accel_mps2 = (v_next - car.speed_mps) / self.dt_s
+            car.speed_mps = v_next
+            car.position_m += v_next * self.dt_s
+            self.session.set_speed(car.veh_id, v_next)
+
+    def _update_track(self, jerk: float) -> None:
+        t, ego, track = self.time_s, self.ego.state, self.track
+        track.max_abs_accel = max(track.max_abs_accel, abs(ego.accel_mps2))
+        track.max_abs_jerk = max(track.max_abs_jerk, abs(jerk))
+        for c in self.geometry.crossings:
+            if c.index not in track.entered_s and ego.position_m >= c.p_cross_ego_m - c.delta_ego_m:
+                track.entered_s[c.index] = t
+            if (
+                c.index not in track.left_s
+                and ego.position_m - CAR_LENGTH_M >= c.p_cross_ego_m + c.delta_ego_m
+            ):
+                track.left_s[c.index] = t
+        for car in self.cars:
+            if car.entered_s is None and car.position_m >= car.stop_line_m:
+                car.entered_s = t
+            if (
+                car.left_s is None
+                and car.position_m - CAR_LENGTH_M
+                >= car.crossing.p_cross_own_m + car.crossing.delta_own_m
+            ):
+                car.left_s = t
+        track.min_gap_m = min(track.min_gap_m, self._min_gap())
+
+    def _gaps(self) -> list[tuple[BackgroundCar, float]]:
+        """[m] frame gap between the ego and each background car still in the network."""
+        ego_p = self.ego.state.position_m
+        return [
+            (c, crossing_gap_m(c.crossing.p_cross_ego_m - ego_p, c.dist_to_cross_m))
+            for c in self.cars
+            if c.in_network
+        ]
+
+    def _min_gap(self) -> float:
+        return min((gap for _, gap in self._gaps()), default=math.inf)
+
+    def _judge(self) -> Outcome:
+        present = set(self.session.vehicle_ids())
+        self._check_mirror(present)
+        sumo_hits = {v for pair in self.session.collisions() if EGO_ID in pair for v in pair}
+        python_hits = {
+            c.veh_id for c, gap in self._gaps() if gap < self.episode_cfg.safety_margin_m
+        }
+        self.collision_sumo = self.collision_sumo or bool(sumo_hits)
+        self.collision_python = self.collision_python or bool(python_hits)
+        self.colliders |= (sumo_hits | python_hits) - {EGO_ID}
+        if self.collision_sumo or self.collision_python:
+            return Outcome.COLLISION
+        if self.ego.state.position_m >= self.geometry.ego_route_length_m - ARRIVAL_EPS_M:
+            return Outcome.SUCCESS
+        if self.step_count >= self.max_steps:
+            return Outcome.TIMEOUT
+        return Outcome.RUNNING
+
+    def _check_mirror(self, present: set[str]) -> None:
+        """SUMO must hold every car where the model has it (or have removed it at its end)."""
+        tol = self.episode_cfg.mirror_tolerance_m
+        ego_p = self.ego.state.position_m
+        if ego_p < self.geometry.ego_route_length_m - ARRIVAL_EPS_M:
+            if EGO_ID not in present:
+                raise self.session._error("the ego vanished from SUMO before its route end")
+            sumo_p = self._ego_depart_m + self.session.distance_driven(EGO_ID)
+            if abs(sumo_p - ego_p) > tol:
+                raise self.session._error(
+                    f"SUMO has the ego at {sumo_p:.6f} m, the model at "
+                    f"{ego_p:.6f} m (tolerance {tol} m)"
+                )
+        for car in self.cars:
+            if not car.in_network:
+                continue
+            if car.position_m >= car.crossing.route_length_m - ARRIVAL_EPS_M:
+                car.in_network = False  # SUMO removes it at its route end
+                continue
+            if car.veh_id not in present:
+                raise self.session._error(f"car {car.veh_id} vanished from SUMO")

@@ -1,0 +1,192 @@
+"""The only module that imports libsumo: start, reset, step, command speeds, read collisions.
+
+Facts this relies on (DESIGN.md section 3, pinned in tests/test_sumo_session.py):
+- speed mode 32 + setSpeed each step makes SUMO apply the commanded speed exactly and ignore
+  right of way; with the default Euler update, position += v_new * dt;
+- libsumo holds ONE simulation per process and a second start silently resets the first, so
+  this class refuses a second live session;
+- a car added onto an occupied spot waits silently in the pending list: we check insertion;
+- junction collisions are reported only with --collision.check-junctions, and with the default
+  mingap factor a small gap already counts as a collision: we set it to 0.
+"""
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+import libsumo
+
+from rlmpc_sumo.errors import SimulationError
+from rlmpc_sumo.scenario.geometry import ScenarioGeometry
+from rlmpc_sumo.scenario.network import VTYPE_ID
+
+SPEED_MODE_IGNORE_ALL = 32  # no safe speed, no accel/decel limits, no right of way
+
+
+@dataclass
+class SumoConfig:
+    """Options of the SUMO process."""
+
+    step_length_s: float = 0.033  # [s] 30 Hz (paper); SUMO keeps whole ms, so 1/30 s is 33 ms
+    seed: int = 42  # SUMO's own random seed (nothing here uses SUMO randomness; set for safety)
+    collision_mingap_factor: float = 0.0  # 0: only true overlap is a collision
+
+
+class SumoSession:
+    """A headless SUMO simulation of one scenario, reset between episodes without restarting."""
+
+    _live: ClassVar["SumoSession | None"] = None
+
+    def __init__(self, geometry: ScenarioGeometry, cfg: SumoConfig | None = None):
+        self.geometry = geometry
+        self.cfg = cfg or SumoConfig()
+        self.step_index = 0  # SUMO steps since start (across episodes)
+        self._started = False
+
+    # --- lifecycle -------------------------------------------------------------------------
+    def _args(self) -> list[str]:
+        return [
+            "-c",
+            str(self.geometry.sumocfg_file),
+            "--step-length",
+            f"{self.cfg.step_length_s}",
+            "--seed",
+            str(self.cfg.seed),
+            "--collision.check-junctions",
+            "true",
+            "--collision.action",
+            "warn",
+            "--collision.mingap-factor",
+            f"{self.cfg.collision_mingap_factor}",
+            "--time-to-teleport",
+            "-1",
+            "--no-step-log",
+            "true",
+            "--no-warnings",
+            "true",
+            "--duration-log.disable",
+            "true",
+        ]
+
+    def start(self) -> None:
+        if SumoSession._live is not None:
+            raise SimulationError(
+                f"a SUMO session for scenario {SumoSession._live.geometry.name!r} is already "
+                "running in this process; libsumo allows one simulation per process (a second "
+                "start would silently reset the first). Close it first, or use a worker process."
+            )
+        try:
+            libsumo.start(["sumo"] + self._args())
+        except libsumo.TraCIException as exc:
+            raise SimulationError(
+                f"SUMO failed to start scenario {self.geometry.name!r}: {exc}"
+            ) from None
+        SumoSession._live = self
+        self._started = True
+
+    def switch(self, geometry: ScenarioGeometry) -> None:
+        """Load another scenario's network into the running simulation (~4 ms)."""
+        self._require()
+        self.geometry = geometry
+        try:
+            libsumo.load(self._args())
+        except libsumo.TraCIException as exc:
+            raise self._error(f"cannot load network: {exc}") from None
+
+    def close(self) -> None:
+        if self._started:
+            try:
+                libsumo.close()
+            finally:
+                self._started = False
+                SumoSession._live = None
+
+    def __enter__(self) -> "SumoSession":
+        self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # --- episode ---------------------------------------------------------------------------
+    def clear(self) -> None:
+        """Remove every vehicle: a reset without reloading the network (~0.2 ms)."""
+        self._require()
+        for veh in libsumo.vehicle.getIDList():
+            libsumo.vehicle.remove(veh)
+        for veh in libsumo.simulation.getPendingVehicles():
+            libsumo.vehicle.remove(veh)
+
+    def add_car(self, veh_id: str, route_id: str, depart_pos_m: float, speed_mps: float) -> None:
+        """Queue a car with its front at depart_pos_m on the route; inserted at the next step.
+
+        SUMO inserts it at speed 0: with its real speed, SUMO's junction insertion check refuses
+        cars that could not yield to crossing traffic, which is exactly what some intentions
+        do. Positions do not move in the insertion step, and from the next step on the
+        commanded speed (speed mode 32) applies exactly, so the model is unaffected.
+        """
+        self._require()
+        try:
+            libsumo.vehicle.add(
+                veh_id,
+                route_id,
+                typeID=VTYPE_ID,
+                depart="now",
+                departPos=f"{depart_pos_m:.9f}",
+                departSpeed="0",
+            )
+            libsumo.vehicle.setSpeedMode(veh_id, SPEED_MODE_IGNORE_ALL)
+            libsumo.vehicle.setSpeed(veh_id, speed_mps)
+        except libsumo.TraCIException as exc:
+            raise self._error(f"cannot add car {veh_id!r} on {route_id!r}: {exc}") from None
+
+    def check_inserted(self, veh_ids: list[str]) -> None:
+        """Raise if SUMO left any of these cars waiting instead of inserting them."""
+        present = set(libsumo.vehicle.getIDList())
+        missing = [v for v in veh_ids if v not in present]
+        if missing:
+            pending = set(libsumo.simulation.getPendingVehicles())
+            raise self._error(
+                f"SUMO did not insert car(s) {missing} (pending: "
+                f"{sorted(pending & set(missing))}); their spawn spots overlap "
+                "another car or lie outside the route"
+            )
+
+    # --- per step --------------------------------------------------------------------------
+    def set_speed(self, veh_id: str, speed_mps: float) -> None:
+        libsumo.vehicle.setSpeed(veh_id, speed_mps)
+
+    def step(self) -> None:
+        try:
+            libsumo.simulationStep()
+        except libsumo.TraCIException as exc:
+            raise self._error(f"simulation step failed: {exc}") from None
+        self.step_index += 1
+
+    def collisions(self) -> list[tuple[str, str]]:
+        """(collider, victim) pairs SUMO detected in the last step."""
+        return [(c.collider, c.victim) for c in libsumo.simulation.getCollisions()]
+
+    def vehicle_ids(self) -> tuple[str, ...]:
+        return libsumo.vehicle.getIDList()
+
+    def distance_driven(self, veh_id: str) -> float:
+        """[m] odometer since insertion; route position = depart position + this."""
+        return libsumo.vehicle.getDistance(veh_id)
+
+    def xy_angle(self, veh_id: str) -> tuple[float, float, float]:
+        """Front-bumper centre [m] and heading [deg, SUMO convention: 0 = north, clockwise]."""
+        x, y = libsumo.vehicle.getPosition(veh_id)
+        return x, y, libsumo.vehicle.getAngle(veh_id)
+
+    def time_s(self) -> float:
+        return libsumo.simulation.getTime()
+
+    # --- helpers ---------------------------------------------------------------------------
+    def _require(self) -> None:
+        if not self._started:
+            raise SimulationError("the SUMO session is not started")
+
+    def _error(self, message: str) -> SimulationError:
+        return SimulationError(
+            f"scenario {self.geometry.name!r}, step {self.step_index}: {message}"
+        )

@@ -1,0 +1,157 @@
+"""Background cars on the crossing roads: spawning and intention-driven speed commands.
+
+Each car's acceleration is the sliding-mode law with intention-specific targets, capped by
+car-following of the car ahead in its lane, saturated at +-5 m/s^2. Integration is semi-implicit
+Euler (v += a*dt; p += v*dt), which is exactly SUMO's own position update for a commanded speed,
+so Python and SUMO agree on every position.
+
+Intentions (hidden from the ego; the ego "has passed" a crossing once its rear bumper is beyond
+the crossing car's lane):
+- take way: keeps its set speed (its spawn speed), never yields;
+- give way: targets a stop at the start of the intersection while the ego has not passed, then
+  drives on (a car that cannot stop before the intersection any more drives on);
+- cautious: slows towards a reduced speed (never a stop) while the ego has not passed.
+"""
+
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numpy as np
+
+from rlmpc_sumo.control.sliding_mode import (
+    SlidingModeConfig,
+    follow_target,
+    saturate,
+    sliding_mode_accel,
+    sm_command,
+    speed_accel,
+)
+from rlmpc_sumo.scenario.geometry import CrossingGeometry
+from rlmpc_sumo.scenario.network import CAR_LENGTH_M
+
+
+class Intention(StrEnum):
+    TAKE_WAY = "take_way"
+    GIVE_WAY = "give_way"
+    CAUTIOUS = "cautious"
+
+
+@dataclass
+class TrafficConfig:
+    """Spawning and behaviour of background cars."""
+
+    min_cars: int = 1  # fewest background cars per episode
+    max_cars: int = 4  # most background cars per episode (paper: up to four)
+    spawn_speed_mps: tuple[float, float] = (10.0, 30.0)  # [m/s] uniform range (paper)
+    spawn_distance_m: tuple[float, float] = (10.0, 55.0)  # [m] front to crossing point (paper)
+    spawn_brake_mps2: float = 5.0  # [m/s^2] a follower must be able to stop behind its leader
+    spawn_extra_gap_m: float = 2.0  # [m] bumper gap on top of that braking distance
+    cautious_speed_fraction: float = 0.3  # cautious cars slow to this fraction of set speed
+    cautious_min_speed_mps: float = 3.0  # [m/s] ... but never below this (never a stop)
+    stop_margin_m: float = 0.5  # [m] give-way cars stop this far before the intersection
+    sm: SlidingModeConfig = field(default_factory=SlidingModeConfig)  # SM gains
+
+
+@dataclass
+class BackgroundCar:
+    """One background car: true intention, state along its own route, trip bookkeeping."""
+
+    veh_id: str
+    crossing: CrossingGeometry
+    intention: Intention
+    position_m: float  # [m] front bumper along its route
+    speed_mps: float  # [m/s]
+    set_speed_mps: float  # [m/s] the speed it wants to drive
+    spawn_distance_m: float  # [m] front to crossing point at spawn
+    accel_mps2: float = 0.0  # [m/s^2] last applied
+    in_network: bool = True  # False once it reached the end of its route
+    entered_s: float | None = None  # [s] front reached the intersection
+    left_s: float | None = None  # [s] rear left the intersection
+
+    @property
+    def dist_to_cross_m(self) -> float:
+        """[m] front bumper to the crossing point (negative once past)."""
+        return self.crossing.p_cross_own_m - self.position_m
+
+    @property
+    def stop_line_m(self) -> float:
+        """[m] route position of the start of the intersection."""
+        return self.crossing.p_cross_own_m - self.crossing.delta_own_m
+
+
+def _spawn_ok(d: float, v: float, others: list[tuple[float, float]], cfg: TrafficConfig) -> bool:
+    """True if a car at distance d, speed v keeps a safe gap to every car of its lane."""
+    for d_o, v_o in others:
+        (d_lead, v_lead), (d_foll, v_foll) = (
+            ((d, v), (d_o, v_o)) if d < d_o else ((d_o, v_o), (d, v))
+        )
+        brake = max(0.0, v_foll**2 - v_lead**2) / (2 * cfg.spawn_brake_mps2)
+        if d_foll - d_lead < CAR_LENGTH_M + cfg.spawn_extra_gap_m + brake:
+            return False
+    return True
+
+
+def spawn_traffic(
+    rng: np.random.Generator,
+    crossings: tuple[CrossingGeometry, ...],
+    cfg: TrafficConfig,
+    max_tries: int = 200,
+) -> list[BackgroundCar]:
+    """Draw 1..max_cars cars with random road, intention, speed and distance (paper's ranges)."""
+    n_cars = int(rng.integers(cfg.min_cars, cfg.max_cars + 1))
+    placed: dict[int, list[tuple[float, float]]] = {c.index: [] for c in crossings}
+    cars = []
+    for k in range(n_cars):
+        for _ in range(max_tries):
+            cross = crossings[int(rng.integers(len(crossings)))]
+            intention = list(Intention)[int(rng.integers(3))]
+            v = float(rng.uniform(*cfg.spawn_speed_mps))
+            d = float(rng.uniform(*cfg.spawn_distance_m))
+            if _spawn_ok(d, v, placed[cross.index], cfg):
+                break
+        else:  # lanes are full: fewer cars this episode, drawn deterministically
+            break
+        placed[cross.index].append((d, v))
+        cars.append(BackgroundCar(f"car{k}", cross, intention, cross.p_cross_own_m - d, v, v, d))
+    return cars
+
+
+def _intention_accel(car: BackgroundCar, ego_passed: bool, cfg: TrafficConfig) -> float:
+    sm = cfg.sm
+    if car.intention is Intention.TAKE_WAY or ego_passed:
+        return sm_command(sm, car.position_m, car.speed_mps, car.set_speed_mps)
+    stop_line = car.stop_line_m - cfg.stop_margin_m
+    if car.intention is Intention.GIVE_WAY:
+        if car.position_m > stop_line + 0.5:  # too late to stop: clear the intersection
+            return sm_command(sm, car.position_m, car.speed_mps, car.set_speed_mps)
+        return sm_command(sm, car.position_m, car.speed_mps, car.set_speed_mps, stop_line, 0.0)
+    slow = max(cfg.cautious_min_speed_mps, cfg.cautious_speed_fraction * car.set_speed_mps)
+    if car.position_m < stop_line:
+        return sm_command(sm, car.position_m, car.speed_mps, car.set_speed_mps, stop_line, slow)
+    return saturate(sm, speed_accel(sm, car.speed_mps, slow))
+
+
+def traffic_accels(
+    cars: list[BackgroundCar], ego_passed: dict[int, bool], cfg: TrafficConfig
+) -> list[float]:
+    """Acceleration of each car: its intention, capped by following the car ahead in its lane."""
+    accels = []
+    for car in cars:
+        a = _intention_accel(car, ego_passed[car.crossing.index], cfg)
+        leaders = [
+            o
+            for o in cars
+            if o is not car
+            and o.in_network
+            and o.crossing.index == car.crossing.index
+            and o.position_m > car.position_m
+        ]
+        if leaders:
+            lead = min(leaders, key=lambda o: o.position_m)
+            target = follow_target(cfg.sm, lead.position_m - CAR_LENGTH_M, car.speed_mps)
+            a_follow = sliding_mode_accel(
+                cfg.sm, car.position_m, car.speed_mps, target, lead.speed_mps
+            )
+            a = min(a, saturate(cfg.sm, a_follow))
+        accels.append(a)
+    return accels

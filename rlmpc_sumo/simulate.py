@@ -1,0 +1,95 @@
+"""Headless batch simulation with a scripted (or fixed-policy) ego -> episodes.csv, trips.csv.
+
+Episode k of a batch with seed S draws everything from np.random.default_rng([S, k]), so any
+episode can be replayed alone and the same seed gives byte-identical CSVs.
+"""
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from rlmpc_sumo.control.scripted import SCRIPTED_PROFILES, ScriptedConfig, ScriptedEgo
+from rlmpc_sumo.errors import ConfigError
+from rlmpc_sumo.record.records import (
+    EPISODE_COLUMNS,
+    TRIP_COLUMNS,
+    CsvAppender,
+    episode_row,
+    trip_rows,
+)
+from rlmpc_sumo.rundir import prepare_run_dir, write_run_info
+from rlmpc_sumo.scenario.catalog import load_scenarios
+from rlmpc_sumo.sim.cosim import CoSimulation, EpisodeConfig, Outcome
+from rlmpc_sumo.sim.sumo_session import SumoConfig
+from rlmpc_sumo.sim.traffic import TrafficConfig
+
+
+@dataclass
+class SimulateConfig:
+    """A batch of scripted-ego episodes."""
+
+    scenario: str = "single"  # scenario name, family ("double") or path to a .toml spec
+    episodes: int = 100  # number of episodes
+    seed: int = 1  # batch seed; episode k uses default_rng([seed, k])
+    ego_policy: str = "constant_speed"  # scripted profile: constant_speed|constant_accel|stop
+    sumo: SumoConfig = field(default_factory=SumoConfig)  # SUMO options
+    traffic: TrafficConfig = field(default_factory=TrafficConfig)  # background cars
+    episode: EpisodeConfig = field(default_factory=EpisodeConfig)  # spawning and ending
+    scripted: ScriptedConfig = field(default_factory=ScriptedConfig)  # scripted profiles
+
+
+def episode_rng(seed: int, episode: int) -> np.random.Generator:
+    return np.random.default_rng([seed, episode])
+
+
+def run_episode(sim: CoSimulation, scenarios, cfg: SimulateConfig, episode: int):
+    """Run one scripted episode; returns (episodes row, trips rows)."""
+    rng = episode_rng(cfg.seed, episode)
+    spec, geometry = scenarios[int(rng.integers(len(scenarios)))]
+    sim.reset(rng, geometry=geometry)
+    ego_spawn = (
+        sim.ego.state.speed_mps,
+        geometry.crossings[0].p_cross_ego_m - sim.ego.state.position_m,
+    )
+    c0 = geometry.crossings[0]
+    ego = ScriptedEgo(
+        cfg.ego_policy,
+        cfg.scripted,
+        sim.dt_s,
+        spec.ego.speed_limit_mps,
+        c0.p_cross_ego_m - c0.delta_ego_m,
+    )
+    while sim.step(ego.jerk(sim.ego.state)) is Outcome.RUNNING:
+        pass
+    row = episode_row(sim, episode, spec.name, cfg.seed, cfg.ego_policy, spec.d_cross_m)
+    return row, trip_rows(sim, episode, ego_spawn)
+
+
+def simulate(cfg: SimulateConfig, out: Path, show_progress: bool = True) -> dict[str, int]:
+    """Run the batch into `out`; returns outcome counts. Rows are on disk after each episode."""
+    if cfg.ego_policy not in SCRIPTED_PROFILES:
+        raise ConfigError(
+            f"unknown ego policy {cfg.ego_policy!r}; choose from {', '.join(SCRIPTED_PROFILES)}"
+        )
+    if cfg.episodes < 1:
+        raise ConfigError(f"--episodes must be at least 1, got {cfg.episodes}")
+    scenarios = load_scenarios(cfg.scenario)
+    out = prepare_run_dir(out)
+    write_run_info(out, cfg, cfg.seed)
+    episodes_csv = CsvAppender(out / "episodes.csv", EPISODE_COLUMNS)
+    trips_csv = CsvAppender(out / "trips.csv", TRIP_COLUMNS)
+    counts = {o.value: 0 for o in Outcome if o is not Outcome.RUNNING}
+    sim = CoSimulation(scenarios[0][1], cfg.sumo, cfg.traffic, cfg.episode)
+    try:
+        bar = tqdm(range(cfg.episodes), desc="episodes", unit="ep", disable=not show_progress)
+        for k in bar:
+            row, trips = run_episode(sim, scenarios, cfg, k)
+            episodes_csv.append([row])
+            trips_csv.append(trips)
+            counts[row["outcome"]] += 1
+            bar.set_postfix(counts)
+    finally:
+        sim.close()
+    return counts
