@@ -9,6 +9,10 @@ Sign reading: with x2 = v_target - v (so dx2/dt = -a), this a_sm gives d(sigma)/
 exponential approach to the target at rate c1/c2. The paper prints -c1*x2, which is the same
 law with x2 defined as v - v_target. sat() is sign() with a boundary layer phi, which removes
 chattering (the paper's sign() makes the acceleration jump between +-mu/c2 every step).
+
+Stopping: on the surface the approach to a stop target is exponential and never ends, so a car
+that is within stop_capture_m of a stop target and slower than stop_capture_speed_mps brakes to
+standstill (speed is clamped at 0: cars do not reverse).
 """
 
 from dataclasses import dataclass
@@ -18,13 +22,15 @@ from dataclasses import dataclass
 class SlidingModeConfig:
     """Gains of the SM law (unpublished in the paper; tuned here, see tests/test_sliding_mode)."""
 
-    c1: float = 0.3  # [1/s] position weight; c1/c2 is the approach rate on the surface
+    c1: float = 0.5  # [1/s] position weight; c1/c2 is the approach rate on the surface
     c2: float = 1.0  # [-] speed weight
-    mu: float = 1.5  # [m/s^2 * c2] reaching gain: how hard sigma is pushed to zero
-    boundary_layer: float = 1.0  # [m/s] width phi of the linear zone around sigma = 0
+    mu: float = 20.0  # [m/s^2 * c2] reaching gain: large, so far from the surface a_p rules
+    boundary_layer: float = 4.0  # [m/s] width phi of the linear zone (reaching rate mu/phi)
     k_speed: float = 0.6  # [1/s] gain K of the proportional speed law a_p
     a_min_mps2: float = -5.0  # [m/s^2] paper's comfort bound
     a_max_mps2: float = 5.0  # [m/s^2]
+    stop_capture_m: float = 1.0  # [m] within this distance of a stop target ...
+    stop_capture_speed_mps: float = 1.0  # [m/s] ... and slower than this: brake to standstill
     follow_gap_m: float = 2.0  # [m] standstill gap (bumper to bumper) when following
     follow_time_gap_s: float = 1.0  # [s] extra gap per m/s of own speed when following
 
@@ -62,6 +68,8 @@ def sm_command(
     """The full law: min(a_sm, a_p), saturated; without a target it is the P law alone."""
     a = speed_accel(cfg, v, v_set)
     if p_target is not None:
+        if v_target <= 0.0 and p_target - p < cfg.stop_capture_m and v < cfg.stop_capture_speed_mps:
+            return cfg.a_min_mps2
         a = min(a, sliding_mode_accel(cfg, p, v, p_target, v_target))
     return saturate(cfg, a)
 

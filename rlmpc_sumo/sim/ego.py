@@ -10,7 +10,7 @@ import numpy as np
 
 
 def triple_integrator(dt_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """Return (A, B) with x_{k+1} = A x_k + B u_k, x = [p, v, a], u = jerk, exact for constant jerk."""
+    """(A, B) with x_{k+1} = A x_k + B u_k, x = [p, v, a], u = jerk; exact for constant jerk."""
     A = np.array([[1.0, dt_s, dt_s**2 / 2], [0.0, 1.0, dt_s], [0.0, 0.0, 1.0]])
     B = np.array([dt_s**3 / 6, dt_s**2 / 2, dt_s])
     return A, B

@@ -153,7 +153,10 @@ class SumoSession:
 
     # --- per step --------------------------------------------------------------------------
     def set_speed(self, veh_id: str, speed_mps: float) -> None:
-        libsumo.vehicle.setSpeed(veh_id, speed_mps)
+        try:
+            libsumo.vehicle.setSpeed(veh_id, speed_mps)
+        except libsumo.TraCIException as exc:
+            raise self._error(f"cannot command car {veh_id!r}: {exc}") from None
 
     def step(self) -> None:
         try:

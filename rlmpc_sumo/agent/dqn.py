@@ -1,0 +1,381 @@
+"""Double DQN with a recurrent Q-network, Q-masking and sequence replay.
+
+The paper (Tram et al. 2019) defers training details to Tram et al. 2018; the values here
+are the DESIGN.md stand-ins unless marked "paper". The learner update is:
+
+1. run the target network over the whole window (no grad);
+2. run the online network over the ``burn_in`` warm-up steps (no grad), then over the
+   learning steps plus one next-observation, starting from the detached warm-up state;
+3. Double DQN target ``r + gamma * (1 - done) * Q_target(s', argmax_a' masked Q_online(s', a'))``
+   (`td_targets`), where masked actions never win the argmax;
+4. Huber loss over valid learning steps, Adam, gradient-norm clipping, target sync.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from rlmpc_sumo.agent.network import LSTMState, QNetConfig, QNetwork, masked_q
+from rlmpc_sumo.agent.replay import SequenceBatch
+from rlmpc_sumo.errors import CheckpointError, ConfigError
+
+CHECKPOINT_FORMAT = "rlmpc_sumo.dqn_agent"
+CHECKPOINT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class DQNConfig:
+    """Learner hyper-parameters (sources: "paper", "Tram 2018", "stand-in (DESIGN.md)")."""
+
+    lr: float = 5e-4
+    """Adam learning rate (stand-in, DESIGN.md)."""
+    gamma: float = 0.99
+    """Discount factor per decision step (stand-in, DESIGN.md)."""
+    batch_size: int = 32
+    """Windows per learner update (stand-in, DESIGN.md)."""
+    seq_len: int = 4
+    """Learning steps per window, trained with backpropagation through time (stand-in:
+    Tram 2018 trained 1 step after 3 warm-up steps; 4 lets the LSTM learn to store cues)."""
+    burn_in: int = 3
+    """Leading window steps that only warm up the LSTM state, no loss, no grad (Tram 2018)."""
+    double_dqn: bool = True
+    """Double DQN: online net picks the next action, target net rates it (stand-in, DESIGN.md)."""
+    huber_delta: float = 1.0
+    """Huber loss threshold; rewards are scaled to [-2, 1] per episode (stand-in, DESIGN.md)."""
+    grad_clip_norm: float = 10.0
+    """Clip the global gradient norm to this value; <= 0 disables (stand-in, DESIGN.md)."""
+    target_update_every: int = 5000
+    """Learner updates between target syncs; 5000 updates = 2e4 decisions at the default
+    updates_per_decision (stand-in, DESIGN.md "~2e4 steps")."""
+    tau: float = 1.0
+    """Target sync target <- tau*online + (1-tau)*target; 1 = hard copy (stand-in, DESIGN.md)."""
+    epsilon_start: float = 1.0
+    """Exploration rate at episode 0 (stand-in, DESIGN.md)."""
+    epsilon_end: float = 0.05
+    """Exploration rate after the decay (stand-in, DESIGN.md)."""
+    epsilon_decay_episodes: int = 5000
+    """Training episodes of the linear epsilon decay: half of a 1e4-episode run; the paper's
+    MPC agent converged after ~1e4 episodes (stand-in)."""
+    replay_capacity_episodes: int = 2000
+    """Episodes kept in replay (~1e5-2e5 decisions) (stand-in)."""
+    learning_starts: int = 5000
+    """Stored transitions before the first learner update (stand-in)."""
+    updates_per_decision: float = 0.25
+    """Learner updates per new decision step stored; each update trains batch_size*seq_len
+    = 128 steps, so each transition is replayed ~32 times (stand-in: keeps 1e4 episodes
+    under an hour, DESIGN.md section 5)."""
+
+    def __post_init__(self) -> None:
+        checks = {
+            "lr": self.lr > 0,
+            "gamma": 0.0 <= self.gamma <= 1.0,
+            "batch_size": self.batch_size >= 1,
+            "seq_len": self.seq_len >= 1,
+            "burn_in": self.burn_in >= 0,
+            "huber_delta": self.huber_delta > 0,
+            "target_update_every": self.target_update_every >= 1,
+            "tau": 0.0 < self.tau <= 1.0,
+            "epsilon_start": 0.0 <= self.epsilon_start <= 1.0,
+            "epsilon_end": 0.0 <= self.epsilon_end <= 1.0,
+            "epsilon_decay_episodes": self.epsilon_decay_episodes >= 0,
+            "replay_capacity_episodes": self.replay_capacity_episodes >= 1,
+            "learning_starts": self.learning_starts >= 0,
+            "updates_per_decision": self.updates_per_decision >= 0,
+        }
+        bad = [k for k, ok in checks.items() if not ok]
+        if bad:
+            raise ConfigError(
+                "invalid DQNConfig value(s): " + ", ".join(f"{k}={getattr(self, k)!r}" for k in bad)
+            )
+
+
+def epsilon_at(episode: int, cfg: DQNConfig) -> float:
+    """Linear decay: epsilon_start at episode 0 to epsilon_end at epsilon_decay_episodes."""
+    if cfg.epsilon_decay_episodes <= 0:
+        return float(cfg.epsilon_end)
+    frac = min(max(episode, 0) / cfg.epsilon_decay_episodes, 1.0)
+    return float(cfg.epsilon_start + frac * (cfg.epsilon_end - cfg.epsilon_start))
+
+
+def td_targets(
+    rewards: torch.Tensor,
+    dones: torch.Tensor,
+    next_q_online: torch.Tensor,
+    next_q_target: torch.Tensor,
+    next_masks: torch.Tensor,
+    gamma: float,
+    double_dqn: bool = True,
+) -> torch.Tensor:
+    """Bootstrap targets ``r + gamma * (1 - done) * V(s')``, finite everywhere.
+
+    Args:
+        rewards, dones: ``(...,)``; ``dones`` is 1 for transitions into a terminal state
+            (collision, success). A timeout is *not* done: it bootstraps.
+        next_q_online, next_q_target: ``(..., A)`` Q-values of the next observation.
+        next_masks: ``(..., A)`` bool, allowed actions in the next observation.
+        double_dqn: V(s') = Q_target(s', argmax masked Q_online(s')) if True, else
+            max masked Q_target(s').
+
+    Where the next observation allows no action (padding, or a terminal observation
+    without a mask) V(s') is 0, never -inf / nan.
+    """
+    next_masks = next_masks.to(torch.bool)
+    any_allowed = next_masks.any(dim=-1)
+    if double_dqn:
+        a_star = masked_q(next_q_online, next_masks).argmax(dim=-1, keepdim=True)
+        v_next = next_q_target.gather(-1, a_star).squeeze(-1)
+    else:
+        v_next = masked_q(next_q_target, next_masks).max(dim=-1).values
+    v_next = torch.where(any_allowed, v_next, torch.zeros_like(v_next))
+    not_done = 1.0 - dones.to(v_next.dtype)
+    return rewards.to(v_next.dtype) + gamma * not_done * v_next
+
+
+# numpy objects allowed in a checkpoint's ``extra`` (e.g. an EpisodeReplay state_dict)
+# while still loading with ``weights_only=True`` (no arbitrary code execution).
+def _numpy_safe_globals() -> list:
+    core = getattr(np, "_core", None) or np.core
+    return [np.ndarray, np.dtype, core.multiarray._reconstruct, core.multiarray.scalar] + [
+        type(np.dtype(t)) for t in ("f2", "f4", "f8", "i1", "i2", "i4", "i8", "u1", "u8", "?")
+    ]
+
+
+def read_checkpoint(path: str | os.PathLike) -> dict:
+    """Load and validate a checkpoint written by `DQNAgent.save`; else raise CheckpointError."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path}: file not found")
+    try:
+        with torch.serialization.safe_globals(_numpy_safe_globals()):
+            data = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many types for bad files
+        msg = str(exc).splitlines()[0][:200] if str(exc) else ""
+        raise CheckpointError(
+            f"checkpoint {path}: not a readable torch checkpoint or corrupt "
+            f"({type(exc).__name__}: {msg})"
+        ) from None
+    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"checkpoint {path}: not a DQN agent checkpoint (format tag missing)")
+    if data.get("version") != CHECKPOINT_VERSION:
+        raise CheckpointError(
+            f"checkpoint {path}: format version {data.get('version')!r}, "
+            f"this code reads version {CHECKPOINT_VERSION}"
+        )
+    for key in ("dqn_config", "net_config", "agent", "extra"):
+        if key not in data:
+            raise CheckpointError(f"checkpoint {path}: missing entry {key!r}")
+    try:
+        data["dqn_config"] = DQNConfig(**data["dqn_config"])
+        data["net_config"] = QNetConfig(**data["net_config"])
+    except (TypeError, ConfigError) as exc:
+        raise CheckpointError(f"checkpoint {path}: invalid stored config ({exc})") from None
+    return data
+
+
+def _config_diff(saved: Any, current: Any) -> list[str]:
+    return [
+        f"{f.name}: checkpoint {getattr(saved, f.name)!r} != current {getattr(current, f.name)!r}"
+        for f in dataclasses.fields(current)
+        if getattr(saved, f.name) != getattr(current, f.name)
+    ]
+
+
+class DQNAgent:
+    """Online and target Q-networks, Adam, acting state and the update counters."""
+
+    def __init__(
+        self, cfg: DQNConfig | None = None, net_cfg: QNetConfig | None = None, seed: int = 0
+    ):
+        self.cfg = cfg or DQNConfig()
+        self.net_cfg = net_cfg or QNetConfig()
+        self.seed = int(seed)
+        self.generator = torch.Generator().manual_seed(self.seed)
+        self.online = QNetwork(self.net_cfg, generator=self.generator)
+        self.target = copy.deepcopy(self.online)
+        self.target.requires_grad_(False)
+        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=self.cfg.lr)
+        self.n_updates = 0
+        self._update_credit = 0.0
+        self._act_state: LSTMState | None = None
+
+    # ----------------------------------------------------------------- acting
+    def reset_episode(self) -> None:
+        """Forget the acting LSTM state (call at every episode start)."""
+        self._act_state = None
+
+    @torch.no_grad()
+    def q_values(self, obs: np.ndarray) -> np.ndarray:
+        """Advance the acting LSTM state by one observation ``(n_slots, n_features)``; raw Q."""
+        x = torch.as_tensor(np.asarray(obs, dtype=np.float32)).view(
+            1, 1, self.net_cfg.n_slots, self.net_cfg.n_features
+        )
+        q, self._act_state = self.online(x, self._act_state)
+        return q.view(-1).numpy()
+
+    def act(
+        self, obs: np.ndarray, mask: np.ndarray, epsilon: float, rng: np.random.Generator
+    ) -> int:
+        """Epsilon-greedy over the allowed actions; the LSTM state advances on every call."""
+        mask = np.asarray(mask, dtype=bool)
+        if mask.shape != (self.net_cfg.n_actions,) or not mask.any():
+            raise ValueError(f"mask must be ({self.net_cfg.n_actions},) with one True, got {mask}")
+        q = self.q_values(obs)  # always, so the recurrent state follows the episode
+        if rng.random() < epsilon:
+            return int(rng.choice(np.flatnonzero(mask)))
+        return int(np.argmax(np.where(mask, q, -np.inf)))
+
+    # --------------------------------------------------------------- learning
+    def updates_due(self, new_transitions: int, replay_size: int) -> int:
+        """Learner updates to run after storing ``new_transitions`` (``updates_per_decision``
+        ratio with fractional carry-over; 0 until the replay holds ``learning_starts``)."""
+        if replay_size < max(self.cfg.learning_starts, 1):
+            return 0
+        self._update_credit += self.cfg.updates_per_decision * new_transitions
+        n = int(self._update_credit)
+        self._update_credit -= n
+        return n
+
+    def compute_td(self, batch: SequenceBatch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Q(s, a) of the learning steps (with grad), their TD targets and the valid mask.
+
+        All three have shape ``(B, seq_len)``. Burn-in steps run under ``no_grad`` and only
+        provide the LSTM state; the target net runs over the whole window.
+        """
+        bi = batch.burn_in
+        obs, resets = batch.obs, batch.resets
+        with torch.no_grad():
+            q_tgt, _ = self.target(obs, resets=resets)  # (B, W+1, A)
+            state = None
+            if bi > 0:
+                _, state = self.online(obs[:, :bi], resets=resets[:, :bi])
+        q_on, _ = self.online(obs[:, bi:], state, resets=resets[:, bi:])  # (B, L+1, A)
+        actions = batch.actions[:, bi:]
+        q_sa = q_on[:, :-1].gather(-1, actions.unsqueeze(-1)).squeeze(-1)  # (B, L)
+        with torch.no_grad():
+            targets = td_targets(
+                batch.rewards[:, bi:],
+                batch.dones[:, bi:],
+                q_on[:, 1:].detach(),
+                q_tgt[:, bi + 1 :],
+                batch.masks[:, bi + 1 :],
+                self.cfg.gamma,
+                self.cfg.double_dqn,
+            )
+        return q_sa, targets, batch.valid[:, bi:]
+
+    def update(self, batch: SequenceBatch) -> dict[str, float]:
+        """One Double-DQN step on a batch of windows; returns ``loss`` and ``q_mean``."""
+        q_sa, targets, valid = self.compute_td(batch)
+        n_valid = valid.sum().clamp(min=1.0)
+        per_step = F.huber_loss(q_sa, targets, reduction="none", delta=self.cfg.huber_delta)
+        loss = (per_step * valid).sum() / n_valid
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.cfg.grad_clip_norm > 0:
+            torch.nn.utils.clip_grad_norm_(self.online.parameters(), self.cfg.grad_clip_norm)
+        self.optimizer.step()
+        self.n_updates += 1
+        if self.n_updates % self.cfg.target_update_every == 0:
+            self.sync_target()
+        return {
+            "loss": float(loss.detach()),
+            "q_mean": float((q_sa.detach() * valid).sum() / n_valid),
+        }
+
+    @torch.no_grad()
+    def sync_target(self) -> None:
+        """target <- tau * online + (1 - tau) * target (a hard copy when tau = 1)."""
+        if self.cfg.tau >= 1.0:
+            self.target.load_state_dict(self.online.state_dict())
+            return
+        for pt, po in zip(self.target.parameters(), self.online.parameters(), strict=True):
+            pt.lerp_(po, self.cfg.tau)
+
+    # ------------------------------------------------------------ persistence
+    def get_weights(self) -> dict[str, torch.Tensor]:
+        """A CPU copy of the online network's state dict (for rollout workers)."""
+        return {k: v.detach().cpu().clone() for k, v in self.online.state_dict().items()}
+
+    def set_weights(self, weights: dict[str, torch.Tensor]) -> None:
+        """Load online weights from `get_weights` (the target net is left unchanged)."""
+        self.online.load_state_dict(weights)
+
+    def state_dict(self) -> dict:
+        """Networks, optimizer and counters."""
+        return {
+            "online": self.online.state_dict(),
+            "target": self.target.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "n_updates": self.n_updates,
+            "update_credit": self._update_credit,
+            "generator": self.generator.get_state(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore from `state_dict`."""
+        self.online.load_state_dict(state["online"])
+        self.target.load_state_dict(state["target"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        for group in self.optimizer.param_groups:  # the current config's lr wins
+            group["lr"] = self.cfg.lr
+        self.n_updates = int(state["n_updates"])
+        self._update_credit = float(state["update_credit"])
+        self.generator.set_state(state["generator"])
+        self._act_state = None
+
+    def save(self, path: str | os.PathLike, extra: dict | None = None) -> None:
+        """Write a checkpoint (format version, both configs, agent state, ``extra``) atomically.
+
+        ``extra`` may hold tensors, numpy arrays and plain Python containers/scalars (e.g. an
+        `EpisodeReplay.state_dict`, the episode counter, RNG states as arrays).
+        """
+        path = Path(path)
+        data = {
+            "format": CHECKPOINT_FORMAT,
+            "version": CHECKPOINT_VERSION,
+            "dqn_config": asdict(self.cfg),
+            "net_config": asdict(self.net_cfg),
+            "seed": self.seed,
+            "agent": self.state_dict(),
+            "extra": dict(extra or {}),
+        }
+        tmp = path.with_name(path.name + ".tmp")
+        torch.save(data, tmp)
+        os.replace(tmp, path)
+
+    def load(self, path: str | os.PathLike, strict_config: bool = True) -> dict:
+        """Restore a checkpoint into this agent and return its ``extra`` dict.
+
+        Raises CheckpointError (naming ``path``) if the file is missing, corrupt, not an agent
+        checkpoint, or its network config differs from this agent's; with ``strict_config``
+        a differing DQNConfig is an error too (otherwise the current DQNConfig is kept).
+        """
+        data = read_checkpoint(path)
+        diff = _config_diff(data["net_config"], self.net_cfg)
+        if diff:
+            raise CheckpointError(f"checkpoint {path}: network config mismatch: " + "; ".join(diff))
+        diff = _config_diff(data["dqn_config"], self.cfg)
+        if strict_config and diff:
+            raise CheckpointError(f"checkpoint {path}: DQN config mismatch: " + "; ".join(diff))
+        try:
+            self.load_state_dict(data["agent"])
+        except (KeyError, RuntimeError, ValueError) as exc:
+            msg = str(exc).splitlines()[0][:200]
+            raise CheckpointError(f"checkpoint {path}: agent state does not load ({msg})") from None
+        return data["extra"]
+
+    @classmethod
+    def from_checkpoint(cls, path: str | os.PathLike) -> tuple[DQNAgent, dict]:
+        """Build an agent with the checkpoint's own configs; returns ``(agent, extra)``."""
+        data = read_checkpoint(path)
+        agent = cls(data["dqn_config"], data["net_config"], seed=int(data.get("seed", 0)))
+        return agent, agent.load(path)

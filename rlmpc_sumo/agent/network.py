@@ -1,0 +1,172 @@
+"""The paper's recurrent Q-network with per-car shared weights, and Q-masking.
+
+Structure (Tram et al. 2019, section "Deep Q-Network"; Tram et al. 2018)::
+
+    h1_i = tanh(W1 xi_i + b1)              per car slot i, W1 shared by all slots
+    h2_i = tanh(W2 h1_i + b2)              per car slot i, W2 shared by all slots
+    h3   = tanh(sum_i W3i h2_i + b3)       per-slot weights W3i
+    h4_t = LSTM(h3_t | h4_{t-1})
+    Q    = WQ h4 + b4                      then masked, see `masked_q`
+
+``sum_i W3i h2_i`` is computed as one ``Linear(n_slots * hidden_2, hidden_3)`` on the
+concatenated slot outputs: its weight matrix is ``[W31 | W32 | W33 | W34]``, so the
+product with ``[h2_1; h2_2; h2_3; h2_4]`` is exactly the sum (see `QNetwork.slot_weight`).
+
+Q-masking: the paper writes ``Q = (WQ h4 + b4) o Q_mask`` with a 0/1 mask. A pointwise
+product puts a masked action at Q = 0, which still wins ``argmax`` whenever every allowed
+action has a negative Q-value (common here: collisions give -1 and most shaping terms are
+negative). We therefore *fill* masked entries with ``-inf`` (`masked_q`), which excludes
+them from every argmax / max, both when acting and in the bootstrap target.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from rlmpc_sumo.errors import ConfigError
+
+LSTMState = tuple[torch.Tensor, torch.Tensor]
+"""``(h, c)``, each of shape ``(1, B, lstm_size)`` (PyTorch's LSTM layout)."""
+
+_ACTIVATIONS = {"tanh": torch.tanh, "relu": torch.relu}
+
+
+@dataclass(frozen=True)
+class QNetConfig:
+    """Shape of the Q-network (paper, Fig. "Network"; widths are stand-ins, DESIGN.md)."""
+
+    n_slots: int = 4
+    """Number of observed-car slots (paper: up to four cars)."""
+    n_features: int = 8
+    """Features per slot: [p_e, v_e, a_e, delta_e, p_n, v_n, a_n, delta_n] (paper)."""
+    hidden_1: int = 64
+    """Width of the first shared per-slot layer h1 (stand-in, DESIGN.md)."""
+    hidden_2: int = 64
+    """Width of the second shared per-slot layer h2 (stand-in, DESIGN.md)."""
+    hidden_3: int = 64
+    """Width of the merging layer h3 = act(sum_i W3i h2_i + b3) (stand-in, DESIGN.md)."""
+    lstm_size: int = 64
+    """Hidden size of the LSTM layer h4 (stand-in, DESIGN.md)."""
+    n_actions: int = 6
+    """Q-values: take way, give way, follow car slot 1..4 (paper)."""
+    activation: str = "tanh"
+    """Activation of h1, h2, h3: "tanh" (paper) or "relu"."""
+
+    def __post_init__(self) -> None:
+        for name in ("n_slots", "n_features", "hidden_1", "hidden_2", "hidden_3"):
+            if int(getattr(self, name)) < 1:
+                raise ConfigError(f"QNetConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.lstm_size < 1 or self.n_actions < 1:
+            raise ConfigError("QNetConfig.lstm_size and n_actions must be >= 1")
+        if self.activation not in _ACTIVATIONS:
+            raise ConfigError(
+                f"QNetConfig.activation must be one of {sorted(_ACTIVATIONS)}, "
+                f"got {self.activation!r}"
+            )
+
+
+def masked_q(q: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Return ``q`` with ``-inf`` wherever ``mask`` is False (broadcasting over leading dims).
+
+    Filling (instead of the paper's multiplication by a 0/1 mask) guarantees a masked action
+    never wins an argmax, even when all allowed Q-values are negative. A row with no allowed
+    action becomes all ``-inf``; callers that take a max must guard against that
+    (`rlmpc_sumo.agent.dqn.td_targets` does).
+    """
+    mask = torch.as_tensor(mask, dtype=torch.bool, device=q.device)
+    return q.masked_fill(~mask, float("-inf"))
+
+
+class QNetwork(nn.Module):
+    """Recurrent Q-network: shared per-slot MLP, per-slot merge, LSTM, linear Q head."""
+
+    def __init__(self, cfg: QNetConfig | None = None, generator: torch.Generator | None = None):
+        super().__init__()
+        self.cfg = cfg or QNetConfig()
+        c = self.cfg
+        self._act = _ACTIVATIONS[c.activation]
+        self.slot_1 = nn.Linear(c.n_features, c.hidden_1)  # W1, b1 (shared)
+        self.slot_2 = nn.Linear(c.hidden_1, c.hidden_2)  # W2, b2 (shared)
+        self.merge = nn.Linear(c.n_slots * c.hidden_2, c.hidden_3)  # [W31..W34], b3
+        self.lstm = nn.LSTM(c.hidden_3, c.lstm_size, batch_first=True)
+        self.head = nn.Linear(c.lstm_size, c.n_actions)  # WQ, b4
+        self.reset_parameters(generator)
+
+    @torch.no_grad()
+    def reset_parameters(self, generator: torch.Generator | None = None) -> None:
+        """PyTorch's default init (U(-1/sqrt(fan_in), +1/sqrt(fan_in))), drawn from ``generator``.
+
+        Drawing from an explicit generator keeps initialisation independent of the global
+        torch RNG, so an agent's weights depend only on its seed.
+        """
+        for lin in (self.slot_1, self.slot_2, self.merge, self.head):
+            bound = 1.0 / math.sqrt(lin.in_features)
+            nn.init.uniform_(lin.weight, -bound, bound, generator=generator)
+            nn.init.uniform_(lin.bias, -bound, bound, generator=generator)
+        bound = 1.0 / math.sqrt(self.cfg.lstm_size)
+        for p in self.lstm.parameters():
+            nn.init.uniform_(p, -bound, bound, generator=generator)
+
+    def slot_weight(self, i: int) -> torch.Tensor:
+        """W3i, the ``(hidden_3, hidden_2)`` block of the merge weight acting on slot ``i``."""
+        h2 = self.cfg.hidden_2
+        return self.merge.weight[:, i * h2 : (i + 1) * h2]
+
+    def slot_features(self, obs: torch.Tensor) -> torch.Tensor:
+        """h2 of every slot: ``(..., n_slots, n_features) -> (..., n_slots, hidden_2)``."""
+        return self._act(self.slot_2(self._act(self.slot_1(obs))))
+
+    def features(self, obs: torch.Tensor) -> torch.Tensor:
+        """h3: ``(..., n_slots, n_features) -> (..., hidden_3)``."""
+        h2 = self.slot_features(obs)
+        return self._act(self.merge(h2.flatten(start_dim=-2)))
+
+    def initial_state(self, batch_size: int) -> LSTMState:
+        """A zero LSTM state for ``batch_size`` sequences."""
+        z = torch.zeros(1, batch_size, self.cfg.lstm_size, device=self.head.weight.device)
+        return (z, z.clone())
+
+    def forward(
+        self,
+        obs: torch.Tensor,
+        state: LSTMState | None = None,
+        resets: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, LSTMState]:
+        """Q-values for sequences of observations.
+
+        Args:
+            obs: ``(B, T, n_slots, n_features)`` float32.
+            state: LSTM state entering step 0, or None for a zero state.
+            resets: optional ``(B, T)`` bool; where True the LSTM state of that sequence is
+                zeroed *before* step t is processed (an episode starts at step t). Used by
+                replay windows that begin with padding before the episode's first step.
+
+        Returns:
+            ``q`` of shape ``(B, T, n_actions)`` (unmasked) and the LSTM state after step T-1.
+        """
+        if obs.dim() != 4:
+            raise ValueError(f"obs must be (B, T, n_slots, n_features), got {tuple(obs.shape)}")
+        b, t = obs.shape[:2]
+        x = self.features(obs)  # (B, T, hidden_3)
+        if state is None:
+            state = self.initial_state(b)
+        if resets is None or t == 0:
+            out, state = self.lstm(x, state)
+            return self.head(out), state
+        resets = resets.to(torch.bool)
+        # Split the sequence at every step where some sequence resets; run the fused LSTM on
+        # each segment, zeroing the state of the resetting sequences at the boundaries.
+        cut_steps = torch.nonzero(resets.any(dim=0)).flatten().tolist()
+        bounds = sorted({0, *cut_steps, t})
+        outs = []
+        h, c = state
+        for start, stop in zip(bounds[:-1], bounds[1:], strict=True):
+            keep = (~resets[:, start]).to(h.dtype).view(1, b, 1)
+            h, c = h * keep, c * keep
+            out, (h, c) = self.lstm(x[:, start:stop], (h, c))
+            outs.append(out)
+        return self.head(torch.cat(outs, dim=1)), (h, c)

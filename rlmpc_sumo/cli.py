@@ -1,0 +1,113 @@
+"""The `rlmpc-sumo` command line. Every project error ends as one message and exit code 2."""
+
+import sys
+from pathlib import Path
+
+import click
+
+from rlmpc_sumo.errors import RlmpcError
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+def cli() -> None:
+    """Learning when to drive in intersections: DQN decisions, MPC control, SUMO traffic."""
+
+
+@cli.group()
+def scenarios() -> None:
+    """Scenario specs and their SUMO networks."""
+
+
+@scenarios.command("generate")
+@click.argument("specs", nargs=-1)
+@click.option(
+    "--out",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Folder to write into (default: next to each spec, in sumo_scenarios/).",
+)
+def scenarios_generate(specs: tuple[str, ...], out: Path | None) -> None:
+    """Regenerate SUMO files for SPECS (names or .toml paths; default: all committed)."""
+    from rlmpc_sumo.scenario.catalog import scenario_folder
+    from rlmpc_sumo.scenario.geometry import read_geometry
+    from rlmpc_sumo.scenario.network import generate_network
+    from rlmpc_sumo.scenario.spec import available_scenarios, resolve_spec
+
+    for name in specs or available_scenarios():
+        spec = resolve_spec(name)
+        folder = (out / spec.name) if out else scenario_folder(spec, name)
+        generate_network(spec, folder)
+        geo = read_geometry(spec, folder)
+        points = ", ".join(f"{c.p_cross_ego_m:.2f}" for c in geo.crossings)
+        click.echo(f"{spec.name}: {folder} (crossing points on the ego route [m]: {points})")
+
+
+@scenarios.command("list")
+def scenarios_list() -> None:
+    """List the committed scenarios."""
+    from rlmpc_sumo.scenario.spec import available_scenarios, resolve_spec
+
+    for name in available_scenarios():
+        click.echo(f"{name:12s} {resolve_spec(name).description}")
+
+
+@cli.command()
+@click.option(
+    "--scenario",
+    default="single",
+    show_default=True,
+    help="Scenario name, family ('double') or .toml path.",
+)
+@click.option("--episodes", type=click.IntRange(min=1), default=100, show_default=True)
+@click.option("--seed", type=int, default=1, show_default=True)
+@click.option(
+    "--ego",
+    "ego_policy",
+    default="constant_speed",
+    show_default=True,
+    help="Scripted ego profile: constant_speed, constant_accel or stop.",
+)
+@click.option("--out", type=click.Path(path_type=Path), required=True, help="Run folder.")
+def simulate(scenario: str, episodes: int, seed: int, ego_policy: str, out: Path) -> None:
+    """Headless batch simulation; writes episodes.csv and trips.csv into OUT."""
+    from rlmpc_sumo.simulate import SimulateConfig
+    from rlmpc_sumo.simulate import simulate as run
+
+    cfg = SimulateConfig(scenario=scenario, episodes=episodes, seed=seed, ego_policy=ego_policy)
+    counts = run(cfg, out)
+    click.echo(f"wrote {out}/episodes.csv and trips.csv: {counts}")
+
+
+@cli.group()
+def plot() -> None:
+    """Figures."""
+
+
+@plot.command("intentions")
+@click.option("--out", type=click.Path(path_type=Path), required=True, help="PNG file.")
+def plot_intentions(out: Path) -> None:
+    """Speed profiles of the three background intentions approaching a crossing."""
+    from rlmpc_sumo.plots import plot_intentions as draw
+
+    _check_parent(out)
+    click.echo(f"wrote {draw(out)}")
+
+
+def _check_parent(path: Path) -> None:
+    if not path.parent.exists():
+        raise RlmpcError(f"folder {path.parent} does not exist; create it or choose another --out")
+
+
+def main() -> None:
+    try:
+        cli(standalone_mode=True)
+    except RlmpcError as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(2)
+    except KeyboardInterrupt:
+        click.echo("interrupted: finished episodes are on disk", err=True)
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

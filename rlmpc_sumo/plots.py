@@ -1,0 +1,70 @@
+"""Figures: the intention speed profiles (paper, Fig. 4b) and training curves (paper, Fig. 6)."""
+
+from dataclasses import replace
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # headless: never open a window
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from rlmpc_sumo.scenario.geometry import CrossingGeometry  # noqa: E402
+from rlmpc_sumo.sim.traffic import (  # noqa: E402
+    BackgroundCar,
+    Intention,
+    TrafficConfig,
+    traffic_accels,
+)
+
+
+def intention_profiles(
+    cfg: TrafficConfig,
+    dt_s: float = 0.033,
+    duration_s: float = 15.0,
+    spawn_speed_mps: float = 15.0,
+    spawn_distance_m: float = 50.0,
+    ego_passes_s: float = 9.0,
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Speed over time of one car per intention approaching a crossing; the ego clears the
+    crossing at `ego_passes_s`. Pure Python: the same law the co-simulation commands to SUMO."""
+    crossing = CrossingGeometry(0, 100.0, 100.0, 1.6, 1.6, 150.0, ("x0_in", "x0_out"), 3.2)
+    profiles = {}
+    for intention in Intention:
+        car = BackgroundCar(
+            "car",
+            crossing,
+            intention,
+            100.0 - spawn_distance_m,
+            spawn_speed_mps,
+            spawn_speed_mps,
+            spawn_distance_m,
+        )
+        times, speeds = [], []
+        for k in range(int(duration_s / dt_s)):
+            t = k * dt_s
+            (a,) = traffic_accels([car], {0: t >= ego_passes_s}, cfg)
+            car.speed_mps = max(0.0, car.speed_mps + a * dt_s)
+            car.position_m += car.speed_mps * dt_s
+            times.append(t)
+            speeds.append(car.speed_mps)
+        profiles[intention.value] = (np.array(times), np.array(speeds))
+    return profiles
+
+
+def plot_intentions(out: Path, cfg: TrafficConfig | None = None, ego_passes_s: float = 9.0) -> Path:
+    profiles = intention_profiles(cfg or TrafficConfig(), ego_passes_s=ego_passes_s)
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for name, (t, v) in profiles.items():
+        ax.plot(t, v, label=name.replace("_", " "))
+    ax.axvline(ego_passes_s, color="grey", ls="--", lw=1, label="ego has passed")
+    ax.set(xlabel="time [s]", ylabel="speed [m/s]", title="Speed profiles of the intentions")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return Path(out)
+
+
+__all__ = ["intention_profiles", "plot_intentions", "replace"]
