@@ -1,0 +1,202 @@
+"""Action -> per-step bounds on the ego position, from constant-velocity predictions of other cars.
+
+This is the paper's "Collision avoidance", "Take way and give way constraint" and "Following an
+obstacle" (Tram et al., ITSC 2019, Sec. III-A): the DQN's action decides on which side of each
+crossing point the ego must be while the crossing car occupies it; the MPC (``mpc.py``) receives
+the result as soft bounds ``lower_k <= p_k <= upper_k`` for ``k = 0..N``.
+
+Geometry and the reading of the paper's padding Delta
+-----------------------------------------------------
+The ego coordinate ``p`` is the distance of the ego FRONT bumper along its route. Cars are
+``L = 4`` m long and ``W = 2`` m wide, roads cross at right angles, and ``m`` is a safety margin.
+The crossing road occupies ``[p_cross - W/2, p_cross + W/2]`` on the ego route, so the ego body
+(front at ``p``, rear at ``p - L``) overlaps it when ``p in (p_cross - W/2, p_cross + W/2 + L)``.
+The paper pads the crossing point by one number Delta on both sides; with the front bumper as the
+reference point the two sides differ, so Delta becomes two numbers:
+
+* stop padding ``W/2 + m``: "before the crossing" means ``p <= p_cross - (W/2 + m)``;
+* pass padding ``L + W/2 + m``: "past the crossing" means ``p >= p_cross + (L + W/2 + m)``.
+
+The ego front is "in crossing j" when ``p`` lies between those two values. By the same
+geometry, car j (front-bumper distance ``d`` to the crossing point, positive before it) is "in its
+crossing" when ``d in [-(L + W/2 + m), W/2 + m]``.
+
+Prediction (paper: constant velocity): ``d_k = d - v k dt`` for ``k = 0..N``; car j's occupancy
+window is the set of steps at which it is in its crossing (contiguous, possibly empty: a car
+stopped before the crossing never enters it).
+
+Rules (per step ``k = 1..N``; ``k = 0`` is the measured state and is never constrained)
+------------------------------------------------------------------------------------
+* A car is *relevant* when present, its window is non-empty, and the ego has not cleared its
+  crossing (``p < p_cross + pass padding``).
+* take way (action 0): at every step where any relevant car is in its crossing,
+  ``lower_k = max_j p_cross_j + pass padding`` over the relevant cars.
+* give way (action 1): at those steps, ``upper_k = min_j p_cross_j - stop padding``.
+* follow j (action 2 + j): while j has not passed its crossing (``d_j,k >= -(L + W/2 + m)``: the
+  whole horizon if j is far away or stopped before the crossing), ``upper_k = p_cross_j - stop
+  padding``. Every other relevant car i gives, during i's window, a lower bound
+  ``p_cross_i + pass padding`` if its crossing point is earlier on the ego route than j's, an upper
+  bound ``p_cross_i - stop padding`` if later; for the same crossing point (within
+  ``same_crossing_tol_m``) an upper bound if i enters its crossing before j (i is ahead of j) and a
+  lower bound otherwise. If j has already passed its crossing, or the ego has already cleared j's
+  crossing, j itself imposes nothing. Following an absent slot raises ``ControllerError``.
+* Bounds are combined per step: lower = max of the lower bounds, upper = min of the upper bounds,
+  ``-inf`` / ``+inf`` where there are none. Contradictory bounds (lower > upper) are allowed: the
+  MPC's slack turns them into ``p_crash = 1``.
+"""
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from rlmpc_sumo.errors import ControllerError
+
+N_SLOTS = 4
+"""Number of observed-car slots (paper: at most four other cars)."""
+
+N_ACTIONS = 2 + N_SLOTS
+"""Discrete(6) in paper order: 0 take way, 1 give way, 2 + j follow car in slot j."""
+
+TAKE_WAY = 0
+GIVE_WAY = 1
+FOLLOW_0 = 2
+
+
+@dataclass(frozen=True)
+class CarPrediction:
+    """Another car as the MPC sees it: where it crosses the ego path, how far it is from there."""
+
+    p_cross_ego_m: float  # [m] ego-route coordinate of the point where this car's path crosses
+    dist_to_cross_m: float  # [m] this car's front bumper to that point (>0 before, <0 once past)
+    speed_mps: float  # [m/s] current speed, assumed constant over the horizon (paper)
+
+
+@dataclass
+class ConstraintConfig:
+    """Geometry and padding used to turn an action into position bounds."""
+
+    car_length_m: float = 4.0  # [m] length of every car, ego included (paper)
+    car_width_m: float = 2.0  # [m] width of every car = width of the crossed lane (paper)
+    margin_m: float = 0.5  # [m] extra safety margin m on every side of the conflict zone (stand-in)
+    same_crossing_tol_m: float = 0.1  # [m] crossing points closer than this count as the same one
+
+    @property
+    def stop_padding_m(self) -> float:
+        """[m] the ego front stays at or before p_cross - this to be clear of the crossing."""
+        return self.car_width_m / 2 + self.margin_m
+
+    @property
+    def pass_padding_m(self) -> float:
+        """[m] the ego front at or past p_cross + this has cleared the crossing."""
+        return self.car_length_m + self.car_width_m / 2 + self.margin_m
+
+
+class ConstraintBuilder:
+    """Builds ``(lower, upper)`` arrays of length ``horizon + 1`` from an action and the slots."""
+
+    def __init__(self, cfg: ConstraintConfig, horizon: int, dt_s: float):
+        if horizon < 1 or dt_s <= 0:
+            raise ControllerError(f"horizon must be >= 1 and dt_s > 0, got {horizon}, {dt_s}")
+        self.cfg = cfg
+        self.horizon = horizon
+        self.dt_s = dt_s
+        self._t_s = np.arange(horizon + 1) * dt_s  # prediction times k * dt
+
+    # -- predictions ----------------------------------------------------------------------
+    def predicted_dist(self, car: CarPrediction) -> np.ndarray:
+        """[m] constant-velocity distance of the car to its crossing point at k = 0..N."""
+        return car.dist_to_cross_m - car.speed_mps * self._t_s
+
+    def occupancy(self, car: CarPrediction) -> np.ndarray:
+        """Boolean mask over k = 0..N: the car is predicted in its crossing."""
+        d = self.predicted_dist(car)
+        return (d >= -self.cfg.pass_padding_m) & (d <= self.cfg.stop_padding_m)
+
+    def not_passed(self, car: CarPrediction) -> np.ndarray:
+        """Boolean mask over k = 0..N: the car has not yet left its crossing."""
+        return self.predicted_dist(car) >= -self.cfg.pass_padding_m
+
+    def _entry_key(self, car: CarPrediction) -> tuple[float, float]:
+        """Sort key: who enters the crossing first (earlier entry time, then deeper in)."""
+        gap = car.dist_to_cross_m - self.cfg.stop_padding_m
+        if gap <= 0:
+            t_enter = 0.0
+        elif car.speed_mps > 0:
+            t_enter = gap / car.speed_mps
+        else:
+            t_enter = np.inf
+        return (t_enter, car.dist_to_cross_m)
+
+    # -- bounds ---------------------------------------------------------------------------
+    def bounds(
+        self,
+        action: int,
+        ego_position_m: float,
+        cars: Sequence[CarPrediction | None],
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Per-step ``(lower, upper)`` position bounds [m] for k = 0..N (k = 0 unconstrained)."""
+        if isinstance(action, bool) or not isinstance(action, int | np.integer):
+            raise ControllerError(f"action must be an int in [0, {N_ACTIONS - 1}], got {action!r}")
+        if not 0 <= action < N_ACTIONS:
+            raise ControllerError(f"action {action} out of range: expected 0..{N_ACTIONS - 1}")
+        if len(cars) != N_SLOTS:
+            raise ControllerError(f"expected {N_SLOTS} car slots, got {len(cars)}")
+        if not np.isfinite(ego_position_m):
+            raise ControllerError(f"ego position must be finite, got {ego_position_m}")
+        for slot, car in enumerate(cars):
+            if car is None:
+                continue
+            vals = (car.p_cross_ego_m, car.dist_to_cross_m, car.speed_mps)
+            if not all(np.isfinite(vals)) or car.speed_mps < 0:
+                raise ControllerError(f"car slot {slot}: invalid prediction {car}")
+
+        n1 = self.horizon + 1
+        lower = np.full(n1, -np.inf)
+        upper = np.full(n1, np.inf)
+        stop = self.cfg.stop_padding_m
+        pas = self.cfg.pass_padding_m
+
+        # relevant cars: present, window non-empty, crossing not cleared by the ego
+        relevant: list[tuple[int, CarPrediction, np.ndarray]] = []
+        for slot, car in enumerate(cars):
+            if car is None or ego_position_m >= car.p_cross_ego_m + pas:
+                continue
+            occ = self.occupancy(car)
+            if occ.any():
+                relevant.append((slot, car, occ))
+
+        if action == TAKE_WAY or action == GIVE_WAY:
+            if relevant:
+                any_occ = np.logical_or.reduce([occ for _, _, occ in relevant])
+                if action == TAKE_WAY:
+                    lower[any_occ] = max(c.p_cross_ego_m for _, c, _ in relevant) + pas
+                else:
+                    upper[any_occ] = min(c.p_cross_ego_m for _, c, _ in relevant) - stop
+        else:
+            j = action - FOLLOW_0
+            target = cars[j]
+            if target is None:
+                raise ControllerError(f"action {action} follows car slot {j}, which is empty")
+            if ego_position_m < target.p_cross_ego_m + pas:
+                mask = self.not_passed(target)
+                upper[mask] = np.minimum(upper[mask], target.p_cross_ego_m - stop)
+            key_j = self._entry_key(target)
+            tol = self.cfg.same_crossing_tol_m
+            for slot, car, occ in relevant:
+                if slot == j:
+                    continue
+                diff = car.p_cross_ego_m - target.p_cross_ego_m
+                if abs(diff) <= tol:
+                    ahead_of_j = self._entry_key(car) < key_j
+                    as_upper = ahead_of_j
+                else:
+                    as_upper = diff > 0
+                if as_upper:
+                    upper[occ] = np.minimum(upper[occ], car.p_cross_ego_m - stop)
+                else:
+                    lower[occ] = np.maximum(lower[occ], car.p_cross_ego_m + pas)
+
+        lower[0] = -np.inf
+        upper[0] = np.inf
+        return lower, upper

@@ -1,0 +1,136 @@
+"""Action -> ego jerk: the two ego controllers behind the DQN's decisions.
+
+- `MPCEgo`: constant-velocity predictions -> the action's position bounds (constraints.py) ->
+  OSQP plan (mpc.py); applies the plan's first jerk.
+- `SMEgo`: the paper's sliding-mode agent (Tram 2018) with per-action targets:
+  take way = the P law alone at v_max; give way = stop at the start of the nearest intersection
+  the ego has not cleared; follow car j = car j mapped onto the ego path (the ego's crossing
+  point for j minus j's distance to it), followed at j's speed with the SM follow gap.
+  Its acceleration command is reached in one step (the SM agent is not jerk-limited).
+
+Both return a `ControlOutput`; only the MPC fills p_crash, p_comf and the solve time.
+"""
+
+from dataclasses import dataclass, field
+
+from rlmpc_sumo.control.constraints import (
+    FOLLOW_0,
+    GIVE_WAY,
+    N_ACTIONS,
+    TAKE_WAY,
+    CarPrediction,
+    ConstraintBuilder,
+    ConstraintConfig,
+)
+from rlmpc_sumo.control.mpc import MPCConfig, MPCController
+from rlmpc_sumo.control.scripted import accel_to_jerk
+from rlmpc_sumo.control.sliding_mode import SlidingModeConfig, follow_target, sm_command
+from rlmpc_sumo.errors import ControllerError
+from rlmpc_sumo.scenario.network import CAR_LENGTH_M
+from rlmpc_sumo.sim.cosim import CoSimulation
+from rlmpc_sumo.sim.traffic import BackgroundCar
+
+CONTROLLERS = ("mpc", "sm")
+
+
+@dataclass
+class ControlOutput:
+    """What one control step produced."""
+
+    jerk_mps3: float  # [m/s^3] command for the ego model
+    p_crash: float = 0.0  # 1 if the action's constraints could not be met (MPC only)
+    p_comf: float = 0.0  # comfort cost of the plan in [0, 1] (MPC only)
+    solve_time_s: float = 0.0  # [s] OSQP solve time (MPC only)
+    fallback: bool = False  # the MPC used its safe fallback instead of a solution
+
+
+@dataclass
+class SMEgoConfig:
+    """The sliding-mode ego (baseline)."""
+
+    stop_margin_m: float = 0.5  # [m] give way: front stops this far before the intersection
+    jerk_limit_mps3: float = 1000.0  # [m/s^3] effectively none: the SM agent commands accel
+    sm: SlidingModeConfig = field(default_factory=SlidingModeConfig)  # law and gains
+
+
+def check_action(action, slots: list[BackgroundCar | None]) -> int:
+    """The action as an int, or a ControllerError saying why it cannot be executed."""
+    if isinstance(action, bool) or not hasattr(action, "__index__"):
+        raise ControllerError(f"action must be an integer in [0, {N_ACTIONS - 1}], got {action!r}")
+    action = int(action)
+    if not 0 <= action < N_ACTIONS:
+        raise ControllerError(f"action {action} out of range [0, {N_ACTIONS - 1}]")
+    if action >= FOLLOW_0 and slots[action - FOLLOW_0] is None:
+        raise ControllerError(
+            f"action {action} follows car slot {action - FOLLOW_0}, which is "
+            "empty; use the env's action mask"
+        )
+    return action
+
+
+def predictions(slots: list[BackgroundCar | None]) -> list[CarPrediction | None]:
+    return [
+        None
+        if c is None
+        else CarPrediction(c.crossing.p_cross_ego_m, c.dist_to_cross_m, c.speed_mps)
+        for c in slots
+    ]
+
+
+class MPCEgo:
+    """The paper's MPC agent."""
+
+    def __init__(self, mpc_cfg: MPCConfig, constraint_cfg: ConstraintConfig, v_ref_mps: float):
+        if abs(mpc_cfg.v_max_mps - v_ref_mps) > 1e-9 and mpc_cfg.v_max_mps < v_ref_mps:
+            raise ControllerError(
+                f"speed reference {v_ref_mps} m/s exceeds the MPC's v_max {mpc_cfg.v_max_mps} m/s"
+            )
+        self.mpc = MPCController(mpc_cfg, v_ref_mps)
+        self.builder = ConstraintBuilder(constraint_cfg, mpc_cfg.horizon, mpc_cfg.dt_s)
+
+    def reset(self) -> None:
+        self.mpc.reset()
+
+    def control(self, sim: CoSimulation, action: int, slots) -> ControlOutput:
+        ego = sim.ego.state
+        lower, upper = self.builder.bounds(action, ego.position_m, predictions(slots))
+        res = self.mpc.solve(ego.as_array(), lower, upper)
+        return ControlOutput(res.jerk_mps3, res.p_crash, res.p_comf, res.solve_time_s, res.fallback)
+
+
+class SMEgo:
+    """The paper's sliding-mode agent (baseline)."""
+
+    def __init__(self, cfg: SMEgoConfig, v_max_mps: float):
+        self.cfg, self.v_max_mps = cfg, v_max_mps
+
+    def reset(self) -> None:
+        pass
+
+    def accel(self, sim: CoSimulation, action: int, slots) -> float:
+        ego, cfg = sim.ego.state, self.cfg
+        if action == TAKE_WAY:
+            return sm_command(cfg.sm, ego.position_m, ego.speed_mps, self.v_max_mps)
+        if action == GIVE_WAY:
+            ahead = [c for c in sim.geometry.crossings if not sim.ego_passed(c.index)]
+            if not ahead:
+                return sm_command(cfg.sm, ego.position_m, ego.speed_mps, self.v_max_mps)
+            c = ahead[0]
+            stop = c.p_cross_ego_m - c.delta_ego_m - cfg.stop_margin_m
+            if ego.position_m > stop + 0.5:  # already inside: clear the intersection
+                return sm_command(cfg.sm, ego.position_m, ego.speed_mps, self.v_max_mps)
+            return sm_command(cfg.sm, ego.position_m, ego.speed_mps, self.v_max_mps, stop, 0.0)
+        car = slots[action - FOLLOW_0]
+        virtual_front = car.crossing.p_cross_ego_m - car.dist_to_cross_m
+        target = follow_target(cfg.sm, virtual_front - CAR_LENGTH_M, ego.speed_mps)
+        return sm_command(
+            cfg.sm, ego.position_m, ego.speed_mps, self.v_max_mps, target, car.speed_mps
+        )
+
+    def control(self, sim: CoSimulation, action: int, slots) -> ControlOutput:
+        a_cmd = self.accel(sim, action, slots)
+        if sim.ego.state.speed_mps <= 0.0:
+            a_cmd = max(a_cmd, 0.0)
+        return ControlOutput(
+            accel_to_jerk(a_cmd, sim.ego.state.accel_mps2, sim.dt_s, self.cfg.jerk_limit_mps3)
+        )

@@ -1,0 +1,189 @@
+"""`IntersectionEnv`: the gymnasium environment the DQN learns in.
+
+One `step(action)` is one decision: the controller (MPC or SM) runs every SUMO step for
+`decision_steps` steps under that action, or until the episode ends. Collision and success are
+`terminated`; the 25 s timeout is `truncated` (bootstrap through it). Reward: env/reward.py.
+`info` carries the outcome, p_crash, p_comf, the MPC solve times and the action mask.
+libsumo allows one simulation per process: one env per process (a second raises).
+"""
+
+from dataclasses import dataclass, field
+
+import gymnasium as gym
+import numpy as np
+
+from rlmpc_sumo.control.constraints import N_ACTIONS, ConstraintConfig
+from rlmpc_sumo.control.ego_controllers import (
+    CONTROLLERS,
+    MPCEgo,
+    SMEgo,
+    SMEgoConfig,
+    check_action,
+)
+from rlmpc_sumo.control.mpc import MPCConfig
+from rlmpc_sumo.env.observation import (
+    N_FEATURES,
+    N_SLOTS,
+    ObservationConfig,
+    action_mask,
+    car_slots,
+    observe,
+)
+from rlmpc_sumo.env.reward import RewardConfig, shaping_reward, terminal_reward
+from rlmpc_sumo.errors import ConfigError
+from rlmpc_sumo.scenario.catalog import load_scenarios
+from rlmpc_sumo.sim.cosim import CoSimulation, EpisodeConfig, Outcome
+from rlmpc_sumo.sim.sumo_session import SumoConfig
+from rlmpc_sumo.sim.traffic import TrafficConfig
+
+ACTION_NAMES = ("take_way", "give_way", "follow_1", "follow_2", "follow_3", "follow_4")
+
+
+@dataclass
+class EnvConfig:
+    """Everything that defines the decision problem."""
+
+    scenario: str = "single"  # scenario name, family ("double") or .toml path
+    controller: str = "mpc"  # ego controller: "mpc" or "sm"
+    decision_steps: int = 6  # SUMO steps per DQN decision (6 x 33 ms ~ 0.2 s; stand-in)
+    sumo: SumoConfig = field(default_factory=SumoConfig)  # SUMO options
+    traffic: TrafficConfig = field(default_factory=TrafficConfig)  # background cars
+    episode: EpisodeConfig = field(default_factory=EpisodeConfig)  # spawning and ending
+    observation: ObservationConfig = field(default_factory=ObservationConfig)  # normalisation
+    reward: RewardConfig = field(default_factory=RewardConfig)  # terminal rewards, shaping
+    mpc: MPCConfig = field(default_factory=MPCConfig)  # MPC ego
+    constraints: ConstraintConfig = field(default_factory=ConstraintConfig)  # MPC bounds
+    sm_ego: SMEgoConfig = field(default_factory=SMEgoConfig)  # SM ego (baseline)
+
+
+def _validate(cfg: EnvConfig) -> None:
+    if cfg.controller not in CONTROLLERS:
+        raise ConfigError(
+            f"unknown controller {cfg.controller!r}; choose from {', '.join(CONTROLLERS)}"
+        )
+    if cfg.decision_steps < 1:
+        raise ConfigError(f"decision_steps must be >= 1, got {cfg.decision_steps}")
+    if abs(cfg.mpc.dt_s - cfg.sumo.step_length_s) > 1e-12:
+        raise ConfigError(
+            f"MPC step {cfg.mpc.dt_s} s must equal the SUMO step {cfg.sumo.step_length_s} s"
+        )
+
+
+class IntersectionEnv(gym.Env):
+    """Decide when to drive: Discrete(6) actions over four observed cars."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, config: EnvConfig | None = None, **overrides):
+        self.cfg = config or EnvConfig(**overrides)
+        _validate(self.cfg)
+        self.scenarios = load_scenarios(self.cfg.scenario)
+        for spec, _ in self.scenarios:
+            if self.cfg.controller == "mpc" and spec.ego.speed_limit_mps > self.cfg.mpc.v_max_mps:
+                raise ConfigError(
+                    f"scenario {spec.name}: speed limit {spec.ego.speed_limit_mps} "
+                    f"m/s exceeds the MPC's v_max {self.cfg.mpc.v_max_mps} m/s"
+                )
+        self.observation_space = gym.spaces.Box(-1.0, 1.0, (N_SLOTS, N_FEATURES), np.float32)
+        self.action_space = gym.spaces.Discrete(N_ACTIONS)
+        self.sim = CoSimulation(
+            self.scenarios[0][1], self.cfg.sumo, self.cfg.traffic, self.cfg.episode
+        )
+        self._controllers = {}
+        self.spec = None
+        self.slots = []
+        self.stats = EpisodeStats()
+
+    # --- gymnasium API ---------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        rng = self.np_random
+        spec_index = int(rng.integers(len(self.scenarios)))
+        self.spec, geometry = self.scenarios[spec_index]
+        self.sim.reset(rng, geometry=geometry)
+        self.controller = self._controller_for(self.spec)
+        self.controller.reset()
+        self.slots = car_slots(self.sim)
+        self.stats = EpisodeStats()
+        return self._observe(), self._info(0.0, 0.0, [])
+
+    def step(self, action):
+        action = check_action(action, self.slots)
+        self.stats.actions.append(action)
+        # The slots seen at decision time stay the controller's view for the whole decision: a
+        # car that leaves the network meanwhile is past its crossing and constrains nothing.
+        decided_on = self.slots
+        p_crash, p_comf, solve_times = 0.0, 0.0, []
+        steps = 0
+        while steps < self.cfg.decision_steps and self.sim.outcome is Outcome.RUNNING:
+            out = self.controller.control(self.sim, action, decided_on)
+            p_crash = max(p_crash, out.p_crash)
+            p_comf += out.p_comf
+            if self.cfg.controller == "mpc":
+                solve_times.append(out.solve_time_s)
+                self.stats.record_solve(out)
+            self.sim.step(out.jerk_mps3)
+            steps += 1
+        self.slots = car_slots(self.sim)
+        p_comf /= steps
+        reward = shaping_reward(
+            self.cfg.reward, p_crash, p_comf, steps * self.sim.dt_s, self.cfg.episode.timeout_s
+        )
+        outcome = self.sim.outcome
+        reward += terminal_reward(self.cfg.reward, outcome)
+        terminated = outcome in (Outcome.SUCCESS, Outcome.COLLISION)
+        truncated = outcome is Outcome.TIMEOUT
+        self.stats.p_crash_decisions += int(p_crash > 0)
+        return (
+            self._observe(),
+            float(reward),
+            terminated,
+            truncated,
+            self._info(p_crash, p_comf, solve_times),
+        )
+
+    def action_masks(self) -> np.ndarray:
+        return action_mask(self.slots)
+
+    def close(self) -> None:
+        self.sim.close()
+
+    # --- helpers ---------------------------------------------------------------------------
+    def _controller_for(self, spec):
+        if spec.name not in self._controllers:
+            if self.cfg.controller == "mpc":
+                self._controllers[spec.name] = MPCEgo(
+                    self.cfg.mpc, self.cfg.constraints, spec.ego.speed_limit_mps
+                )
+            else:
+                self._controllers[spec.name] = SMEgo(self.cfg.sm_ego, spec.ego.speed_limit_mps)
+        return self._controllers[spec.name]
+
+    def _observe(self) -> np.ndarray:
+        return observe(self.sim, self.cfg.observation, self.slots)
+
+    def _info(self, p_crash: float, p_comf: float, solve_times: list[float]) -> dict:
+        return {
+            "outcome": self.sim.outcome.value,
+            "p_crash": p_crash,
+            "p_comf": p_comf,
+            "solve_time_s": max(solve_times, default=0.0),
+            "action_mask": self.action_masks(),
+            "time_s": self.sim.time_s,
+        }
+
+
+@dataclass
+class EpisodeStats:
+    """Per-episode counters for the records (actions, infeasibility, fallbacks, solve times)."""
+
+    actions: list[int] = field(default_factory=list)
+    p_crash_decisions: int = 0  # decisions during which any MPC step had p_crash = 1
+    p_crash_steps: int = 0  # control steps with p_crash = 1
+    fallbacks: int = 0  # control steps on the MPC's safe fallback
+    solve_times_s: list[float] = field(default_factory=list)
+
+    def record_solve(self, out) -> None:
+        self.p_crash_steps += int(out.p_crash > 0)
+        self.fallbacks += int(out.fallback)
+        self.solve_times_s.append(out.solve_time_s)

@@ -1,0 +1,95 @@
+"""One decision episode of the env under an agent: the data the replay needs and the rows the
+CSVs need. Shared by training workers, evaluation and the batch simulator."""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rlmpc_sumo.env.intersection_env import ACTION_NAMES, IntersectionEnv
+from rlmpc_sumo.record.records import episode_row, trip_rows
+
+DECISION_COLUMNS = [
+    "controller",
+    "reward",
+    "n_decisions",
+    "actions",
+    "p_crash_decisions",
+    "p_crash_steps",
+    "mpc_fallbacks",
+    "solve_ms_median",
+    "solve_ms_p99",
+    "solve_ms_max",
+]
+
+
+def episode_seed(base_seed: int, index: int) -> int:
+    """A 32-bit seed for episode `index` of a run with `base_seed` (independent streams)."""
+    return int(np.random.SeedSequence([base_seed, index]).generate_state(1)[0])
+
+
+@dataclass
+class EpisodeResult:
+    """A finished episode: replay arrays, its outcome, and its CSV rows."""
+
+    index: int  # episode number within the run (training) or the evaluation set
+    obs: np.ndarray  # (T+1, 4, 8) float32
+    masks: np.ndarray  # (T+1, 6) bool
+    actions: np.ndarray  # (T,) int64
+    rewards: np.ndarray  # (T,) float32
+    terminated: bool  # success or collision (no bootstrap); False for a timeout
+    outcome: str
+    episode_row: dict = field(default_factory=dict)
+    trip_rows: list = field(default_factory=list)
+
+
+def run_episode(
+    env: IntersectionEnv, policy, index: int, seed: int, policy_name: str, base_seed: int
+) -> EpisodeResult:
+    """Roll out one episode; `policy(obs, mask) -> action` (stateful policies reset first)."""
+    obs, info = env.reset(seed=seed)
+    ego_spawn = (
+        env.sim.ego.state.speed_mps,
+        env.sim.geometry.crossings[0].p_cross_ego_m - env.sim.ego.state.position_m,
+    )
+    obs_list, masks, actions, rewards = [obs], [info["action_mask"]], [], []
+    while True:
+        action = policy(obs, info["action_mask"])
+        obs, reward, terminated, truncated, info = env.step(action)
+        actions.append(action)
+        rewards.append(reward)
+        obs_list.append(obs)
+        masks.append(info["action_mask"])
+        if terminated or truncated:
+            break
+    row = episode_row(env.sim, index, env.spec.name, base_seed, policy_name, env.spec.d_cross_m)
+    row.update(_decision_columns(env, rewards))
+    return EpisodeResult(
+        index,
+        np.stack(obs_list),
+        np.stack(masks),
+        np.asarray(actions, dtype=np.int64),
+        np.asarray(rewards, dtype=np.float32),
+        bool(terminated),
+        info["outcome"],
+        row,
+        trip_rows(env.sim, index, ego_spawn),
+    )
+
+
+def _decision_columns(env: IntersectionEnv, rewards: list[float]) -> dict:
+    stats = env.stats
+    counts = np.bincount(stats.actions, minlength=len(ACTION_NAMES))
+    times_ms = np.asarray(stats.solve_times_s) * 1e3
+    has = times_ms.size > 0
+    return {
+        "controller": env.cfg.controller,
+        "reward": float(np.sum(rewards)),
+        "n_decisions": len(stats.actions),
+        "actions": ";".join(f"{n}:{c}" for n, c in zip(ACTION_NAMES, counts, strict=True) if c),
+        "p_crash_decisions": stats.p_crash_decisions,
+        "p_crash_steps": stats.p_crash_steps,
+        "mpc_fallbacks": stats.fallbacks,
+        "solve_ms_median": float(np.median(times_ms)) if has else np.nan,
+        "solve_ms_p99": float(np.percentile(times_ms, 99)) if has else np.nan,
+        "solve_ms_max": float(times_ms.max()) if has else np.nan,
+    }

@@ -1,0 +1,34 @@
+"""Outcome rates with 95% confidence intervals (Wilson score interval for a binomial rate)."""
+
+import math
+
+import pandas as pd
+
+Z95 = 1.959963984540054
+
+
+def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float, float]:
+    """(rate, low, high) of k successes in n trials; nan for n = 0."""
+    if n == 0:
+        return math.nan, math.nan, math.nan
+    p = k / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return p, max(0.0, centre - half), min(1.0, centre + half)
+
+
+def outcome_summary(outcomes: pd.Series) -> dict:
+    """Success, collision and timeout rates and CTR = collisions / (collisions + timeouts)."""
+    n = len(outcomes)
+    counts = {k: int((outcomes == k).sum()) for k in ("success", "collision", "timeout")}
+    out = {"n_episodes": n, **{f"n_{k}": v for k, v in counts.items()}}
+    for name, (k, m) in {
+        "success_rate": (counts["success"], n),
+        "collision_rate": (counts["collision"], n),
+        "timeout_rate": (counts["timeout"], n),
+        "ctr": (counts["collision"], counts["collision"] + counts["timeout"]),
+    }.items():
+        rate, lo, hi = wilson(k, m)
+        out[name], out[f"{name}_lo"], out[f"{name}_hi"] = rate, lo, hi
+    return out

@@ -1,0 +1,306 @@
+"""Headless DQN training: rollout workers feed one learner; the paper's evaluation protocol;
+checkpoints and exact resume.
+
+The loop, top to bottom, one round at a time:
+  1. at every `eval_every` episodes: `eval_episodes` greedy episodes on a fixed seed set ->
+     evals.csv (+ best checkpoint by success rate);
+  2. send the current weights and the next episodes (index k has seed episode_seed(seed, k)
+     and epsilon epsilon_at(k)) to the workers; results come back in index order;
+  3. store each episode in the replay, write its row to train_episodes.csv, and run the
+     learner updates it is due (DQNConfig.updates_per_decision);
+  4. every `checkpoint_every` episodes: checkpoints/latest.pt with agent, replay, counters
+     and RNG states.
+Rounds never straddle an evaluation or checkpoint, so for a fixed worker count a run is
+deterministic, and a resumed run (CSV rows after the checkpoint are dropped and re-run)
+continues exactly where the checkpoint left it.
+"""
+
+import json
+import os
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+from tqdm import tqdm
+
+from rlmpc_sumo.agent.dqn import DQNAgent, DQNConfig, epsilon_at
+from rlmpc_sumo.agent.network import QNetConfig
+from rlmpc_sumo.agent.replay import EpisodeReplay
+from rlmpc_sumo.config import from_dict, to_dict
+from rlmpc_sumo.env.intersection_env import EnvConfig
+from rlmpc_sumo.errors import CheckpointError, ConfigError
+from rlmpc_sumo.record.records import EPISODE_COLUMNS, CsvAppender
+from rlmpc_sumo.rundir import prepare_run_dir, write_run_info
+from rlmpc_sumo.scenario.catalog import load_scenarios
+from rlmpc_sumo.train.episodes import DECISION_COLUMNS, EpisodeResult, episode_seed
+from rlmpc_sumo.train.metrics import outcome_summary
+from rlmpc_sumo.train.workers import Job, WorkerPool
+
+TRAIN_COLUMNS = [
+    "episode",
+    "seed",
+    "scenario",
+    "d_cross_m",
+    "outcome",
+    "reward",
+    "n_decisions",
+    "epsilon",
+    "n_cars",
+    "episode_time_s",
+    "p_crash_decisions",
+    "mpc_fallbacks",
+    "updates",
+    "loss",
+]
+EVAL_COLUMNS = [
+    "after_episodes",
+    "n_episodes",
+    "success_rate",
+    "collision_rate",
+    "timeout_rate",
+    "ctr",
+    "success_rate_lo",
+    "success_rate_hi",
+    "mean_reward",
+    "best",
+]
+
+
+@dataclass
+class TrainConfig:
+    """A training run."""
+
+    episodes: int = 1000  # training episodes in total
+    seed: int = 1  # run seed: network init, episode seeds, replay sampling
+    workers: int = 0  # rollout processes; 0 = one per CPU core
+    episodes_per_worker: int = 2  # episodes each worker runs per round (weights sync)
+    eval_every: int = 300  # training episodes between evaluations (Tram 2018 protocol)
+    eval_episodes: int = 300  # greedy episodes per evaluation (Tram 2018 protocol)
+    eval_seed: int = 2019  # the fixed evaluation seed set (same for every run)
+    checkpoint_every: int = 100  # episodes between latest.pt checkpoints
+    env: EnvConfig = field(default_factory=EnvConfig)  # scenario, controller, env settings
+    dqn: DQNConfig = field(default_factory=DQNConfig)  # learning hyperparameters
+    net: QNetConfig = field(default_factory=QNetConfig)  # network widths
+
+    def n_workers(self) -> int:
+        return self.workers if self.workers > 0 else max(1, os.cpu_count() or 1)
+
+
+def _check(cfg: TrainConfig) -> None:
+    for name in (
+        "episodes",
+        "eval_every",
+        "eval_episodes",
+        "checkpoint_every",
+        "episodes_per_worker",
+    ):
+        if getattr(cfg, name) < 1:
+            raise ConfigError(f"{name} must be >= 1, got {getattr(cfg, name)}")
+    if cfg.workers < 0:
+        raise ConfigError(f"workers must be >= 0, got {cfg.workers}")
+    load_scenarios(cfg.env.scenario)  # fail fast on a bad scenario, before any process starts
+
+
+class Trainer:
+    """Owns the learner state; `run()` trains until cfg.episodes."""
+
+    def __init__(
+        self, cfg: TrainConfig, out: Path, resume: bool = False, show_progress: bool = True
+    ):
+        _check(cfg)
+        self.cfg, self.out, self.show_progress = cfg, Path(out), show_progress
+        self.ckpt_dir = self.out / "checkpoints"
+        self.agent = DQNAgent(cfg.dqn, cfg.net, seed=cfg.seed)
+        self.replay = EpisodeReplay(
+            cfg.dqn.replay_capacity_episodes,
+            (cfg.net.n_slots, cfg.net.n_features),
+            cfg.net.n_actions,
+        )
+        self.sample_rng = np.random.default_rng([cfg.seed, 99])
+        self.next_episode = 0
+        self.last_eval_at = -1
+        self.best_success = -1.0
+        self.recent = deque(maxlen=100)
+        if resume:
+            self._restore()
+        else:
+            prepare_run_dir(self.out)
+            self.ckpt_dir.mkdir(exist_ok=True)
+        write_run_info(self.out, cfg, cfg.seed, {"resumed_at_episode": self.next_episode})
+        self.train_csv = CsvAppender(self.out / "train_episodes.csv", TRAIN_COLUMNS)
+        self.eval_csv = CsvAppender(self.out / "evals.csv", EVAL_COLUMNS)
+
+    # --- main loop -------------------------------------------------------------------------
+    def run(self) -> None:
+        cfg = self.cfg
+        bar = tqdm(
+            total=cfg.episodes,
+            initial=self.next_episode,
+            unit="ep",
+            desc="training",
+            disable=not self.show_progress,
+        )
+        with WorkerPool(cfg.n_workers(), cfg.env, cfg.dqn, cfg.net) as pool:
+            while self.next_episode < cfg.episodes:
+                if self.next_episode % cfg.eval_every == 0 and self.next_episode > 0:
+                    self._evaluate(pool)
+                end = self._round_end()
+                jobs = [
+                    Job(k, episode_seed(cfg.seed, k), epsilon_at(k, cfg.dqn), "dqn", cfg.seed)
+                    for k in range(self.next_episode, end)
+                ]
+                for result in pool.run(self.agent.get_weights(), jobs):
+                    self._learn(result)
+                self.next_episode = end
+                bar.update(len(jobs))
+                bar.set_postfix(
+                    success=f"{np.mean(self.recent):.2f}",
+                    eps=f"{epsilon_at(end, cfg.dqn):.2f}",
+                    refresh=False,
+                )
+                if end % cfg.checkpoint_every == 0 or end == cfg.episodes:
+                    self._save_latest()
+            if self.last_eval_at != self.next_episode:
+                self._evaluate(pool)
+        bar.close()
+
+    def _round_end(self) -> int:
+        cfg = self.cfg
+        end = self.next_episode + cfg.n_workers() * cfg.episodes_per_worker
+        for every in (cfg.eval_every, cfg.checkpoint_every):
+            end = min(end, (self.next_episode // every + 1) * every)
+        return min(end, cfg.episodes)
+
+    def _learn(self, r: EpisodeResult) -> None:
+        self.replay.add_episode(r.obs, r.masks, r.actions, r.rewards, r.terminated)
+        losses = []
+        for _ in range(self.agent.updates_due(len(r.actions), len(self.replay))):
+            batch = self.replay.sample(
+                self.cfg.dqn.batch_size, self.cfg.dqn.seq_len, self.cfg.dqn.burn_in, self.sample_rng
+            )
+            losses.append(self.agent.update(batch)["loss"])
+        self.recent.append(r.outcome == "success")
+        row = r.episode_row
+        self.train_csv.append(
+            [
+                {
+                    "episode": r.index,
+                    "seed": episode_seed(self.cfg.seed, r.index),
+                    "scenario": row["scenario"],
+                    "d_cross_m": row["d_cross_m"],
+                    "outcome": r.outcome,
+                    "reward": row["reward"],
+                    "n_decisions": row["n_decisions"],
+                    "epsilon": epsilon_at(r.index, self.cfg.dqn),
+                    "n_cars": row["n_cars"],
+                    "episode_time_s": row["episode_time_s"],
+                    "p_crash_decisions": row["p_crash_decisions"],
+                    "mpc_fallbacks": row["mpc_fallbacks"],
+                    "updates": self.agent.n_updates,
+                    "loss": float(np.mean(losses)) if losses else np.nan,
+                }
+            ]
+        )
+
+    def _evaluate(self, pool: WorkerPool) -> None:
+        cfg = self.cfg
+        jobs = [
+            Job(i, episode_seed(cfg.eval_seed, i), 0.0, "dqn_greedy", cfg.eval_seed)
+            for i in range(cfg.eval_episodes)
+        ]
+        results = pool.run(self.agent.get_weights(), jobs)
+        summary = outcome_summary(pd.Series([r.outcome for r in results]))
+        best = summary["success_rate"] > self.best_success
+        self.eval_csv.append(
+            [
+                {
+                    "after_episodes": self.next_episode,
+                    **{k: summary[k] for k in EVAL_COLUMNS[1:8]},
+                    "mean_reward": float(np.mean([r.episode_row["reward"] for r in results])),
+                    "best": int(best),
+                }
+            ]
+        )
+        self.last_eval_at = self.next_episode
+        if best:
+            self.best_success = summary["success_rate"]
+            self.agent.save(self.ckpt_dir / "best.pt", self._checkpoint_extra(with_replay=False))
+        self._save_latest()
+
+    # --- checkpoints -----------------------------------------------------------------------
+    def _checkpoint_extra(self, with_replay: bool) -> dict:
+        extra = {
+            "train_config": to_dict(self.cfg),
+            "next_episode": self.next_episode,
+            "last_eval_at": self.last_eval_at,
+            "best_success": self.best_success,
+        }
+        if with_replay:
+            extra["replay"] = self.replay.state_dict()
+            extra["sample_rng"] = json.dumps(self.sample_rng.bit_generator.state)
+            extra["recent"] = list(self.recent)
+        return extra
+
+    def _save_latest(self) -> None:
+        self.agent.save(self.ckpt_dir / "latest.pt", self._checkpoint_extra(with_replay=True))
+
+    def _restore(self) -> None:
+        path = self.ckpt_dir / "latest.pt"
+        if not path.is_file():
+            raise CheckpointError(
+                f"cannot resume: {path} does not exist (was the run started with --out {self.out}?)"
+            )
+        extra = self.agent.load(path)
+        saved = from_dict(TrainConfig, extra["train_config"], f"{path} train_config")
+        if to_dict(saved) | {"episodes": 0} != to_dict(self.cfg) | {"episodes": 0}:
+            raise CheckpointError(
+                f"checkpoint {path}: the run's configuration differs from "
+                "the one given; resume with the same options (only "
+                "--episodes may change)"
+            )
+        self.replay.load_state_dict(extra["replay"])
+        self.sample_rng.bit_generator.state = json.loads(extra["sample_rng"])
+        self.next_episode = int(extra["next_episode"])
+        self.last_eval_at = int(extra["last_eval_at"])
+        self.best_success = float(extra["best_success"])
+        self.recent.extend(extra["recent"])
+        _truncate_csv(self.out / "train_episodes.csv", "episode", self.next_episode - 1)
+        _truncate_csv(self.out / "evals.csv", "after_episodes", self.last_eval_at)
+
+
+def _truncate_csv(path: Path, column: str, last_kept: int) -> None:
+    """Drop rows written after the checkpoint (they will be produced again)."""
+    if not path.exists():
+        return
+    frame = pd.read_csv(path)
+    frame[frame[column] <= last_kept].to_csv(
+        path, index=False, float_format="%.6f", lineterminator="\n"
+    )
+
+
+def load_run_config(out: Path) -> TrainConfig:
+    """The resolved TrainConfig a run folder was started with."""
+    path = Path(out) / "config.json"
+    if not path.is_file():
+        raise ConfigError(f"{path} not found: is {out} a training run folder?")
+    return from_dict(TrainConfig, json.loads(path.read_text()), str(path))
+
+
+def train(cfg: TrainConfig, out: Path, resume: bool = False, show_progress: bool = True):
+    torch.set_num_threads(1)
+    trainer = Trainer(cfg, out, resume, show_progress)
+    trainer.run()
+    return trainer
+
+
+__all__ = [
+    "EPISODE_COLUMNS",
+    "DECISION_COLUMNS",
+    "TrainConfig",
+    "Trainer",
+    "train",
+    "load_run_config",
+]

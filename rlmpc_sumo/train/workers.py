@@ -1,0 +1,120 @@
+"""Rollout workers: one process per worker (libsumo holds one simulation per process), each
+with its own env and an acting copy of the Q-network. The learner sends jobs with the latest
+weights and gets finished episodes back, in job order, so results do not depend on timing.
+"""
+
+import multiprocessing as mp
+import traceback
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from rlmpc_sumo.errors import RlmpcError
+
+
+@dataclass
+class Job:
+    """Run one episode."""
+
+    index: int  # episode index (training) or evaluation episode index
+    seed: int  # env reset seed
+    epsilon: float  # exploration rate; 0 = greedy
+    policy_name: str  # written to the records
+    base_seed: int  # the run's seed, written to the records
+
+
+def _worker_main(conn, env_cfg, dqn_cfg, net_cfg) -> None:
+    torch.set_num_threads(1)
+    from rlmpc_sumo.agent.dqn import DQNAgent
+    from rlmpc_sumo.env.intersection_env import IntersectionEnv
+    from rlmpc_sumo.train.episodes import run_episode
+
+    env = None
+    try:
+        env = IntersectionEnv(env_cfg)
+        agent = DQNAgent(dqn_cfg, net_cfg, seed=0)
+        conn.send(("ready", None))
+        while True:
+            msg, payload = conn.recv()
+            if msg == "close":
+                break
+            weights, jobs = payload
+            if weights is not None:
+                agent.set_weights(weights)
+            results = []
+            for job in jobs:
+                rng = np.random.default_rng([job.seed, 7])  # exploration draws
+                agent.reset_episode()
+
+                def policy(obs, mask, job=job, rng=rng):
+                    return agent.act(obs, mask, job.epsilon, rng)
+
+                results.append(
+                    run_episode(env, policy, job.index, job.seed, job.policy_name, job.base_seed)
+                )
+            conn.send(("done", results))
+    except Exception as exc:  # forwarded to the learner, which raises it there
+        kind = "user" if isinstance(exc, RlmpcError) else "bug"
+        conn.send(("error", (kind, str(exc), traceback.format_exc())))
+    finally:
+        if env is not None:
+            env.close()
+
+
+class WorkerPool:
+    """N worker processes; `run(weights, jobs)` spreads jobs and returns results in order."""
+
+    def __init__(self, n_workers: int, env_cfg, dqn_cfg, net_cfg):
+        ctx = mp.get_context("spawn")  # no inherited libsumo or torch thread state
+        self._conns, self._procs = [], []
+        for _ in range(max(1, n_workers)):
+            parent, child = ctx.Pipe()
+            proc = ctx.Process(
+                target=_worker_main, args=(child, env_cfg, dqn_cfg, net_cfg), daemon=True
+            )
+            proc.start()
+            self._conns.append(parent)
+            self._procs.append(proc)
+        for conn in self._conns:
+            self._receive(conn)
+
+    @property
+    def size(self) -> int:
+        return len(self._conns)
+
+    def run(self, weights, jobs: list[Job]) -> list:
+        chunks = [jobs[i :: self.size] for i in range(self.size)]
+        for conn, chunk in zip(self._conns, chunks, strict=True):
+            conn.send(("run", (weights, chunk)))
+        results = []
+        for conn in self._conns:
+            results.extend(self._receive(conn))
+        return sorted(results, key=lambda r: r.index)
+
+    def _receive(self, conn):
+        try:
+            msg, payload = conn.recv()
+        except EOFError:
+            raise RlmpcError("a rollout worker died unexpectedly (see its output above)") from None
+        if msg == "error":
+            kind, text, trace = payload
+            raise RlmpcError(text if kind == "user" else f"rollout worker failed:\n{trace}")
+        return payload
+
+    def close(self) -> None:
+        for conn in self._conns:
+            try:
+                conn.send(("close", None))
+            except (OSError, BrokenPipeError):
+                pass
+        for proc in self._procs:
+            proc.join(timeout=5)
+            if proc.is_alive():
+                proc.terminate()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

@@ -1,0 +1,105 @@
+"""Action -> position bounds (paper rules, constant-velocity prediction)."""
+
+import numpy as np
+import pytest
+
+from rlmpc_sumo.control.constraints import CarPrediction, ConstraintBuilder, ConstraintConfig
+from rlmpc_sumo.errors import ControllerError
+
+N, DT = 100, 0.033
+CFG = ConstraintConfig(margin_m=0.5)
+STOP = CFG.stop_padding_m  # 1.5
+PASS = CFG.pass_padding_m  # 5.5
+
+
+@pytest.fixture
+def b():
+    return ConstraintBuilder(CFG, N, DT)
+
+
+def window(b, car):
+    k = np.flatnonzero(b.occupancy(car))
+    return (int(k[0]), int(k[-1])) if k.size else None
+
+
+def test_paddings_and_window(b):
+    assert STOP == pytest.approx(1.5) and PASS == pytest.approx(5.5)
+    car = CarPrediction(30.0, 10.0, 10.0)  # in from d = 1.5 (t = 0.85 s) to d = -5.5 (t = 1.55 s)
+    assert window(b, car) == (int(np.ceil(0.85 / DT)), int(np.floor(1.55 / DT)))
+    assert window(b, CarPrediction(30.0, 10.0, 0.0)) is None  # stopped before: never enters
+    assert window(b, CarPrediction(30.0, 0.0, 0.0)) == (0, N)  # stopped inside: whole horizon
+
+
+def test_take_way_and_give_way(b):
+    c1 = CarPrediction(20.0, 10.0, 10.0)
+    c2 = CarPrediction(28.0, 20.0, 10.0)
+    cars = [c1, None, c2, None]
+    occ = b.occupancy(c1) | b.occupancy(c2)
+    lo, up = b.bounds(0, 0.0, cars)
+    assert np.all(np.isinf(up))
+    assert np.all(lo[1:][occ[1:]] == 28.0 + PASS)
+    assert np.all(np.isneginf(lo[1:][~occ[1:]]))
+    assert np.isneginf(lo[0])
+    lo, up = b.bounds(1, 0.0, cars)
+    assert np.all(np.isneginf(lo))
+    assert np.all(up[1:][occ[1:]] == 20.0 - STOP)
+    assert np.all(np.isposinf(up[1:][~occ[1:]]))
+
+
+def test_irrelevant_cars_ignored(b):
+    far = CarPrediction(20.0, 200.0, 10.0)  # arrives after the horizon
+    cleared = CarPrediction(5.0, 3.0, 10.0)  # ego is already past this crossing + PASS
+    lo, up = b.bounds(0, 12.0, [far, cleared, None, None])
+    assert np.all(np.isneginf(lo)) and np.all(np.isposinf(up))
+
+
+def test_follow_rules(b):
+    j = CarPrediction(30.0, 20.0, 10.0)  # the car followed
+    early = CarPrediction(20.0, 20.0, 10.0)  # crosses earlier on the ego route
+    late = CarPrediction(40.0, 20.0, 10.0)  # crosses later on the ego route
+    lo, up = b.bounds(2, 0.0, [j, early, late, None])
+    not_passed = b.not_passed(j)
+    occ_e, occ_l = b.occupancy(early), b.occupancy(late)
+    k = np.arange(N + 1)[1:]
+    exp_up = np.where(not_passed[1:], 30.0 - STOP, np.inf)
+    exp_up = np.where(occ_l[1:], np.minimum(exp_up, 40.0 - STOP), exp_up)
+    exp_lo = np.where(occ_e[1:], 20.0 + PASS, -np.inf)
+    np.testing.assert_array_equal(up[k], exp_up)
+    np.testing.assert_array_equal(lo[k], exp_lo)
+
+
+def test_follow_far_or_stopped_car_bounds_whole_horizon(b):
+    for car in (CarPrediction(30.0, 40.0, 0.0), CarPrediction(30.0, 300.0, 10.0)):
+        lo, up = b.bounds(3, 0.0, [None, car, None, None])
+        assert np.all(up[1:] == 30.0 - STOP)
+
+
+def test_follow_passed_car_imposes_nothing(b):
+    gone = CarPrediction(30.0, -10.0, 10.0)
+    lo, up = b.bounds(2, 0.0, [gone, None, None, None])
+    assert np.all(np.isposinf(up)) and np.all(np.isneginf(lo))
+
+
+def test_follow_same_crossing_ahead_or_behind(b):
+    j = CarPrediction(30.0, 20.0, 10.0)
+    ahead = CarPrediction(30.05, 10.0, 10.0)  # same crossing, enters before j
+    behind = CarPrediction(29.95, 40.0, 10.0)  # same crossing, enters after j
+    lo, up = b.bounds(2, 0.0, [j, ahead, None, behind])
+    occ_a, occ_b = b.occupancy(ahead), b.occupancy(behind)
+    assert np.all(up[1:][occ_a[1:]] <= 30.05 - STOP)
+    assert np.all(lo[1:][occ_b[1:]] == 29.95 + PASS)
+    # without the car ahead nothing is an upper bound except j's own
+    lo2, up2 = b.bounds(2, 0.0, [j, None, None, behind])
+    assert np.all(up2[1:][b.not_passed(j)[1:]] == 30.0 - STOP)
+
+
+def test_bad_input(b):
+    car = CarPrediction(30.0, 20.0, 10.0)
+    with pytest.raises(ControllerError, match="out of range"):
+        b.bounds(7, 0.0, [car, None, None, None])
+    with pytest.raises(ControllerError, match="empty"):
+        b.bounds(3, 0.0, [car, None, None, None])
+    with pytest.raises(ControllerError):
+        b.bounds(0, 0.0, [car, None, None])
+    with pytest.raises(ControllerError):
+        b.bounds(0, 0.0, [CarPrediction(30.0, 20.0, -1.0), None, None, None])
