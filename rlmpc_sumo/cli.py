@@ -78,6 +78,116 @@ def simulate(scenario: str, episodes: int, seed: int, ego_policy: str, out: Path
     click.echo(f"wrote {out}/episodes.csv and trips.csv: {counts}")
 
 
+@cli.command()
+@click.option(
+    "--scenario",
+    default="single",
+    show_default=True,
+    help="Scenario name, family ('double': d_cross drawn per episode) or .toml path.",
+)
+@click.option("--controller", type=click.Choice(["mpc", "sm"]), default="mpc", show_default=True)
+@click.option("--episodes", type=click.IntRange(min=1), default=1000, show_default=True)
+@click.option("--seed", type=int, default=1, show_default=True)
+@click.option(
+    "--workers",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="Rollout processes (0: one per CPU core).",
+)
+@click.option("--eval-every", type=click.IntRange(min=1), default=300, show_default=True)
+@click.option("--eval-episodes", type=click.IntRange(min=1), default=300, show_default=True)
+@click.option(
+    "--decision-steps",
+    type=click.IntRange(min=1),
+    default=6,
+    show_default=True,
+    help="SUMO steps (33 ms) per DQN decision.",
+)
+@click.option(
+    "--epsilon-decay-episodes",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Episodes over which epsilon falls to its final value (default: config).",
+)
+@click.option(
+    "--learning-starts",
+    type=click.IntRange(min=0),
+    default=None,
+    help="Transitions in the replay before learning starts (default: config).",
+)
+@click.option("--out", type=click.Path(path_type=Path), required=True, help="Run folder.")
+@click.option("--resume", is_flag=True, help="Continue the run in OUT from its latest checkpoint.")
+def train(
+    scenario,
+    controller,
+    episodes,
+    seed,
+    workers,
+    eval_every,
+    eval_episodes,
+    decision_steps,
+    epsilon_decay_episodes,
+    learning_starts,
+    out,
+    resume,
+) -> None:
+    """Train a DQN decision policy headless; writes a run folder with CSVs and checkpoints."""
+    from dataclasses import replace
+
+    from rlmpc_sumo.env.intersection_env import EnvConfig
+    from rlmpc_sumo.train.trainer import TrainConfig, load_run_config
+    from rlmpc_sumo.train.trainer import train as run
+
+    if resume:
+        cfg = replace(load_run_config(out), episodes=episodes)
+    else:
+        cfg = TrainConfig(
+            episodes=episodes,
+            seed=seed,
+            workers=workers,
+            eval_every=eval_every,
+            eval_episodes=eval_episodes,
+            env=EnvConfig(scenario=scenario, controller=controller, decision_steps=decision_steps),
+        )
+        dqn = cfg.dqn
+        if epsilon_decay_episodes is not None:
+            dqn = replace(dqn, epsilon_decay_episodes=epsilon_decay_episodes)
+        if learning_starts is not None:
+            dqn = replace(dqn, learning_starts=learning_starts)
+        cfg = replace(cfg, dqn=dqn)
+    run(cfg, out, resume=resume)
+    click.echo(f"wrote {out}: train_episodes.csv, evals.csv, checkpoints/latest.pt, best.pt")
+
+
+@cli.command()
+@click.option("--checkpoint", type=click.Path(path_type=Path), required=True)
+@click.option("--scenario", default=None, help="Default: the scenario it was trained on.")
+@click.option(
+    "--controller",
+    type=click.Choice(["mpc", "sm"]),
+    default=None,
+    help="Default: the controller it was trained with.",
+)
+@click.option("--episodes", type=click.IntRange(min=1), default=300, show_default=True)
+@click.option(
+    "--seed",
+    type=int,
+    default=2019,
+    show_default=True,
+    help="Evaluation seed set (2019 is the training runs' evaluation set).",
+)
+@click.option("--workers", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("--out", type=click.Path(path_type=Path), required=True)
+def evaluate(checkpoint, scenario, controller, episodes, seed, workers, out) -> None:
+    """Greedy evaluation of a checkpoint; writes episodes.csv, trips.csv, summary.json."""
+    from rlmpc_sumo.train.evaluate import evaluate as run
+    from rlmpc_sumo.train.evaluate import format_summary
+
+    summary = run(checkpoint, out, scenario, episodes, seed, workers, controller)
+    click.echo(format_summary(summary))
+
+
 @cli.group()
 def plot() -> None:
     """Figures."""
@@ -91,6 +201,17 @@ def plot_intentions(out: Path) -> None:
 
     _check_parent(out)
     click.echo(f"wrote {draw(out)}")
+
+
+@plot.command("curve")
+@click.argument("run_dirs", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--out", type=click.Path(path_type=Path), required=True, help="PNG file.")
+def plot_curve(run_dirs, out: Path) -> None:
+    """Evaluation success rate against training episodes for one or several runs."""
+    from rlmpc_sumo.plots import plot_training_curves
+
+    _check_parent(out)
+    click.echo(f"wrote {plot_training_curves(list(run_dirs), out)}")
 
 
 def _check_parent(path: Path) -> None:

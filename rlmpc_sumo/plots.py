@@ -67,4 +67,41 @@ def plot_intentions(out: Path, cfg: TrafficConfig | None = None, ego_passes_s: f
     return Path(out)
 
 
-__all__ = ["intention_profiles", "plot_intentions", "replace"]
+def plot_training_curves(run_dirs: list[Path], out: Path) -> Path:
+    """Success rate (with its 95% CI band) of each run's evaluations against episodes."""
+    import json
+
+    import pandas as pd
+
+    from rlmpc_sumo.errors import ConfigError
+
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for run in map(Path, run_dirs):
+        path = run / "evals.csv"
+        if not path.is_file():
+            raise ConfigError(f"{path} not found: is {run} a training run folder?")
+        ev = pd.read_csv(path)
+        cfg = (
+            json.loads((run / "config.json").read_text()) if (run / "config.json").exists() else {}
+        )
+        env = cfg.get("env", {})
+        label = f"{run.name} ({env.get('controller', '?')}, {env.get('scenario', '?')})"
+        ax.plot(ev["after_episodes"], ev["success_rate"], marker="o", label=label)
+        ax.fill_between(
+            ev["after_episodes"], ev["success_rate_lo"], ev["success_rate_hi"], alpha=0.2
+        )
+    ax.set(
+        xlabel="training episodes",
+        ylabel="success rate (greedy evaluation)",
+        ylim=(0, 1.02),
+        title="Training curves",
+    )
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return Path(out)
+
+
+__all__ = ["intention_profiles", "plot_intentions", "plot_training_curves", "replace"]

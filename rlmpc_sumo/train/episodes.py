@@ -61,7 +61,9 @@ def run_episode(
         masks.append(info["action_mask"])
         if terminated or truncated:
             break
-    row = episode_row(env.sim, index, env.spec.name, base_seed, policy_name, env.spec.d_cross_m)
+    row = episode_row(
+        env.sim, index, env.scenario_spec.name, base_seed, policy_name, env.scenario_spec.d_cross_m
+    )
     row.update(_decision_columns(env, rewards))
     return EpisodeResult(
         index,

@@ -145,7 +145,8 @@ class Trainer:
         )
         with WorkerPool(cfg.n_workers(), cfg.env, cfg.dqn, cfg.net) as pool:
             while self.next_episode < cfg.episodes:
-                if self.next_episode % cfg.eval_every == 0 and self.next_episode > 0:
+                due = self.next_episode % cfg.eval_every == 0 and self.next_episode > 0
+                if due and self.last_eval_at != self.next_episode:
                     self._evaluate(pool)
                 end = self._round_end()
                 jobs = [

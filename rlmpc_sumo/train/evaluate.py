@@ -1,0 +1,103 @@
+"""Evaluate a checkpoint: greedy episodes on a fixed seed set -> episodes.csv, trips.csv and a
+summary with 95% confidence intervals (Wilson) for success, collision, timeout rate and CTR."""
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import pandas as pd
+from tqdm import tqdm
+
+from rlmpc_sumo.agent.dqn import DQNAgent
+from rlmpc_sumo.config import from_dict, to_dict
+from rlmpc_sumo.errors import CheckpointError, ConfigError
+from rlmpc_sumo.record.records import EPISODE_COLUMNS, TRIP_COLUMNS, CsvAppender
+from rlmpc_sumo.rundir import prepare_run_dir, write_run_info
+from rlmpc_sumo.scenario.catalog import load_scenarios
+from rlmpc_sumo.train.episodes import DECISION_COLUMNS, episode_seed
+from rlmpc_sumo.train.metrics import outcome_summary
+from rlmpc_sumo.train.trainer import TrainConfig
+from rlmpc_sumo.train.workers import Job, WorkerPool
+
+
+def load_policy(checkpoint: Path) -> tuple[DQNAgent, TrainConfig]:
+    agent, extra = DQNAgent.from_checkpoint(checkpoint)
+    if "train_config" not in extra:
+        raise CheckpointError(
+            f"checkpoint {checkpoint}: no training configuration inside; "
+            "was it written by `rlmpc-sumo train`?"
+        )
+    return agent, from_dict(TrainConfig, extra["train_config"], f"{checkpoint} train_config")
+
+
+def evaluate(
+    checkpoint: Path,
+    out: Path,
+    scenario: str | None = None,
+    episodes: int = 300,
+    seed: int = 2019,
+    workers: int = 0,
+    controller: str | None = None,
+    show_progress: bool = True,
+    chunk: int = 20,
+) -> dict:
+    """Run `episodes` greedy episodes (episode i has seed episode_seed(seed, i))."""
+    if episodes < 1:
+        raise ConfigError(f"--episodes must be >= 1, got {episodes}")
+    agent, train_cfg = load_policy(Path(checkpoint))
+    env_cfg = replace(
+        train_cfg.env,
+        scenario=scenario or train_cfg.env.scenario,
+        controller=controller or train_cfg.env.controller,
+    )
+    load_scenarios(env_cfg.scenario)
+    out = prepare_run_dir(out)
+    write_run_info(
+        out, {"checkpoint": str(checkpoint), "episodes": episodes, "env": to_dict(env_cfg)}, seed
+    )
+    ep_csv = CsvAppender(out / "episodes.csv", EPISODE_COLUMNS + DECISION_COLUMNS)
+    trip_csv = CsvAppender(out / "trips.csv", TRIP_COLUMNS)
+    n_workers = workers if workers > 0 else train_cfg.n_workers()
+    outcomes = []
+    with (
+        WorkerPool(n_workers, env_cfg, train_cfg.dqn, train_cfg.net) as pool,
+        tqdm(total=episodes, unit="ep", desc="evaluating", disable=not show_progress) as bar,
+    ):
+        weights = agent.get_weights()
+        for start in range(0, episodes, chunk):
+            jobs = [
+                Job(i, episode_seed(seed, i), 0.0, "dqn_greedy", seed)
+                for i in range(start, min(start + chunk, episodes))
+            ]
+            for r in pool.run(weights, jobs):
+                ep_csv.append([r.episode_row])
+                trip_csv.append(r.trip_rows)
+                outcomes.append(r.outcome)
+            bar.update(len(jobs))
+    summary = outcome_summary(pd.Series(outcomes))
+    summary.update(
+        {
+            "checkpoint": str(checkpoint),
+            "scenario": env_cfg.scenario,
+            "controller": env_cfg.controller,
+            "seed": seed,
+        }
+    )
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def format_summary(s: dict) -> str:
+    lines = [
+        f"{s['n_episodes']} greedy episodes, scenario {s['scenario']}, controller "
+        f"{s['controller']}",
+        f"{'metric':16s} {'value':>7s}   95% CI",
+    ]
+    for key, label in [
+        ("success_rate", "success rate"),
+        ("collision_rate", "collision rate"),
+        ("timeout_rate", "timeout rate"),
+        ("ctr", "CTR"),
+    ]:
+        lines.append(f"{label:16s} {s[key]:7.3f}   [{s[key + '_lo']:.3f}, {s[key + '_hi']:.3f}]")
+    return "\n".join(lines)

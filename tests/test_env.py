@@ -1,0 +1,139 @@
+"""The gymnasium environment: API conformance, reproducibility, masking, reward bounds."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from rlmpc_sumo.env import ENV_ID, EnvConfig, IntersectionEnv
+from rlmpc_sumo.errors import ConfigError, ControllerError
+
+
+@pytest.fixture
+def env_factory():
+    envs = []
+
+    def make(**kw):
+        env = IntersectionEnv(EnvConfig(**kw))
+        envs.append(env)
+        return env
+
+    yield make
+    for env in envs:
+        env.close()
+
+
+def rollout(env, seed, actions_rng_seed=0, max_decisions=400):
+    rng = np.random.default_rng(actions_rng_seed)
+    obs, info = env.reset(seed=seed)
+    traj, total = [obs.copy()], 0.0
+    for _ in range(max_decisions):
+        action = int(rng.choice(np.flatnonzero(info["action_mask"])))
+        obs, reward, terminated, truncated, info = env.step(action)
+        traj.append(obs.copy())
+        total += reward
+        if terminated or truncated:
+            break
+    return np.stack(traj), total, info, terminated, truncated
+
+
+@pytest.mark.parametrize("controller", ["sm", "mpc"])
+def test_passes_gymnasium_check_env(env_factory, controller):
+    check_env(env_factory(scenario="single", controller=controller), skip_render_check=True)
+
+
+def test_registered_id():
+    env = gym.make(ENV_ID, scenario="single", controller="sm")
+    try:
+        obs, _ = env.reset(seed=1)
+        assert obs.shape == (4, 8)
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("controller", ["sm", "mpc"])
+def test_same_seed_same_actions_same_trajectory(env_factory, controller):
+    env = env_factory(scenario="double", controller=controller)
+    a, ra, ia, *_ = rollout(env, seed=5)
+    b, rb, ib, *_ = rollout(env, seed=5)
+    c, *_ = rollout(env, seed=6)
+    assert np.array_equal(a, b) and ra == rb and ia["outcome"] == ib["outcome"]
+    assert a.shape != c.shape or not np.array_equal(a, c)
+
+
+def test_observation_bounds_and_absent_slots(env_factory):
+    env = env_factory(scenario="double", controller="sm")
+    for seed in range(20):
+        obs, info = env.reset(seed=seed)
+        assert obs.dtype == np.float32 and obs.min() >= -1 and obs.max() <= 1
+        n = len(env.sim.cars)
+        assert np.all(obs[n:] == -1.0)  # absent slots all -1
+        assert list(info["action_mask"]) == [True, True] + [j < n for j in range(4)]
+
+
+def test_reward_total_stays_in_bounds_and_terminal_flags(env_factory):
+    env = env_factory(scenario="double", controller="mpc")
+    seen = set()
+    for seed in range(25):
+        _, total, info, terminated, truncated = rollout(env, seed, actions_rng_seed=seed)
+        assert -2.0 <= total <= 1.0
+        seen.add(info["outcome"])
+        assert terminated == (info["outcome"] in ("success", "collision"))
+        assert truncated == (info["outcome"] == "timeout")
+    assert {"success", "collision"} <= seen
+
+
+def test_sm_give_way_forever_stops_before_the_crossing_and_times_out(env_factory):
+    env = env_factory(scenario="single", controller="sm")
+    crossing = env.sim.geometry.crossings[0] if env.sim.geometry.crossings else None
+    for seed in range(60):  # an episode in which the ego can still stop before the crossing
+        env.reset(seed=seed)
+        ego = env.sim.ego.state
+        crossing = env.sim.geometry.crossings[0]
+        room = crossing.p_cross_ego_m - crossing.delta_ego_m - ego.position_m
+        if ego.speed_mps**2 / (2 * 4.0) < room - 5 and all(
+            c.crossing.index == 0 for c in env.sim.cars
+        ):
+            break
+    total, max_front = 0.0, -np.inf
+    while True:
+        _, r, term, trunc, info = env.step(1)
+        total += r
+        max_front = max(max_front, env.sim.ego.state.position_m)
+        if term or trunc:
+            break
+    if info["outcome"] == "collision":  # a take-way car may still hit the waiting ego? never:
+        pytest.fail("a stopped ego before the crossing cannot be hit")
+    assert info["outcome"] == "timeout" and trunc and not term
+    assert total == pytest.approx(0.5)  # the SM agent gets no shaping
+    assert max_front <= crossing.p_cross_ego_m - crossing.delta_ego_m
+    assert env.sim.ego.state.speed_mps == 0.0
+
+
+def test_bad_actions_are_clear_errors(env_factory):
+    env = env_factory(scenario="single", controller="sm")
+    env.reset(seed=3)
+    n = len(env.sim.cars)
+    with pytest.raises(ControllerError, match="out of range"):
+        env.step(6)
+    with pytest.raises(ControllerError, match="integer"):
+        env.step(1.5)
+    if n < 4:
+        with pytest.raises(ControllerError, match="empty"):
+            env.step(2 + n)
+
+
+def test_bad_config_is_a_clear_error():
+    with pytest.raises(ConfigError, match="unknown controller"):
+        IntersectionEnv(EnvConfig(controller="pid"))
+    with pytest.raises(ConfigError, match="decision_steps"):
+        IntersectionEnv(EnvConfig(decision_steps=0))
+
+
+def test_info_carries_mpc_feedback(env_factory):
+    env = env_factory(scenario="single", controller="mpc")
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(0)
+    assert set(info) >= {"outcome", "p_crash", "p_comf", "solve_time_s", "action_mask"}
+    assert 0.0 <= info["p_comf"] <= 1.0 and info["p_crash"] in (0.0, 1.0)
+    assert info["solve_time_s"] > 0.0

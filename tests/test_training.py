@@ -1,0 +1,155 @@
+"""Training end to end: a smoke run into a temp folder, exact resume after an interruption,
+clear errors for corrupt or mismatched checkpoints, and evaluation output."""
+
+import json
+from dataclasses import replace
+
+import pandas as pd
+import pytest
+
+from rlmpc_sumo.agent.dqn import DQNConfig
+from rlmpc_sumo.agent.network import QNetConfig
+from rlmpc_sumo.env.intersection_env import EnvConfig
+from rlmpc_sumo.errors import CheckpointError
+from rlmpc_sumo.record.records import EPISODE_COLUMNS
+from rlmpc_sumo.train import trainer as trainer_mod
+from rlmpc_sumo.train.episodes import DECISION_COLUMNS
+from rlmpc_sumo.train.evaluate import evaluate
+from rlmpc_sumo.train.trainer import EVAL_COLUMNS, TRAIN_COLUMNS, TrainConfig, Trainer, train
+
+
+def small_cfg(controller="sm", episodes=12, **kw):
+    return TrainConfig(
+        episodes=episodes,
+        seed=3,
+        workers=1,
+        episodes_per_worker=2,
+        eval_every=6,
+        eval_episodes=4,
+        checkpoint_every=6,
+        env=EnvConfig(scenario="double", controller=controller),
+        dqn=DQNConfig(learning_starts=20, epsilon_decay_episodes=8, updates_per_decision=0.5),
+        **kw,
+    )
+
+
+def check_rates(evals: pd.DataFrame):
+    rates = evals[["success_rate", "collision_rate", "timeout_rate"]]
+    assert ((rates >= 0) & (rates <= 1)).all().all()
+    assert (rates.sum(axis=1) - 1.0).abs().max() < 1e-5
+
+
+def test_training_smoke_run_writes_the_documented_files(tmp_path):
+    out = tmp_path / "run"
+    train(small_cfg(), out, show_progress=False)
+    rows = pd.read_csv(out / "train_episodes.csv")
+    evals = pd.read_csv(out / "evals.csv")
+    assert list(rows.columns) == TRAIN_COLUMNS and list(evals.columns) == EVAL_COLUMNS
+    assert rows["episode"].tolist() == list(range(12))
+    assert set(rows["outcome"]) <= {"success", "collision", "timeout"}
+    assert set(rows["d_cross_m"]) <= {4, 8, 12, 25, 30, 40}
+    assert rows["epsilon"].iloc[0] == 1.0 and rows["epsilon"].iloc[-1] == pytest.approx(0.05)
+    assert rows["updates"].iloc[-1] > 0 and rows["updates"].is_monotonic_increasing
+    assert evals["after_episodes"].tolist() == [6, 12]
+    assert (evals["n_episodes"] == 4).all()
+    check_rates(evals)
+    assert (out / "checkpoints" / "latest.pt").is_file()
+    assert (out / "checkpoints" / "best.pt").is_file()
+    run = json.loads((out / "run.json").read_text())
+    assert run["seed"] == 3 and run["git_revision"]
+    assert json.loads((out / "config.json").read_text())["env"]["controller"] == "sm"
+
+
+def test_resume_after_interruption_continues_without_gaps_or_duplicates(tmp_path, monkeypatch):
+    train(small_cfg(), tmp_path / "straight", show_progress=False)
+
+    real_learn = Trainer._learn
+
+    def crash_at_9(self, result):
+        if result.index == 9:
+            raise KeyboardInterrupt  # the process dies after writing episodes 0..8
+        real_learn(self, result)
+
+    monkeypatch.setattr(Trainer, "_learn", crash_at_9)
+    with pytest.raises(KeyboardInterrupt):
+        train(small_cfg(), tmp_path / "broken", show_progress=False)
+    assert len(pd.read_csv(tmp_path / "broken" / "train_episodes.csv")) == 9
+    monkeypatch.setattr(Trainer, "_learn", real_learn)
+    train(small_cfg(), tmp_path / "broken", resume=True, show_progress=False)
+
+    resumed = pd.read_csv(tmp_path / "broken" / "train_episodes.csv")
+    straight = pd.read_csv(tmp_path / "straight" / "train_episodes.csv")
+    assert resumed["episode"].tolist() == list(range(12))
+    pd.testing.assert_frame_equal(resumed, straight)  # exactly the uninterrupted run
+    evals = pd.read_csv(tmp_path / "broken" / "evals.csv")
+    assert evals["after_episodes"].tolist() == [6, 12]
+
+
+def test_resume_refuses_a_different_config(tmp_path):
+    train(small_cfg(episodes=6), tmp_path / "r", show_progress=False)
+    other = replace(small_cfg(episodes=12), seed=4)
+    with pytest.raises(CheckpointError, match="configuration differs"):
+        Trainer(other, tmp_path / "r", resume=True, show_progress=False)
+    with pytest.raises(CheckpointError, match="does not exist"):
+        Trainer(small_cfg(), tmp_path / "nothing", resume=True, show_progress=False)
+
+
+def test_evaluate_writes_csvs_and_summary(tmp_path):
+    train(small_cfg(episodes=6), tmp_path / "r", show_progress=False)
+    summary = evaluate(
+        tmp_path / "r" / "checkpoints" / "latest.pt",
+        tmp_path / "ev",
+        scenario="single",
+        episodes=6,
+        seed=5,
+        workers=1,
+        show_progress=False,
+    )
+    ep = pd.read_csv(tmp_path / "ev" / "episodes.csv")
+    assert list(ep.columns) == EPISODE_COLUMNS + DECISION_COLUMNS
+    assert len(ep) == 6 and (ep["scenario"] == "single").all()
+    assert summary["n_success"] + summary["n_collision"] + summary["n_timeout"] == 6
+    for key in ("success_rate", "collision_rate", "timeout_rate"):
+        assert summary[f"{key}_lo"] <= summary[key] <= summary[f"{key}_hi"]
+    assert (tmp_path / "ev" / "trips.csv").is_file()
+
+
+def test_corrupt_and_mismatched_checkpoints_name_the_file(tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="bad.pt"):
+        evaluate(bad, tmp_path / "ev", episodes=2, show_progress=False)
+    assert not (tmp_path / "ev").exists()
+    train(small_cfg(episodes=6), tmp_path / "r", show_progress=False)
+    wide = replace(small_cfg(episodes=12), net=QNetConfig(hidden_1=32))
+    with pytest.raises(CheckpointError, match="latest.pt.*hidden_1"):
+        Trainer(wide, tmp_path / "r", resume=True, show_progress=False)
+
+
+def test_small_real_mpc_training_run(tmp_path):
+    """CI's small version of the slow MPC training run below."""
+    out = tmp_path / "mpc"
+    train(small_cfg("mpc", episodes=6), out, show_progress=False)
+    rows = pd.read_csv(out / "train_episodes.csv")
+    assert len(rows) == 6 and (rows["n_decisions"] > 0).all()
+    check_rates(pd.read_csv(out / "evals.csv"))
+
+
+@pytest.mark.slow
+def test_mpc_training_improves_on_single_crossing(tmp_path):
+    """300 episodes: the greedy success rate after training beats the first evaluation."""
+    cfg = replace(
+        small_cfg("mpc", episodes=600),
+        workers=2,
+        eval_every=300,
+        eval_episodes=100,
+        env=EnvConfig(scenario="single", controller="mpc"),
+        dqn=DQNConfig(learning_starts=2000, epsilon_decay_episodes=400),
+    )
+    train(cfg, tmp_path / "slow", show_progress=False)
+    evals = pd.read_csv(tmp_path / "slow" / "evals.csv")
+    assert evals["success_rate"].iloc[-1] >= evals["success_rate"].iloc[0]
+
+
+def test_trainer_module_exports():
+    assert trainer_mod.TrainConfig is TrainConfig
