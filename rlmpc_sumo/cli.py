@@ -188,6 +188,69 @@ def evaluate(checkpoint, scenario, controller, episodes, seed, workers, out) -> 
     click.echo(format_summary(summary))
 
 
+@cli.command()
+@click.option("--out", type=click.Path(path_type=Path), required=True, help="Results folder.")
+@click.option("--seeds", default="1,2,3", show_default=True, help="Comma-separated seeds.")
+@click.option(
+    "--episodes",
+    type=click.IntRange(min=1),
+    default=10_000,
+    show_default=True,
+    help="Training episodes per run.",
+)
+@click.option("--eval-every", type=click.IntRange(min=1), default=300, show_default=True)
+@click.option("--eval-episodes", type=click.IntRange(min=1), default=300, show_default=True)
+@click.option("--workers", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("--controllers", default="sm,mpc", show_default=True)
+@click.option("--scenarios", default="single,double", show_default=True)
+@click.option("--epsilon-decay-episodes", type=click.IntRange(min=1), default=None)
+@click.option("--summary-only", is_flag=True, help="Only rebuild the tables and the figure.")
+def reproduce(
+    out,
+    seeds,
+    episodes,
+    eval_every,
+    eval_episodes,
+    workers,
+    controllers,
+    scenarios,
+    epsilon_decay_episodes,
+    summary_only,
+) -> None:
+    """Train and evaluate SM and MPC agents on single and double crossings (paper, Table I).
+    Re-running the same command resumes: finished runs and evaluations are skipped."""
+    from dataclasses import replace
+
+    from rlmpc_sumo.errors import ConfigError
+    from rlmpc_sumo.reproduce import ReproduceConfig, run_all, summarise
+
+    try:
+        seed_list = tuple(int(s) for s in seeds.split(","))
+    except ValueError:
+        raise ConfigError(f"--seeds must be comma-separated integers, got {seeds!r}") from None
+    cfg = ReproduceConfig(
+        seeds=seed_list,
+        episodes=episodes,
+        eval_episodes=eval_episodes,
+        workers=workers,
+        controllers=tuple(controllers.split(",")),
+        scenarios=tuple(scenarios.split(",")),
+    )
+    tcfg = replace(cfg.train, eval_every=eval_every, eval_episodes=eval_episodes)
+    if epsilon_decay_episodes:
+        tcfg = replace(tcfg, dqn=replace(tcfg.dqn, epsilon_decay_episodes=epsilon_decay_episodes))
+    cfg = replace(cfg, train=tcfg)
+    for c in cfg.controllers:
+        if c not in ("sm", "mpc"):
+            raise ConfigError(f"unknown controller {c!r} in --controllers; use sm and/or mpc")
+    if summary_only:
+        summarise(cfg, out)
+    else:
+        run_all(cfg, out)
+    click.echo(f"wrote {out}/table.md, table.csv, curves.png, convergence.csv, dcross.csv")
+    click.echo((Path(out) / "table.md").read_text())
+
+
 @cli.group()
 def plot() -> None:
     """Figures."""

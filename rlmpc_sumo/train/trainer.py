@@ -17,6 +17,7 @@ continues exactly where the checkpoint left it.
 
 import json
 import os
+import time
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -124,6 +125,14 @@ class Trainer:
         self.last_eval_at = -1
         self.best_success = -1.0
         self.recent = deque(maxlen=100)
+        self.timing = {
+            "rollout_s": 0.0,
+            "learn_s": 0.0,
+            "eval_s": 0.0,
+            "updates": 0,
+            "control_steps": 0,
+            "episodes": 0,
+        }  # this process's share, see timing.json
         if resume:
             self._restore()
         else:
@@ -153,8 +162,13 @@ class Trainer:
                     Job(k, episode_seed(cfg.seed, k), epsilon_at(k, cfg.dqn), "dqn", cfg.seed)
                     for k in range(self.next_episode, end)
                 ]
-                for result in pool.run(self.agent.get_weights(), jobs):
+                t0 = time.perf_counter()
+                results = pool.run(self.agent.get_weights(), jobs)
+                t1 = time.perf_counter()
+                for result in results:
                     self._learn(result)
+                self.timing["rollout_s"] += t1 - t0
+                self.timing["learn_s"] += time.perf_counter() - t1
                 self.next_episode = end
                 bar.update(len(jobs))
                 bar.set_postfix(
@@ -167,6 +181,7 @@ class Trainer:
             if self.last_eval_at != self.next_episode:
                 self._evaluate(pool)
         bar.close()
+        (self.out / "timing.json").write_text(json.dumps(self.timing, indent=2) + "\n")
 
     def _round_end(self) -> int:
         cfg = self.cfg
@@ -177,8 +192,14 @@ class Trainer:
 
     def _learn(self, r: EpisodeResult) -> None:
         self.replay.add_episode(r.obs, r.masks, r.actions, r.rewards, r.terminated)
+        self.timing["episodes"] += 1
+        self.timing["control_steps"] += round(
+            r.episode_row["episode_time_s"] / self.cfg.env.sumo.step_length_s
+        )
         losses = []
-        for _ in range(self.agent.updates_due(len(r.actions), len(self.replay))):
+        due = self.agent.updates_due(len(r.actions), len(self.replay))
+        self.timing["updates"] += due
+        for _ in range(due):
             batch = self.replay.sample(
                 self.cfg.dqn.batch_size, self.cfg.dqn.seq_len, self.cfg.dqn.burn_in, self.sample_rng
             )
@@ -208,11 +229,13 @@ class Trainer:
 
     def _evaluate(self, pool: WorkerPool) -> None:
         cfg = self.cfg
+        t0 = time.perf_counter()
         jobs = [
             Job(i, episode_seed(cfg.eval_seed, i), 0.0, "dqn_greedy", cfg.eval_seed)
             for i in range(cfg.eval_episodes)
         ]
         results = pool.run(self.agent.get_weights(), jobs)
+        self.timing["eval_s"] += time.perf_counter() - t0
         summary = outcome_summary(pd.Series([r.outcome for r in results]))
         best = summary["success_rate"] > self.best_success
         self.eval_csv.append(

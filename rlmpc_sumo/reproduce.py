@@ -1,0 +1,296 @@
+"""`rlmpc-sumo reproduce`: the paper's comparison (Table I, Fig. 6) with our own runs.
+
+For controller in (sm, mpc), scenario in (single, double) and each seed: train (resuming an
+unfinished run), then evaluate the final and the best checkpoint on the same fixed set of
+greedy evaluation episodes. From those:
+- table.csv / table.md: success, collision, timeout rate and CTR per controller and scenario,
+  with 95% intervals from a two-level bootstrap (seeds, then episodes within seeds), and the
+  paper's figures beside them;
+- curves.png: evaluation success rate against training episodes, mean and min-max over seeds;
+- convergence.csv: episodes to convergence per run = the first evaluation whose success rate is
+  within `tolerance` (1 point) of the run's final plateau (mean of its last 3 evaluations);
+- dcross.csv: success rate per d_cross for the double crossing (the paper does not give it).
+Every step skips what is already on disk, so an interrupted reproduction resumes run by run.
+"""
+
+import json
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from rlmpc_sumo.agent.dqn import DQNConfig, read_checkpoint  # noqa: E402
+from rlmpc_sumo.env.intersection_env import EnvConfig  # noqa: E402
+from rlmpc_sumo.rundir import write_run_info  # noqa: E402
+from rlmpc_sumo.train.evaluate import evaluate  # noqa: E402
+from rlmpc_sumo.train.trainer import TrainConfig, train  # noqa: E402
+
+PAPER = {  # Tram et al. 2019, Table I
+    ("sm", "single"): {"success_rate": 0.961, "ctr": 0.72},
+    ("sm", "double"): {"success_rate": 0.909, "ctr": 0.93},
+    ("mpc", "single"): {"success_rate": 0.973, "ctr": 0.45},
+    ("mpc", "double"): {"success_rate": 0.952, "ctr": 0.76},
+}
+PAPER_CONVERGENCE = {"sm": 4e4, "mpc": 1e4}  # episodes (paper, Fig. 6 text)
+
+
+@dataclass
+class ReproduceConfig:
+    """The whole comparison."""
+
+    seeds: tuple[int, ...] = (1, 2, 3)  # training seeds per controller and scenario
+    episodes: int = 10_000  # training episodes per run
+    eval_episodes: int = 300  # greedy episodes per final/best evaluation (paper protocol)
+    eval_seed: int = 2019  # fixed evaluation seed set
+    workers: int = 0  # rollout processes per run; 0 = one per core
+    controllers: tuple[str, ...] = ("sm", "mpc")  # agents compared
+    scenarios: tuple[str, ...] = ("single", "double")  # double: d_cross drawn per episode
+    convergence_tolerance: float = 0.01  # within 1 point of the final plateau
+    bootstrap_samples: int = 2000  # resamples for the intervals
+    train: TrainConfig = field(default_factory=TrainConfig)  # everything else of a run
+
+
+def run_name(controller: str, scenario: str, seed: int) -> str:
+    return f"{controller}_{scenario}_s{seed}"
+
+
+def _finished(run: Path, episodes: int) -> bool:
+    path = run / "checkpoints" / "latest.pt"
+    if not path.is_file():
+        return False
+    extra = read_checkpoint(path)["extra"]
+    return extra.get("next_episode") == episodes and extra.get("last_eval_at") == episodes
+
+
+def run_all(cfg: ReproduceConfig, out: Path, show_progress: bool = True) -> dict:
+    out = Path(out)
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    write_run_info(out, cfg, cfg.seeds[0])
+    for controller in cfg.controllers:
+        for scenario in cfg.scenarios:
+            for seed in cfg.seeds:
+                _train_one(cfg, out, controller, scenario, seed, show_progress)
+                for which in ("final", "best"):
+                    _evaluate_one(cfg, out, controller, scenario, seed, which, show_progress)
+    return summarise(cfg, out)
+
+
+def _train_one(cfg, out, controller, scenario, seed, show_progress) -> None:
+    run = out / "runs" / run_name(controller, scenario, seed)
+    tcfg = replace(
+        cfg.train,
+        episodes=cfg.episodes,
+        seed=seed,
+        workers=cfg.workers,
+        eval_seed=cfg.eval_seed,
+        env=replace(cfg.train.env, scenario=scenario, controller=controller),
+    )
+    if _finished(run, cfg.episodes):
+        return
+    resume = (run / "checkpoints" / "latest.pt").is_file()
+    if not resume and run.exists():  # started but never checkpointed: start over
+        import shutil
+
+        shutil.rmtree(run)
+    train(tcfg, run, resume=resume, show_progress=show_progress)
+
+
+def _evaluate_one(cfg, out, controller, scenario, seed, which, show_progress) -> None:
+    name = run_name(controller, scenario, seed)
+    dest = out / "evals" / f"{name}_{which}"
+    if (dest / "summary.json").is_file():
+        return
+    if dest.exists():
+        import shutil
+
+        shutil.rmtree(dest)
+    ckpt = out / "runs" / name / "checkpoints" / ("latest.pt" if which == "final" else "best.pt")
+    evaluate(
+        ckpt,
+        dest,
+        scenario,
+        cfg.eval_episodes,
+        cfg.eval_seed,
+        cfg.workers,
+        show_progress=show_progress,
+    )
+
+
+# --- summaries ------------------------------------------------------------------------------
+def bootstrap_rate(per_seed: list[np.ndarray], n: int, rng: np.random.Generator) -> tuple:
+    """Mean rate and 95% interval, resampling seeds then episodes within each seed."""
+    means = []
+    for _ in range(n):
+        picks = rng.integers(len(per_seed), size=len(per_seed))
+        vals = [per_seed[i][rng.integers(len(per_seed[i]), size=len(per_seed[i]))] for i in picks]
+        means.append(np.mean(np.concatenate(vals)))
+    pooled = float(np.mean(np.concatenate(per_seed)))
+    return pooled, float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
+
+
+def _load_evals(out: Path, controller: str, scenario: str, seeds, which: str) -> list:
+    frames = []
+    for seed in seeds:
+        path = out / "evals" / f"{run_name(controller, scenario, seed)}_{which}" / "episodes.csv"
+        if path.is_file():
+            frames.append(pd.read_csv(path))
+    return frames
+
+
+def table(cfg: ReproduceConfig, out: Path) -> pd.DataFrame:
+    rng = np.random.default_rng(0)
+    rows = []
+    for controller in cfg.controllers:
+        for scenario in cfg.scenarios:
+            for which in ("final", "best"):
+                frames = _load_evals(out, controller, scenario, cfg.seeds, which)
+                if not frames:
+                    continue
+                row = {
+                    "controller": controller,
+                    "scenario": scenario,
+                    "checkpoint": which,
+                    "seeds": len(frames),
+                    "episodes": sum(len(f) for f in frames),
+                }
+                for name, fn in [
+                    ("success_rate", lambda f: f.outcome == "success"),
+                    ("collision_rate", lambda f: f.outcome == "collision"),
+                    ("timeout_rate", lambda f: f.outcome == "timeout"),
+                ]:
+                    per_seed = [fn(f).to_numpy(float) for f in frames]
+                    row[name], row[f"{name}_lo"], row[f"{name}_hi"] = bootstrap_rate(
+                        per_seed, cfg.bootstrap_samples, rng
+                    )
+                fails = [f[f.outcome != "success"] for f in frames]
+                per_seed = [(f.outcome == "collision").to_numpy(float) for f in fails if len(f)]
+                if per_seed:
+                    row["ctr"], row["ctr_lo"], row["ctr_hi"] = bootstrap_rate(
+                        per_seed, cfg.bootstrap_samples, rng
+                    )
+                paper = PAPER.get((controller, scenario), {})
+                row["paper_success_rate"] = paper.get("success_rate", np.nan)
+                row["paper_ctr"] = paper.get("ctr", np.nan)
+                rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def convergence(cfg: ReproduceConfig, out: Path) -> pd.DataFrame:
+    rows = []
+    for controller in cfg.controllers:
+        for scenario in cfg.scenarios:
+            for seed in cfg.seeds:
+                path = out / "runs" / run_name(controller, scenario, seed) / "evals.csv"
+                if not path.is_file():
+                    continue
+                ev = pd.read_csv(path)
+                plateau = float(ev["success_rate"].tail(3).mean())
+                hit = ev[ev["success_rate"] >= plateau - cfg.convergence_tolerance]
+                rows.append(
+                    {
+                        "controller": controller,
+                        "scenario": scenario,
+                        "seed": seed,
+                        "plateau_success_rate": plateau,
+                        "episodes_to_convergence": int(hit["after_episodes"].iloc[0]),
+                        "paper_episodes_to_convergence": PAPER_CONVERGENCE[controller]
+                        if scenario == "single"
+                        else np.nan,
+                    }
+                )
+    return pd.DataFrame(rows)
+
+
+def dcross(cfg: ReproduceConfig, out: Path) -> pd.DataFrame:
+    rows = []
+    for controller in cfg.controllers:
+        frames = _load_evals(out, controller, "double", cfg.seeds, "final")
+        if not frames:
+            continue
+        allf = pd.concat(frames)
+        for d, grp in allf.groupby("d_cross_m"):
+            rows.append(
+                {
+                    "controller": controller,
+                    "d_cross_m": d,
+                    "episodes": len(grp),
+                    "success_rate": float((grp.outcome == "success").mean()),
+                    "collision_rate": float((grp.outcome == "collision").mean()),
+                    "timeout_rate": float((grp.outcome == "timeout").mean()),
+                }
+            )
+    return pd.DataFrame(rows)
+
+
+def curves(cfg: ReproduceConfig, out: Path) -> Path:
+    fig, axes = plt.subplots(
+        1, len(cfg.scenarios), figsize=(5 * len(cfg.scenarios), 3.5), squeeze=False
+    )
+    for ax, scenario in zip(axes[0], cfg.scenarios, strict=True):
+        for controller in cfg.controllers:
+            evs = []
+            for seed in cfg.seeds:
+                path = out / "runs" / run_name(controller, scenario, seed) / "evals.csv"
+                if path.is_file():
+                    evs.append(pd.read_csv(path).set_index("after_episodes")["success_rate"])
+            if not evs:
+                continue
+            frame = pd.concat(evs, axis=1)
+            x = frame.index.to_numpy()
+            ax.plot(x, frame.mean(axis=1), marker="o", label=f"{controller.upper()} agent")
+            ax.fill_between(x, frame.min(axis=1), frame.max(axis=1), alpha=0.2)
+        ax.set(
+            title=f"{scenario} crossing",
+            xlabel="training episodes",
+            ylabel="success rate",
+            ylim=(0, 1.02),
+        )
+        ax.grid(alpha=0.3)
+        ax.legend()
+    fig.tight_layout()
+    path = out / "curves.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def _markdown(tab: pd.DataFrame) -> str:
+    lines = [
+        "| controller | scenario | checkpoint | success [95% CI] | paper | collision | "
+        "timeout | CTR [95% CI] | paper CTR | seeds x episodes |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for _, r in tab.iterrows():
+        ctr = (
+            f"{r['ctr']:.3f} [{r['ctr_lo']:.3f}, {r['ctr_hi']:.3f}]"
+            if "ctr" in r and pd.notna(r.get("ctr"))
+            else "-"
+        )
+        lines.append(
+            f"| {r.controller} | {r.scenario} | {r.checkpoint} | {r.success_rate:.3f} "
+            f"[{r.success_rate_lo:.3f}, {r.success_rate_hi:.3f}] | {r.paper_success_rate:.3f} | "
+            f"{r.collision_rate:.3f} | {r.timeout_rate:.3f} | {ctr} | {r.paper_ctr:.2f} | "
+            f"{r.seeds} x {r.episodes // max(r.seeds, 1)} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def summarise(cfg: ReproduceConfig, out: Path) -> dict:
+    out = Path(out)
+    tab = table(cfg, out)
+    tab.to_csv(out / "table.csv", index=False, float_format="%.4f")
+    (out / "table.md").write_text(_markdown(tab) if len(tab) else "no evaluations yet\n")
+    convergence(cfg, out).to_csv(out / "convergence.csv", index=False)
+    dcross(cfg, out).to_csv(out / "dcross.csv", index=False, float_format="%.4f")
+    curves(cfg, out)
+    result = {"rows": len(tab)}
+    (out / "reproduce_summary.json").write_text(json.dumps(result) + "\n")
+    return result
+
+
+__all__ = ["DQNConfig", "EnvConfig", "ReproduceConfig", "run_all", "summarise"]

@@ -1,0 +1,70 @@
+"""Benchmark: training throughput (control steps/s, learner updates/s) with 1 and 2 rollout
+workers, and the wall time of an N-episode run extrapolated to 10,000 episodes.
+
+    python scripts/bench_train.py --controller mpc --episodes 200 --workers 1 2
+    python scripts/bench_train.py --controller mpc --episodes 1000 --workers 2   # the 1k run
+
+Evaluation is switched off (eval_every > episodes) so only training is timed. Numbers come
+from timing.json, which the trainer writes: rollout time (workers busy, learner waiting) and
+learn time (replay sampling + updates) are measured separately.
+"""
+
+import argparse
+import json
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from rlmpc_sumo.env.intersection_env import EnvConfig
+from rlmpc_sumo.train.trainer import TrainConfig, train
+
+
+def bench(controller: str, scenario: str, episodes: int, workers: int, seed: int) -> dict:
+    cfg = TrainConfig(
+        episodes=episodes,
+        seed=seed,
+        workers=workers,
+        eval_every=episodes + 1,
+        eval_episodes=1,
+        checkpoint_every=max(episodes, 100),
+        env=EnvConfig(scenario=scenario, controller=controller),
+    )
+    # learning from the start (after 2,000 transitions), as in a long run's steady state
+    cfg = replace(cfg, dqn=replace(cfg.dqn, learning_starts=2000))
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        train(cfg, Path(tmp) / "run", show_progress=False)
+        wall = time.perf_counter() - t0
+        timing = json.loads((Path(tmp) / "run" / "timing.json").read_text())
+    # timing.json includes the final evaluation's episode in eval_s; it is not counted here
+    return {"workers": workers, "wall_s": wall, **timing}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--controller", default="mpc", choices=["mpc", "sm"])
+    ap.add_argument("--scenario", default="single")
+    ap.add_argument("--episodes", type=int, default=200)
+    ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--seed", type=int, default=1)
+    args = ap.parse_args()
+    print(f"{args.controller} agent, scenario {args.scenario}, {args.episodes} episodes")
+    print(
+        f"{'workers':>7} {'wall s':>8} {'ep/s':>6} {'ctrl steps/s':>13} {'updates':>8} "
+        f"{'updates/s':>10} {'rollout %':>9} {'learn %':>8} {'10k eps [h]':>11}"
+    )
+    for w in args.workers:
+        r = bench(args.controller, args.scenario, args.episodes, w, args.seed)
+        busy = r["rollout_s"] + r["learn_s"]
+        print(
+            f"{w:>7} {r['wall_s']:8.1f} {r['episodes'] / r['wall_s']:6.2f} "
+            f"{r['control_steps'] / r['rollout_s']:13,.0f} {r['updates']:8d} "
+            f"{r['updates'] / max(r['learn_s'], 1e-9):10.1f} "
+            f"{100 * r['rollout_s'] / busy:9.0f} {100 * r['learn_s'] / busy:8.0f} "
+            f"{r['wall_s'] / r['episodes'] * 10_000 / 3600:11.2f}"
+        )
+
+
+if __name__ == "__main__":
+    main()
