@@ -167,7 +167,7 @@ class IntersectionEnv(gym.Env):
             "outcome": self.sim.outcome.value,
             "p_crash": p_crash,
             "p_comf": p_comf,
-            "solve_time_s": max(solve_times, default=0.0),
+            "solve_time_s": WallTime(max(solve_times, default=0.0)),
             "action_mask": self.action_masks(),
             "time_s": self.sim.time_s,
         }

@@ -1,0 +1,287 @@
+"""The MPC (OSQP + clarabel): plan validity, actions, soft infeasibility, optimum, closed loop."""
+
+import numpy as np
+import pytest
+
+from rlmpc_sumo.control.constraints import CarPrediction, ConstraintBuilder, ConstraintConfig
+from rlmpc_sumo.control.mpc import MPCConfig, MPCController
+from rlmpc_sumo.errors import ControllerError
+from rlmpc_sumo.sim.ego import EgoModel, EgoState, triple_integrator
+
+TOL = 1e-4
+CFG = MPCConfig()
+CCFG = ConstraintConfig()
+N = CFG.horizon
+STOP, PASS = CCFG.stop_padding_m, CCFG.pass_padding_m
+
+
+def make(v_ref=25.0):
+    return MPCController(CFG, v_ref), ConstraintBuilder(CCFG, N, CFG.dt_s)
+
+
+def cars(*c):
+    return list(c) + [None] * (4 - len(c))
+
+
+def check_plan(r, x0, lo, up, tol=TOL):
+    A, B = triple_integrator(CFG.dt_s)
+    X = np.column_stack([r.positions_m, r.speeds_mps, r.accels_mps2])
+    np.testing.assert_allclose(X[0], x0)
+    dyn = X[1:] - X[:-1] @ A.T - np.outer(r.jerks_mps3, B)
+    assert np.abs(dyn).max() < tol
+    assert r.speeds_mps[1:].min() >= -tol and r.speeds_mps.max() <= CFG.v_max_mps + tol
+    assert r.accels_mps2[1:].min() >= CFG.a_min_mps2 - tol
+    assert r.accels_mps2[1:].max() <= CFG.a_max_mps2 + tol
+    assert np.abs(r.jerks_mps3).max() <= CFG.j_max_mps3 + 1e-12
+    assert np.all(r.positions_m[1:] >= lo[1:] - tol) and np.all(r.positions_m[1:] <= up[1:] + tol)
+    assert np.all(np.isfinite(r.positions_m)) and np.isfinite(r.jerk_mps3)
+    assert 0.0 <= r.p_comf <= 1.0
+
+
+def test_feasible_plan_satisfies_everything():
+    mpc, b = make()
+    x0 = np.array([0.0, 20.0, 0.0])
+    car = CarPrediction(45.0, 20.0, 10.0)
+    lo, up = b.bounds(1, 0.0, cars(car))
+    assert np.isfinite(up).sum() > 10
+    r = mpc.solve(x0, lo, up)
+    assert r.p_crash == 0.0 and not r.fallback and r.max_slack_m <= CFG.slack_tol_m
+    check_plan(r, x0, lo, up)
+    assert r.jerk_mps3 == r.jerks_mps3[0]
+
+
+def test_take_way_passes_before_occupancy():
+    mpc, b = make()
+    x0 = np.array([0.0, 20.0, 0.0])
+    c1, c2 = CarPrediction(30.0, 25.0, 10.0), CarPrediction(34.0, 30.0, 12.0)
+    lo, up = b.bounds(0, 0.0, cars(c1, c2))
+    first = int(np.flatnonzero(b.occupancy(c1) | b.occupancy(c2))[0])
+    r = mpc.solve(x0, lo, up)
+    assert r.p_crash == 0.0
+    check_plan(r, x0, lo, up)
+    assert r.positions_m[first] >= 34.0 + PASS - TOL
+
+
+def test_give_way_stops_before_crossing():
+    mpc, b = make()
+    x0 = np.array([0.0, 10.0, 0.0])
+    slow = CarPrediction(15.0, 0.0, 0.5)  # in the crossing for the whole horizon
+    lo, up = b.bounds(1, 0.0, cars(slow))
+    assert np.all(up[1:] == 15.0 - STOP)
+    r = mpc.solve(x0, lo, up)
+    assert r.p_crash == 0.0
+    check_plan(r, x0, lo, up)
+    assert r.positions_m.max() <= 15.0 - STOP + TOL
+    assert r.positions_m[-1] > 15.0 - STOP - 0.5  # ends close to the line
+    # the optimum (clarabel, 1e-8) ends the horizon still creeping (v_N ~ 0.15 m/s) on the
+    # viability line a = -(j_max/|a_min|) v, which stops the car within v / 2 ~ 0.08 m; receding,
+    # the plan brings the car to rest before the line
+    assert np.all(np.diff(r.speeds_mps) <= TOL) and r.speeds_mps[-1] < 0.2
+    ego = EgoModel(CFG.dt_s, EgoState(0.0, 10.0, 0.0))
+    for _ in range(200):
+        lo, up = b.bounds(1, ego.state.position_m, cars(slow))
+        r = mpc.solve(ego.state.as_array(), lo, up)
+        assert not r.fallback and r.p_crash == 0.0
+        check_plan(r, ego.state.as_array(), lo, up)
+        ego.step(r.jerk_mps3)
+        assert ego.state.position_m <= 15.0 - STOP + TOL
+    assert ego.state.speed_mps < 0.05 and ego.state.position_m > 15.0 - STOP - 0.5  # at rest
+
+
+def test_uncertified_osqp_answer_is_not_reported_as_osqp():
+    mpc, b = make()
+    x0 = np.array([0.0, 10.0, 0.0])
+    lo, up = b.bounds(1, 0.0, cars(CarPrediction(15.0, 0.0, 0.5)))
+    r = mpc.solve(x0, lo, up)
+    assert r.status in ("osqp", "clarabel") and not r.fallback
+    no_ip = MPCController(MPCConfig(use_clarabel=False), 25.0)
+    r2 = no_ip.solve(x0, lo, up)  # OSQP alone, 50 iterations: no certified plan
+    assert r2.status != "osqp" or r2.cost == pytest.approx(r.cost, rel=1e-6)
+
+
+def test_follow_crosses_after_j_and_before_later_car():
+    mpc, b = make()
+    x0 = np.array([0.0, 10.0, 0.0])
+    j = CarPrediction(30.0, 15.0, 10.0)  # passes its crossing at ~2.05 s
+    i = CarPrediction(20.0, 30.0, 10.0)  # earlier point on the ego route, arrives at ~2.85 s
+    lo, up = b.bounds(2, 0.0, cars(j, i))
+    j_in = b.not_passed(j)
+    i_occ = b.occupancy(i)
+    assert j_in[1:].any() and i_occ.any() and not j_in[-1]
+    r = mpc.solve(x0, lo, up)
+    assert r.p_crash == 0.0
+    check_plan(r, x0, lo, up)
+    assert np.all(r.positions_m[j_in] <= 30.0 - STOP + TOL)  # behind j while j is there
+    assert np.all(r.positions_m[i_occ] >= 20.0 + PASS - TOL)  # ahead of i when i arrives
+    k_cross_j = int(np.flatnonzero(r.positions_m > 30.0 - STOP + TOL)[0])
+    assert k_cross_j > np.flatnonzero(j_in)[-1]
+
+
+def test_follow_same_crossing_car_ahead_is_waited_for():
+    mpc, b = make()
+    x0 = np.array([0.0, 15.0, 0.0])
+    j = CarPrediction(30.0, 30.0, 10.0)
+    ahead = CarPrediction(30.0, 15.0, 10.0)  # same road, enters before j
+    lo, up = b.bounds(2, 0.0, cars(j, ahead))
+    r = mpc.solve(x0, lo, up)
+    assert r.p_crash == 0.0
+    check_plan(r, x0, lo, up)
+    assert np.all(r.positions_m[b.not_passed(j)] <= 30.0 - STOP + TOL)
+
+
+def test_impossible_take_way_is_soft_infeasible():
+    mpc, b = make()
+    x0 = np.array([0.0, 5.0, 0.0])
+    car = CarPrediction(50.0, 1.0, 10.0)  # in the crossing right now
+    lo, up = b.bounds(0, 0.0, cars(car))
+    r = mpc.solve(x0, lo, up)
+    assert r.p_crash == 1.0
+    assert r.max_slack_m > CFG.slack_tol_m
+    assert np.isfinite(r.jerk_mps3) and abs(r.jerk_mps3) <= CFG.j_max_mps3
+    assert r.jerk_mps3 == pytest.approx(CFG.j_max_mps3)  # best effort: accelerate flat out
+    check_plan(r, x0, np.full(N + 1, -np.inf), np.full(N + 1, np.inf))
+
+
+def test_bad_input():
+    mpc, b = make()
+    car = CarPrediction(30.0, 20.0, 10.0)
+    with pytest.raises(ControllerError):
+        b.bounds(7, 0.0, cars(car))
+    with pytest.raises(ControllerError):
+        b.bounds(4, 0.0, cars(car))
+    with pytest.raises(ControllerError):
+        mpc.solve(np.zeros(2), np.zeros(N + 1), np.zeros(N + 1))
+    with pytest.raises(ControllerError):
+        mpc.solve(np.zeros(3), np.zeros(N), np.zeros(N + 1))
+    with pytest.raises(ControllerError):
+        mpc.solve(np.array([0.0, np.nan, 0.0]), np.zeros(N + 1), np.zeros(N + 1))
+
+
+def test_fallback_is_finite_and_within_bounds():
+    mpc, _ = make()
+    # measured state breaks the hard limits (braking hard at almost standstill): no QP solution
+    x0 = np.array([0.0, 0.05, -5.0])
+    r = mpc.solve(x0, np.full(N + 1, -np.inf), np.full(N + 1, np.inf))
+    assert r.fallback and r.p_crash == 1.0
+    assert np.isfinite(r.jerk_mps3) and abs(r.jerk_mps3) <= CFG.j_max_mps3
+    assert r.jerk_mps3 > 0  # releases the brake
+    assert np.all(np.isfinite(r.positions_m)) and r.speeds_mps.min() >= 0.0
+
+
+def _clarabel_cost(x0, lo, up, v_ref=25.0):
+    """The MPC's QP built from scratch (not from the controller's matrices) and solved by clarabel.
+
+    Variables [x_1..x_N (p, v, a each), u_0..u_{N-1}, s_1..s_N]; objective of paper eq. 2 plus the
+    L1 slack penalty; only the finite position bounds become rows.
+    """
+    clarabel = pytest.importorskip("clarabel")
+    import scipy.sparse as sp
+
+    c = CFG
+    A, B = triple_integrator(c.dt_s)
+    nx, nz = 3 * N, 5 * N
+    ix = lambda k, i: 3 * (k - 1) + i  # noqa: E731  state i of x_k, k = 1..N
+    iu = lambda k: nx + k  # noqa: E731  u_k, k = 0..N-1
+    isl = lambda k: 4 * N + k - 1  # noqa: E731  s_k, k = 1..N
+    pd = np.zeros(nz)
+    q = np.zeros(nz)
+    for k in range(1, N + 1):
+        w = (c.q_speed, c.q_accel) if k < N else (c.terminal_q_speed, c.terminal_q_accel)
+        pd[ix(k, 1)], pd[ix(k, 2)] = 2 * w[0], 2 * w[1]
+        q[ix(k, 1)] = -2 * w[0] * v_ref
+        pd[iu(k - 1)] = 2 * c.r_jerk
+        q[isl(k)] = c.slack_weight
+    const = c.q_speed * (x0[1] - v_ref) ** 2 + c.q_accel * x0[2] ** 2
+    const += v_ref**2 * ((N - 1) * c.q_speed + c.terminal_q_speed)
+    eq, ineq = [], []  # rows (dict col -> coef, rhs): eq: a'z = b; ineq: a'z <= b
+    for k in range(N):
+        for i in range(3):
+            row = {ix(k + 1, i): 1.0, iu(k): -B[i]}
+            rhs = 0.0
+            for j in range(3):
+                if k == 0:
+                    rhs += A[i, j] * x0[j]
+                else:
+                    row[ix(k, j)] = row.get(ix(k, j), 0.0) - A[i, j]
+            eq.append((row, rhs))
+    cs = c.j_max_mps3 / -c.a_min_mps2
+    for k in range(1, N + 1):
+        v, a, p, s, u = ix(k, 1), ix(k, 2), ix(k, 0), isl(k), iu(k - 1)
+        ineq += [({v: 1.0}, c.v_max_mps), ({v: -1.0}, 0.0)]
+        ineq += [({a: 1.0}, c.a_max_mps2), ({a: -1.0}, -c.a_min_mps2)]
+        ineq += [({u: 1.0}, c.j_max_mps3), ({u: -1.0}, c.j_max_mps3)]
+        ineq += [({a: -1.0, v: -cs}, 0.0), ({s: -1.0}, 0.0)]
+        if np.isfinite(up[k]):  # at k = N on the stop point p_N + v_N / c (module docstring)
+            ineq.append(({p: 1.0, s: -1.0} | ({v: 1.0 / cs} if k == N else {}), up[k]))
+        if np.isfinite(lo[k]):
+            ineq.append(({p: -1.0, s: -1.0}, -lo[k]))
+    r_, c_, v_, b_ = [], [], [], []
+    for r, (row, rhs) in enumerate(eq + ineq):
+        for col, val in row.items():
+            r_.append(r)
+            c_.append(col)
+            v_.append(val)
+        b_.append(rhs)
+    Am = sp.csc_matrix((v_, (r_, c_)), shape=(len(b_), nz))
+    cones = [clarabel.ZeroConeT(len(eq)), clarabel.NonnegativeConeT(len(ineq))]
+    st = clarabel.DefaultSettings()
+    st.verbose = False
+    st.tol_gap_abs = st.tol_gap_rel = st.tol_feas = 1e-10
+    Pm = sp.diags(pd, format="csc")
+    sol = clarabel.DefaultSolver(Pm, q, Am, np.array(b_), cones, st).solve()
+    assert str(sol.status) == "Solved"
+    return sol.obj_val + const
+
+
+@pytest.mark.parametrize(
+    "action, x0, slots",
+    [
+        (1, [0.0, 20.0, 0.0], [CarPrediction(45.0, 20.0, 10.0)]),
+        (0, [0.0, 20.0, 0.0], [CarPrediction(30.0, 25.0, 10.0), CarPrediction(34.0, 30.0, 12.0)]),
+        (1, [0.0, 10.0, 0.0], [CarPrediction(25.0, 0.0, 0.5)]),
+        (2, [0.0, 10.0, 0.0], [CarPrediction(30.0, 15.0, 10.0), CarPrediction(20.0, 30.0, 10.0)]),
+        (0, [0.0, 5.0, 0.0], [CarPrediction(50.0, 1.0, 10.0)]),  # soft-infeasible
+        (1, [3.0, 28.0, -2.0], [CarPrediction(40.0, 5.0, 3.0)]),  # soft-infeasible give way
+    ],
+)
+def test_cost_matches_clarabel(action, x0, slots):
+    mpc, b = make()
+    x0 = np.array(x0)
+    lo, up = b.bounds(action, float(x0[0]), cars(*slots))
+    r = mpc.solve(x0, lo, up)
+    assert not r.fallback and r.status in ("osqp", "clarabel")
+    ref = _clarabel_cost(x0, lo, up)
+    assert r.cost == pytest.approx(ref, rel=1e-4)
+    # and the plan itself attains that cost (exact rollout, eq. 2 + slack penalty)
+    c = CFG
+    v, a, j = r.speeds_mps, r.accels_mps2, r.jerks_mps3
+    wv = np.r_[np.full(N, c.q_speed), c.terminal_q_speed]
+    wa = np.r_[np.full(N, c.q_accel), c.terminal_q_accel]
+    stop_pt = r.positions_m.copy()  # the upper bound at N holds the stop point p_N + v_N / c
+    stop_pt[N] += v[N] * -c.a_min_mps2 / c.j_max_mps3
+    viol = np.maximum(0.0, np.maximum(lo[1:] - r.positions_m[1:], stop_pt[1:] - up[1:]))
+    plan_cost = wv @ (v - 25.0) ** 2 + wa @ a**2 + c.r_jerk * j @ j + c.slack_weight * viol.sum()
+    assert plan_cost == pytest.approx(ref, rel=1e-4)
+
+
+def test_closed_loop_give_way_respects_bounds():
+    mpc, b = make()
+    ego = EgoModel(CFG.dt_s, EgoState(0.0, 15.0, 0.0))
+    car_d, car_v, p_cross = 25.0, 8.0, 40.0
+    worst, crashes, solvers = 0.0, 0, []
+    for _ in range(300):
+        car = CarPrediction(p_cross, car_d, car_v)
+        lo, up = b.bounds(1, ego.state.position_m, cars(car))
+        r = mpc.solve(ego.state.as_array(), lo, up)
+        crashes += r.p_crash
+        st = ego.step(r.jerk_mps3)
+        car_d -= car_v * CFG.dt_s
+        worst = max(worst, st.position_m - up[1], lo[1] - st.position_m)
+        assert -1e-9 <= st.speed_mps <= CFG.v_max_mps + TOL
+        assert not r.fallback
+        check_plan(r, r.positions_m[[0]].tolist() + [r.speeds_mps[0], r.accels_mps2[0]], lo, up)
+        solvers.append(r.status)
+    assert crashes == 0
+    assert set(solvers) <= {"osqp", "clarabel"}
+    assert worst <= TOL
+    assert ego.state.position_m > p_cross + PASS  # drove on after the car had passed
