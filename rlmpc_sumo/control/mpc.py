@@ -106,7 +106,9 @@ class MPCConfig:
     a_min_mps2: float = -5.0  # [m/s^2] hard lower acceleration limit (paper)
     a_max_mps2: float = 5.0  # [m/s^2] hard upper acceleration limit (paper)
     j_max_mps3: float = 10.0  # [m/s^3] hard jerk limit, |u| <= this (stand-in)
-    v_max_mps: float = 30.0  # [m/s] hard speed limit (v >= 0 always; stand-in = top spawn speed)
+    v_max_mps: float = 33.0  # [m/s] hard speed limit, 10 % above the 30 m/s reference (stand-in):
+    # a hard bound equal to the reference makes the cruise optimum degenerate (measured: OSQP
+    # then certifies only half of the feasible env problems, clarabel solves the rest)
     slack_weight: float = 3e3  # L1 weight per metre of position-bound slack (exact penalty)
     slack_tol_m: float = 0.01  # [m] p_crash = 1 when the largest slack exceeds this
     accept_tol: float = 1e-5  # max hard-limit violation of an accepted plan's rollout

@@ -1,0 +1,70 @@
+"""Benchmark: env control steps/s with the MPC ego and with the SM ego, in one run.
+
+    python scripts/bench_env.py [--episodes 40] [--scenario double]
+
+Two action policies: uniformly random over the allowed actions (many infeasible MPC problems)
+and always take way. Reports the median over episodes of control steps per wall second, and
+the MPC's solve-time median/p99 and the share of steps it needed clarabel for.
+"""
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+
+from rlmpc_sumo.env import EnvConfig, IntersectionEnv
+
+
+def run(controller: str, scenario: str, episodes: int, policy: str) -> dict:
+    env = IntersectionEnv(EnvConfig(scenario=scenario, controller=controller))
+    rng = np.random.default_rng(0)
+    rates, solves = [], []
+    try:
+        for ep in range(episodes):
+            _, info = env.reset(seed=ep)
+            t0 = time.perf_counter()
+            while True:
+                mask = info["action_mask"]
+                action = int(rng.choice(np.flatnonzero(mask))) if policy == "random" else 0
+                _, _, term, trunc, info = env.step(action)
+                if term or trunc:
+                    break
+            rates.append(env.sim.step_count / (time.perf_counter() - t0))
+            solves.extend(env.stats.solve_times_s)
+    finally:
+        env.close()
+    out = {"steps_per_s": statistics.median(rates)}
+    if solves:
+        ms = np.asarray(solves) * 1e3
+        out.update(solve_median_ms=float(np.median(ms)), solve_p99_ms=float(np.percentile(ms, 99)))
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--episodes", type=int, default=40)
+    ap.add_argument("--scenario", default="double")
+    args = ap.parse_args()
+    print(f"scenario {args.scenario}, {args.episodes} episodes per row, 1 process")
+    print(
+        f"{'controller':>10} {'policy':>9} {'ctrl steps/s':>13} {'solve med ms':>13} "
+        f"{'solve p99 ms':>13}"
+    )
+    results = {}
+    for policy in ("random", "take_way"):
+        for controller in ("sm", "mpc"):
+            r = run(controller, args.scenario, args.episodes, policy)
+            results[(controller, policy)] = r
+            print(
+                f"{controller:>10} {policy:>9} {r['steps_per_s']:13,.0f} "
+                f"{r.get('solve_median_ms', float('nan')):13.3f} "
+                f"{r.get('solve_p99_ms', float('nan')):13.2f}"
+            )
+    for policy in ("random", "take_way"):
+        ratio = results[("sm", policy)]["steps_per_s"] / results[("mpc", policy)]["steps_per_s"]
+        print(f"SM/MPC steps/s ratio ({policy}): {ratio:.1f}x")
+
+
+if __name__ == "__main__":
+    main()
