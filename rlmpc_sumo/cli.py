@@ -65,15 +65,25 @@ def scenarios_list() -> None:
     "ego_policy",
     default="constant_speed",
     show_default=True,
-    help="Scripted ego profile: constant_speed, constant_accel or stop.",
+    help="Scripted profile (constant_speed, constant_accel, stop) or controller (mpc, sm).",
+)
+@click.option(
+    "--action",
+    default="random",
+    show_default=True,
+    help="For --ego mpc|sm: take_way, give_way, follow_1..follow_4 or random.",
 )
 @click.option("--out", type=click.Path(path_type=Path), required=True, help="Run folder.")
-def simulate(scenario: str, episodes: int, seed: int, ego_policy: str, out: Path) -> None:
+def simulate(
+    scenario: str, episodes: int, seed: int, ego_policy: str, action: str, out: Path
+) -> None:
     """Headless batch simulation; writes episodes.csv and trips.csv into OUT."""
     from rlmpc_sumo.simulate import SimulateConfig
     from rlmpc_sumo.simulate import simulate as run
 
-    cfg = SimulateConfig(scenario=scenario, episodes=episodes, seed=seed, ego_policy=ego_policy)
+    cfg = SimulateConfig(
+        scenario=scenario, episodes=episodes, seed=seed, ego_policy=ego_policy, action=action
+    )
     counts = run(cfg, out)
     click.echo(f"wrote {out}/episodes.csv and trips.csv: {counts}")
 

@@ -33,7 +33,10 @@ class SimulateConfig:
     scenario: str = "single"  # scenario name, family ("double") or path to a .toml spec
     episodes: int = 100  # number of episodes
     seed: int = 1  # batch seed; episode k uses default_rng([seed, k])
-    ego_policy: str = "constant_speed"  # scripted profile: constant_speed|constant_accel|stop
+    ego_policy: str = "constant_speed"  # constant_speed|constant_accel|stop (scripted), mpc|sm
+    action: str = "random"  # for mpc|sm: an action name (take_way, give_way, follow_1..4) or
+    # "random" (uniform over the allowed actions at every decision)
+    decision_steps: int = 6  # for mpc|sm: SUMO steps per decision
     sumo: SumoConfig = field(default_factory=SumoConfig)  # SUMO options
     traffic: TrafficConfig = field(default_factory=TrafficConfig)  # background cars
     episode: EpisodeConfig = field(default_factory=EpisodeConfig)  # spawning and ending
@@ -67,14 +70,69 @@ def run_episode(sim: CoSimulation, scenarios, cfg: SimulateConfig, episode: int)
     return row, trip_rows(sim, episode, ego_spawn)
 
 
+def fixed_policy(action: str, rng: np.random.Generator):
+    """`policy(obs, mask) -> action` for the batch simulator: one action name, or random."""
+    from rlmpc_sumo.env.intersection_env import ACTION_NAMES
+
+    if action == "random":
+        return lambda obs, mask: int(rng.choice(np.flatnonzero(mask)))
+    if action not in ACTION_NAMES:
+        raise ConfigError(
+            f"unknown action {action!r}; choose random or one of {', '.join(ACTION_NAMES)}"
+        )
+    index = ACTION_NAMES.index(action)
+    give_way = ACTION_NAMES.index("give_way")
+    # a followed car that is absent (or has left): give way instead, and the record says so
+    return lambda obs, mask: index if mask[index] else give_way
+
+
+def simulate_controller(cfg: SimulateConfig, out: Path, show_progress: bool) -> dict[str, int]:
+    """The batch with the MPC or SM ego under a fixed or random action policy."""
+    from rlmpc_sumo.env.intersection_env import EnvConfig, IntersectionEnv
+    from rlmpc_sumo.train.episodes import DECISION_COLUMNS, episode_seed, run_episode
+
+    fixed_policy(cfg.action, np.random.default_rng(0))  # validate before starting anything
+    env = IntersectionEnv(
+        EnvConfig(
+            scenario=cfg.scenario,
+            controller=cfg.ego_policy,
+            decision_steps=cfg.decision_steps,
+            sumo=cfg.sumo,
+            traffic=cfg.traffic,
+            episode=cfg.episode,
+        )
+    )
+    counts = {o.value: 0 for o in Outcome if o is not Outcome.RUNNING}
+    try:
+        out = prepare_run_dir(out)
+        write_run_info(out, cfg, cfg.seed)
+        episodes_csv = CsvAppender(out / "episodes.csv", EPISODE_COLUMNS + DECISION_COLUMNS)
+        trips_csv = CsvAppender(out / "trips.csv", TRIP_COLUMNS)
+        name = f"{cfg.ego_policy}:{cfg.action}"
+        bar = tqdm(range(cfg.episodes), desc="episodes", unit="ep", disable=not show_progress)
+        for k in bar:
+            policy = fixed_policy(cfg.action, episode_rng(cfg.seed, k))
+            r = run_episode(env, policy, k, episode_seed(cfg.seed, k), name, cfg.seed)
+            episodes_csv.append([r.episode_row])
+            trips_csv.append(r.trip_rows)
+            counts[r.outcome] += 1
+            bar.set_postfix(counts, refresh=False)
+    finally:
+        env.close()
+    return counts
+
+
 def simulate(cfg: SimulateConfig, out: Path, show_progress: bool = True) -> dict[str, int]:
     """Run the batch into `out`; returns outcome counts. Rows are on disk after each episode."""
-    if cfg.ego_policy not in SCRIPTED_PROFILES:
-        raise ConfigError(
-            f"unknown ego policy {cfg.ego_policy!r}; choose from {', '.join(SCRIPTED_PROFILES)}"
-        )
     if cfg.episodes < 1:
         raise ConfigError(f"--episodes must be at least 1, got {cfg.episodes}")
+    if cfg.ego_policy in ("mpc", "sm"):
+        return simulate_controller(cfg, out, show_progress)
+    if cfg.ego_policy not in SCRIPTED_PROFILES:
+        raise ConfigError(
+            f"unknown ego policy {cfg.ego_policy!r}; choose from "
+            f"{', '.join(SCRIPTED_PROFILES)}, mpc, sm"
+        )
     scenarios = load_scenarios(cfg.scenario)
     out = prepare_run_dir(out)
     write_run_info(out, cfg, cfg.seed)
@@ -89,7 +147,7 @@ def simulate(cfg: SimulateConfig, out: Path, show_progress: bool = True) -> dict
             episodes_csv.append([row])
             trips_csv.append(trips)
             counts[row["outcome"]] += 1
-            bar.set_postfix(counts)
+            bar.set_postfix(counts, refresh=False)
     finally:
         sim.close()
     return counts

@@ -38,7 +38,7 @@ def get_options(args=None) -> argparse.Namespace:
     p.add_argument("--steps", type=int, default=20000, help="closed-loop control steps in total")
     p.add_argument("--seed", type=int, default=0, help="random seed")
     p.add_argument("--naive-every", type=int, default=20, help="also solve every n-th QP naively")
-    p.add_argument("--v-ref", type=float, default=25.0, help="[m/s] MPC speed reference")
+    p.add_argument("--v-ref", type=float, default=30.0, help="[m/s] MPC speed reference")
     p.add_argument(
         "--set",
         action="append",

@@ -77,7 +77,7 @@ class TrainConfig:
     episodes: int = 1000  # training episodes in total
     seed: int = 1  # run seed: network init, episode seeds, replay sampling
     workers: int = 0  # rollout processes; 0 = one per CPU core
-    episodes_per_worker: int = 2  # episodes each worker runs per round (weights sync)
+    episodes_per_worker: int = 4  # episodes per worker and round (the weights sync period)
     eval_every: int = 300  # training episodes between evaluations (Tram 2018 protocol)
     eval_episodes: int = 300  # greedy episodes per evaluation (Tram 2018 protocol)
     eval_seed: int = 2019  # the fixed evaluation seed set (same for every run)

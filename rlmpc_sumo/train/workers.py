@@ -4,6 +4,7 @@ weights and gets finished episodes back, in job order, so results do not depend 
 """
 
 import multiprocessing as mp
+import multiprocessing.connection as mp_connection
 import traceback
 from dataclasses import dataclass
 
@@ -39,9 +40,10 @@ def _worker_main(conn, env_cfg, dqn_cfg, net_cfg) -> None:
             msg, payload = conn.recv()
             if msg == "close":
                 break
-            weights, jobs = payload
-            if weights is not None:
-                agent.set_weights(weights)
+            if msg == "weights":
+                agent.set_weights(payload)
+                continue
+            jobs = payload
             results = []
             for job in jobs:
                 rng = np.random.default_rng([job.seed, 7])  # exploration draws
@@ -84,12 +86,19 @@ class WorkerPool:
         return len(self._conns)
 
     def run(self, weights, jobs: list[Job]) -> list:
-        chunks = [jobs[i :: self.size] for i in range(self.size)]
-        for conn, chunk in zip(self._conns, chunks, strict=True):
-            conn.send(("run", (weights, chunk)))
-        results = []
-        for conn in self._conns:
-            results.extend(self._receive(conn))
+        """Run jobs on whichever worker is free; all jobs of a call use the same weights and
+        each episode is fully determined by its own seed, so the assignment of jobs to
+        workers does not change any result (results are returned in index order)."""
+        for conn in self._conns:  # new weights first, then one job at a time
+            conn.send(("weights", weights))
+        pending = list(reversed(jobs))
+        idle, results = list(self._conns), []
+        while pending or len(idle) < len(self._conns):
+            while idle and pending:
+                idle.pop().send(("run", [pending.pop()]))
+            for conn in mp_connection.wait([c for c in self._conns if c not in idle]):
+                results.extend(self._receive(conn))
+                idle.append(conn)
         return sorted(results, key=lambda r: r.index)
 
     def _receive(self, conn):
