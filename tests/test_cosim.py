@@ -148,3 +148,26 @@ def test_cannot_step_a_finished_episode(make_sim):
     sim.outcome = Outcome.TIMEOUT
     with pytest.raises(SimulationError, match="already ended"):
         sim.step(0.0)
+
+
+def test_ego_never_moves_backwards_within_a_step():
+    """Regression: hard braking at low speed then a large jerk made the exact cubic dip
+    backwards; the commanded speed went negative, which hands the car back to SUMO."""
+    from rlmpc_sumo.sim.ego import EgoModel
+
+    model = EgoModel(0.033, EgoState(98.1416, 0.019, -5.0))
+    before = model.state.position_m
+    after = model.step(1000.0)
+    assert after.position_m >= before and after.speed_mps >= 0.0
+
+
+def test_mirror_holds_for_stop_and_go_with_large_jerks(make_sim):
+    sim = make_sim("single", episode_cfg=EpisodeConfig(mirror_tolerance_m=1e-6))
+    sim.reset(np.random.default_rng(0), ego_at(sim, 30.0, 10.0), [])
+    jerks = [-300.0] * 3 + [0.0] * 60 + [1000.0, -1000.0] * 5 + [300.0] * 2 + [0.0] * 400
+    for jerk in jerks:
+        if sim.step(jerk) is not Outcome.RUNNING:
+            break
+        if sim.ego.state.accel_mps2 < -5.0:  # keep it physical: a stays within -5
+            sim.ego.state.accel_mps2 = -5.0
+    assert sim.outcome in (Outcome.RUNNING, Outcome.SUCCESS, Outcome.TIMEOUT)

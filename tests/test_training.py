@@ -55,6 +55,8 @@ def test_training_smoke_run_writes_the_documented_files(tmp_path):
     check_rates(evals)
     assert (out / "checkpoints" / "latest.pt").is_file()
     assert (out / "checkpoints" / "best.pt").is_file()
+    final, latest = out / "checkpoints" / "final.pt", out / "checkpoints" / "latest.pt"
+    assert final.is_file() and final.stat().st_size < latest.stat().st_size  # no replay inside
     run = json.loads((out / "run.json").read_text())
     assert run["seed"] == 3 and run["git_revision"]
     assert json.loads((out / "config.json").read_text())["env"]["controller"] == "sm"

@@ -29,7 +29,7 @@ class EgoState:
 
 
 class EgoModel:
-    """Integrates jerk commands; speed never goes below zero (a car does not reverse)."""
+    """Integrates jerk commands; the car never reverses: speed >= 0, position non-decreasing."""
 
     def __init__(self, dt_s: float, state: EgoState):
         self.dt_s = dt_s
@@ -40,7 +40,9 @@ class EgoModel:
         """Advance one step with constant jerk; clamp at standstill instead of rolling backwards."""
         x = self._A @ self.state.as_array() + self._B * jerk_mps3
         p, v, a = float(x[0]), float(x[1]), float(x[2])
-        if v < 0.0:  # the plan asked for reversing: stop exactly where we are now
+        # The cubic position can dip backwards within a step (strong braking at low speed
+        # followed by a large jerk) even when the end speed is positive: a car stops instead.
+        if v < 0.0 or p < self.state.position_m:
             p, v, a = self.state.position_m, 0.0, max(a, 0.0)
         self.state = EgoState(p, v, a)
         return self.state

@@ -153,6 +153,8 @@ class SumoSession:
 
     # --- per step --------------------------------------------------------------------------
     def set_speed(self, veh_id: str, speed_mps: float) -> None:
+        if not speed_mps >= 0.0:  # a negative speed would hand the car back to SUMO's model
+            raise self._error(f"commanded speed {speed_mps} m/s for {veh_id!r} is not >= 0")
         try:
             libsumo.vehicle.setSpeed(veh_id, speed_mps)
         except libsumo.TraCIException as exc:

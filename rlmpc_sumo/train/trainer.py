@@ -181,6 +181,8 @@ class Trainer:
             if self.last_eval_at != self.next_episode:
                 self._evaluate(pool)
         bar.close()
+        # the final policy without the replay: small enough to commit and share
+        self.agent.save(self.ckpt_dir / "final.pt", self._checkpoint_extra(with_replay=False))
         (self.out / "timing.json").write_text(json.dumps(self.timing, indent=2) + "\n")
 
     def _round_end(self) -> int:
