@@ -1,6 +1,5 @@
 """Figures: the intention speed profiles (paper, Fig. 4b) and training curves (paper, Fig. 6)."""
 
-from dataclasses import replace
 from pathlib import Path
 
 import matplotlib
@@ -104,4 +103,4 @@ def plot_training_curves(run_dirs: list[Path], out: Path) -> Path:
     return Path(out)
 
 
-__all__ = ["intention_profiles", "plot_intentions", "plot_training_curves", "replace"]
+__all__ = ["intention_profiles", "plot_intentions", "plot_training_curves"]

@@ -24,8 +24,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from rlmpc_sumo.agent.dqn import DQNConfig, read_checkpoint  # noqa: E402
-from rlmpc_sumo.env.intersection_env import EnvConfig  # noqa: E402
+from rlmpc_sumo.agent.dqn import read_checkpoint  # noqa: E402
 from rlmpc_sumo.rundir import write_run_info  # noqa: E402
 from rlmpc_sumo.train.evaluate import evaluate  # noqa: E402
 from rlmpc_sumo.train.trainer import TrainConfig, train  # noqa: E402
@@ -291,6 +290,3 @@ def summarise(cfg: ReproduceConfig, out: Path) -> dict:
     result = {"rows": len(tab)}
     (out / "reproduce_summary.json").write_text(json.dumps(result) + "\n")
     return result
-
-
-__all__ = ["DQNConfig", "EnvConfig", "ReproduceConfig", "run_all", "summarise"]

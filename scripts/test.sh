@@ -4,4 +4,5 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 .venv/bin/ruff check rlmpc_sumo tests scripts
+.venv/bin/ruff format --check rlmpc_sumo tests scripts
 .venv/bin/python -m pytest -q "$@"

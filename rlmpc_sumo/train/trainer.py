@@ -33,10 +33,10 @@ from rlmpc_sumo.agent.replay import EpisodeReplay
 from rlmpc_sumo.config import from_dict, to_dict
 from rlmpc_sumo.env.intersection_env import EnvConfig
 from rlmpc_sumo.errors import CheckpointError, ConfigError
-from rlmpc_sumo.record.records import EPISODE_COLUMNS, CsvAppender
+from rlmpc_sumo.record.records import CsvAppender
 from rlmpc_sumo.rundir import prepare_run_dir, write_run_info
 from rlmpc_sumo.scenario.catalog import load_scenarios
-from rlmpc_sumo.train.episodes import DECISION_COLUMNS, EpisodeResult, episode_seed
+from rlmpc_sumo.train.episodes import EpisodeResult, episode_seed
 from rlmpc_sumo.train.metrics import outcome_summary
 from rlmpc_sumo.train.workers import Job, WorkerPool
 
@@ -320,13 +320,3 @@ def train(cfg: TrainConfig, out: Path, resume: bool = False, show_progress: bool
     trainer = Trainer(cfg, out, resume, show_progress)
     trainer.run()
     return trainer
-
-
-__all__ = [
-    "EPISODE_COLUMNS",
-    "DECISION_COLUMNS",
-    "TrainConfig",
-    "Trainer",
-    "train",
-    "load_run_config",
-]
