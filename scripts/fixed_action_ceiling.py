@@ -1,0 +1,55 @@
+"""How many evaluation episodes can be solved at all? Runs every fixed action (take way, give
+way, follow car 1..4; a follow of an absent car gives way) on the evaluation seed set and
+reports each one's success rate and the share of episodes that at least one of them solves:
+a rough lower bound on what a switching policy can reach with that controller.
+
+    python scripts/fixed_action_ceiling.py --controller sm --scenario single --episodes 300
+"""
+
+import argparse
+import tempfile
+from pathlib import Path
+
+import pandas as pd
+
+from rlmpc_sumo.env.intersection_env import ACTION_NAMES
+from rlmpc_sumo.simulate import SimulateConfig, simulate
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--controller", default="sm", choices=["sm", "mpc"])
+    ap.add_argument("--scenario", default="single")
+    ap.add_argument("--episodes", type=int, default=300)
+    ap.add_argument("--seed", type=int, default=2019, help="2019 = the evaluation seed set")
+    args = ap.parse_args()
+    outcomes = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for action in ACTION_NAMES:
+            cfg = SimulateConfig(
+                scenario=args.scenario,
+                episodes=args.episodes,
+                seed=args.seed,
+                ego_policy=args.controller,
+                action=action,
+            )
+            simulate(cfg, Path(tmp) / action, show_progress=False)
+            ep = pd.read_csv(Path(tmp) / action / "episodes.csv").set_index("episode")
+            outcomes[action] = ep["outcome"]
+    table = pd.DataFrame(outcomes)
+    print(
+        f"{args.controller} ego, scenario {args.scenario}, {args.episodes} episodes, "
+        f"seed set {args.seed}"
+    )
+    for action in ACTION_NAMES:
+        col = table[action]
+        print(
+            f"  {action:9s} success {(col == 'success').mean():.3f}  collision "
+            f"{(col == 'collision').mean():.3f}  timeout {(col == 'timeout').mean():.3f}"
+        )
+    solved = (table == "success").any(axis=1).mean()
+    print(f"  solved by at least one fixed action: {solved:.3f}")
+
+
+if __name__ == "__main__":
+    main()
