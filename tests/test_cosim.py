@@ -157,17 +157,20 @@ def test_ego_never_moves_backwards_within_a_step():
 
     model = EgoModel(0.033, EgoState(98.1416, 0.019, -5.0))
     before = model.state.position_m
-    after = model.step(1000.0)
+    after = model.step(10.0 / 0.033)  # a from -5 to +5 in one step: the cubic dips back
     assert after.position_m >= before and after.speed_mps >= 0.0
 
 
-def test_mirror_holds_for_stop_and_go_with_large_jerks(make_sim):
+def test_mirror_holds_for_the_sm_ego_stop_and_go(make_sim):
+    """The SM ego (accel reached in one step) brakes hard for the line, then takes way while
+    still braking: the mirror check (1e-6 m) raises on any mismatch."""
+    from rlmpc_sumo.control.ego_controllers import SMEgo, SMEgoConfig
+
     sim = make_sim("single", episode_cfg=EpisodeConfig(mirror_tolerance_m=1e-6))
     sim.reset(np.random.default_rng(0), ego_at(sim, 30.0, 10.0), [])
-    jerks = [-300.0] * 3 + [0.0] * 60 + [1000.0, -1000.0] * 5 + [300.0] * 2 + [0.0] * 400
-    for jerk in jerks:
-        if sim.step(jerk) is not Outcome.RUNNING:
-            break
-        if sim.ego.state.accel_mps2 < -5.0:  # keep it physical: a stays within -5
-            sim.ego.state.accel_mps2 = -5.0
-    assert sim.outcome in (Outcome.RUNNING, Outcome.SUCCESS, Outcome.TIMEOUT)
+    ego, go = SMEgo(SMEgoConfig(), 30.0), False
+    while sim.outcome is Outcome.RUNNING:
+        state = sim.ego.state
+        go = go or (state.speed_mps < 0.3 and state.accel_mps2 <= -4.0)  # still braking hard
+        sim.step(ego.control(sim, 0 if go else 1, [None] * 4).jerk_mps3)  # give, then take way
+    assert go and sim.outcome is Outcome.SUCCESS

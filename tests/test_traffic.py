@@ -35,12 +35,14 @@ def test_give_way_drives_on_after_the_ego_has_passed(make_sim):
     sim = make_sim("single")
     c = sim.geometry.crossings[0]
     car = BackgroundCar("car0", c, Intention.GIVE_WAY, c.p_cross_own_m - 40, 12.0, 12.0, 40)
-    sim.reset(np.random.default_rng(0), EgoState(c.p_cross_ego_m - 30.0, 15.0, 0.0), [car])
+    sim.reset(np.random.default_rng(0), EgoState(c.p_cross_ego_m - 60.0, 8.0, 0.0), [car])
+    speed_when_passed = None
     while sim.step(0.0) is Outcome.RUNNING:
-        pass
+        if speed_when_passed is None and sim.ego_passed(0):
+            speed_when_passed = car.speed_mps
     assert sim.outcome is Outcome.SUCCESS
-    for _ in range(200):  # ego gone: keep stepping traffic alone via the model
-        sim.cars[0].speed_mps += 0.0
+    assert speed_when_passed is not None and speed_when_passed < 3.0  # it was yielding
+    assert car.speed_mps > speed_when_passed + 3.0  # and drove on once the ego had passed
     assert car.entered_s is None or car.entered_s > sim.track.left_s[0]
 
 
