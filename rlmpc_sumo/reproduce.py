@@ -1,8 +1,9 @@
 """`rlmpc-sumo reproduce`: the paper's comparison (Table I, Fig. 6) with our own runs.
 
 For controller in (sm, mpc), scenario in (single, double) and each seed: train (resuming an
-unfinished run), then evaluate the final and the best checkpoint on the same fixed set of
-greedy evaluation episodes. From those:
+unfinished run), then evaluate the final and the best checkpoint on one fixed set of greedy
+test episodes (seed 7, different from the seed set 2019 the training evaluations use to pick
+best.pt, so the best checkpoint is not scored on the episodes that selected it). From those:
 - table.csv / table.md: success, collision, timeout rate and CTR per controller and scenario,
   with 95% intervals from a two-level bootstrap (seeds, then episodes within seeds), and the
   paper's figures beside them;
@@ -45,7 +46,9 @@ class ReproduceConfig:
     seeds: tuple[int, ...] = (1, 2, 3)  # training seeds per controller and scenario
     episodes: int = 10_000  # training episodes per run
     eval_episodes: int = 300  # greedy episodes per final/best evaluation (paper protocol)
-    eval_seed: int = 2019  # fixed evaluation seed set
+    eval_seed: int = 2019  # fixed seed set of the evaluations during training (selects best.pt)
+    test_seed: int = 7  # a different fixed seed set for the final/best evaluation: best.pt was
+    # chosen on the eval_seed set, so scoring it there again would be biased upwards
     workers: int = 0  # rollout processes per run; 0 = one per core
     controllers: tuple[str, ...] = ("sm", "mpc")  # agents compared
     scenarios: tuple[str, ...] = ("single", "double")  # double: d_cross drawn per episode
