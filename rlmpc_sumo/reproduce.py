@@ -117,7 +117,7 @@ def _evaluate_one(cfg, out, controller, scenario, seed, which, show_progress) ->
         dest,
         scenario,
         cfg.eval_episodes,
-        cfg.eval_seed,
+        cfg.test_seed,
         cfg.workers,
         show_progress=show_progress,
     )
