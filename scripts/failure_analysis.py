@@ -1,0 +1,75 @@
+"""Which situations do the failures come from? Reads the evaluation folders of a reproduction
+(results/NAME/evals/*_final) and prints failure rates by ego spawn distance and speed, by the
+number of cars, by whether a take-way car was present, and by d_cross.
+
+    python scripts/failure_analysis.py results/NAME [--which final]
+"""
+
+import argparse
+from pathlib import Path
+
+import pandas as pd
+
+
+def load(results: Path, which: str) -> pd.DataFrame:
+    frames = []
+    for folder in sorted((results / "evals").glob(f"*_{which}")):
+        ep = pd.read_csv(folder / "episodes.csv")
+        trips = pd.read_csv(folder / "trips.csv")
+        ego = trips[(trips.role == "ego") & (trips.crossing == 0)].set_index("episode")
+        ep = ep.set_index("episode").join(ego[["spawn_speed_mps", "spawn_distance_m"]])
+        ep["run"] = folder.name
+        frames.append(ep.reset_index())
+    if not frames:
+        raise SystemExit(f"no evaluation folders *_{which} under {results}/evals")
+    df = pd.concat(frames)
+    df["take_way_car"] = df["intentions"].str.contains("take_way")
+    # time the ego needs to stop from its spawn speed at 5 m/s^2, vs its distance
+    df["can_stop"] = df["spawn_speed_mps"] ** 2 / 10.0 < df["spawn_distance_m"] - 2.0
+    return df
+
+
+def colliders(results: Path, which: str) -> pd.DataFrame:
+    """Intention of the background car the ego collided with, per controller."""
+    rows = []
+    for folder in sorted((results / "evals").glob(f"*_{which}")):
+        trips = pd.read_csv(folder / "trips.csv")
+        hit = trips[(trips.role == "background") & (trips.outcome == "collision")]
+        rows.append(hit.assign(controller=folder.name.split("_")[0]))
+    hits = pd.concat(rows)
+    return hits.groupby("controller")["intention"].value_counts(normalize=True).round(3)
+
+
+def rates(df: pd.DataFrame, by) -> pd.DataFrame:
+    g = df.groupby(["controller", by], observed=True)["outcome"]
+    out = g.value_counts(normalize=True).unstack(fill_value=0.0)
+    out["episodes"] = g.size()
+    return out.round(3)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("results", type=Path)
+    ap.add_argument("--which", default="final", choices=["final", "best"])
+    args = ap.parse_args()
+    df = load(args.results, args.which)
+    df["spawn_distance"] = pd.cut(df["spawn_distance_m"], [10, 25, 40, 55])
+    df["spawn_speed"] = pd.cut(df["spawn_speed_mps"], [10, 17, 24, 30])
+    pd.set_option("display.width", 120)
+    for by in (
+        "scenario",
+        "can_stop",
+        "spawn_distance",
+        "spawn_speed",
+        "n_cars",
+        "take_way_car",
+        "d_cross_m",
+    ):
+        print(f"\n== outcome shares by {by} ==")
+        print(rates(df, by).to_string())
+    print("\n== intention of the car the ego collided with ==")
+    print(colliders(args.results, args.which).to_string())
+
+
+if __name__ == "__main__":
+    main()
