@@ -138,8 +138,10 @@ def test_small_real_mpc_training_run(tmp_path):
 
 
 @pytest.mark.slow
-def test_mpc_training_improves_on_single_crossing(tmp_path):
-    """300 episodes: the greedy success rate after training beats the first evaluation."""
+def test_mpc_training_reaches_the_measured_plateau(tmp_path):
+    """600 single-crossing MPC episodes (about 2 minutes on 2 cores). The reduced reproduction
+    (results/reduced_s123_e1500) plateaus at a greedy success rate of 0.6-0.65; a broken
+    learner, mask or controller falls well below (always giving way: about 0.42)."""
     cfg = replace(
         small_cfg("mpc", episodes=600),
         workers=2,
@@ -150,7 +152,8 @@ def test_mpc_training_improves_on_single_crossing(tmp_path):
     )
     train(cfg, tmp_path / "slow", show_progress=False)
     evals = pd.read_csv(tmp_path / "slow" / "evals.csv")
-    assert evals["success_rate"].iloc[-1] >= evals["success_rate"].iloc[0]
+    assert evals["after_episodes"].tolist() == [300, 600]
+    assert evals["success_rate"].iloc[-1] >= 0.5
 
 
 def test_trainer_module_exports():
