@@ -293,14 +293,23 @@ def _check_parent(path: Path) -> None:
 
 
 def main() -> None:
+    """Entry point: usage errors as click prints them, project errors as one line, exit 2."""
     try:
-        cli(standalone_mode=True)
+        code = cli.main(standalone_mode=False)
+    except click.ClickException as exc:  # bad option or value
+        exc.show()
+        sys.exit(exc.exit_code)
     except RlmpcError as exc:
         click.echo(f"error: {exc}", err=True)
         sys.exit(2)
-    except KeyboardInterrupt:
-        click.echo("interrupted: finished episodes are on disk", err=True)
+    except (KeyboardInterrupt, click.exceptions.Abort):
+        click.echo(
+            "interrupted: finished episodes are on disk; a training run continues with "
+            "`rlmpc-sumo train --out DIR --resume`, a reproduction by re-running it",
+            err=True,
+        )
         sys.exit(130)
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 if __name__ == "__main__":
