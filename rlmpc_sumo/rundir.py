@@ -49,8 +49,10 @@ def prepare_run_dir(path: Path, resume: bool = False) -> Path:
     return path
 
 
-def write_run_info(path: Path, config, seed: int, extra: dict | None = None) -> None:
-    """config.json (the resolved config) and run.json (command, seed, git revision)."""
+def write_run_info(
+    path: Path, config, seed: int, extra: dict | None = None, name: str = "run.json"
+) -> None:
+    """config.json (the resolved config) and `name` (command, seed, git revision)."""
     cfg = dataclasses.asdict(config) if dataclasses.is_dataclass(config) else config
     (Path(path) / "config.json").write_text(json.dumps(cfg, indent=2, sort_keys=True) + "\n")
     info = {
@@ -60,4 +62,4 @@ def write_run_info(path: Path, config, seed: int, extra: dict | None = None) -> 
         "cwd": os.getcwd(),
         **(extra or {}),
     }
-    (Path(path) / "run.json").write_text(json.dumps(info, indent=2) + "\n")
+    (Path(path) / name).write_text(json.dumps(info, indent=2) + "\n")

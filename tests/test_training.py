@@ -85,6 +85,8 @@ def test_resume_after_interruption_continues_without_gaps_or_duplicates(tmp_path
     pd.testing.assert_frame_equal(resumed, straight)  # exactly the uninterrupted run
     evals = pd.read_csv(tmp_path / "broken" / "evals.csv")
     assert evals["after_episodes"].tolist() == [6, 12]
+    assert (tmp_path / "broken" / "run.json").is_file()  # the original command is kept
+    assert (tmp_path / "broken" / "run_resumed_at_6.json").is_file()
 
 
 def test_resume_refuses_a_different_config(tmp_path):

@@ -138,7 +138,9 @@ class Trainer:
         else:
             prepare_run_dir(self.out)
             self.ckpt_dir.mkdir(exist_ok=True)
-        write_run_info(self.out, cfg, cfg.seed, {"resumed_at_episode": self.next_episode})
+        # a resumed run keeps its original run.json and adds one file per resumption
+        name = f"run_resumed_at_{self.next_episode}.json" if resume else "run.json"
+        write_run_info(self.out, cfg, cfg.seed, {"start_episode": self.next_episode}, name)
         self.train_csv = CsvAppender(self.out / "train_episodes.csv", TRAIN_COLUMNS)
         self.eval_csv = CsvAppender(self.out / "evals.csv", EVAL_COLUMNS)
 
