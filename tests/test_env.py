@@ -6,7 +6,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from rlmpc_sumo.env import ENV_ID, EnvConfig, IntersectionEnv
-from rlmpc_sumo.errors import ConfigError, ControllerError
+from rlmpc_sumo.errors import ConfigError, ControllerError, SimulationError
 
 
 @pytest.fixture
@@ -121,6 +121,19 @@ def test_bad_actions_are_clear_errors(env_factory):
     if n < 4:
         with pytest.raises(ControllerError, match="empty"):
             env.step(2 + n)
+
+
+def test_step_outside_an_episode_is_a_clear_error(env_factory):
+    env = env_factory(scenario="single", controller="sm")
+    with pytest.raises(SimulationError, match="reset"):
+        env.step(0)
+    env.reset(seed=0)
+    while True:
+        _, _, term, trunc, _ = env.step(0)
+        if term or trunc:
+            break
+    with pytest.raises(SimulationError, match="has ended"):
+        env.step(0)
 
 
 def test_bad_config_is_a_clear_error():

@@ -30,7 +30,7 @@ from rlmpc_sumo.env.observation import (
     observe,
 )
 from rlmpc_sumo.env.reward import RewardConfig, shaping_reward, terminal_reward
-from rlmpc_sumo.errors import ConfigError
+from rlmpc_sumo.errors import ConfigError, SimulationError
 from rlmpc_sumo.scenario.catalog import load_scenarios
 from rlmpc_sumo.sim.cosim import CoSimulation, EpisodeConfig, Outcome
 from rlmpc_sumo.sim.sumo_session import SumoConfig
@@ -108,6 +108,10 @@ class IntersectionEnv(gym.Env):
         return self._observe(), self._info(0.0, 0.0, [])
 
     def step(self, action):
+        if self.sim.ego is None:
+            raise SimulationError("call reset() before step()")
+        if self.sim.outcome is not Outcome.RUNNING:
+            raise SimulationError(f"the episode has ended ({self.sim.outcome}); call reset()")
         action = check_action(action, self.slots)
         self.stats.actions.append(action)
         # The slots seen at decision time stay the controller's view for the whole decision: a
