@@ -148,8 +148,9 @@ class CoSimulation:
         self._move_traffic()
         self.session.step()
         self.step_count += 1
-        self._update_track(ego_jerk_mps3)
-        self.outcome = self._judge()
+        gaps = self._gaps()  # once per step: used by the track and the collision check
+        self._update_track(ego_jerk_mps3, gaps)
+        self.outcome = self._judge(gaps)
         return self.outcome
 
     def _move_traffic(self) -> None:
@@ -162,7 +163,7 @@ class CoSimulation:
             car.position_m += v_next * self.dt_s
             self.session.set_speed(car.veh_id, v_next)
 
-    def _update_track(self, jerk: float) -> None:
+    def _update_track(self, jerk: float, gaps: list[tuple[BackgroundCar, float]]) -> None:
         t, ego, track = self.time_s, self.ego.state, self.track
         track.max_abs_accel = max(track.max_abs_accel, abs(ego.accel_mps2))
         track.max_abs_jerk = max(track.max_abs_jerk, abs(jerk))
@@ -183,7 +184,7 @@ class CoSimulation:
                 >= car.crossing.p_cross_own_m + car.crossing.delta_own_m
             ):
                 car.left_s = t
-        track.min_gap_m = min(track.min_gap_m, self._min_gap())
+        track.min_gap_m = min(track.min_gap_m, min((g for _, g in gaps), default=math.inf))
 
     def _gaps(self) -> list[tuple[BackgroundCar, float]]:
         """[m] frame gap between the ego and each background car still in the network."""
@@ -197,13 +198,11 @@ class CoSimulation:
     def _min_gap(self) -> float:
         return min((gap for _, gap in self._gaps()), default=math.inf)
 
-    def _judge(self) -> Outcome:
+    def _judge(self, gaps: list[tuple[BackgroundCar, float]]) -> Outcome:
         present = set(self.session.vehicle_ids())
         self._check_mirror(present)
         sumo_hits = {v for pair in self.session.collisions() if EGO_ID in pair for v in pair}
-        python_hits = {
-            c.veh_id for c, gap in self._gaps() if gap < self.episode_cfg.safety_margin_m
-        }
+        python_hits = {c.veh_id for c, gap in gaps if gap < self.episode_cfg.safety_margin_m}
         self.collision_sumo = self.collision_sumo or bool(sumo_hits)
         self.collision_python = self.collision_python or bool(python_hits)
         self.colliders |= (sumo_hits | python_hits) - {EGO_ID}
