@@ -13,6 +13,7 @@ from rlmpc_sumo.sim.traffic import (  # noqa: E402
     BackgroundCar,
     Intention,
     TrafficConfig,
+    advance,
     traffic_accels,
 )
 
@@ -43,8 +44,7 @@ def intention_profiles(
         for k in range(int(duration_s / dt_s)):
             t = k * dt_s
             (a,) = traffic_accels([car], {0: t >= ego_passes_s}, cfg)
-            car.speed_mps = max(0.0, car.speed_mps + a * dt_s)
-            car.position_m += car.speed_mps * dt_s
+            advance(car, a, dt_s)
             times.append(t)
             speeds.append(car.speed_mps)
         profiles[intention.value] = (np.array(times), np.array(speeds))

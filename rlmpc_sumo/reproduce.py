@@ -15,6 +15,7 @@ Every step skips what is already on disk, so an interrupted reproduction resumes
 """
 
 import json
+import shutil
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -96,8 +97,6 @@ def _train_one(cfg, out, controller, scenario, seed, show_progress) -> None:
         return
     resume = (run / "checkpoints" / "latest.pt").is_file()
     if not resume and run.exists():  # started but never checkpointed: start over
-        import shutil
-
         shutil.rmtree(run)
     train(tcfg, run, resume=resume, show_progress=show_progress)
 
@@ -108,8 +107,6 @@ def _evaluate_one(cfg, out, controller, scenario, seed, which, show_progress) ->
     if (dest / "summary.json").is_file():
         return
     if dest.exists():
-        import shutil
-
         shutil.rmtree(dest)
     ckpt = out / "runs" / name / "checkpoints" / ("latest.pt" if which == "final" else "best.pt")
     evaluate(

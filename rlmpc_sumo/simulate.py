@@ -52,10 +52,6 @@ def run_episode(sim: CoSimulation, scenarios, cfg: SimulateConfig, episode: int)
     rng = episode_rng(cfg.seed, episode)
     spec, geometry = scenarios[int(rng.integers(len(scenarios)))]
     sim.reset(rng, geometry=geometry)
-    ego_spawn = (
-        sim.ego.state.speed_mps,
-        geometry.crossings[0].p_cross_ego_m - sim.ego.state.position_m,
-    )
     c0 = geometry.crossings[0]
     ego = ScriptedEgo(
         cfg.ego_policy,
@@ -67,7 +63,7 @@ def run_episode(sim: CoSimulation, scenarios, cfg: SimulateConfig, episode: int)
     while sim.step(ego.jerk(sim.ego.state)) is Outcome.RUNNING:
         pass
     row = episode_row(sim, episode, spec.name, cfg.seed, cfg.ego_policy, spec.d_cross_m)
-    return row, trip_rows(sim, episode, ego_spawn)
+    return row, trip_rows(sim, episode)
 
 
 def fixed_policy(action: str, rng: np.random.Generator):

@@ -25,7 +25,7 @@ from rlmpc_sumo.control.constraints import (
     ConstraintBuilder,
     ConstraintConfig,
 )
-from rlmpc_sumo.control.mpc import MPCConfig, MPCController
+from rlmpc_sumo.control.mpc import MPCConfig, MPCController, osqp_settings
 from rlmpc_sumo.sim.ego import EgoModel, EgoState
 
 D_CROSS_M = (4.0, 8.0, 12.0, 25.0, 30.0, 40.0)
@@ -51,7 +51,6 @@ def get_options(args=None) -> argparse.Namespace:
 
 def naive_solve_time(ctrl: MPCController) -> tuple[float, float]:
     """Set up and solve the controller's current QP from scratch; (wall time, objective)."""
-    c = ctrl.cfg
     t0 = time.perf_counter()
     s = osqp.OSQP()
     s.setup(
@@ -60,14 +59,7 @@ def naive_solve_time(ctrl: MPCController) -> tuple[float, float]:
         ctrl._Acon,
         ctrl._l,
         ctrl._u,
-        eps_abs=c.eps_abs,
-        eps_rel=c.eps_rel,
-        max_iter=c.max_iter,
-        polishing=c.polish,
-        adaptive_rho_interval=c.adaptive_rho_interval,
-        rho=c.rho,
-        warm_starting=False,
-        verbose=False,
+        **osqp_settings(ctrl.cfg, warm_starting=False),
     )
     r = s.solve(raise_error=False)
     return time.perf_counter() - t0, float(r.info.obj_val)

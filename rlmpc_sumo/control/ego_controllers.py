@@ -81,7 +81,7 @@ class MPCEgo:
     """The paper's MPC agent."""
 
     def __init__(self, mpc_cfg: MPCConfig, constraint_cfg: ConstraintConfig, v_ref_mps: float):
-        if abs(mpc_cfg.v_max_mps - v_ref_mps) > 1e-9 and mpc_cfg.v_max_mps < v_ref_mps:
+        if v_ref_mps > mpc_cfg.v_max_mps:
             raise ControllerError(
                 f"speed reference {v_ref_mps} m/s exceeds the MPC's v_max {mpc_cfg.v_max_mps} m/s"
             )

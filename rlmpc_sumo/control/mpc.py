@@ -150,6 +150,20 @@ class MPCResult:
     polished: bool  # True if OSQP's polishing succeeded (solution accurate to ~1e-9)
 
 
+def osqp_settings(cfg: MPCConfig, warm_starting: bool = True) -> dict:
+    """The controller's OSQP settings (the naive benchmark sets up OSQP with the same)."""
+    return {
+        "eps_abs": cfg.eps_abs,
+        "eps_rel": cfg.eps_rel,
+        "max_iter": cfg.max_iter,
+        "polishing": cfg.polish,
+        "adaptive_rho_interval": cfg.adaptive_rho_interval,
+        "rho": cfg.rho,
+        "warm_starting": warm_starting,
+        "verbose": False,
+    }
+
+
 class MPCController:
     """OSQP + clarabel MPC set up once; ``solve`` updates bounds, warm-starts and re-solves."""
 
@@ -244,14 +258,7 @@ class MPCController:
             Acon,
             self._l,
             self._u,
-            eps_abs=cfg.eps_abs,
-            eps_rel=cfg.eps_rel,
-            max_iter=cfg.max_iter,
-            polishing=cfg.polish,
-            adaptive_rho_interval=cfg.adaptive_rho_interval,
-            rho=cfg.rho,
-            warm_starting=True,
-            verbose=False,
+            **osqp_settings(cfg),
         )
         self._setup_clarabel()
         self.set_reference(v_ref_mps)

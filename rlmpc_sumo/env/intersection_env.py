@@ -154,14 +154,15 @@ class IntersectionEnv(gym.Env):
 
     # --- helpers ---------------------------------------------------------------------------
     def _controller_for(self, spec):
-        if spec.name not in self._controllers:
+        """One controller per speed reference: scenarios of a family share its solver setup
+        (the QP's matrices do not depend on the road geometry, only its bounds do)."""
+        v_ref = spec.ego.speed_limit_mps
+        if v_ref not in self._controllers:
             if self.cfg.controller == "mpc":
-                self._controllers[spec.name] = MPCEgo(
-                    self.cfg.mpc, self.cfg.constraints, spec.ego.speed_limit_mps
-                )
+                self._controllers[v_ref] = MPCEgo(self.cfg.mpc, self.cfg.constraints, v_ref)
             else:
-                self._controllers[spec.name] = SMEgo(self.cfg.sm_ego, spec.ego.speed_limit_mps)
-        return self._controllers[spec.name]
+                self._controllers[v_ref] = SMEgo(self.cfg.sm_ego, v_ref)
+        return self._controllers[v_ref]
 
     def _observe(self) -> np.ndarray:
         return observe(self.sim, self.cfg.observation, self.slots)

@@ -73,7 +73,7 @@ def episode_row(
     }
 
 
-def trip_rows(sim: CoSimulation, episode: int, ego_spawn: tuple[float, float]) -> list[dict]:
+def trip_rows(sim: CoSimulation, episode: int) -> list[dict]:
     """Rows of trips.csv: the ego (one row per crossing) and every background car."""
     rows = []
     for c in sim.geometry.crossings:
@@ -84,8 +84,8 @@ def trip_rows(sim: CoSimulation, episode: int, ego_spawn: tuple[float, float]) -
                 "role": "ego",
                 "intention": "",
                 "crossing": c.index,
-                "spawn_speed_mps": ego_spawn[0],
-                "spawn_distance_m": ego_spawn[1],
+                "spawn_speed_mps": sim.ego_spawn[0],
+                "spawn_distance_m": sim.ego_spawn[1],
                 "enter_s": _nan(sim.track.entered_s.get(c.index)),
                 "leave_s": _nan(sim.track.left_s.get(c.index)),
                 "outcome": sim.outcome.value,

@@ -19,7 +19,13 @@ from rlmpc_sumo.scenario.network import CAR_LENGTH_M, CAR_WIDTH_M
 from rlmpc_sumo.sim.collision import crossing_gap_m
 from rlmpc_sumo.sim.ego import EgoModel, EgoState
 from rlmpc_sumo.sim.sumo_session import SumoConfig, SumoSession
-from rlmpc_sumo.sim.traffic import BackgroundCar, TrafficConfig, spawn_traffic, traffic_accels
+from rlmpc_sumo.sim.traffic import (
+    BackgroundCar,
+    TrafficConfig,
+    advance,
+    spawn_traffic,
+    traffic_accels,
+)
 
 EGO_ID = "ego"
 ARRIVAL_EPS_M = 0.1  # [m] SUMO removes a car once its front is within POSITION_EPS of its end
@@ -110,6 +116,11 @@ class CoSimulation:
         )
         self.ego = EgoModel(self.dt_s, ego_state)
         self._ego_depart_m = ego_state.position_m
+        # ([m/s], [m]): spawn speed and front distance to the first crossing point
+        self.ego_spawn = (
+            ego_state.speed_mps,
+            self.geometry.crossings[0].p_cross_ego_m - ego_state.position_m,
+        )
         self._car_depart_m = {c.veh_id: c.position_m for c in self.cars}
         self.session.clear()
         self.session.add_car(EGO_ID, "ego_route", ego_state.position_m, ego_state.speed_mps)
@@ -157,11 +168,8 @@ class CoSimulation:
         active = [c for c in self.cars if c.in_network]
         passed = {c.index: self.ego_passed(c.index) for c in self.geometry.crossings}
         for car, a in zip(active, traffic_accels(active, passed, self.traffic_cfg), strict=True):
-            v_next = max(0.0, car.speed_mps + a * self.dt_s)
-            car.accel_mps2 = (v_next - car.speed_mps) / self.dt_s
-            car.speed_mps = v_next
-            car.position_m += v_next * self.dt_s
-            self.session.set_speed(car.veh_id, v_next)
+            advance(car, a, self.dt_s)
+            self.session.set_speed(car.veh_id, car.speed_mps)
 
     def _update_track(self, jerk: float, gaps: list[tuple[BackgroundCar, float]]) -> None:
         t, ego, track = self.time_s, self.ego.state, self.track
@@ -220,10 +228,10 @@ class CoSimulation:
         ego_p = self.ego.state.position_m
         if ego_p < self.geometry.ego_route_length_m - ARRIVAL_EPS_M:
             if EGO_ID not in present:
-                raise self.session._error("the ego vanished from SUMO before its route end")
+                raise self.session.error("the ego vanished from SUMO before its route end")
             sumo_p = self._ego_depart_m + self.session.distance_driven(EGO_ID)
             if abs(sumo_p - ego_p) > tol:
-                raise self.session._error(
+                raise self.session.error(
                     f"SUMO has the ego at {sumo_p:.6f} m, the model at "
                     f"{ego_p:.6f} m (tolerance {tol} m)"
                 )
@@ -234,4 +242,4 @@ class CoSimulation:
                 car.in_network = False  # SUMO removes it at its route end
                 continue
             if car.veh_id not in present:
-                raise self.session._error(f"car {car.veh_id} vanished from SUMO")
+                raise self.session.error(f"car {car.veh_id} vanished from SUMO")

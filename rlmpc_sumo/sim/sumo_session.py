@@ -90,7 +90,7 @@ class SumoSession:
         try:
             libsumo.load(self._args())
         except libsumo.TraCIException as exc:
-            raise self._error(f"cannot load network: {exc}") from None
+            raise self.error(f"cannot load network: {exc}") from None
 
     def close(self) -> None:
         if self._started:
@@ -137,7 +137,7 @@ class SumoSession:
             libsumo.vehicle.setSpeedMode(veh_id, SPEED_MODE_IGNORE_ALL)
             libsumo.vehicle.setSpeed(veh_id, speed_mps)
         except libsumo.TraCIException as exc:
-            raise self._error(f"cannot add car {veh_id!r} on {route_id!r}: {exc}") from None
+            raise self.error(f"cannot add car {veh_id!r} on {route_id!r}: {exc}") from None
 
     def check_inserted(self, veh_ids: list[str]) -> None:
         """Raise if SUMO left any of these cars waiting instead of inserting them."""
@@ -145,7 +145,7 @@ class SumoSession:
         missing = [v for v in veh_ids if v not in present]
         if missing:
             pending = set(libsumo.simulation.getPendingVehicles())
-            raise self._error(
+            raise self.error(
                 f"SUMO did not insert car(s) {missing} (pending: "
                 f"{sorted(pending & set(missing))}); their spawn spots overlap "
                 "another car or lie outside the route"
@@ -154,17 +154,17 @@ class SumoSession:
     # --- per step --------------------------------------------------------------------------
     def set_speed(self, veh_id: str, speed_mps: float) -> None:
         if not speed_mps >= 0.0:  # a negative speed would hand the car back to SUMO's model
-            raise self._error(f"commanded speed {speed_mps} m/s for {veh_id!r} is not >= 0")
+            raise self.error(f"commanded speed {speed_mps} m/s for {veh_id!r} is not >= 0")
         try:
             libsumo.vehicle.setSpeed(veh_id, speed_mps)
         except libsumo.TraCIException as exc:
-            raise self._error(f"cannot command car {veh_id!r}: {exc}") from None
+            raise self.error(f"cannot command car {veh_id!r}: {exc}") from None
 
     def step(self) -> None:
         try:
             libsumo.simulationStep()
         except libsumo.TraCIException as exc:
-            raise self._error(f"simulation step failed: {exc}") from None
+            raise self.error(f"simulation step failed: {exc}") from None
         self.step_index += 1
 
     def collisions(self) -> list[tuple[str, str]]:
@@ -178,20 +178,12 @@ class SumoSession:
         """[m] odometer since insertion; route position = depart position + this."""
         return libsumo.vehicle.getDistance(veh_id)
 
-    def xy_angle(self, veh_id: str) -> tuple[float, float, float]:
-        """Front-bumper centre [m] and heading [deg, SUMO convention: 0 = north, clockwise]."""
-        x, y = libsumo.vehicle.getPosition(veh_id)
-        return x, y, libsumo.vehicle.getAngle(veh_id)
-
-    def time_s(self) -> float:
-        return libsumo.simulation.getTime()
-
     # --- helpers ---------------------------------------------------------------------------
     def _require(self) -> None:
         if not self._started:
             raise SimulationError("the SUMO session is not started")
 
-    def _error(self, message: str) -> SimulationError:
+    def error(self, message: str) -> SimulationError:
         return SimulationError(
             f"scenario {self.geometry.name!r}, step {self.step_index}: {message}"
         )

@@ -131,6 +131,14 @@ def _intention_accel(car: BackgroundCar, ego_passed: bool, cfg: TrafficConfig) -
     return saturate(sm, speed_accel(sm, car.speed_mps, slow))
 
 
+def advance(car: BackgroundCar, accel_mps2: float, dt_s: float) -> None:
+    """One semi-implicit Euler step (SUMO's own update for a commanded speed); no reversing."""
+    v_next = max(0.0, car.speed_mps + accel_mps2 * dt_s)
+    car.accel_mps2 = (v_next - car.speed_mps) / dt_s
+    car.speed_mps = v_next
+    car.position_m += v_next * dt_s
+
+
 def traffic_accels(
     cars: list[BackgroundCar], ego_passed: dict[int, bool], cfg: TrafficConfig
 ) -> list[float]:

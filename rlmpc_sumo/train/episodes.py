@@ -47,10 +47,6 @@ def run_episode(
 ) -> EpisodeResult:
     """Roll out one episode; `policy(obs, mask) -> action` (stateful policies reset first)."""
     obs, info = env.reset(seed=seed)
-    ego_spawn = (
-        env.sim.ego.state.speed_mps,
-        env.sim.geometry.crossings[0].p_cross_ego_m - env.sim.ego.state.position_m,
-    )
     obs_list, masks, actions, rewards = [obs], [info["action_mask"]], [], []
     while True:
         action = policy(obs, info["action_mask"])
@@ -74,7 +70,7 @@ def run_episode(
         bool(terminated),
         info["outcome"],
         row,
-        trip_rows(env.sim, index, ego_spawn),
+        trip_rows(env.sim, index),
     )
 
 
