@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from rlmpc_sumo.agent.dqn import DQNAgent, DQNConfig, td_targets
+from rlmpc_sumo.agent.dqn import DQNAgent, DQNConfig, n_step_targets, td_targets
 from rlmpc_sumo.agent.network import QNetConfig, QNetwork, masked_q
 from rlmpc_sumo.agent.replay import EpisodeReplay
 from rlmpc_sumo.errors import CheckpointError, ConfigError
@@ -277,3 +277,31 @@ def test_bad_checkpoints_raise_checkpoint_error_naming_the_file(tmp_path):
         agent.load(other_lr)
     agent.load(other_lr, strict_config=False)  # allowed on request; current lr kept
     assert agent.optimizer.param_groups[0]["lr"] == agent.cfg.lr
+
+
+def test_n_step_targets_by_hand():
+    gamma = 0.5
+    r = torch.tensor([[1.0, 2.0, 3.0, 4.0, 5.0]])
+    v = torch.full((1, 5), 10.0)
+    ends = torch.tensor([[0.0, 0.0, 0.0, 0.0, 1.0]])
+    terminal = n_step_targets(r, ends.clone(), ends, v, gamma, 3)
+    # k=0: 1 + .5*2 + .25*3 + .125*V; k=2 reaches the terminal step 4: no bootstrap
+    assert terminal.tolist() == [[4.0, 5.75, 6.25]]
+    timeout = n_step_targets(r, torch.zeros_like(ends), ends, v, gamma, 3)
+    assert timeout.tolist() == [[4.0, 5.75, 7.5]]  # a timeout bootstraps from its last obs
+    early = torch.tensor([[0.0, 1.0, 0.0, 0.0, 0.0]])  # episode ends after step 1 (timeout)
+    y = n_step_targets(r, torch.zeros_like(early), early, v, gamma, 3)
+    assert y[0, 0].item() == 1 + 0.5 * 2 + 0.25 * 10  # m = 2 steps, then bootstrap
+    assert y[0, 1].item() == 2 + 0.5 * 10
+
+
+def test_n_step_one_equals_one_step_td_targets():
+    torch.manual_seed(0)
+    r, d = torch.randn(3, 4), (torch.rand(3, 4) > 0.7).float()
+    q_on, q_tgt = torch.randn(3, 4, 6), torch.randn(3, 4, 6)
+    mask = torch.rand(3, 4, 6) > 0.3
+    from rlmpc_sumo.agent.dqn import bootstrap_values
+
+    v = bootstrap_values(q_on, q_tgt, mask)
+    y1 = n_step_targets(r, d, d, v, 0.9, 1)
+    assert torch.allclose(y1, td_targets(r, d, q_on, q_tgt, mask, 0.9))

@@ -119,7 +119,8 @@ def train(env, agent: DQNAgent, n_episodes: int, rng: np.random.Generator) -> Ep
         obs, masks, actions, rewards, terminated = run_episode(env, agent, epsilon_at(ep, cfg), rng)
         replay.add_episode(obs, masks, actions, rewards, terminated)
         for _ in range(agent.updates_due(len(actions), len(replay))):
-            agent.update(replay.sample(cfg.batch_size, cfg.seq_len, cfg.burn_in, rng))
+            batch = replay.sample(cfg.batch_size, cfg.seq_len, cfg.burn_in, rng, cfg.n_step - 1)
+            agent.update(batch)
     return replay
 
 
@@ -168,6 +169,23 @@ def test_replay_window_alignment_padding_and_flags():
             assert batch.valid[b, j].item() == float(real and j >= burn_in)
             assert batch.dones[b, j].item() == float(step == 4)
     assert seen_first == {0, 1, 2, 3, 4}
+
+
+def test_replay_lookahead_carries_rewards_and_ends_but_is_not_learned():
+    replay = EpisodeReplay(10)
+    replay.add_episode(*_episode(6), terminated=False)  # a timeout: ends but no done
+    batch = replay.sample(100, 2, 1, np.random.default_rng(0), lookahead=3)
+    assert batch.actions.shape == (100, 6) and batch.obs.shape == (100, 7, 4, 8)
+    assert batch.seq_len == 2 and batch.lookahead == 3
+    for b in range(100):
+        k = int(batch.rewards[b, 1].item())  # first learning transition (rewards[k] = k)
+        for j in range(6):
+            step = j - 1 + k
+            real = 0 <= step < 6
+            assert batch.rewards[b, j].item() == (step if real else 0.0)
+            assert batch.valid[b, j].item() == float(real and 1 <= j < 3)
+            assert batch.ends[b, j].item() == float(step == 5)
+    assert batch.dones.sum().item() == 0.0
 
 
 def test_replay_truncated_episode_has_no_done_and_long_episode_no_reset():
@@ -244,6 +262,34 @@ def test_chain_learns_known_q_value():
     assert q[1] == pytest.approx(gamma**n, abs=0.05)  # stay once, then forward
     assert q[0] > q[1]
     print(f"chain: {agent.n_updates} updates in {time.perf_counter() - t0:.1f} s, Q={q[:2]}")
+
+
+@pytest.mark.parametrize("n_step", [1, 6])
+def test_n_step_targets_reach_the_return_with_a_frozen_target_net(n_step):
+    # The target net is never synced, so one-step targets bootstrap from its random values
+    # forever; 6-step targets cover the whole 5-step chain with real rewards.
+    gamma, n = 0.9, 5
+    cfg = DQNConfig(
+        lr=1e-3,
+        gamma=gamma,
+        n_step=n_step,
+        target_update_every=10**9,
+        epsilon_decay_episodes=150,
+        epsilon_end=0.05,
+        replay_capacity_episodes=100,  # n-step returns are on-policy: drop the random start
+        learning_starts=100,
+        updates_per_decision=0.5,
+    )
+    agent = DQNAgent(cfg, SMALL_NET, seed=0)
+    env = ChainEnv(n=n, max_steps=10)
+    train(env, agent, 300, np.random.default_rng(0))
+    obs, _ = env.reset()
+    agent.reset_episode()
+    error = abs(agent.q_values(obs)[0] - gamma ** (n - 1))
+    if n_step == 1:
+        assert error > 0.15
+    else:
+        assert error < 0.08
 
 
 def _memory_success(agent, rng, n=300, forget_before_answer=False) -> float:

@@ -47,6 +47,9 @@ class DQNConfig:
     Tram 2018 trained 1 step after 3 warm-up steps; 4 lets the LSTM learn to store cues)."""
     burn_in: int = 3
     """Leading window steps that only warm up the LSTM state, no loss, no grad (Tram 2018)."""
+    n_step: int = 1
+    """Steps of real rewards in each TD target before bootstrapping (1 = one-step Q-learning;
+    R2D2 used 5). Longer targets carry terminal rewards back faster with a hard target net."""
     double_dqn: bool = True
     """Double DQN: online net picks the next action, target net rates it (stand-in, DESIGN.md)."""
     huber_delta: float = 1.0
@@ -81,6 +84,7 @@ class DQNConfig:
             "batch_size": self.batch_size >= 1,
             "seq_len": self.seq_len >= 1,
             "burn_in": self.burn_in >= 0,
+            "n_step": self.n_step >= 1,
             "huber_delta": self.huber_delta > 0,
             "target_update_every": self.target_update_every >= 1,
             "tau": 0.0 < self.tau <= 1.0,
@@ -106,6 +110,56 @@ def epsilon_at(episode: int, cfg: DQNConfig) -> float:
     return float(cfg.epsilon_start + frac * (cfg.epsilon_end - cfg.epsilon_start))
 
 
+def n_step_targets(
+    rewards: torch.Tensor,
+    dones: torch.Tensor,
+    ends: torch.Tensor,
+    v_next: torch.Tensor,
+    gamma: float,
+    n: int,
+) -> torch.Tensor:
+    """n-step targets ``sum_{i<m} gamma^i r_{k+i} + gamma^m (1 - done) V(s_{k+m})``.
+
+    Args:
+        rewards, dones, ends: ``(B, L + n - 1)`` per transition; ``ends`` marks an episode's
+            last transition (terminal or timeout), ``dones`` the terminal ones.
+        v_next: ``(B, L + n - 1)``, V of the observation after each transition.
+    Returns ``(B, L)``: for each of the first L transitions, m = n, or fewer where the
+    episode ends earlier (a timeout then bootstraps from its last observation, a terminal
+    state does not).
+    """
+    length = rewards.shape[1] - (n - 1)
+    target = torch.zeros_like(rewards[:, :length])
+    running = torch.ones_like(target)  # 1 while the episode has not ended before step k+i
+    discount = 1.0
+    for i in range(n):
+        sl = slice(i, i + length)
+        target = target + running * discount * rewards[:, sl]
+        stop = ends[:, sl] if i < n - 1 else torch.ones_like(target)
+        target = target + running * stop * discount * gamma * (1.0 - dones[:, sl]) * v_next[:, sl]
+        running = running * (1.0 - ends[:, sl])
+        discount *= gamma
+    return target
+
+
+def bootstrap_values(
+    next_q_online: torch.Tensor,
+    next_q_target: torch.Tensor,
+    next_masks: torch.Tensor,
+    double_dqn: bool = True,
+) -> torch.Tensor:
+    """V(s'): Q_target(s', argmax masked Q_online(s')) (Double DQN) or max masked Q_target;
+    0 where s' allows no action (padding, a terminal observation without a mask)."""
+    next_masks = next_masks.to(torch.bool)
+    any_allowed = next_masks.any(dim=-1)
+    if double_dqn:
+        a_star = masked_q(next_q_online, next_masks).argmax(dim=-1, keepdim=True)
+        v_next = next_q_target.gather(-1, a_star).squeeze(-1)
+    else:
+        v_next = masked_q(next_q_target, next_masks).max(dim=-1).values
+    return torch.where(any_allowed, v_next, torch.zeros_like(v_next))
+
+
 def td_targets(
     rewards: torch.Tensor,
     dones: torch.Tensor,
@@ -128,14 +182,7 @@ def td_targets(
     Where the next observation allows no action (padding, or a terminal observation
     without a mask) V(s') is 0, never -inf / nan.
     """
-    next_masks = next_masks.to(torch.bool)
-    any_allowed = next_masks.any(dim=-1)
-    if double_dqn:
-        a_star = masked_q(next_q_online, next_masks).argmax(dim=-1, keepdim=True)
-        v_next = next_q_target.gather(-1, a_star).squeeze(-1)
-    else:
-        v_next = masked_q(next_q_target, next_masks).max(dim=-1).values
-    v_next = torch.where(any_allowed, v_next, torch.zeros_like(v_next))
+    v_next = bootstrap_values(next_q_online, next_q_target, next_masks, double_dqn)
     not_done = 1.0 - dones.to(v_next.dtype)
     return rewards.to(v_next.dtype) + gamma * not_done * v_next
 
@@ -250,27 +297,32 @@ class DQNAgent:
         All three have shape ``(B, seq_len)``. Burn-in steps run under ``no_grad`` and only
         provide the LSTM state; the target net runs over the whole window.
         """
-        bi = batch.burn_in
+        bi, n, length = batch.burn_in, batch.lookahead + 1, batch.seq_len
         obs, resets = batch.obs, batch.resets
         with torch.no_grad():
             q_tgt, _ = self.target(obs, resets=resets)  # (B, W+1, A)
             state = None
             if bi > 0:
                 _, state = self.online(obs[:, :bi], resets=resets[:, :bi])
-        q_on, _ = self.online(obs[:, bi:], state, resets=resets[:, bi:])  # (B, L+1, A)
-        actions = batch.actions[:, bi:]
-        q_sa = q_on[:, :-1].gather(-1, actions.unsqueeze(-1)).squeeze(-1)  # (B, L)
+        q_on, _ = self.online(obs[:, bi:], state, resets=resets[:, bi:])  # (B, L+n, A)
+        actions = batch.actions[:, bi : bi + length]
+        q_sa = q_on[:, :length].gather(-1, actions.unsqueeze(-1)).squeeze(-1)  # (B, L)
         with torch.no_grad():
-            targets = td_targets(
-                batch.rewards[:, bi:],
-                batch.dones[:, bi:],
+            v_next = bootstrap_values(
                 q_on[:, 1:].detach(),
                 q_tgt[:, bi + 1 :],
                 batch.masks[:, bi + 1 :],
-                self.cfg.gamma,
                 self.cfg.double_dqn,
             )
-        return q_sa, targets, batch.valid[:, bi:]
+            targets = n_step_targets(
+                batch.rewards[:, bi:],
+                batch.dones[:, bi:],
+                batch.ends[:, bi:],
+                v_next,
+                self.cfg.gamma,
+                n,
+            )
+        return q_sa, targets, batch.valid[:, bi : bi + length]
 
     def update(self, batch: SequenceBatch) -> dict[str, float]:
         """One Double-DQN step on a batch of windows; returns ``loss`` and ``q_mean``."""

@@ -4,14 +4,16 @@ A sample is drawn by picking one stored transition uniformly at random (so long 
 are sampled in proportion to their length) and taking it as the first *learning* step of
 a window of ``burn_in + seq_len`` transitions::
 
-    window position  0 ... burn_in-1 | burn_in ... burn_in+seq_len-1 | (+1 final obs)
-                     burn-in         | learning steps (in the loss)   |
+    window position  0 ... burn_in-1 | burn_in ... burn_in+seq_len-1 | lookahead | (+1 obs)
+                     burn-in         | learning steps (in the loss)   | n-step    |
 
 Burn-in steps only warm up the LSTM state (R2D2, Kapturowski et al. 2019; Tram 2018 used
 windows of 4 with the first 3 for warm-up). A window may start before the episode's first
 step (zero padding, ``resets`` marks where the episode really starts, so the network
 zeroes its LSTM state there exactly as when acting) and may run past its last step (zero
 padding, ``valid`` = 0). ``valid`` is 1 only for real transitions in the learning part.
+``lookahead`` = n - 1 extra transitions after the learning part carry the rewards and the
+bootstrap observation of n-step targets; they are never in the loss themselves.
 """
 
 from __future__ import annotations
@@ -38,17 +40,22 @@ class SequenceBatch:
     dones: torch.Tensor
     """(B, W) float32: 1 where the transition ends the episode in a terminal state (no bootstrap)
     (a timeout / truncation is 0: it bootstraps)."""
+    ends: torch.Tensor
+    """(B, W) float32: 1 where the transition is the episode's last (terminal or timeout)."""
     valid: torch.Tensor
-    """(B, W) float32: 1 for real transitions in the learning part (burn-in and padding are 0)."""
+    """(B, W) float32: 1 for real transitions in the learning part (burn-in, lookahead and
+    padding are 0)."""
     resets: torch.Tensor
     """(B, W+1) bool: True at the window position of the episode's first observation."""
     burn_in: int
     """Number of leading window positions that only warm up the LSTM state."""
+    lookahead: int = 0
+    """Number of trailing transitions that only feed n-step targets (n - 1)."""
 
     @property
     def seq_len(self) -> int:
         """Number of learning steps per window."""
-        return self.actions.shape[1] - self.burn_in
+        return self.actions.shape[1] - self.burn_in - self.lookahead
 
 
 class EpisodeReplay:
@@ -133,14 +140,22 @@ class EpisodeReplay:
         self.episodes_added += 1
 
     def sample(
-        self, batch_size: int, seq_len: int, burn_in: int, rng: np.random.Generator
+        self,
+        batch_size: int,
+        seq_len: int,
+        burn_in: int,
+        rng: np.random.Generator,
+        lookahead: int = 0,
     ) -> SequenceBatch:
         """Sample ``batch_size`` windows, each learning part starting at a uniform transition."""
         if len(self) == 0:
             raise ValueError("cannot sample from an empty replay")
-        if seq_len < 1 or burn_in < 0:
-            raise ValueError(f"need seq_len >= 1 and burn_in >= 0, got {seq_len}, {burn_in}")
-        w = burn_in + seq_len
+        if seq_len < 1 or burn_in < 0 or lookahead < 0:
+            raise ValueError(
+                f"need seq_len >= 1, burn_in >= 0, lookahead >= 0, got "
+                f"{seq_len}, {burn_in}, {lookahead}"
+            )
+        w = burn_in + seq_len + lookahead
         n = len(self._episodes)
         cum = np.cumsum(self._lengths[:n])
         flat = rng.integers(0, cum[-1], size=batch_size)
@@ -152,6 +167,7 @@ class EpisodeReplay:
         actions = np.zeros((batch_size, w), dtype=np.int64)
         rewards = np.zeros((batch_size, w), dtype=np.float32)
         dones = np.zeros((batch_size, w), dtype=np.float32)
+        ends = np.zeros((batch_size, w), dtype=np.float32)
         valid = np.zeros((batch_size, w), dtype=np.float32)
         resets = np.zeros((batch_size, w + 1), dtype=bool)
         for b in range(batch_size):
@@ -166,9 +182,10 @@ class EpisodeReplay:
             a_lo, a_hi = o_lo, min(s + w, t)
             actions[b, a_lo - s : a_hi - s] = ep["actions"][a_lo:a_hi]
             rewards[b, a_lo - s : a_hi - s] = ep["rewards"][a_lo:a_hi]
-            valid[b, max(a_lo - s, burn_in) : a_hi - s] = 1.0
-            if ep["terminated"] and a_hi == t:
-                dones[b, t - 1 - s] = 1.0
+            valid[b, max(a_lo - s, burn_in) : min(a_hi - s, burn_in + seq_len)] = 1.0
+            if a_hi == t:
+                ends[b, t - 1 - s] = 1.0
+                dones[b, t - 1 - s] = float(ep["terminated"])
             if s <= 0:
                 resets[b, -s] = True
         return SequenceBatch(
@@ -177,9 +194,11 @@ class EpisodeReplay:
             actions=torch.from_numpy(actions),
             rewards=torch.from_numpy(rewards),
             dones=torch.from_numpy(dones),
+            ends=torch.from_numpy(ends),
             valid=torch.from_numpy(valid),
             resets=torch.from_numpy(resets),
             burn_in=int(burn_in),
+            lookahead=int(lookahead),
         )
 
     def state_dict(self) -> dict:

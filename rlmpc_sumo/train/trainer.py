@@ -205,7 +205,11 @@ class Trainer:
         self.timing["updates"] += due
         for _ in range(due):
             batch = self.replay.sample(
-                self.cfg.dqn.batch_size, self.cfg.dqn.seq_len, self.cfg.dqn.burn_in, self.sample_rng
+                self.cfg.dqn.batch_size,
+                self.cfg.dqn.seq_len,
+                self.cfg.dqn.burn_in,
+                self.sample_rng,
+                lookahead=self.cfg.dqn.n_step - 1,
             )
             losses.append(self.agent.update(batch)["loss"])
         self.recent.append(r.outcome == "success")
