@@ -126,48 +126,64 @@ def simulate(
     default=None,
     help="Transitions in the replay before learning starts (default: config).",
 )
+@click.option(
+    "--config",
+    "config_file",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="TOML file of TrainConfig overrides ([dqn], [env], [net] tables); options given "
+    "on the command line win.",
+)
 @click.option("--out", type=click.Path(path_type=Path), required=True, help="Run folder.")
 @click.option("--resume", is_flag=True, help="Continue the run in OUT from its latest checkpoint.")
-def train(
-    scenario,
-    controller,
-    episodes,
-    seed,
-    workers,
-    eval_every,
-    eval_episodes,
-    decision_steps,
-    epsilon_decay_episodes,
-    learning_starts,
-    out,
-    resume,
-) -> None:
+@click.pass_context
+def train(ctx, config_file, out, resume, **options) -> None:
     """Train a DQN decision policy headless; writes a run folder with CSVs and checkpoints."""
     from dataclasses import replace
 
-    from rlmpc_sumo.env.intersection_env import EnvConfig
+    from rlmpc_sumo.config import load_toml, with_overrides
     from rlmpc_sumo.train.trainer import TrainConfig, load_run_config
     from rlmpc_sumo.train.trainer import train as run
 
     if resume:
-        cfg = replace(load_run_config(out), episodes=episodes)
+        cfg = load_run_config(out)
+        if ctx.get_parameter_source("episodes") == click.core.ParameterSource.COMMANDLINE:
+            cfg = replace(cfg, episodes=options["episodes"])
     else:
-        cfg = TrainConfig(
-            episodes=episodes,
-            seed=seed,
-            workers=workers,
-            eval_every=eval_every,
-            eval_episodes=eval_episodes,
-            env=EnvConfig(scenario=scenario, controller=controller, decision_steps=decision_steps),
-        )
-        dqn = cfg.dqn
-        if epsilon_decay_episodes is not None:
-            dqn = replace(dqn, epsilon_decay_episodes=epsilon_decay_episodes)
-        if learning_starts is not None:
-            dqn = replace(dqn, learning_starts=learning_starts)
-        cfg = replace(cfg, dqn=dqn)
+        cfg = TrainConfig()
+        if config_file is not None:
+            cfg = with_overrides(cfg, load_toml(config_file), str(config_file))
+        cfg = with_overrides(cfg, _given(ctx, options, TRAIN_OPTIONS), "command line")
     run(cfg, out, resume=resume)
     click.echo(f"wrote {out}: train_episodes.csv, evals.csv, checkpoints/latest.pt, best.pt")
+
+
+# command-line option -> its place in TrainConfig
+TRAIN_OPTIONS = {
+    "scenario": ("env", "scenario"),
+    "controller": ("env", "controller"),
+    "decision_steps": ("env", "decision_steps"),
+    "episodes": ("episodes",),
+    "seed": ("seed",),
+    "workers": ("workers",),
+    "eval_every": ("eval_every",),
+    "eval_episodes": ("eval_episodes",),
+    "epsilon_decay_episodes": ("dqn", "epsilon_decay_episodes"),
+    "learning_starts": ("dqn", "learning_starts"),
+}
+
+
+def _given(ctx: click.Context, options: dict, places: dict) -> dict:
+    """The options typed on the command line, as a nested override dict."""
+    out: dict = {}
+    for name, path in places.items():
+        if ctx.get_parameter_source(name) != click.core.ParameterSource.COMMANDLINE:
+            continue
+        node = out
+        for key in path[:-1]:
+            node = node.setdefault(key, {})
+        node[path[-1]] = options[name]
+    return out
 
 
 @cli.command()
@@ -214,42 +230,38 @@ def evaluate(checkpoint, scenario, controller, episodes, seed, workers, out) -> 
 @click.option("--controllers", default="sm,mpc", show_default=True)
 @click.option("--scenarios", default="single,double", show_default=True)
 @click.option("--epsilon-decay-episodes", type=click.IntRange(min=1), default=None)
+@click.option(
+    "--config",
+    "config_file",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="TOML file of ReproduceConfig overrides (e.g. [train.dqn], [train.env]); options "
+    "given on the command line win.",
+)
 @click.option("--summary-only", is_flag=True, help="Only rebuild the tables and the figure.")
-def reproduce(
-    out,
-    seeds,
-    episodes,
-    eval_every,
-    eval_episodes,
-    workers,
-    controllers,
-    scenarios,
-    epsilon_decay_episodes,
-    summary_only,
-) -> None:
+@click.pass_context
+def reproduce(ctx, out, config_file, summary_only, **options) -> None:
     """Train and evaluate SM and MPC agents on single and double crossings (paper, Table I).
     Re-running the same command resumes: finished runs and evaluations are skipped."""
-    from dataclasses import replace
-
+    from rlmpc_sumo.config import load_toml, with_overrides
     from rlmpc_sumo.errors import ConfigError
     from rlmpc_sumo.reproduce import ReproduceConfig, run_all, summarise
 
+    for name in ("seeds", "controllers", "scenarios"):
+        options[name] = [v.strip() for v in options[name].split(",") if v.strip()]
     try:
-        seed_list = tuple(int(s) for s in seeds.split(","))
+        options["seeds"] = [int(s) for s in options["seeds"]]
     except ValueError:
-        raise ConfigError(f"--seeds must be comma-separated integers, got {seeds!r}") from None
-    cfg = ReproduceConfig(
-        seeds=seed_list,
-        episodes=episodes,
-        eval_episodes=eval_episodes,
-        workers=workers,
-        controllers=tuple(controllers.split(",")),
-        scenarios=tuple(scenarios.split(",")),
-    )
-    tcfg = replace(cfg.train, eval_every=eval_every, eval_episodes=eval_episodes)
-    if epsilon_decay_episodes:
-        tcfg = replace(tcfg, dqn=replace(tcfg.dqn, epsilon_decay_episodes=epsilon_decay_episodes))
-    cfg = replace(cfg, train=tcfg)
+        raise ConfigError(
+            f"--seeds must be comma-separated integers, got {options['seeds']}"
+        ) from None
+    given = _given(ctx, options, REPRODUCE_OPTIONS)
+    if "eval_episodes" in given:  # the same number for the training evaluations
+        given.setdefault("train", {})["eval_episodes"] = given["eval_episodes"]
+    cfg = ReproduceConfig()
+    if config_file is not None:
+        cfg = with_overrides(cfg, load_toml(config_file), str(config_file))
+    cfg = with_overrides(cfg, given, "command line")
     for c in cfg.controllers:
         if c not in ("sm", "mpc"):
             raise ConfigError(f"unknown controller {c!r} in --controllers; use sm and/or mpc")
@@ -259,6 +271,19 @@ def reproduce(
         run_all(cfg, out)
     click.echo(f"wrote {out}/table.md, table.csv, curves.png, convergence.csv, dcross.csv")
     click.echo((Path(out) / "table.md").read_text())
+
+
+# command-line option -> its place in ReproduceConfig
+REPRODUCE_OPTIONS = {
+    "seeds": ("seeds",),
+    "episodes": ("episodes",),
+    "eval_episodes": ("eval_episodes",),
+    "eval_every": ("train", "eval_every"),
+    "workers": ("workers",),
+    "controllers": ("controllers",),
+    "scenarios": ("scenarios",),
+    "epsilon_decay_episodes": ("train", "dqn", "epsilon_decay_episodes"),
+}
 
 
 @cli.group()

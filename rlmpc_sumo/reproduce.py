@@ -27,6 +27,8 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from rlmpc_sumo.agent.dqn import read_checkpoint  # noqa: E402
+from rlmpc_sumo.config import differences, to_dict  # noqa: E402
+from rlmpc_sumo.errors import ConfigError  # noqa: E402
 from rlmpc_sumo.rundir import write_run_info  # noqa: E402
 from rlmpc_sumo.train.evaluate import evaluate  # noqa: E402
 from rlmpc_sumo.train.trainer import TrainConfig, train  # noqa: E402
@@ -72,6 +74,7 @@ def _finished(run: Path, episodes: int) -> bool:
 
 def run_all(cfg: ReproduceConfig, out: Path, show_progress: bool = True) -> dict:
     out = Path(out)
+    _check_same_config(cfg, out)
     (out / "runs").mkdir(parents=True, exist_ok=True)
     write_run_info(out, cfg, cfg.seeds[0])
     for controller in cfg.controllers:
@@ -81,6 +84,21 @@ def run_all(cfg: ReproduceConfig, out: Path, show_progress: bool = True) -> dict
                 for which in ("final", "best"):
                     _evaluate_one(cfg, out, controller, scenario, seed, which, show_progress)
     return summarise(cfg, out)
+
+
+def _check_same_config(cfg: ReproduceConfig, out: Path) -> None:
+    """Resuming into a results folder made with other settings would mix two experiments;
+    only the number of episodes may grow (runs then continue from their checkpoints)."""
+    path = out / "config.json"
+    if not path.is_file():
+        return
+    old = json.loads(path.read_text()) | {"episodes": cfg.episodes}
+    changed = differences(old, json.loads(json.dumps(to_dict(cfg))))
+    if changed:
+        raise ConfigError(
+            f"{out} holds a reproduction with other settings ({'; '.join(changed[:3])}); "
+            "re-run it with its own options (see its config.json) or choose a new --out"
+        )
 
 
 def _train_one(cfg, out, controller, scenario, seed, show_progress) -> None:

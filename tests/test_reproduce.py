@@ -1,10 +1,16 @@
 """The reproduction pipeline on a tiny budget: tables, figure, resume-by-skipping."""
 
+import json
+import subprocess
+import sys
 from dataclasses import replace
 
 import pandas as pd
+import pytest
 
 from rlmpc_sumo.agent.dqn import DQNConfig
+from rlmpc_sumo.config import to_dict
+from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.reproduce import ReproduceConfig, run_all
 from rlmpc_sumo.train.trainer import TrainConfig
 
@@ -47,3 +53,76 @@ def test_tiny_reproduction_writes_tables_and_resumes_by_skipping(tmp_path):
     stamp = (out / "runs" / "sm_single_s1" / "train_episodes.csv").stat().st_mtime_ns
     run_all(replace(cfg), out, show_progress=False)  # everything finished: nothing re-run
     assert (out / "runs" / "sm_single_s1" / "train_episodes.csv").stat().st_mtime_ns == stamp
+
+
+def cli(*args):
+    return subprocess.run(
+        [sys.executable, "-m", "rlmpc_sumo.cli", *args], capture_output=True, text=True
+    )
+
+
+def test_reproduce_refuses_to_mix_settings_into_an_existing_folder(tmp_path):
+    out = tmp_path / "rep"
+    out.mkdir()
+    cfg = ReproduceConfig(seeds=(1,), controllers=("sm",), scenarios=("single",))
+    (out / "config.json").write_text(json.dumps(to_dict(cfg)))
+    changed = replace(cfg, train=replace(cfg.train, dqn=DQNConfig(n_step=3)))
+    with pytest.raises(ConfigError, match=r"train\.dqn\.n_step: 1 -> 3"):
+        run_all(changed, out, show_progress=False)
+    assert not (out / "runs").exists()
+
+
+def test_config_file_overrides_and_command_line_wins(tmp_path):
+    toml = tmp_path / "tuned.toml"
+    toml.write_text(
+        "episodes = 4\n[dqn]\nn_step = 3\ntarget_update_every = 7\n[env]\ncontroller = 'sm'\n"
+    )
+    run = tmp_path / "run"
+    result = cli(
+        "train", "--config", str(toml), "--episodes", "2", "--eval-every", "2",
+        "--eval-episodes", "1", "--workers", "1", "--out", str(run),
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    saved = json.loads((run / "config.json").read_text())
+    assert saved["dqn"]["n_step"] == 3 and saved["dqn"]["target_update_every"] == 7
+    assert saved["env"]["controller"] == "sm" and saved["episodes"] == 2  # option beats file
+    assert saved["dqn"]["lr"] == DQNConfig().lr  # untouched keys keep their defaults
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("[dqn]\nn_stepp = 3\n", "unknown key(s) ['n_stepp']"),
+        ("[dqn]\nn_step = 0\n", "n_step=0"),
+        ("[dqn\n", "is not valid TOML"),
+    ],
+)
+def test_bad_config_file_is_one_clear_error(tmp_path, text, message):
+    toml = tmp_path / "bad.toml"
+    for command, table in (("train", "[dqn"), ("reproduce", "[train.dqn")):
+        toml.write_text(text.replace("[dqn", table))  # reproduce nests TrainConfig in [train]
+        result = cli(command, "--config", str(toml), "--out", str(tmp_path / command))
+        assert result.returncode == 2, result.stderr
+        assert message in result.stderr and "Traceback" not in result.stderr
+        assert not (tmp_path / command).exists()
+
+
+def test_command_line_defaults_are_the_config_defaults():
+    from rlmpc_sumo.cli import REPRODUCE_OPTIONS, TRAIN_OPTIONS, cli
+
+    for command, places, cfg in (
+        ("train", TRAIN_OPTIONS, TrainConfig()),
+        ("reproduce", REPRODUCE_OPTIONS, ReproduceConfig()),
+    ):
+        params = {p.name: p for p in cli.commands[command].params}
+        for name, path in places.items():
+            value = to_dict(cfg)
+            for key in path:
+                value = value[key]
+            default = params[name].default
+            if default is None:  # documented as "default: config"
+                continue
+            if isinstance(value, (list, tuple)):
+                default = [type(value[0])(v) for v in str(default).split(",")]
+                value = list(value)
+            assert default == value, (command, name)
