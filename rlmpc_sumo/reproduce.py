@@ -30,7 +30,7 @@ from rlmpc_sumo.agent.dqn import read_checkpoint  # noqa: E402
 from rlmpc_sumo.config import differences, to_dict  # noqa: E402
 from rlmpc_sumo.errors import ConfigError  # noqa: E402
 from rlmpc_sumo.rundir import write_run_info  # noqa: E402
-from rlmpc_sumo.train.evaluate import evaluate  # noqa: E402
+from rlmpc_sumo.train.evaluate import evaluate, trained_episodes  # noqa: E402
 from rlmpc_sumo.train.trainer import TrainConfig, train  # noqa: E402
 
 PAPER = {  # Tram et al. 2019, Table I
@@ -65,7 +65,9 @@ def run_name(controller: str, scenario: str, seed: int) -> str:
 
 
 def _finished(run: Path, episodes: int) -> bool:
-    path = run / "checkpoints" / "latest.pt"
+    """final.pt is written once a run has trained and evaluated all its episodes; it is small
+    and committed, so a finished run is recognised without its (uncommitted) latest.pt."""
+    path = run / "checkpoints" / "final.pt"
     if not path.is_file():
         return False
     extra = read_checkpoint(path)["extra"]
@@ -114,6 +116,11 @@ def _train_one(cfg, out, controller, scenario, seed, show_progress) -> None:
     if _finished(run, cfg.episodes):
         return
     resume = (run / "checkpoints" / "latest.pt").is_file()
+    if not resume and (run / "checkpoints" / "final.pt").is_file():
+        raise ConfigError(
+            f"{run} finished with fewer episodes than {cfg.episodes}; extending it needs its "
+            "checkpoints/latest.pt (with the replay), which is not here; choose a new --out"
+        )
     if not resume and run.exists():  # started but never checkpointed: start over
         shutil.rmtree(run)
     train(tcfg, run, resume=resume, show_progress=show_progress)
@@ -122,11 +129,13 @@ def _train_one(cfg, out, controller, scenario, seed, show_progress) -> None:
 def _evaluate_one(cfg, out, controller, scenario, seed, which, show_progress) -> None:
     name = run_name(controller, scenario, seed)
     dest = out / "evals" / f"{name}_{which}"
-    if (dest / "summary.json").is_file():
-        return
+    ckpt = out / "runs" / name / "checkpoints" / f"{which}.pt"
+    summary = dest / "summary.json"
+    if summary.is_file():  # done, unless the run has trained on since (then score it again)
+        if json.loads(summary.read_text()).get("trained_episodes") == trained_episodes(ckpt):
+            return
     if dest.exists():
         shutil.rmtree(dest)
-    ckpt = out / "runs" / name / "checkpoints" / ("latest.pt" if which == "final" else "best.pt")
     evaluate(
         ckpt,
         dest,

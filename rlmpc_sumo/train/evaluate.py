@@ -8,7 +8,7 @@ from pathlib import Path
 import pandas as pd
 from tqdm import tqdm
 
-from rlmpc_sumo.agent.dqn import DQNAgent
+from rlmpc_sumo.agent.dqn import DQNAgent, read_checkpoint
 from rlmpc_sumo.config import from_dict, to_dict
 from rlmpc_sumo.errors import CheckpointError, ConfigError
 from rlmpc_sumo.record.records import EPISODE_COLUMNS, TRIP_COLUMNS, CsvAppender
@@ -78,6 +78,7 @@ def evaluate(
     summary.update(
         {
             "checkpoint": str(checkpoint),
+            "trained_episodes": trained_episodes(checkpoint),
             "scenario": env_cfg.scenario,
             "controller": env_cfg.controller,
             "seed": seed,
@@ -85,6 +86,11 @@ def evaluate(
     )
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def trained_episodes(checkpoint: Path) -> int | None:
+    """Training episodes behind a checkpoint (None if it does not say)."""
+    return read_checkpoint(Path(checkpoint))["extra"].get("next_episode")
 
 
 def format_summary(s: dict) -> str:
