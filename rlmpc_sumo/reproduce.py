@@ -79,9 +79,10 @@ def run_all(cfg: ReproduceConfig, out: Path, show_progress: bool = True) -> dict
     _check_same_config(cfg, out)
     (out / "runs").mkdir(parents=True, exist_ok=True)
     write_run_info(out, cfg, cfg.seeds[0])
-    for controller in cfg.controllers:
-        for scenario in cfg.scenarios:
-            for seed in cfg.seeds:
+    # seed-major order: an unfinished reproduction already compares every cell on some seeds
+    for seed in cfg.seeds:
+        for controller in cfg.controllers:
+            for scenario in cfg.scenarios:
                 _train_one(cfg, out, controller, scenario, seed, show_progress)
                 for which in ("final", "best"):
                     _evaluate_one(cfg, out, controller, scenario, seed, which, show_progress)
@@ -208,9 +209,10 @@ def table(cfg: ReproduceConfig, out: Path) -> pd.DataFrame:
 
 def convergence(cfg: ReproduceConfig, out: Path) -> pd.DataFrame:
     rows = []
-    for controller in cfg.controllers:
-        for scenario in cfg.scenarios:
-            for seed in cfg.seeds:
+    # seed-major order: an unfinished reproduction already compares every cell on some seeds
+    for seed in cfg.seeds:
+        for controller in cfg.controllers:
+            for scenario in cfg.scenarios:
                 path = out / "runs" / run_name(controller, scenario, seed) / "evals.csv"
                 if not path.is_file():
                     continue
