@@ -27,9 +27,10 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from rlmpc_sumo.agent.dqn import read_checkpoint  # noqa: E402
-from rlmpc_sumo.config import differences, to_dict  # noqa: E402
+from rlmpc_sumo.config import differences, from_dict, to_dict  # noqa: E402
 from rlmpc_sumo.errors import ConfigError  # noqa: E402
 from rlmpc_sumo.rundir import write_run_info  # noqa: E402
+from rlmpc_sumo.simulate import run_action_batch  # noqa: E402
 from rlmpc_sumo.train.evaluate import evaluate, trained_episodes  # noqa: E402
 from rlmpc_sumo.train.trainer import TrainConfig, train  # noqa: E402
 
@@ -55,6 +56,8 @@ class ReproduceConfig:
     workers: int = 0  # rollout processes per run; 0 = one per core
     controllers: tuple[str, ...] = ("sm", "mpc")  # agents compared
     scenarios: tuple[str, ...] = ("single", "double")  # double: d_cross drawn per episode
+    baseline_actions: tuple[str, ...] = ("take_way", "give_way")  # fixed-action policies scored
+    # on the same test episodes: what the DQN must beat
     convergence_tolerance: float = 0.01  # within 1 point of the final plateau
     bootstrap_samples: int = 2000  # resamples for the intervals
     train: TrainConfig = field(default_factory=TrainConfig)  # everything else of a run
@@ -86,6 +89,10 @@ def run_all(cfg: ReproduceConfig, out: Path, show_progress: bool = True) -> dict
                 _train_one(cfg, out, controller, scenario, seed, show_progress)
                 for which in ("final", "best"):
                     _evaluate_one(cfg, out, controller, scenario, seed, which, show_progress)
+    for controller in cfg.controllers:
+        for scenario in cfg.scenarios:
+            for action in cfg.baseline_actions:
+                _baseline_one(cfg, out, controller, scenario, action, show_progress)
     return summarise(cfg, out)
 
 
@@ -95,8 +102,10 @@ def _check_same_config(cfg: ReproduceConfig, out: Path) -> None:
     path = out / "config.json"
     if not path.is_file():
         return
-    old = json.loads(path.read_text()) | {"episodes": cfg.episodes}
-    changed = differences(old, json.loads(json.dumps(to_dict(cfg))))
+    # keys this version added take their defaults, as the older version behaved
+    saved = from_dict(ReproduceConfig, json.loads(path.read_text()), str(path))
+    plain = lambda c: json.loads(json.dumps(to_dict(c)))  # noqa: E731 (tuples -> lists)
+    changed = differences(plain(replace(saved, episodes=cfg.episodes)), plain(cfg))
     if changed:
         raise ConfigError(
             f"{out} holds a reproduction with other settings ({'; '.join(changed[:3])}); "
@@ -148,6 +157,18 @@ def _evaluate_one(cfg, out, controller, scenario, seed, which, show_progress) ->
     )
 
 
+def _baseline_one(cfg, out, controller, scenario, action, show_progress) -> None:
+    dest = out / "baselines" / f"{controller}_{scenario}_{action}"
+    done = dest / "episodes.csv"
+    if done.is_file() and len(pd.read_csv(done)) == cfg.eval_episodes:
+        return
+    if dest.exists():
+        shutil.rmtree(dest)
+    env = replace(cfg.train.env, scenario=scenario, controller=controller)
+    info = {"env": to_dict(env), "action": action, "episodes": cfg.eval_episodes}
+    run_action_batch(env, action, cfg.eval_episodes, cfg.test_seed, dest, info, show_progress)
+
+
 # --- summaries ------------------------------------------------------------------------------
 def bootstrap_rate(per_seed: list[np.ndarray], n: int, rng: np.random.Generator) -> tuple:
     """Mean rate and 95% interval, resampling seeds then episodes within each seed."""
@@ -169,50 +190,58 @@ def _load_evals(out: Path, controller: str, scenario: str, seeds, which: str) ->
     return frames
 
 
+def _rates(frames: list, n: int, rng: np.random.Generator) -> dict:
+    """Outcome rates and CTR with two-level bootstrap intervals over `frames` (one per seed)."""
+    row = {}
+    for name in ("success", "collision", "timeout"):
+        per_seed = [(f.outcome == name).to_numpy(float) for f in frames]
+        rate = f"{name}_rate"
+        row[rate], row[f"{rate}_lo"], row[f"{rate}_hi"] = bootstrap_rate(per_seed, n, rng)
+    fails = [f[f.outcome != "success"] for f in frames]
+    per_seed = [(f.outcome == "collision").to_numpy(float) for f in fails if len(f)]
+    if per_seed:
+        row["ctr"], row["ctr_lo"], row["ctr_hi"] = bootstrap_rate(per_seed, n, rng)
+    return row
+
+
 def table(cfg: ReproduceConfig, out: Path) -> pd.DataFrame:
+    """One row per controller, scenario and checkpoint (final, best), then the fixed-action
+    baselines (checkpoint 'always <action>', seeds = 0: no training behind them)."""
     rng = np.random.default_rng(0)
     rows = []
     for controller in cfg.controllers:
         for scenario in cfg.scenarios:
-            for which in ("final", "best"):
-                frames = _load_evals(out, controller, scenario, cfg.seeds, which)
-                if not frames:
-                    continue
-                row = {
-                    "controller": controller,
-                    "scenario": scenario,
-                    "checkpoint": which,
-                    "seeds": len(frames),
-                    "episodes": sum(len(f) for f in frames),
-                }
-                for name, fn in [
-                    ("success_rate", lambda f: f.outcome == "success"),
-                    ("collision_rate", lambda f: f.outcome == "collision"),
-                    ("timeout_rate", lambda f: f.outcome == "timeout"),
-                ]:
-                    per_seed = [fn(f).to_numpy(float) for f in frames]
-                    row[name], row[f"{name}_lo"], row[f"{name}_hi"] = bootstrap_rate(
-                        per_seed, cfg.bootstrap_samples, rng
-                    )
-                fails = [f[f.outcome != "success"] for f in frames]
-                per_seed = [(f.outcome == "collision").to_numpy(float) for f in fails if len(f)]
-                if per_seed:
-                    row["ctr"], row["ctr_lo"], row["ctr_hi"] = bootstrap_rate(
-                        per_seed, cfg.bootstrap_samples, rng
-                    )
-                paper = PAPER.get((controller, scenario), {})
-                row["paper_success_rate"] = paper.get("success_rate", np.nan)
-                row["paper_ctr"] = paper.get("ctr", np.nan)
-                rows.append(row)
+            cells = [
+                (which, len(frames), frames)
+                for which in ("final", "best")
+                if (frames := _load_evals(out, controller, scenario, cfg.seeds, which))
+            ]
+            for action in cfg.baseline_actions:
+                path = out / "baselines" / f"{controller}_{scenario}_{action}" / "episodes.csv"
+                if path.is_file():
+                    cells.append((f"always {action}", 0, [pd.read_csv(path)]))
+            paper = PAPER.get((controller, scenario), {})
+            for which, seeds, frames in cells:
+                rows.append(
+                    {
+                        "controller": controller,
+                        "scenario": scenario,
+                        "checkpoint": which,
+                        "seeds": seeds,
+                        "episodes": sum(len(f) for f in frames),
+                        **_rates(frames, cfg.bootstrap_samples, rng),
+                        "paper_success_rate": paper.get("success_rate", np.nan),
+                        "paper_ctr": paper.get("ctr", np.nan),
+                    }
+                )
     return pd.DataFrame(rows)
 
 
 def convergence(cfg: ReproduceConfig, out: Path) -> pd.DataFrame:
     rows = []
-    # seed-major order: an unfinished reproduction already compares every cell on some seeds
-    for seed in cfg.seeds:
-        for controller in cfg.controllers:
-            for scenario in cfg.scenarios:
+    for controller in cfg.controllers:
+        for scenario in cfg.scenarios:
+            for seed in cfg.seeds:
                 path = out / "runs" / run_name(controller, scenario, seed) / "evals.csv"
                 if not path.is_file():
                     continue
@@ -303,7 +332,7 @@ def _markdown(tab: pd.DataFrame) -> str:
             f"| {r.controller} | {r.scenario} | {r.checkpoint} | {r.success_rate:.3f} "
             f"[{r.success_rate_lo:.3f}, {r.success_rate_hi:.3f}] | {r.paper_success_rate:.3f} | "
             f"{r.collision_rate:.3f} | {r.timeout_rate:.3f} | {ctr} | {r.paper_ctr:.2f} | "
-            f"{r.seeds} x {r.episodes // max(r.seeds, 1)} |"
+            f"{r.seeds if r.seeds else 'fixed'} x {r.episodes // max(r.seeds, 1)} |"
         )
     return "\n".join(lines) + "\n"
 

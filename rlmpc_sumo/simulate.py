@@ -84,31 +84,40 @@ def fixed_policy(action: str, rng: np.random.Generator):
 
 def simulate_controller(cfg: SimulateConfig, out: Path, show_progress: bool) -> dict[str, int]:
     """The batch with the MPC or SM ego under a fixed or random action policy."""
-    from rlmpc_sumo.env.intersection_env import EnvConfig, IntersectionEnv
+    from rlmpc_sumo.env.intersection_env import EnvConfig
+
+    env_cfg = EnvConfig(
+        scenario=cfg.scenario,
+        controller=cfg.ego_policy,
+        decision_steps=cfg.decision_steps,
+        sumo=cfg.sumo,
+        traffic=cfg.traffic,
+        episode=cfg.episode,
+    )
+    return run_action_batch(env_cfg, cfg.action, cfg.episodes, cfg.seed, out, cfg, show_progress)
+
+
+def run_action_batch(
+    env_cfg, action: str, episodes: int, seed: int, out: Path, info, show_progress: bool = True
+) -> dict[str, int]:
+    """`episodes` episodes of the env under one fixed action (or random) into `out`; episode k
+    has seed episode_seed(seed, k), as in a DQN evaluation. `info` is written as config.json."""
+    from rlmpc_sumo.env.intersection_env import IntersectionEnv
     from rlmpc_sumo.train.episodes import DECISION_COLUMNS, episode_seed, run_episode
 
-    fixed_policy(cfg.action, np.random.default_rng(0))  # validate before starting anything
-    env = IntersectionEnv(
-        EnvConfig(
-            scenario=cfg.scenario,
-            controller=cfg.ego_policy,
-            decision_steps=cfg.decision_steps,
-            sumo=cfg.sumo,
-            traffic=cfg.traffic,
-            episode=cfg.episode,
-        )
-    )
+    fixed_policy(action, np.random.default_rng(0))  # validate before starting anything
+    env = IntersectionEnv(env_cfg)
     counts = {o.value: 0 for o in Outcome if o is not Outcome.RUNNING}
     try:
         out = prepare_run_dir(out)
-        write_run_info(out, cfg, cfg.seed)
+        write_run_info(out, info, seed)
         episodes_csv = CsvAppender(out / "episodes.csv", EPISODE_COLUMNS + DECISION_COLUMNS)
         trips_csv = CsvAppender(out / "trips.csv", TRIP_COLUMNS)
-        name = f"{cfg.ego_policy}:{cfg.action}"
-        bar = tqdm(range(cfg.episodes), desc="episodes", unit="ep", disable=not show_progress)
+        name = f"{env_cfg.controller}:{action}"
+        bar = tqdm(range(episodes), desc="episodes", unit="ep", disable=not show_progress)
         for k in bar:
-            policy = fixed_policy(cfg.action, episode_rng(cfg.seed, k))
-            r = run_episode(env, policy, k, episode_seed(cfg.seed, k), name, cfg.seed)
+            policy = fixed_policy(action, episode_rng(seed, k))
+            r = run_episode(env, policy, k, episode_seed(seed, k), name, seed)
             episodes_csv.append([r.episode_row])
             trips_csv.append(r.trip_rows)
             counts[r.outcome] += 1

@@ -31,12 +31,18 @@ def test_tiny_reproduction_writes_tables_and_resumes_by_skipping(tmp_path):
         scenarios=("single", "double"),
         train=train,
         bootstrap_samples=200,
+        baseline_actions=("take_way",),
     )
     out = tmp_path / "rep"
     run_all(cfg, out, show_progress=False)
     table = pd.read_csv(out / "table.csv")
-    assert len(table) == 4  # single/double x final/best
-    assert set(table["checkpoint"]) == {"final", "best"}
+    assert len(table) == 6  # single/double x final/best/always take_way
+    assert set(table["checkpoint"]) == {"final", "best", "always take_way"}
+    baseline = table[table["checkpoint"] == "always take_way"]
+    assert (baseline["seeds"] == 0).all() and (baseline["episodes"] == 3).all()
+    assert (baseline["timeout_rate"] == 0).all()  # a take-way ego never waits
+    ep = pd.read_csv(out / "baselines" / "sm_single_take_way" / "episodes.csv")
+    assert (ep["seed"] == cfg.test_seed).all() and set(ep["actions"].str[:8]) == {"take_way"}
     for name in ("success_rate", "collision_rate", "timeout_rate"):
         assert ((table[f"{name}_lo"] <= table[name]) & (table[name] <= table[f"{name}_hi"])).all()
     sums = table[["success_rate", "collision_rate", "timeout_rate"]].sum(axis=1)
@@ -50,9 +56,21 @@ def test_tiny_reproduction_writes_tables_and_resumes_by_skipping(tmp_path):
     ep = pd.read_csv(out / "evals" / "sm_single_s1_final" / "episodes.csv")
     assert (ep["seed"] == cfg.test_seed).all()
 
-    stamp = (out / "runs" / "sm_single_s1" / "train_episodes.csv").stat().st_mtime_ns
+    files = [
+        out / "runs" / "sm_single_s1" / "train_episodes.csv",
+        out / "evals" / "sm_single_s1_final" / "episodes.csv",
+        out / "baselines" / "sm_single_take_way" / "episodes.csv",
+    ]
+    stamps = [f.stat().st_mtime_ns for f in files]
     run_all(replace(cfg), out, show_progress=False)  # everything finished: nothing re-run
-    assert (out / "runs" / "sm_single_s1" / "train_episodes.csv").stat().st_mtime_ns == stamp
+    assert [f.stat().st_mtime_ns for f in files] == stamps
+
+    # a fresh clone has final.pt but not latest.pt (with the replay): no silent restart
+    (out / "runs" / "sm_single_s1" / "checkpoints" / "latest.pt").unlink()
+    run_all(cfg, out, show_progress=False)  # finished runs still count as finished
+    with pytest.raises(ConfigError, match="finished with fewer episodes than 12"):
+        run_all(replace(cfg, episodes=12), out, show_progress=False)
+    assert files[0].stat().st_mtime_ns == stamps[0]
 
 
 def cli(*args):
