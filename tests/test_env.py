@@ -7,6 +7,8 @@ from gymnasium.utils.env_checker import check_env
 
 from rlmpc_sumo.env import ENV_ID, EnvConfig, IntersectionEnv
 from rlmpc_sumo.errors import ConfigError, ControllerError, SimulationError
+from rlmpc_sumo.sim.cosim import EpisodeConfig
+from rlmpc_sumo.sim.traffic import TrafficConfig
 
 
 @pytest.fixture
@@ -150,3 +152,38 @@ def test_info_carries_mpc_feedback(env_factory):
     assert set(info) >= {"outcome", "p_crash", "p_comf", "solve_time_s", "action_mask"}
     assert 0.0 <= info["p_comf"] <= 1.0 and info["p_crash"] in (0.0, 1.0)
     assert info["solve_time_s"] > 0.0
+
+
+def test_spawn_measured_from_the_route_start_reads_p0_as_a_frenet_position(env_factory):
+    # paper: p0 in [10, 55] m as a position along the route; the approach roads are 100 m
+    env = env_factory(
+        scenario="double",
+        controller="sm",
+        episode=EpisodeConfig(spawn_measured_from="route_start"),
+        traffic=TrafficConfig(spawn_measured_from="route_start"),
+    )
+    ego_d, car_d = [], []
+    for seed in range(40):
+        env.reset(seed=seed)
+        ego_d.append(env.sim.ego_spawn[1])
+        car_d += [c.spawn_distance_m for c in env.sim.cars]
+        for c in env.sim.cars:  # the car's front sits p0 along its own route
+            assert c.position_m == pytest.approx(c.crossing.p_cross_own_m - c.spawn_distance_m)
+    for d in (ego_d, car_d):
+        assert 45.0 <= min(d) and max(d) <= 90.0 and max(d) - min(d) > 25.0
+
+
+@pytest.mark.parametrize(
+    "episode, traffic, message",
+    [
+        ({"spawn_measured_from": "origin"}, {}, "must be one of crossing, route_start"),
+        ({"ego_spawn_distance_m": (10.0, 99.0)}, {}, "ego spawn range 10.0-99.0 m"),
+        ({}, {"spawn_distance_m": (0.0, 30.0)}, "background car spawn range 0.0-30.0 m"),
+        ({"spawn_measured_from": "route_start", "ego_spawn_distance_m": (2.0, 55.0)}, {}, "98"),
+    ],
+)
+def test_spawn_ranges_off_the_road_are_clear_errors(episode, traffic, message):
+    with pytest.raises(ConfigError, match=message):
+        IntersectionEnv(
+            EnvConfig(episode=EpisodeConfig(**episode), traffic=TrafficConfig(**traffic))
+        )

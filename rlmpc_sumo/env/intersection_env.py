@@ -32,6 +32,7 @@ from rlmpc_sumo.env.observation import (
 from rlmpc_sumo.env.reward import RewardConfig, shaping_reward, terminal_reward
 from rlmpc_sumo.errors import ConfigError, SimulationError
 from rlmpc_sumo.scenario.catalog import load_scenarios
+from rlmpc_sumo.scenario.network import CAR_LENGTH_M
 from rlmpc_sumo.sim.cosim import CoSimulation, EpisodeConfig, Outcome
 from rlmpc_sumo.sim.sumo_session import SumoConfig
 from rlmpc_sumo.sim.traffic import TrafficConfig
@@ -69,6 +70,28 @@ def _validate(cfg: EnvConfig) -> None:
         )
 
 
+SPAWN_FRAMES = ("crossing", "route_start")
+
+
+def _check_spawn_fits(spec, cfg: EnvConfig) -> None:
+    """Every spawn must put a whole car on its approach road, before the crossing point."""
+    ego = ("ego", cfg.episode.ego_spawn_distance_m, cfg.episode.spawn_measured_from)
+    cars = ("background car", cfg.traffic.spawn_distance_m, cfg.traffic.spawn_measured_from)
+    roads = [(ego, spec.ego.approach_m)] + [(cars, c.approach_m) for c in spec.crossings]
+    for (who, (lo, hi), frame), approach in roads:
+        if frame not in SPAWN_FRAMES:
+            raise ConfigError(
+                f"{who} spawn_measured_from must be one of {', '.join(SPAWN_FRAMES)}, got {frame!r}"
+            )
+        near, far = (lo, hi) if frame == "crossing" else (approach - hi, approach - lo)
+        if not 0.0 < near <= far <= approach - CAR_LENGTH_M:
+            raise ConfigError(
+                f"scenario {spec.name}: {who} spawn range {lo}-{hi} m (from the {frame}) "
+                f"puts cars {near:g}-{far:g} m before the crossing point, outside "
+                f"(0, {approach - CAR_LENGTH_M:g}] m of its {approach:g} m approach road"
+            )
+
+
 class IntersectionEnv(gym.Env):
     """Decide when to drive: Discrete(6) actions over four observed cars."""
 
@@ -79,6 +102,7 @@ class IntersectionEnv(gym.Env):
         _validate(self.cfg)
         self.scenarios = load_scenarios(self.cfg.scenario)
         for spec, _ in self.scenarios:
+            _check_spawn_fits(spec, self.cfg)
             if self.cfg.controller == "mpc" and spec.ego.speed_limit_mps > self.cfg.mpc.v_max_mps:
                 raise ConfigError(
                     f"scenario {spec.name}: speed limit {spec.ego.speed_limit_mps} "

@@ -44,7 +44,10 @@ class EpisodeConfig:
 
     timeout_s: float = 25.0  # [s] tau_m (paper)
     ego_spawn_speed_mps: tuple[float, float] = (10.0, 30.0)  # [m/s] uniform range (paper)
-    ego_spawn_distance_m: tuple[float, float] = (10.0, 55.0)  # [m] to first crossing (paper)
+    ego_spawn_distance_m: tuple[float, float] = (10.0, 55.0)  # [m] uniform range (paper's p0)
+    spawn_measured_from: str = "crossing"  # what that range measures: "crossing" = front
+    # distance to the first crossing point; "route_start" = position along the route from its
+    # start (the paper's Frenet position p0; with a 100 m approach: 45-90 m to the crossing)
     safety_margin_m: float = 0.0  # [m] Python check: gap below this is a collision
     mirror_tolerance_m: float = 1e-6  # [m] SUMO vs model position; larger is an error
 
@@ -107,8 +110,10 @@ class CoSimulation:
             self.session.switch(geometry)
         if ego_state is None:
             v0 = float(rng.uniform(*cfg.ego_spawn_speed_mps))
-            d0 = float(rng.uniform(*cfg.ego_spawn_distance_m))
-            ego_state = EgoState(self.geometry.crossings[0].p_cross_ego_m - d0, v0, 0.0)
+            p0 = float(rng.uniform(*cfg.ego_spawn_distance_m))
+            p_cross = self.geometry.crossings[0].p_cross_ego_m
+            position = p_cross - p0 if cfg.spawn_measured_from == "crossing" else p0
+            ego_state = EgoState(position, v0, 0.0)
         self.cars = (
             cars
             if cars is not None

@@ -43,7 +43,9 @@ class TrafficConfig:
     min_cars: int = 1  # fewest background cars per episode
     max_cars: int = 4  # most background cars per episode (paper: up to four)
     spawn_speed_mps: tuple[float, float] = (10.0, 30.0)  # [m/s] uniform range (paper)
-    spawn_distance_m: tuple[float, float] = (10.0, 55.0)  # [m] front to crossing point (paper)
+    spawn_distance_m: tuple[float, float] = (10.0, 55.0)  # [m] uniform range (paper's p0)
+    spawn_measured_from: str = "crossing"  # "crossing": front distance to the crossing point;
+    # "route_start": position along the car's route from its start (Frenet p0, as the ego's)
     spawn_brake_mps2: float = 5.0  # [m/s^2] a follower must be able to stop behind its leader
     spawn_extra_gap_m: float = 2.0  # [m] bumper gap on top of that braking distance
     cautious_speed_fraction: float = 0.3  # cautious cars slow to this fraction of set speed
@@ -107,6 +109,8 @@ def spawn_traffic(
             intention = list(Intention)[int(rng.integers(3))]
             v = float(rng.uniform(*cfg.spawn_speed_mps))
             d = float(rng.uniform(*cfg.spawn_distance_m))
+            if cfg.spawn_measured_from == "route_start":
+                d = cross.p_cross_own_m - d
             if _spawn_ok(d, v, placed[cross.index], cfg):
                 break
         else:  # lanes are full: fewer cars this episode, drawn deterministically
