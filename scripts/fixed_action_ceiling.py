@@ -4,6 +4,8 @@ reports each one's success rate and the share of episodes that at least one of t
 a rough lower bound on what a switching policy can reach with that controller.
 
     python scripts/fixed_action_ceiling.py --controller sm --scenario single --episodes 300
+    python scripts/fixed_action_ceiling.py --controller sm --scenario single \
+        --config results/configs/protocol_e10000.toml      # the env of a reproduction config
 """
 
 import argparse
@@ -12,8 +14,9 @@ from pathlib import Path
 
 import pandas as pd
 
-from rlmpc_sumo.env.intersection_env import ACTION_NAMES
-from rlmpc_sumo.simulate import SimulateConfig, simulate
+from rlmpc_sumo.config import load_toml, with_overrides
+from rlmpc_sumo.env.intersection_env import ACTION_NAMES, EnvConfig
+from rlmpc_sumo.simulate import run_action_batch
 
 
 def main() -> None:
@@ -22,18 +25,18 @@ def main() -> None:
     ap.add_argument("--scenario", default="single")
     ap.add_argument("--episodes", type=int, default=300)
     ap.add_argument("--seed", type=int, default=2019, help="2019 = the evaluation seed set")
+    ap.add_argument("--config", help="a reproduce TOML: its [train.env] settings are used")
     args = ap.parse_args()
+    env = EnvConfig(scenario=args.scenario, controller=args.controller)
+    if args.config:
+        overrides = load_toml(args.config).get("train", {}).get("env", {})
+        env = with_overrides(env, overrides, args.config)
     outcomes = {}
     with tempfile.TemporaryDirectory() as tmp:
         for action in ACTION_NAMES:
-            cfg = SimulateConfig(
-                scenario=args.scenario,
-                episodes=args.episodes,
-                seed=args.seed,
-                ego_policy=args.controller,
-                action=action,
+            run_action_batch(
+                env, action, args.episodes, args.seed, Path(tmp) / action, {}, show_progress=False
             )
-            simulate(cfg, Path(tmp) / action, show_progress=False)
             ep = pd.read_csv(Path(tmp) / action / "episodes.csv").set_index("episode")
             outcomes[action] = ep["outcome"]
     table = pd.DataFrame(outcomes)
