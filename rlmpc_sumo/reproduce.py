@@ -218,8 +218,8 @@ def table(cfg: ReproduceConfig, out: Path) -> pd.DataFrame:
             ]
             for action in cfg.baseline_actions:
                 path = out / "baselines" / f"{controller}_{scenario}_{action}" / "episodes.csv"
-                if path.is_file():
-                    cells.append((f"always {action}", 0, [pd.read_csv(path)]))
+                if path.is_file() and len(frame := pd.read_csv(path)) == cfg.eval_episodes:
+                    cells.append((f"always {action}", 0, [frame]))  # unfinished ones wait
             paper = PAPER.get((controller, scenario), {})
             for which, seeds, frames in cells:
                 rows.append(

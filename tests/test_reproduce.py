@@ -11,7 +11,7 @@ import pytest
 from rlmpc_sumo.agent.dqn import DQNConfig
 from rlmpc_sumo.config import to_dict
 from rlmpc_sumo.errors import ConfigError
-from rlmpc_sumo.reproduce import ReproduceConfig, run_all
+from rlmpc_sumo.reproduce import ReproduceConfig, run_all, table
 from rlmpc_sumo.train.trainer import TrainConfig
 
 
@@ -117,8 +117,8 @@ def test_config_file_overrides_and_command_line_wins(tmp_path):
 )
 def test_bad_config_file_is_one_clear_error(tmp_path, text, message):
     toml = tmp_path / "bad.toml"
-    for command, table in (("train", "[dqn"), ("reproduce", "[train.dqn")):
-        toml.write_text(text.replace("[dqn", table))  # reproduce nests TrainConfig in [train]
+    for command, header in (("train", "[dqn"), ("reproduce", "[train.dqn")):
+        toml.write_text(text.replace("[dqn", header))  # reproduce nests TrainConfig in [train]
         result = cli(command, "--config", str(toml), "--out", str(tmp_path / command))
         assert result.returncode == 2, result.stderr
         assert message in result.stderr and "Traceback" not in result.stderr
@@ -144,3 +144,14 @@ def test_command_line_defaults_are_the_config_defaults():
                 default = [type(value[0])(v) for v in str(default).split(",")]
                 value = list(value)
             assert default == value, (command, name)
+
+
+def test_table_lists_only_finished_baselines(tmp_path):
+    cfg = ReproduceConfig(controllers=("sm",), scenarios=("single",), eval_episodes=3)
+    for action, outcomes in (("take_way", ["success"] * 3), ("give_way", ["timeout"] * 2)):
+        folder = tmp_path / "baselines" / f"sm_single_{action}"
+        folder.mkdir(parents=True)
+        pd.DataFrame({"outcome": outcomes}).to_csv(folder / "episodes.csv", index=False)
+    tab = table(cfg, tmp_path)
+    assert tab["checkpoint"].tolist() == ["always take_way"]  # give way: 2 of 3 episodes so far
+    assert tab["success_rate"].iloc[0] == 1.0
