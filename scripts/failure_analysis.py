@@ -53,8 +53,9 @@ def main() -> None:
     ap.add_argument("--which", default="final", choices=["final", "best"])
     args = ap.parse_args()
     df = load(args.results, args.which)
-    df["spawn_distance"] = pd.cut(df["spawn_distance_m"], [10, 25, 40, 55])
-    df["spawn_speed"] = pd.cut(df["spawn_speed_mps"], [10, 17, 24, 30])
+    # thirds of the observed ranges (the spawn reading decides the distances: 10-55 or 45-90 m)
+    df["spawn_distance"] = pd.cut(df["spawn_distance_m"], 3, precision=0)
+    df["spawn_speed"] = pd.cut(df["spawn_speed_mps"], 3, precision=0)
     pd.set_option("display.width", 120)
     for by in (
         "scenario",
