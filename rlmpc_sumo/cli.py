@@ -8,6 +8,18 @@ import click
 from rlmpc_sumo.errors import RlmpcError
 
 
+def config_option(config_name: str, tables: str):
+    """--config FILE: TOML overrides of a config dataclass (stored as config_file)."""
+    return click.option(
+        "--config",
+        "config_file",
+        type=click.Path(path_type=Path),
+        default=None,
+        help=f"TOML file of {config_name} overrides (e.g. {tables} tables); options given on "
+        "the command line win.",
+    )
+
+
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 def cli() -> None:
     """Learning when to drive in intersections: DQN decisions, MPC control, SUMO traffic."""
@@ -126,14 +138,7 @@ def simulate(
     default=None,
     help="Transitions in the replay before learning starts (default: config).",
 )
-@click.option(
-    "--config",
-    "config_file",
-    type=click.Path(path_type=Path),
-    default=None,
-    help="TOML file of TrainConfig overrides ([dqn], [env], [net] tables); options given "
-    "on the command line win.",
-)
+@config_option("TrainConfig", "[dqn], [env], [net]")
 @click.option("--out", type=click.Path(path_type=Path), required=True, help="Run folder.")
 @click.option("--resume", is_flag=True, help="Continue the run in OUT from its latest checkpoint.")
 @click.pass_context
@@ -230,14 +235,7 @@ def evaluate(checkpoint, scenario, controller, episodes, seed, workers, out) -> 
 @click.option("--controllers", default="sm,mpc", show_default=True)
 @click.option("--scenarios", default="single,double", show_default=True)
 @click.option("--epsilon-decay-episodes", type=click.IntRange(min=1), default=None)
-@click.option(
-    "--config",
-    "config_file",
-    type=click.Path(path_type=Path),
-    default=None,
-    help="TOML file of ReproduceConfig overrides (e.g. [train.dqn], [train.env]); options "
-    "given on the command line win.",
-)
+@config_option("ReproduceConfig", "[train.dqn], [train.env]")
 @click.option("--summary-only", is_flag=True, help="Only rebuild the tables and the figure.")
 @click.pass_context
 def reproduce(ctx, out, config_file, summary_only, **options) -> None:
