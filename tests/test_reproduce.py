@@ -155,3 +155,16 @@ def test_table_lists_only_finished_baselines(tmp_path):
     tab = table(cfg, tmp_path)
     assert tab["checkpoint"].tolist() == ["always take_way"]  # give way: 2 of 3 episodes so far
     assert tab["success_rate"].iloc[0] == 1.0
+
+
+def test_the_committed_protocol_config_resolves():
+    from pathlib import Path
+
+    from rlmpc_sumo.config import load_toml, with_overrides
+
+    path = Path(__file__).resolve().parents[1] / "results/configs/protocol_e10000.toml"
+    cfg = with_overrides(ReproduceConfig(), load_toml(path), str(path))
+    assert (cfg.episodes, cfg.seeds, cfg.eval_episodes) == (10_000, (1, 2, 3), 300)
+    assert cfg.train.env.episode.spawn_measured_from == "route_start"
+    assert cfg.train.env.traffic.spawn_measured_from == "route_start"
+    assert (cfg.train.dqn.n_step, cfg.train.dqn.target_update_every) == (3, 1000)
