@@ -87,6 +87,12 @@ def test_resume_after_interruption_continues_without_gaps_or_duplicates(tmp_path
     assert evals["after_episodes"].tolist() == [6, 12]
     assert (tmp_path / "broken" / "run.json").is_file()  # the original command is kept
     assert (tmp_path / "broken" / "run_resumed_at_6.json").is_file()
+    # timing covers the whole run: the checkpointed first part plus the resumed part
+    timing = json.loads((tmp_path / "broken" / "timing.json").read_text())
+    whole = json.loads((tmp_path / "straight" / "timing.json").read_text())
+    assert timing["episodes"] == whole["episodes"] == 12
+    assert timing["control_steps"] == whole["control_steps"]
+    assert timing["wall_s"] >= timing["rollout_s"] + timing["learn_s"] > 0
 
 
 def test_resume_refuses_a_different_config(tmp_path):

@@ -126,13 +126,15 @@ class Trainer:
         self.best_success = -1.0
         self.recent = deque(maxlen=100)
         self.timing = {
+            "wall_s": 0.0,
             "rollout_s": 0.0,
             "learn_s": 0.0,
             "eval_s": 0.0,
             "updates": 0,
             "control_steps": 0,
             "episodes": 0,
-        }  # this process's share, see timing.json
+        }  # [s] and counts of the whole run, carried across resumptions by latest.pt
+        # (work done after the last checkpoint of an interrupted process is not counted)
         if resume:
             self._restore()
         else:
@@ -154,6 +156,7 @@ class Trainer:
             desc="training",
             disable=not self.show_progress,
         )
+        self._wall_since = (time.perf_counter(), self.timing["wall_s"])
         with WorkerPool(cfg.n_workers(), cfg.env, cfg.dqn, cfg.net) as pool:
             while self.next_episode < cfg.episodes:
                 due = self.next_episode % cfg.eval_every == 0 and self.next_episode > 0
@@ -183,6 +186,7 @@ class Trainer:
             if self.last_eval_at != self.next_episode:
                 self._evaluate(pool)
         bar.close()
+        self._tick_wall()
         # the final policy without the replay: small enough to commit and share
         self.agent.save(self.ckpt_dir / "final.pt", self._checkpoint_extra(with_replay=False))
         (self.out / "timing.json").write_text(json.dumps(self.timing, indent=2) + "\n")
@@ -274,9 +278,15 @@ class Trainer:
             extra["replay"] = self.replay.state_dict()
             extra["sample_rng"] = json.dumps(self.sample_rng.bit_generator.state)
             extra["recent"] = list(self.recent)
+            extra["timing"] = dict(self.timing)
         return extra
 
+    def _tick_wall(self) -> None:
+        start, before = self._wall_since
+        self.timing["wall_s"] = before + time.perf_counter() - start
+
     def _save_latest(self) -> None:
+        self._tick_wall()
         self.agent.save(self.ckpt_dir / "latest.pt", self._checkpoint_extra(with_replay=True))
 
     def _restore(self) -> None:
@@ -299,6 +309,7 @@ class Trainer:
         self.last_eval_at = int(extra["last_eval_at"])
         self.best_success = float(extra["best_success"])
         self.recent.extend(extra["recent"])
+        self.timing.update(extra.get("timing", {}))  # older checkpoints: from this resumption
         _truncate_csv(self.out / "train_episodes.csv", "episode", self.next_episode - 1)
         _truncate_csv(self.out / "evals.csv", "after_episodes", self.last_eval_at)
 
