@@ -16,6 +16,7 @@ Every step skips what is already on disk, so an interrupted reproduction resumes
 
 import json
 import shutil
+import sys
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -142,6 +143,11 @@ def _evaluate_one(cfg, out, controller, scenario, seed, which, show_progress) ->
     ckpt = out / "runs" / name / "checkpoints" / f"{which}.pt"
     summary = dest / "summary.json"
     if summary.is_file():  # done, unless the run has trained on since (then score it again)
+        if not ckpt.is_file():
+            # best.pt is only ever replaced, never removed: a missing one (lost with an
+            # uncommitted folder) is the one this evaluation scored, so keep the score
+            print(f"note: {ckpt} is missing; keeping its evaluation in {dest}", file=sys.stderr)
+            return
         if json.loads(summary.read_text()).get("trained_episodes") == trained_episodes(ckpt):
             return
     if dest.exists():

@@ -1,6 +1,7 @@
 """The reproduction pipeline on a tiny budget: tables, figure, resume-by-skipping."""
 
 import json
+import shutil
 import subprocess
 import sys
 from dataclasses import replace
@@ -10,7 +11,7 @@ import pytest
 
 from rlmpc_sumo.agent.dqn import DQNConfig
 from rlmpc_sumo.config import to_dict
-from rlmpc_sumo.errors import ConfigError
+from rlmpc_sumo.errors import CheckpointError, ConfigError
 from rlmpc_sumo.reproduce import ReproduceConfig, run_all, table
 from rlmpc_sumo.train.trainer import TrainConfig
 
@@ -71,6 +72,16 @@ def test_tiny_reproduction_writes_tables_and_resumes_by_skipping(tmp_path):
     with pytest.raises(ConfigError, match="finished with fewer episodes than 12"):
         run_all(replace(cfg, episodes=12), out, show_progress=False)
     assert files[0].stat().st_mtime_ns == stamps[0]
+
+    # a best.pt lost with an uncommitted folder keeps the evaluation that scored it
+    best = out / "evals" / "sm_double_s2_best" / "summary.json"
+    stamp = best.stat().st_mtime_ns
+    (out / "runs" / "sm_double_s2" / "checkpoints" / "best.pt").unlink()
+    run_all(cfg, out, show_progress=False)
+    assert best.stat().st_mtime_ns == stamp
+    shutil.rmtree(best.parent)  # with neither, the error names the missing checkpoint
+    with pytest.raises(CheckpointError, match="best.pt: file not found"):
+        run_all(cfg, out, show_progress=False)
 
 
 def cli(*args):
