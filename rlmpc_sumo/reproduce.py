@@ -243,15 +243,31 @@ def table(cfg: ReproduceConfig, out: Path) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+CONVERGENCE_COLUMNS = [
+    "controller",
+    "scenario",
+    "seed",
+    "plateau_success_rate",
+    "episodes_to_convergence",
+    "paper_episodes_to_convergence",
+]
+
+
+def _finished_seeds(cfg: ReproduceConfig, out: Path, controller: str, scenario: str) -> list:
+    """Seeds whose run has trained all its episodes: an unfinished run has no plateau yet."""
+    return [
+        seed
+        for seed in cfg.seeds
+        if _finished(out / "runs" / run_name(controller, scenario, seed), cfg.episodes)
+    ]
+
+
 def convergence(cfg: ReproduceConfig, out: Path) -> pd.DataFrame:
     rows = []
     for controller in cfg.controllers:
         for scenario in cfg.scenarios:
-            for seed in cfg.seeds:
-                path = out / "runs" / run_name(controller, scenario, seed) / "evals.csv"
-                if not path.is_file():
-                    continue
-                ev = pd.read_csv(path)
+            for seed in _finished_seeds(cfg, out, controller, scenario):
+                ev = pd.read_csv(out / "runs" / run_name(controller, scenario, seed) / "evals.csv")
                 plateau = float(ev["success_rate"].tail(3).mean())
                 hit = ev[ev["success_rate"] >= plateau - cfg.convergence_tolerance]
                 rows.append(
@@ -266,7 +282,7 @@ def convergence(cfg: ReproduceConfig, out: Path) -> pd.DataFrame:
                         else np.nan,
                     }
                 )
-    return pd.DataFrame(rows)
+    return pd.DataFrame(rows, columns=CONVERGENCE_COLUMNS)
 
 
 def dcross(cfg: ReproduceConfig, out: Path) -> pd.DataFrame:
@@ -296,16 +312,15 @@ def curves(cfg: ReproduceConfig, out: Path) -> Path:
     )
     for ax, scenario in zip(axes[0], cfg.scenarios, strict=True):
         for controller in cfg.controllers:
-            evs = []
-            for seed in cfg.seeds:
-                path = out / "runs" / run_name(controller, scenario, seed) / "evals.csv"
-                if path.is_file():
-                    evs.append(pd.read_csv(path).set_index("after_episodes")["success_rate"])
-            if not evs:
+            seeds = _finished_seeds(cfg, out, controller, scenario)
+            if not seeds:
                 continue
-            frame = pd.concat(evs, axis=1)
+            runs = [out / "runs" / run_name(controller, scenario, s) for s in seeds]
+            evs = [pd.read_csv(r / "evals.csv").set_index("after_episodes") for r in runs]
+            frame = pd.concat([ev["success_rate"] for ev in evs], axis=1)
             x = frame.index.to_numpy()
-            ax.plot(x, frame.mean(axis=1), marker="o", label=f"{controller.upper()} agent")
+            label = f"{controller.upper()} agent ({len(seeds)} seed{'s' * (len(seeds) > 1)})"
+            ax.plot(x, frame.mean(axis=1), marker="o", label=label)
             ax.fill_between(x, frame.min(axis=1), frame.max(axis=1), alpha=0.2)
         ax.set(
             title=f"{scenario} crossing",

@@ -12,7 +12,7 @@ import pytest
 from rlmpc_sumo.agent.dqn import DQNConfig
 from rlmpc_sumo.config import to_dict
 from rlmpc_sumo.errors import CheckpointError, ConfigError
-from rlmpc_sumo.reproduce import ReproduceConfig, run_all, table
+from rlmpc_sumo.reproduce import ReproduceConfig, run_all, summarise, table
 from rlmpc_sumo.train.trainer import TrainConfig
 
 
@@ -65,6 +65,11 @@ def test_tiny_reproduction_writes_tables_and_resumes_by_skipping(tmp_path):
     stamps = [f.stat().st_mtime_ns for f in files]
     run_all(replace(cfg), out, show_progress=False)  # everything finished: nothing re-run
     assert [f.stat().st_mtime_ns for f in files] == stamps
+
+    # runs that have not trained all their episodes have no plateau: left out of convergence
+    summarise(replace(cfg, episodes=12), out)
+    assert len(pd.read_csv(out / "convergence.csv")) == 0
+    summarise(cfg, out)
 
     # a fresh clone has final.pt but not latest.pt (with the replay): no silent restart
     (out / "runs" / "sm_single_s1" / "checkpoints" / "latest.pt").unlink()
