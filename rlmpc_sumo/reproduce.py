@@ -329,7 +329,10 @@ def curves(cfg: ReproduceConfig, out: Path) -> Path:
             ylim=(0, 1.02),
         )
         ax.grid(alpha=0.3)
-        ax.legend()
+        if ax.lines:
+            ax.legend()
+        else:
+            ax.text(0.5, 0.5, "no finished runs yet", ha="center", transform=ax.transAxes)
     fig.tight_layout()
     path = out / "curves.png"
     fig.savefig(path, dpi=120)
