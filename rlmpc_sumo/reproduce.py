@@ -17,6 +17,7 @@ Every step skips what is already on disk, so an interrupted reproduction resumes
 import json
 import shutil
 import sys
+import zlib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -213,7 +214,6 @@ def _rates(frames: list, n: int, rng: np.random.Generator) -> dict:
 def table(cfg: ReproduceConfig, out: Path) -> pd.DataFrame:
     """One row per controller, scenario and checkpoint (final, best), then the fixed-action
     baselines (checkpoint 'always <action>', seeds = 0: no training behind them)."""
-    rng = np.random.default_rng(0)
     rows = []
     for controller in cfg.controllers:
         for scenario in cfg.scenarios:
@@ -228,6 +228,8 @@ def table(cfg: ReproduceConfig, out: Path) -> pd.DataFrame:
                     cells.append((f"always {action}", 0, [frame]))  # unfinished ones wait
             paper = PAPER.get((controller, scenario), {})
             for which, seeds, frames in cells:
+                # one stream per row: a row's interval does not move when other rows appear
+                rng = np.random.default_rng(zlib.crc32(f"{controller}/{scenario}/{which}".encode()))
                 rows.append(
                     {
                         "controller": controller,
