@@ -6,6 +6,8 @@ a rough lower bound on what a switching policy can reach with that controller.
     python scripts/fixed_action_ceiling.py --controller sm --scenario single --episodes 300
     python scripts/fixed_action_ceiling.py --controller sm --scenario single \
         --config results/configs/protocol_e10000.toml      # the env of a reproduction config
+    python scripts/fixed_action_ceiling.py --controller mpc --actions give_way --seed 7 \
+        --config results/configs/give_way_until_passed.toml  # one action, the test seed set
 """
 
 import argparse
@@ -26,14 +28,19 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=300)
     ap.add_argument("--seed", type=int, default=2019, help="2019 = the evaluation seed set")
     ap.add_argument("--config", help="a reproduce TOML: its [train.env] settings are used")
+    ap.add_argument("--actions", default=",".join(ACTION_NAMES), help="comma-separated")
     args = ap.parse_args()
+    actions = [a.strip() for a in args.actions.split(",") if a.strip()]
+    unknown = sorted(set(actions) - set(ACTION_NAMES))
+    if unknown:
+        raise SystemExit(f"unknown action(s) {unknown}; choose from {', '.join(ACTION_NAMES)}")
     env = EnvConfig(scenario=args.scenario, controller=args.controller)
     if args.config:
         overrides = load_toml(args.config).get("train", {}).get("env", {})
         env = with_overrides(env, overrides, args.config)
     outcomes = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for action in ACTION_NAMES:
+        for action in actions:
             run_action_batch(
                 env, action, args.episodes, args.seed, Path(tmp) / action, {}, show_progress=False
             )
@@ -44,14 +51,14 @@ def main() -> None:
         f"{args.controller} ego, scenario {args.scenario}, {args.episodes} episodes, "
         f"seed set {args.seed}"
     )
-    for action in ACTION_NAMES:
+    for action in actions:
         col = table[action]
         print(
             f"  {action:9s} success {(col == 'success').mean():.3f}  collision "
             f"{(col == 'collision').mean():.3f}  timeout {(col == 'timeout').mean():.3f}"
         )
     solved = (table == "success").any(axis=1).mean()
-    print(f"  solved by at least one fixed action: {solved:.3f}")
+    print(f"  solved by at least one of these fixed actions: {solved:.3f}")
 
 
 if __name__ == "__main__":

@@ -46,6 +46,27 @@ def test_take_way_and_give_way(b):
     assert np.all(np.isposinf(up[1:][~occ[1:]]))
 
 
+def test_give_way_until_passed_holds_for_moving_cars_only():
+    hold = ConstraintBuilder(ConstraintConfig(margin_m=0.5, give_way_until_passed=True), N, DT)
+    far = CarPrediction(20.0, 200.0, 10.0)  # beyond the horizon: the paper's rule ignores it
+    waiting = CarPrediction(30.0, 3.0, 0.0)  # a give-way car stopped before its crossing
+    cars = [far, waiting, None, None]
+    lo, up = ConstraintBuilder(CFG, N, DT).bounds(1, 0.0, cars)
+    assert np.all(np.isposinf(up))
+    lo, up = hold.bounds(1, 0.0, cars)
+    assert np.all(up[1:] == 20.0 - STOP) and np.isposinf(up[0]) and np.all(np.isneginf(lo))
+    lo, up = hold.bounds(1, 0.0, [None, waiting, None, None])  # nobody moving: no bound
+    assert np.all(np.isposinf(up))
+    lo, up = hold.bounds(1, 30.0, [far, None, None, None])  # ego past that crossing: none
+    assert np.all(np.isposinf(up))
+    gone = CarPrediction(20.0, -10.0, 10.0)  # already left its crossing
+    assert np.all(np.isposinf(hold.bounds(1, 0.0, [gone, None, None, None])[1]))
+    paper = ConstraintBuilder(CFG, N, DT)
+    for action in (0, 2, 3):  # the option changes give way only
+        ours, theirs = hold.bounds(action, 0.0, cars), paper.bounds(action, 0.0, cars)
+        assert np.array_equal(np.stack(ours), np.stack(theirs))
+
+
 def test_irrelevant_cars_ignored(b):
     far = CarPrediction(20.0, 200.0, 10.0)  # arrives after the horizon
     cleared = CarPrediction(5.0, 3.0, 10.0)  # ego is already past this crossing + PASS

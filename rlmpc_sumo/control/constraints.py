@@ -31,7 +31,9 @@ Rules (per step ``k = 1..N``; ``k = 0`` is the measured state and is never const
   crossing (``p < p_cross + pass padding``).
 * take way (action 0): at every step where any relevant car is in its crossing,
   ``lower_k = max_j p_cross_j + pass padding`` over the relevant cars.
-* give way (action 1): at those steps, ``upper_k = min_j p_cross_j - stop padding``.
+* give way (action 1): at those steps, ``upper_k = min_j p_cross_j - stop padding``. With
+  ``give_way_until_passed`` (not the paper's rule) a moving car counts at every step until it
+  has left its crossing, not only in its predicted window.
 * follow j (action 2 + j): while j has not passed its crossing (``d_j,k >= -(L + W/2 + m)``: the
   whole horizon if j is far away or stopped before the crossing), ``upper_k = p_cross_j - stop
   padding``. Every other relevant car i gives, during i's window, a lower bound
@@ -80,6 +82,9 @@ class ConstraintConfig:
     car_width_m: float = 2.0  # [m] width of every car = width of the crossed lane (paper)
     margin_m: float = 0.5  # [m] extra safety margin m on every side of the conflict zone (stand-in)
     same_crossing_tol_m: float = 0.1  # [m] crossing points closer than this count as the same one
+    give_way_until_passed: bool = False  # give way holds the ego back over the whole horizon
+    # while a moving car has not passed its crossing, not only in its predicted window (paper)
+    moving_speed_mps: float = 0.5  # [m/s] slower cars (waiting give-way cars) hold nothing
 
     @property
     def stop_padding_m(self) -> float:
@@ -128,6 +133,20 @@ class ConstraintBuilder:
             t_enter = np.inf
         return (t_enter, car.dist_to_cross_m)
 
+    def _holding(self, ego_position_m: float, cars) -> list:
+        """Give way held until passed: a moving car holds the ego back at every step until it
+        has left its crossing (a slowing car's true window comes later than predicted); a
+        stopped one only in its predicted window (a waiting give-way car would deadlock)."""
+        held = []
+        for slot, car in enumerate(cars):
+            if car is None or ego_position_m >= car.p_cross_ego_m + self.cfg.pass_padding_m:
+                continue
+            moving = car.speed_mps > self.cfg.moving_speed_mps
+            mask = self.not_passed(car) if moving else self.occupancy(car)
+            if mask.any():
+                held.append((slot, car, mask))
+        return held
+
     # -- bounds ---------------------------------------------------------------------------
     def bounds(
         self,
@@ -166,6 +185,8 @@ class ConstraintBuilder:
             if occ.any():
                 relevant.append((slot, car, occ))
 
+        if action == GIVE_WAY and self.cfg.give_way_until_passed:
+            relevant = self._holding(ego_position_m, cars)
         if action == TAKE_WAY or action == GIVE_WAY:
             if relevant:
                 any_occ = np.logical_or.reduce([occ for _, _, occ in relevant])
