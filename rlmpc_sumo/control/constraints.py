@@ -133,19 +133,15 @@ class ConstraintBuilder:
             t_enter = np.inf
         return (t_enter, car.dist_to_cross_m)
 
-    def _holding(self, ego_position_m: float, cars) -> list:
-        """Give way held until passed: a moving car holds the ego back at every step until it
-        has left its crossing (a slowing car's true window comes later than predicted); a
-        stopped one only in its predicted window (a waiting give-way car would deadlock)."""
-        held = []
-        for slot, car in enumerate(cars):
-            if car is None or ego_position_m >= car.p_cross_ego_m + self.cfg.pass_padding_m:
-                continue
-            moving = car.speed_mps > self.cfg.moving_speed_mps
-            mask = self.not_passed(car) if moving else self.occupancy(car)
-            if mask.any():
-                held.append((slot, car, mask))
-        return held
+    def _window(self, car: CarPrediction, action: int) -> np.ndarray:
+        """Steps at which `car` binds: its predicted occupancy (paper), or, for a held give
+        way, every step until a moving car has left its crossing (a slowing car's true window
+        comes later than predicted; a stopped one keeps its window, or a waiting give-way car
+        and the ego would wait for each other)."""
+        held = self.cfg.give_way_until_passed and action == GIVE_WAY
+        if held and car.speed_mps > self.cfg.moving_speed_mps:
+            return self.not_passed(car)
+        return self.occupancy(car)
 
     # -- bounds ---------------------------------------------------------------------------
     def bounds(
@@ -181,12 +177,10 @@ class ConstraintBuilder:
         for slot, car in enumerate(cars):
             if car is None or ego_position_m >= car.p_cross_ego_m + pas:
                 continue
-            occ = self.occupancy(car)
+            occ = self._window(car, action)
             if occ.any():
                 relevant.append((slot, car, occ))
 
-        if action == GIVE_WAY and self.cfg.give_way_until_passed:
-            relevant = self._holding(ego_position_m, cars)
         if action == TAKE_WAY or action == GIVE_WAY:
             if relevant:
                 any_occ = np.logical_or.reduce([occ for _, _, occ in relevant])
