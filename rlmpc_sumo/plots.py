@@ -66,39 +66,95 @@ def plot_intentions(out: Path, cfg: TrafficConfig | None = None, ego_passes_s: f
     return Path(out)
 
 
+DIAGNOSTIC_PANELS = [  # (title, y label, [(evals.csv column, line style)])
+    (
+        "Q calibration (last decision)",
+        "mean Q of the chosen action",
+        [("q_last_success", "-"), ("q_last_collision", "--"), ("q_last_timeout", ":")],
+    ),
+    ("Action gap", "median best - second Q", [("action_gap_median", "-")]),
+    (
+        "Action switches",
+        "per episode (mean; median dashed)",
+        [
+            ("switches_mean", "-"),
+            ("switches_median", "--"),
+        ],
+    ),
+    (
+        "Hindsight",
+        "share of evaluation episodes",
+        [("lost_to_fixed", "-"), ("fixed_ceiling", ":")],
+    ),
+]
+TERMINAL_REWARDS = {"success": 1.0, "collision": -1.0, "timeout": 0.5}  # drawn as grey lines
+
+
 def plot_training_curves(run_dirs: list[Path], out: Path) -> Path:
-    """Success rate (with its 95% CI band) of each run's evaluations against episodes."""
+    """Per run: success rate (95% CI band) and the learning diagnostics of its evaluations
+    (Q calibration beside the terminal rewards, action gap, switches, episodes lost that a
+    fixed action wins) against training episodes. Panels without data say so."""
     import json
 
     import pandas as pd
 
     from rlmpc_sumo.errors import ConfigError
 
-    fig, ax = plt.subplots(figsize=(6, 3.5))
+    fig, axes = plt.subplots(1, 1 + len(DIAGNOSTIC_PANELS), figsize=(22, 3.8))
     for run in map(Path, run_dirs):
         path = run / "evals.csv"
         if not path.is_file():
             raise ConfigError(f"{path} not found: is {run} a training run folder?")
         ev = pd.read_csv(path)
+        if ev.empty:
+            raise ConfigError(f"{path} has no evaluations yet: nothing to plot for {run}")
         cfg = (
             json.loads((run / "config.json").read_text()) if (run / "config.json").exists() else {}
         )
         env = cfg.get("env", {})
         label = f"{run.name} ({env.get('controller', '?')}, {env.get('scenario', '?')})"
-        ax.plot(ev["after_episodes"], ev["success_rate"], marker="o", label=label)
-        ax.fill_between(
-            ev["after_episodes"], ev["success_rate_lo"], ev["success_rate_hi"], alpha=0.2
-        )
-    ax.set(
+        x = ev["after_episodes"]
+        line = axes[0].plot(x, ev["success_rate"], marker="o", label=label)[0]
+        axes[0].fill_between(x, ev["success_rate_lo"], ev["success_rate_hi"], alpha=0.2)
+        for ax, (_, _, columns) in zip(axes[1:], DIAGNOSTIC_PANELS, strict=True):
+            for column, style in columns:
+                if column in ev and ev[column].notna().any():
+                    ax.plot(
+                        x,
+                        ev[column],
+                        style,
+                        marker=".",
+                        color=line.get_color(),
+                        label=f"{column} ({run.name})",
+                    )
+    axes[0].set(
         xlabel="training episodes",
         ylabel="success rate (greedy evaluation)",
         ylim=(0, 1.02),
-        title="Training curves",
+        title="Success rate",
     )
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    axes[0].legend(fontsize=7)
+    for ax, (title, ylabel, _) in zip(axes[1:], DIAGNOSTIC_PANELS, strict=True):
+        ax.set(xlabel="training episodes", ylabel=ylabel, title=title)
+        if title.startswith("Q calibration"):
+            for name, value in TERMINAL_REWARDS.items():
+                ax.axhline(value, color="grey", lw=0.8)
+                ax.annotate(
+                    f"{name} reward",
+                    (0.01, value),
+                    xycoords=("axes fraction", "data"),
+                    fontsize=7,
+                    color="grey",
+                    va="bottom",
+                )
+        if ax.lines:
+            ax.legend(fontsize=6)
+        else:
+            ax.text(0.5, 0.5, "not in evals.csv\n(older run)", ha="center", transform=ax.transAxes)
+    for ax in axes:
+        ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(out, dpi=120)
+    fig.savefig(out, dpi=110)
     plt.close(fig)
     return Path(out)
 

@@ -228,7 +228,8 @@ def test_replay_state_dict_roundtrip_and_rejects_masked_actions():
     a = replay.sample(64, 2, 1, np.random.default_rng(5))
     b = other.sample(64, 2, 1, np.random.default_rng(5))
     for f in dataclasses.fields(a):
-        assert torch.equal(torch.as_tensor(getattr(a, f.name)), torch.as_tensor(getattr(b, f.name)))
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        assert (x is None and y is None) or torch.equal(torch.as_tensor(x), torch.as_tensor(y))
     obs, masks, actions, rewards = _episode(3)
     masks[1, actions[1]] = False
     with pytest.raises(ValueError, match="masked"):

@@ -6,6 +6,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from rlmpc_sumo.env import ENV_ID, EnvConfig, IntersectionEnv
+from rlmpc_sumo.env.observation import ObservationConfig
 from rlmpc_sumo.errors import ConfigError, ControllerError, SimulationError
 from rlmpc_sumo.sim.cosim import EpisodeConfig
 from rlmpc_sumo.sim.traffic import TrafficConfig
@@ -69,8 +70,26 @@ def test_observation_bounds_and_absent_slots(env_factory):
         obs, info = env.reset(seed=seed)
         assert obs.dtype == np.float32 and obs.min() >= -1 and obs.max() <= 1
         n = len(env.sim.cars)
-        assert np.all(obs[n:] == -1.0)  # absent slots all -1
+        assert np.all(obs[n:, 4:] == -1.0)  # absent slots: the car part is -1 (paper)
+        ego, first = env.sim.ego.state, env.sim.geometry.crossings[0]  # none passed at reset
+        expected = [(first.p_cross_ego_m - ego.position_m) / 100.0, ego.speed_mps / 30.0]
+        expected += [ego.accel_mps2 / 5.0, first.delta_ego_m / 100.0]
+        assert np.allclose(obs[n:, :4], np.clip(expected, -1, 1), atol=1e-6)  # the ego part
+        assert np.all(obs[:, 1] == obs[0, 1])  # the ego's speed in every slot
         assert list(info["action_mask"]) == [True, True] + [j < n for j in range(4)]
+
+
+def test_time_to_cross_features_are_d_over_v(env_factory):
+    env = env_factory(
+        scenario="single", controller="sm", observation=ObservationConfig(time_to_cross=True)
+    )
+    assert env.observation_space.shape == (4, 10)
+    obs, _ = env.reset(seed=3)
+    ego, car = env.sim.ego.state, env.sim.cars[0]
+    c = car.crossing
+    assert obs[0, 8] == pytest.approx((c.p_cross_ego_m - ego.position_m) / ego.speed_mps / 10.0)
+    assert obs[0, 9] == pytest.approx(min(car.dist_to_cross_m / car.speed_mps / 10.0, 1.0))
+    assert np.all(obs[len(env.sim.cars) :, 9] == -1.0)  # empty slots: car part -1
 
 
 def test_reward_total_stays_in_bounds_and_terminal_flags(env_factory):
@@ -80,13 +99,13 @@ def test_reward_total_stays_in_bounds_and_terminal_flags(env_factory):
         _, total, info, terminated, truncated = rollout(env, seed, actions_rng_seed=seed)
         assert -2.0 <= total <= 1.0
         seen.add(info["outcome"])
-        assert terminated == (info["outcome"] in ("success", "collision"))
-        assert truncated == (info["outcome"] == "timeout")
+        assert terminated and not truncated  # every outcome terminates (paper)
     assert {"success", "collision"} <= seen
 
 
-def test_sm_give_way_forever_stops_before_the_crossing_and_times_out(env_factory):
-    env = env_factory(scenario="single", controller="sm")
+@pytest.mark.parametrize("timeout_terminal", [True, False])
+def test_sm_give_way_forever_stops_before_the_crossing_and_times_out(env_factory, timeout_terminal):
+    env = env_factory(scenario="single", controller="sm", timeout_terminal=timeout_terminal)
     crossing = env.sim.geometry.crossings[0] if env.sim.geometry.crossings else None
     for seed in range(60):  # an episode in which the ego can still stop before the crossing
         env.reset(seed=seed)
@@ -106,7 +125,8 @@ def test_sm_give_way_forever_stops_before_the_crossing_and_times_out(env_factory
             break
     if info["outcome"] == "collision":  # a take-way car may still hit the waiting ego? never:
         pytest.fail("a stopped ego before the crossing cannot be hit")
-    assert info["outcome"] == "timeout" and trunc and not term
+    assert info["outcome"] == "timeout"
+    assert (term, trunc) == (timeout_terminal, not timeout_terminal)  # terminal: the paper
     assert total == pytest.approx(0.5)  # the SM agent gets no shaping
     assert max_front <= crossing.p_cross_ego_m - crossing.delta_ego_m
     assert env.sim.ego.state.speed_mps == 0.0

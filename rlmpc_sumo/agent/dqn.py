@@ -8,13 +8,22 @@ are the DESIGN.md stand-ins unless marked "paper". The learner update is:
    learning steps plus one next-observation, starting from the detached warm-up state;
 3. Double DQN target ``r + gamma * (1 - done) * Q_target(s', argmax_a' masked Q_online(s', a'))``
    (`td_targets`), where masked actions never win the argmax;
-4. Huber loss over valid learning steps, Adam, gradient-norm clipping, target sync.
+4. Huber (or squared) loss over valid learning steps, weighted by the replay's importance
+   weights when it samples by priority, Adam, gradient-norm clipping, target sync;
+5. the window priorities for a prioritized replay (R2D2): eta * max |TD| + (1 - eta) * mean
+   |TD| over the window's valid learning steps (`window_priorities`).
+
+Options beyond the 2018 learner, each a field below with its source: the loss, a discount
+given as a time constant (`gamma_horizon_s`, so that another decision period keeps the same
+horizon), prioritized and outcome-balanced sequence replay (replay.py), a dueling head
+(network.py). Defaults: see each field.
 """
 
 from __future__ import annotations
 
 import copy
 import dataclasses
+import math
 import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -39,7 +48,12 @@ class DQNConfig:
     lr: float = 5e-4
     """Adam learning rate (stand-in, DESIGN.md)."""
     gamma: float = 0.99
-    """Discount factor per decision step (stand-in, DESIGN.md)."""
+    """Discount factor per decision step (stand-in, DESIGN.md); ignored when
+    `gamma_horizon_s` is set."""
+    gamma_horizon_s: float = 0.0
+    """[s] if > 0, the discount as a time constant: gamma = exp(-decision period / horizon),
+    so a different decision period keeps the same horizon (0.99 per 0.198 s = 19.7 s).
+    0 = use `gamma` as given."""
     batch_size: int = 32
     """Windows per learner update (stand-in, DESIGN.md)."""
     seq_len: int = 4
@@ -52,6 +66,9 @@ class DQNConfig:
     R2D2 used 5). Longer targets carry terminal rewards back faster with a hard target net."""
     double_dqn: bool = True
     """Double DQN: online net picks the next action, target net rates it (stand-in, DESIGN.md)."""
+    loss: str = "huber"
+    """TD loss: "huber" (stand-in, DESIGN.md) or "mse" (squared error: a collision's large TD
+    error is not capped at huber_delta)."""
     huber_delta: float = 1.0
     """Huber loss threshold; rewards are scaled to [-2, 1] per episode (stand-in, DESIGN.md)."""
     grad_clip_norm: float = 10.0
@@ -72,6 +89,19 @@ class DQNConfig:
     """Episodes kept in replay (~1e5-2e5 decisions) (stand-in)."""
     learning_starts: int = 5000
     """Stored transitions before the first learner update (stand-in)."""
+    replay: str = "uniform"
+    """How windows are drawn: "uniform" (stand-in) or "prioritized" (R2D2's prioritized
+    sequence replay, Kapturowski et al. 2019; Schaul et al. 2016)."""
+    priority_alpha: float = 0.9
+    """Prioritized replay: sampling probability ~ priority^alpha (R2D2: 0.9)."""
+    priority_beta: float = 0.6
+    """Prioritized replay: importance weight (N P)^-beta, normalised by the batch max (R2D2)."""
+    priority_eta: float = 0.9
+    """Prioritized replay: priority = eta max|TD| + (1 - eta) mean|TD| of a window (R2D2)."""
+    terminal_share: float = 0.0
+    """Share of each batch drawn as windows that end an episode, outcome-balanced (the same
+    number from collisions, successes and timeouts present in the replay); 0 = off (beyond
+    the paper: terminal windows are ~3 % of uniform draws, collisions ~0.6 %)."""
     updates_per_decision: float = 0.25
     """Learner updates per new decision step stored; each update trains batch_size*seq_len
     = 128 steps, so each transition is replayed ~32 times (stand-in: keeps 1e4 episodes
@@ -85,7 +115,14 @@ class DQNConfig:
             "seq_len": self.seq_len >= 1,
             "burn_in": self.burn_in >= 0,
             "n_step": self.n_step >= 1,
+            "gamma_horizon_s": self.gamma_horizon_s >= 0,
+            "loss": self.loss in LOSSES,
             "huber_delta": self.huber_delta > 0,
+            "replay": self.replay in REPLAYS,
+            "priority_alpha": 0.0 <= self.priority_alpha <= 1.0,
+            "priority_beta": 0.0 <= self.priority_beta <= 1.0,
+            "priority_eta": 0.0 <= self.priority_eta <= 1.0,
+            "terminal_share": 0.0 <= self.terminal_share <= 1.0,
             "target_update_every": self.target_update_every >= 1,
             "tau": 0.0 < self.tau <= 1.0,
             "epsilon_start": 0.0 <= self.epsilon_start <= 1.0,
@@ -98,8 +135,20 @@ class DQNConfig:
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
             raise ConfigError(
-                "invalid DQNConfig value(s): " + ", ".join(f"{k}={getattr(self, k)!r}" for k in bad)
+                "invalid DQNConfig value(s): "
+                + ", ".join(f"{k}={getattr(self, k)!r}" for k in bad)
+                + f" (loss: {'|'.join(LOSSES)}; replay: {'|'.join(REPLAYS)}; rates in [0, 1])"
             )
+
+    def discount(self, decision_period_s: float) -> float:
+        """gamma per decision: from `gamma_horizon_s` if set, else `gamma`."""
+        if self.gamma_horizon_s > 0:
+            return math.exp(-decision_period_s / self.gamma_horizon_s)
+        return self.gamma
+
+
+LOSSES = ("huber", "mse")
+REPLAYS = ("uniform", "prioritized")
 
 
 def epsilon_at(episode: int, cfg: DQNConfig) -> float:
@@ -187,6 +236,14 @@ def td_targets(
     return rewards.to(v_next.dtype) + gamma * not_done * v_next
 
 
+def window_priorities(td_abs: torch.Tensor, valid: torch.Tensor, eta: float) -> np.ndarray:
+    """R2D2 priority per window: eta * max + (1 - eta) * mean of |TD| over valid steps."""
+    n = valid.sum(dim=-1).clamp(min=1.0)
+    masked = td_abs * valid
+    prio = eta * masked.max(dim=-1).values + (1.0 - eta) * masked.sum(dim=-1) / n
+    return prio.numpy().astype(np.float64)
+
+
 # numpy objects allowed in a checkpoint's ``extra`` (e.g. an EpisodeReplay state_dict)
 # while still loading with ``weights_only=True`` (no arbitrary code execution).
 def _numpy_safe_globals() -> list:
@@ -240,10 +297,16 @@ class DQNAgent:
     """Online and target Q-networks, Adam, acting state and the update counters."""
 
     def __init__(
-        self, cfg: DQNConfig | None = None, net_cfg: QNetConfig | None = None, seed: int = 0
+        self,
+        cfg: DQNConfig | None = None,
+        net_cfg: QNetConfig | None = None,
+        seed: int = 0,
+        decision_period_s: float = 0.198,
     ):
         self.cfg = cfg or DQNConfig()
         self.net_cfg = net_cfg or QNetConfig()
+        self.gamma = self.cfg.discount(decision_period_s)  # per decision (targets only)
+        self.last_q: np.ndarray | None = None  # raw Q of the last `act` call (diagnostics)
         self.seed = int(seed)
         self.generator = torch.Generator().manual_seed(self.seed)
         self.online = QNetwork(self.net_cfg, generator=self.generator)
@@ -276,6 +339,7 @@ class DQNAgent:
         if mask.shape != (self.net_cfg.n_actions,) or not mask.any():
             raise ValueError(f"mask must be ({self.net_cfg.n_actions},) with one True, got {mask}")
         q = self.q_values(obs)  # always, so the recurrent state follows the episode
+        self.last_q = q
         if rng.random() < epsilon:
             return int(rng.choice(np.flatnonzero(mask)))
         return int(np.argmax(np.where(mask, q, -np.inf)))
@@ -319,17 +383,22 @@ class DQNAgent:
                 batch.dones[:, bi:],
                 batch.ends[:, bi:],
                 v_next,
-                self.cfg.gamma,
+                self.gamma,
                 n,
             )
         return q_sa, targets, batch.valid[:, bi : bi + length]
 
-    def update(self, batch: SequenceBatch) -> dict[str, float]:
-        """One Double-DQN step on a batch of windows; returns ``loss`` and ``q_mean``."""
+    def update(self, batch: SequenceBatch) -> dict[str, Any]:
+        """One Double-DQN step on a batch of windows; returns ``loss``, ``q_mean`` and the
+        windows' new ``priorities`` (numpy, for a prioritized replay)."""
         q_sa, targets, valid = self.compute_td(batch)
         n_valid = valid.sum().clamp(min=1.0)
-        per_step = F.huber_loss(q_sa, targets, reduction="none", delta=self.cfg.huber_delta)
-        loss = (per_step * valid).sum() / n_valid
+        if self.cfg.loss == "mse":
+            per_step = 0.5 * (q_sa - targets) ** 2
+        else:
+            per_step = F.huber_loss(q_sa, targets, reduction="none", delta=self.cfg.huber_delta)
+        weights = valid if batch.weights is None else valid * batch.weights.unsqueeze(-1)
+        loss = (per_step * weights).sum() / n_valid
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if self.cfg.grad_clip_norm > 0:
@@ -338,9 +407,11 @@ class DQNAgent:
         self.n_updates += 1
         if self.n_updates % self.cfg.target_update_every == 0:
             self.sync_target()
+        td = (q_sa.detach() - targets).abs()
         return {
             "loss": float(loss.detach()),
             "q_mean": float((q_sa.detach() * valid).sum() / n_valid),
+            "priorities": window_priorities(td, valid, self.cfg.priority_eta),
         }
 
     @torch.no_grad()

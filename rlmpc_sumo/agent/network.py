@@ -8,6 +8,10 @@ Structure (Tram et al. 2019, section "Deep Q-Network"; Tram et al. 2018)::
     h4_t = LSTM(h3_t | h4_{t-1})
     Q    = WQ h4 + b4                      then masked, see `masked_q`
 
+With ``dueling`` (beyond the paper; Wang et al. 2016) the head is split into a state value
+and advantages, ``Q = V(h4) + A(h4) - mean_a A(h4)``, which learns the shared value of all
+actions from every transition and leaves the head only the differences between them.
+
 ``sum_i W3i h2_i`` is computed as one ``Linear(n_slots * hidden_2, hidden_3)`` on the
 concatenated slot outputs: its weight matrix is ``[W31 | W32 | W33 | W34]``, so the
 product with ``[h2_1; h2_2; h2_3; h2_4]`` is exactly the sum (see `QNetwork.slot_weight`).
@@ -55,6 +59,8 @@ class QNetConfig:
     """Q-values: take way, give way, follow car slot 1..4 (paper)."""
     activation: str = "tanh"
     """Activation of h1, h2, h3: "tanh" (paper) or "relu"."""
+    dueling: bool = False
+    """Dueling head Q = V + A - mean(A) (beyond the paper, Wang et al. 2016); False = WQ h4."""
 
     def __post_init__(self) -> None:
         for name in ("n_slots", "n_features", "hidden_1", "hidden_2", "hidden_3"):
@@ -93,7 +99,8 @@ class QNetwork(nn.Module):
         self.slot_2 = nn.Linear(c.hidden_1, c.hidden_2)  # W2, b2 (shared)
         self.merge = nn.Linear(c.n_slots * c.hidden_2, c.hidden_3)  # [W31..W34], b3
         self.lstm = nn.LSTM(c.hidden_3, c.lstm_size, batch_first=True)
-        self.head = nn.Linear(c.lstm_size, c.n_actions)  # WQ, b4
+        self.head = nn.Linear(c.lstm_size, c.n_actions)  # WQ, b4 (advantages if dueling)
+        self.value = nn.Linear(c.lstm_size, 1) if c.dueling else None
         self.reset_parameters(generator)
 
     @torch.no_grad()
@@ -103,7 +110,8 @@ class QNetwork(nn.Module):
         Drawing from an explicit generator keeps initialisation independent of the global
         torch RNG, so an agent's weights depend only on its seed.
         """
-        for lin in (self.slot_1, self.slot_2, self.merge, self.head):
+        layers = (self.slot_1, self.slot_2, self.merge, self.head)
+        for lin in layers + ((self.value,) if self.value is not None else ()):
             bound = 1.0 / math.sqrt(lin.in_features)
             nn.init.uniform_(lin.weight, -bound, bound, generator=generator)
             nn.init.uniform_(lin.bias, -bound, bound, generator=generator)
@@ -156,7 +164,7 @@ class QNetwork(nn.Module):
             state = self.initial_state(b)
         if resets is None or t == 0:
             out, state = self.lstm(x, state)
-            return self.head(out), state
+            return self.q_head(out), state
         resets = resets.to(torch.bool)
         # Split the sequence at every step where some sequence resets; run the fused LSTM on
         # each segment, zeroing the state of the resetting sequences at the boundaries.
@@ -169,4 +177,11 @@ class QNetwork(nn.Module):
             h, c = h * keep, c * keep
             out, (h, c) = self.lstm(x[:, start:stop], (h, c))
             outs.append(out)
-        return self.head(torch.cat(outs, dim=1)), (h, c)
+        return self.q_head(torch.cat(outs, dim=1)), (h, c)
+
+    def q_head(self, h4: torch.Tensor) -> torch.Tensor:
+        """Q from the LSTM output: WQ h4 + b4, or V + A - mean(A) with the dueling head."""
+        q = self.head(h4)
+        if self.value is None:
+            return q
+        return self.value(h4) + q - q.mean(dim=-1, keepdim=True)

@@ -14,6 +14,15 @@ zeroes its LSTM state there exactly as when acting) and may run past its last st
 padding, ``valid`` = 0). ``valid`` is 1 only for real transitions in the learning part.
 ``lookahead`` = n - 1 extra transitions after the learning part carry the rewards and the
 bootstrap observation of n-step targets; they are never in the loss themselves.
+
+Two sampling options beyond the uniform draw (both off by default, see `DQNConfig`):
+- prioritized sequence replay (R2D2): a window's first learning transition is drawn with
+  probability ~ priority^alpha; new transitions get the largest priority seen so far, and the
+  learner writes each sampled window's priority back (`update_priorities`). The batch carries
+  importance weights (N P)^-beta / max, which the loss multiplies in;
+- outcome-balanced terminal windows: a share of each batch is drawn from windows whose learning
+  part contains an episode's last transition, with the same number per outcome (collision,
+  success, timeout) present in the replay; their importance weight is 1.
 """
 
 from __future__ import annotations
@@ -51,6 +60,10 @@ class SequenceBatch:
     """Number of leading window positions that only warm up the LSTM state."""
     lookahead: int = 0
     """Number of trailing transitions that only feed n-step targets (n - 1)."""
+    weights: torch.Tensor | None = None
+    """(B,) float32 importance weights of a prioritized draw (None: all 1)."""
+    slots: np.ndarray | None = None
+    """(B, 2) int64: (ring slot, first learning step) of each window, for `update_priorities`."""
 
     @property
     def seq_len(self) -> int:
@@ -66,16 +79,26 @@ class EpisodeReplay:
         capacity_episodes: int,
         obs_shape: tuple[int, int] = (4, 8),
         n_actions: int = 6,
+        priority_alpha: float = 0.0,
+        priority_beta: float = 0.0,
     ):
+        """``priority_alpha`` > 0 turns on prioritized sampling (0 = uniform)."""
         if capacity_episodes < 1:
             raise ValueError(f"capacity_episodes must be >= 1, got {capacity_episodes}")
         self.capacity = int(capacity_episodes)
         self.obs_shape = tuple(int(s) for s in obs_shape)
         self.n_actions = int(n_actions)
+        self.alpha, self.beta = float(priority_alpha), float(priority_beta)
         self._episodes: list[dict[str, np.ndarray | bool]] = []
         self._lengths = np.zeros(self.capacity, dtype=np.int64)
+        self._prio = np.zeros((self.capacity, 1))  # [slot, step] priority^alpha; 0 past the end
+        self._max_prio = 1.0
         self._next = 0  # slot the next episode overwrites once the buffer is full
         self.episodes_added = 0
+
+    @property
+    def prioritized(self) -> bool:
+        return self.alpha > 0
 
     def __len__(self) -> int:
         """Number of stored transitions."""
@@ -93,6 +116,7 @@ class EpisodeReplay:
         actions: np.ndarray,
         rewards: np.ndarray,
         terminated: bool,
+        outcome: str = "",
     ) -> None:
         """Store one episode of T >= 1 transitions.
 
@@ -104,6 +128,7 @@ class EpisodeReplay:
             terminated: True if the episode ended in a terminal state (collision, success):
                 its last transition does not bootstrap. False for a timeout / truncation:
                 the last transition bootstraps from ``obs[T]``.
+            outcome: "success", "collision" or "timeout" (groups for balanced sampling).
         """
         obs = np.asarray(obs, dtype=np.float32)
         masks = np.asarray(masks, dtype=bool)
@@ -129,15 +154,58 @@ class EpisodeReplay:
             "actions": actions.copy(),
             "rewards": rewards.copy(),
             "terminated": bool(terminated),
+            "outcome": str(outcome),
         }
         if len(self._episodes) < self.capacity:
-            self._lengths[len(self._episodes)] = t
+            slot = len(self._episodes)
             self._episodes.append(ep)
         else:
-            self._episodes[self._next] = ep
-            self._lengths[self._next] = t
+            slot = self._next
+            self._episodes[slot] = ep
             self._next = (self._next + 1) % self.capacity
+        self._lengths[slot] = t
+        if t > self._prio.shape[1]:  # grow the priority table to the longest episode
+            self._prio = np.pad(self._prio, ((0, 0), (0, t - self._prio.shape[1])))
+        self._prio[slot] = 0.0
+        self._prio[slot, :t] = self._max_prio**self.alpha
         self.episodes_added += 1
+
+    def update_priorities(self, slots: np.ndarray, priorities: np.ndarray) -> None:
+        """Set the priority of each window's first learning transition (``batch.slots``)."""
+        priorities = np.maximum(np.asarray(priorities, dtype=np.float64), 1e-6)
+        self._prio[slots[:, 0], slots[:, 1]] = priorities**self.alpha
+        self._max_prio = max(self._max_prio, float(priorities.max()))
+
+    def _draw_starts(self, batch_size: int, rng: np.random.Generator):
+        """(ring slot, first learning step, importance weight) of each window."""
+        n = len(self._episodes)
+        if not self.prioritized:
+            cum = np.cumsum(self._lengths[:n])
+            flat = rng.integers(0, cum[-1], size=batch_size)
+            slot = np.searchsorted(cum, flat, side="right")
+            first = flat - np.concatenate(([0], cum[:-1]))[slot]
+            return slot, first, np.ones(batch_size)
+        cum = np.cumsum(self._prio[:n].ravel())
+        flat = np.searchsorted(cum, rng.random(batch_size) * cum[-1], side="right")
+        flat = np.minimum(flat, cum.size - 1)
+        p = self._prio[:n].ravel()[flat] / cum[-1]
+        weights = (len(self) * p) ** -self.beta
+        slot, first = np.divmod(flat, self._prio.shape[1])
+        return slot, first, weights / weights.max()
+
+    def _draw_terminal(self, count: int, seq_len: int, rng: np.random.Generator):
+        """Windows whose learning part holds an episode's last transition, outcome-balanced."""
+        groups: dict[str, list[int]] = {}
+        for slot, ep in enumerate(self._episodes):
+            groups.setdefault(ep.get("outcome", ""), []).append(slot)
+        names = sorted(groups)
+        slot = np.array(
+            [rng.choice(groups[names[i]]) for i in rng.integers(len(names), size=count)]
+        )
+        t = self._lengths[slot]
+        lo = np.maximum(t - seq_len, 0)
+        first = lo + (rng.random(count) * (t - lo)).astype(np.int64)
+        return slot.astype(np.int64), first, np.ones(count)
 
     def sample(
         self,
@@ -146,8 +214,11 @@ class EpisodeReplay:
         burn_in: int,
         rng: np.random.Generator,
         lookahead: int = 0,
+        terminal_share: float = 0.0,
     ) -> SequenceBatch:
-        """Sample ``batch_size`` windows, each learning part starting at a uniform transition."""
+        """Sample ``batch_size`` windows: ``round(terminal_share * batch_size)`` of them
+        outcome-balanced terminal windows, the rest with their learning part starting at a
+        uniform (or, if prioritized, a prioritized) transition."""
         if len(self) == 0:
             raise ValueError("cannot sample from an empty replay")
         if seq_len < 1 or burn_in < 0 or lookahead < 0:
@@ -156,11 +227,11 @@ class EpisodeReplay:
                 f"{seq_len}, {burn_in}, {lookahead}"
             )
         w = burn_in + seq_len + lookahead
-        n = len(self._episodes)
-        cum = np.cumsum(self._lengths[:n])
-        flat = rng.integers(0, cum[-1], size=batch_size)
-        ep_idx = np.searchsorted(cum, flat, side="right")
-        first = flat - np.concatenate(([0], cum[:-1]))[ep_idx]  # first learning transition
+        n_terminal = int(round(terminal_share * batch_size))
+        starts = [self._draw_starts(batch_size - n_terminal, rng)]
+        if n_terminal:
+            starts.append(self._draw_terminal(n_terminal, seq_len, rng))
+        ep_idx, first, is_weights = (np.concatenate(parts) for parts in zip(*starts, strict=True))
 
         obs = np.zeros((batch_size, w + 1, *self.obs_shape), dtype=np.float32)
         masks = np.zeros((batch_size, w + 1, self.n_actions), dtype=bool)
@@ -199,6 +270,8 @@ class EpisodeReplay:
             resets=torch.from_numpy(resets),
             burn_in=int(burn_in),
             lookahead=int(lookahead),
+            weights=torch.from_numpy(is_weights.astype(np.float32)) if self.prioritized else None,
+            slots=np.stack([ep_idx, first], axis=1).astype(np.int64),
         )
 
     def state_dict(self) -> dict:
@@ -214,6 +287,8 @@ class EpisodeReplay:
             "episodes_added": self.episodes_added,
             "next": self._next,
             "episodes": [dict(ep) for ep in self._episodes],
+            "priorities": self._prio[: len(self._episodes)].copy(),
+            "max_priority": self._max_prio,
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -231,10 +306,20 @@ class EpisodeReplay:
         self._next = 0
         for ep in oldest_first:
             self.add_episode(
-                ep["obs"], ep["masks"], ep["actions"], ep["rewards"], bool(ep["terminated"])
+                ep["obs"],
+                ep["masks"],
+                ep["actions"],
+                ep["rewards"],
+                bool(ep["terminated"]),
+                str(ep.get("outcome", "")),
             )
         if int(state["capacity"]) == self.capacity:  # same ring layout as when saved
             self._episodes = [dict(ep) for ep in episodes]
             self._lengths[:n] = [ep["actions"].shape[0] for ep in episodes]
             self._next = nxt
+            if "priorities" in state:  # older checkpoints: every transition at priority 1
+                prio = np.asarray(state["priorities"], dtype=np.float64)
+                self._prio = np.zeros((self.capacity, max(prio.shape[1], 1)))
+                self._prio[:n, : prio.shape[1]] = prio
+                self._max_prio = float(state["max_priority"])
         self.episodes_added = int(state["episodes_added"])

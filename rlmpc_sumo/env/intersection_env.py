@@ -2,7 +2,9 @@
 
 One `step(action)` is one decision: the controller (MPC or SM) runs every SUMO step for
 `decision_steps` steps under that action, or until the episode ends. Collision and success are
-`terminated`; the 25 s timeout is `truncated` (bootstrap through it). Reward: env/reward.py.
+`terminated`; so is the 25 s timeout by default (the paper: "three states that terminate an
+episode: success, failure, and timeout", worth +0.5). With `timeout_terminal = False` a timeout
+is `truncated` instead, and a learner bootstraps through it. Reward: env/reward.py.
 `info` carries the outcome, p_crash, p_comf, the MPC solve times and the action mask.
 libsumo allows one simulation per process: one env per process (a second raises).
 """
@@ -22,11 +24,11 @@ from rlmpc_sumo.control.ego_controllers import (
 )
 from rlmpc_sumo.control.mpc import MPCConfig
 from rlmpc_sumo.env.observation import (
-    N_FEATURES,
     N_SLOTS,
     ObservationConfig,
     action_mask,
     car_slots,
+    n_features,
     observe,
 )
 from rlmpc_sumo.env.reward import RewardConfig, shaping_reward, terminal_reward
@@ -47,6 +49,7 @@ class EnvConfig:
     scenario: str = "single"  # scenario name, family ("double") or .toml path
     controller: str = "mpc"  # ego controller: "mpc" or "sm"
     decision_steps: int = 6  # SUMO steps per DQN decision (6 x 33 ms ~ 0.2 s; stand-in)
+    timeout_terminal: bool = True  # a timeout is a terminal state (paper); False: truncation
     sumo: SumoConfig = field(default_factory=SumoConfig)  # SUMO options
     traffic: TrafficConfig = field(default_factory=TrafficConfig)  # background cars
     episode: EpisodeConfig = field(default_factory=EpisodeConfig)  # spawning and ending
@@ -108,7 +111,9 @@ class IntersectionEnv(gym.Env):
                     f"scenario {spec.name}: speed limit {spec.ego.speed_limit_mps} "
                     f"m/s exceeds the MPC's v_max {self.cfg.mpc.v_max_mps} m/s"
                 )
-        self.observation_space = gym.spaces.Box(-1.0, 1.0, (N_SLOTS, N_FEATURES), np.float32)
+        self.observation_space = gym.spaces.Box(
+            -1.0, 1.0, (N_SLOTS, n_features(self.cfg.observation)), np.float32
+        )
         self.action_space = gym.spaces.Discrete(N_ACTIONS)
         self.sim = CoSimulation(
             self.scenarios[0][1], self.cfg.sumo, self.cfg.traffic, self.cfg.episode
@@ -159,8 +164,11 @@ class IntersectionEnv(gym.Env):
         )
         outcome = self.sim.outcome
         reward += terminal_reward(self.cfg.reward, outcome)
-        terminated = outcome in (Outcome.SUCCESS, Outcome.COLLISION)
-        truncated = outcome is Outcome.TIMEOUT
+        timeout = outcome is Outcome.TIMEOUT
+        terminated = outcome in (Outcome.SUCCESS, Outcome.COLLISION) or (
+            timeout and self.cfg.timeout_terminal
+        )
+        truncated = timeout and not self.cfg.timeout_terminal
         self.stats.p_crash_decisions += int(p_crash > 0)
         return (
             self._observe(),

@@ -5,8 +5,15 @@ meaning. Per slot: [p_e, v_e, a_e, delta_e, p_n, v_n, a_n, delta_n] with p_e the
 distance to the crossing point it shares with car n, p_n car n's front distance to that point,
 delta the distance from the crossing point back to where the intersection starts on each
 car's route. Normalised: distances / p_max (sight range), speeds / v_max, accelerations /
-a_max, clipped to [-1, 1]. A slot without a car (never spawned, or left the network) is all -1
-and its follow action is masked.
+a_max, clipped to [-1, 1]. A slot without a car (never spawned, or left the network) has its
+car part [p_n, v_n, a_n, delta_n] at -1 (paper: "empty observations of other vehicles ... a
+default value of -1"); its ego part still describes the ego, measured to the first crossing
+point the ego has not passed (the last one once all are passed). Its follow action is masked.
+
+Beyond the paper (`ObservationConfig.time_to_cross`, off by default): two more features per
+slot, the ego's and car n's time to reach the crossing point at their current speed, d / v,
+divided by `time_scale_s` and clipped to [-1, 1] (a car at rest, or one that has passed the
+point, reads 1 or a negative value; an empty slot's car value is -1 like its other features).
 """
 
 from dataclasses import dataclass
@@ -17,7 +24,9 @@ from rlmpc_sumo.control.constraints import FOLLOW_0, N_ACTIONS, N_SLOTS
 from rlmpc_sumo.sim.cosim import CoSimulation
 from rlmpc_sumo.sim.traffic import BackgroundCar
 
-N_FEATURES = 8
+N_FEATURES = 8  # the paper's features per slot
+EGO_PART = slice(0, 4)
+MIN_SPEED_MPS = 0.1  # [m/s] d / v uses at least this speed (a car at rest reads "far")
 
 
 @dataclass
@@ -27,6 +36,13 @@ class ObservationConfig:
     sight_range_m: float = 100.0  # [m] p_max: distances are divided by this
     v_max_mps: float = 30.0  # [m/s] speeds are divided by this
     a_max_mps2: float = 5.0  # [m/s^2] accelerations are divided by this
+    time_to_cross: bool = False  # beyond the paper: add d/v of the ego and car n to each slot
+    time_scale_s: float = 10.0  # [s] the times to cross are divided by this
+
+
+def n_features(cfg: ObservationConfig) -> int:
+    """Features per slot: the paper's 8, plus 2 with `time_to_cross`."""
+    return N_FEATURES + 2 * bool(cfg.time_to_cross)
 
 
 def car_slots(sim: CoSimulation) -> list[BackgroundCar | None]:
@@ -38,26 +54,44 @@ def car_slots(sim: CoSimulation) -> list[BackgroundCar | None]:
     return slots
 
 
+def _next_crossing(sim: CoSimulation):
+    """The first crossing the ego has not passed (the last one once it has passed all)."""
+    crossings = sim.geometry.crossings
+    return next((c for c in crossings if not sim.ego_passed(c.index)), crossings[-1])
+
+
+def _time_to(distance_m: float, speed_mps: float, cfg: ObservationConfig) -> float:
+    return distance_m / max(speed_mps, MIN_SPEED_MPS) / cfg.time_scale_s
+
+
 def observe(
     sim: CoSimulation, cfg: ObservationConfig, slots: list[BackgroundCar | None]
 ) -> np.ndarray:
-    """float32 (4, 8) in [-1, 1]."""
-    obs = np.full((N_SLOTS, N_FEATURES), -1.0, dtype=np.float32)
+    """float32 (4, n_features(cfg)) in [-1, 1]."""
+    obs = np.full((N_SLOTS, n_features(cfg)), -1.0, dtype=np.float32)
     ego = sim.ego.state
+    free = _next_crossing(sim)  # the ego part of empty slots refers to this crossing
     for j, car in enumerate(slots):
-        if car is None:
-            continue
-        c = car.crossing
-        obs[j] = (
-            (c.p_cross_ego_m - ego.position_m) / cfg.sight_range_m,
+        c = free if car is None else car.crossing
+        p_e = c.p_cross_ego_m - ego.position_m
+        obs[j, EGO_PART] = (
+            p_e / cfg.sight_range_m,
             ego.speed_mps / cfg.v_max_mps,
             ego.accel_mps2 / cfg.a_max_mps2,
             c.delta_ego_m / cfg.sight_range_m,
+        )
+        if cfg.time_to_cross:
+            obs[j, N_FEATURES] = _time_to(p_e, ego.speed_mps, cfg)
+        if car is None:
+            continue
+        obs[j, 4:N_FEATURES] = (
             car.dist_to_cross_m / cfg.sight_range_m,
             car.speed_mps / cfg.v_max_mps,
             car.accel_mps2 / cfg.a_max_mps2,
             c.delta_own_m / cfg.sight_range_m,
         )
+        if cfg.time_to_cross:
+            obs[j, N_FEATURES + 1] = _time_to(car.dist_to_cross_m, car.speed_mps, cfg)
     np.clip(obs, -1.0, 1.0, out=obs)
     return obs
 

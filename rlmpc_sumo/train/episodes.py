@@ -8,11 +8,15 @@ import numpy as np
 from rlmpc_sumo.env.intersection_env import ACTION_NAMES, IntersectionEnv
 from rlmpc_sumo.record.records import episode_row, trip_rows
 
+ACTION_LETTERS = "TG1234"  # action_sequence: take way, give way, follow car 1..4
+
 DECISION_COLUMNS = [
     "controller",
     "reward",
     "n_decisions",
     "actions",
+    "action_sequence",
+    "switches",
     "p_crash_decisions",
     "p_crash_steps",
     "mpc_fallbacks",
@@ -36,10 +40,11 @@ class EpisodeResult:
     masks: np.ndarray  # (T+1, 6) bool
     actions: np.ndarray  # (T,) int64
     rewards: np.ndarray  # (T,) float32
-    terminated: bool  # success or collision (no bootstrap); False for a timeout
+    terminated: bool  # a terminal state (no bootstrap); False for a truncated timeout
     outcome: str
     episode_row: dict = field(default_factory=dict)
     trip_rows: list = field(default_factory=list)
+    diagnostics: dict = field(default_factory=dict)  # greedy episodes: see train/diagnostics.py
 
 
 def run_episode(
@@ -77,6 +82,7 @@ def run_episode(
 def _decision_columns(env: IntersectionEnv, rewards: list[float]) -> dict:
     stats = env.stats
     counts = np.bincount(stats.actions, minlength=len(ACTION_NAMES))
+    switches = int(np.count_nonzero(np.diff(stats.actions))) if stats.actions else 0
     times_ms = np.asarray(stats.solve_times_s) * 1e3
     has = times_ms.size > 0
     return {
@@ -84,6 +90,8 @@ def _decision_columns(env: IntersectionEnv, rewards: list[float]) -> dict:
         "reward": float(np.sum(rewards)),
         "n_decisions": len(stats.actions),
         "actions": ";".join(f"{n}:{c}" for n, c in zip(ACTION_NAMES, counts, strict=True) if c),
+        "action_sequence": "".join(ACTION_LETTERS[a] for a in stats.actions),
+        "switches": switches,
         "p_crash_decisions": stats.p_crash_decisions,
         "p_crash_steps": stats.p_crash_steps,
         "mpc_fallbacks": stats.fallbacks,

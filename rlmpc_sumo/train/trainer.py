@@ -3,7 +3,8 @@ checkpoints and exact resume.
 
 The loop, top to bottom, one round at a time:
   1. at every `eval_every` episodes: `eval_episodes` greedy episodes on a fixed seed set ->
-     evals.csv (+ best checkpoint by success rate);
+     evals.csv with the learning diagnostics (train/diagnostics.py; the fixed actions are run
+     once on the same episodes, eval_fixed_actions.csv) (+ best checkpoint by success rate);
   2. send the current weights and the next episodes (index k has seed episode_seed(seed, k)
      and epsilon epsilon_at(k)) to the workers; results come back in index order;
   3. store each episode in the replay, write its row to train_episodes.csv, and run the
@@ -19,7 +20,7 @@ import json
 import os
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -31,11 +32,13 @@ from rlmpc_sumo.agent.dqn import DQNAgent, DQNConfig, epsilon_at
 from rlmpc_sumo.agent.network import QNetConfig
 from rlmpc_sumo.agent.replay import EpisodeReplay
 from rlmpc_sumo.config import from_dict, to_dict
-from rlmpc_sumo.env.intersection_env import EnvConfig
+from rlmpc_sumo.env.intersection_env import ACTION_NAMES, EnvConfig
+from rlmpc_sumo.env.observation import n_features
 from rlmpc_sumo.errors import CheckpointError, ConfigError
 from rlmpc_sumo.record.records import CsvAppender
 from rlmpc_sumo.rundir import prepare_run_dir, write_run_info
 from rlmpc_sumo.scenario.catalog import load_scenarios
+from rlmpc_sumo.train.diagnostics import DIAGNOSTIC_COLUMNS, evaluation_diagnostics
 from rlmpc_sumo.train.episodes import EpisodeResult, episode_seed
 from rlmpc_sumo.train.metrics import outcome_summary
 from rlmpc_sumo.train.workers import Job, WorkerPool
@@ -67,6 +70,7 @@ EVAL_COLUMNS = [
     "success_rate_hi",
     "mean_reward",
     "best",
+    *DIAGNOSTIC_COLUMNS,
 ]
 
 
@@ -82,12 +86,23 @@ class TrainConfig:
     eval_episodes: int = 300  # greedy episodes per evaluation (Tram 2018 protocol)
     eval_seed: int = 2019  # the fixed evaluation seed set (same for every run)
     checkpoint_every: int = 100  # episodes between latest.pt checkpoints
+    eval_fixed_actions: tuple[str, ...] = ACTION_NAMES  # fixed actions run once on the
+    # evaluation episodes for the hindsight diagnostics (a follow of an absent car gives way)
     env: EnvConfig = field(default_factory=EnvConfig)  # scenario, controller, env settings
     dqn: DQNConfig = field(default_factory=DQNConfig)  # learning hyperparameters
     net: QNetConfig = field(default_factory=QNetConfig)  # network widths
 
     def n_workers(self) -> int:
         return self.workers if self.workers > 0 else max(1, os.cpu_count() or 1)
+
+    def decision_period_s(self) -> float:
+        """[s] time between two decisions (the discount's time step)."""
+        return self.env.decision_steps * self.env.sumo.step_length_s
+
+
+def resolved(cfg: TrainConfig) -> TrainConfig:
+    """The config with the network's input width taken from the observation settings."""
+    return replace(cfg, net=replace(cfg.net, n_features=n_features(cfg.env.observation)))
 
 
 def _check(cfg: TrainConfig) -> None:
@@ -102,6 +117,12 @@ def _check(cfg: TrainConfig) -> None:
             raise ConfigError(f"{name} must be >= 1, got {getattr(cfg, name)}")
     if cfg.workers < 0:
         raise ConfigError(f"workers must be >= 0, got {cfg.workers}")
+    unknown = sorted(set(cfg.eval_fixed_actions) - set(ACTION_NAMES))
+    if unknown:
+        raise ConfigError(
+            f"eval_fixed_actions: unknown action(s) {unknown}; "
+            f"choose from {', '.join(ACTION_NAMES)}"
+        )
     load_scenarios(cfg.env.scenario)  # fail fast on a bad scenario, before any process starts
 
 
@@ -112,14 +133,19 @@ class Trainer:
         self, cfg: TrainConfig, out: Path, resume: bool = False, show_progress: bool = True
     ):
         _check(cfg)
+        cfg = resolved(cfg)
         self.cfg, self.out, self.show_progress = cfg, Path(out), show_progress
         self.ckpt_dir = self.out / "checkpoints"
-        self.agent = DQNAgent(cfg.dqn, cfg.net, seed=cfg.seed)
+        self.agent = DQNAgent(cfg.dqn, cfg.net, cfg.seed, cfg.decision_period_s())
+        prioritized = cfg.dqn.replay == "prioritized"
         self.replay = EpisodeReplay(
             cfg.dqn.replay_capacity_episodes,
             (cfg.net.n_slots, cfg.net.n_features),
             cfg.net.n_actions,
+            priority_alpha=cfg.dqn.priority_alpha if prioritized else 0.0,
+            priority_beta=cfg.dqn.priority_beta,
         )
+        self.fixed_wins = None  # bool per evaluation episode: some fixed action solves it
         self.sample_rng = np.random.default_rng([cfg.seed, 99])
         self.next_episode = 0
         self.last_eval_at = -1
@@ -199,7 +225,7 @@ class Trainer:
         return min(end, cfg.episodes)
 
     def _learn(self, r: EpisodeResult) -> None:
-        self.replay.add_episode(r.obs, r.masks, r.actions, r.rewards, r.terminated)
+        self.replay.add_episode(r.obs, r.masks, r.actions, r.rewards, r.terminated, r.outcome)
         self.timing["episodes"] += 1
         self.timing["control_steps"] += round(
             r.episode_row["episode_time_s"] / self.cfg.env.sumo.step_length_s
@@ -207,15 +233,20 @@ class Trainer:
         losses = []
         due = self.agent.updates_due(len(r.actions), len(self.replay))
         self.timing["updates"] += due
+        dqn = self.cfg.dqn
         for _ in range(due):
             batch = self.replay.sample(
-                self.cfg.dqn.batch_size,
-                self.cfg.dqn.seq_len,
-                self.cfg.dqn.burn_in,
+                dqn.batch_size,
+                dqn.seq_len,
+                dqn.burn_in,
                 self.sample_rng,
-                lookahead=self.cfg.dqn.n_step - 1,
+                lookahead=dqn.n_step - 1,
+                terminal_share=dqn.terminal_share,
             )
-            losses.append(self.agent.update(batch)["loss"])
+            stats = self.agent.update(batch)
+            if self.replay.prioritized:
+                self.replay.update_priorities(batch.slots, stats["priorities"])
+            losses.append(stats["loss"])
         self.recent.append(r.outcome == "success")
         row = r.episode_row
         self.train_csv.append(
@@ -242,8 +273,10 @@ class Trainer:
     def _evaluate(self, pool: WorkerPool) -> None:
         cfg = self.cfg
         t0 = time.perf_counter()
+        if self.fixed_wins is None and cfg.eval_fixed_actions:
+            self.fixed_wins = self._fixed_action_wins(pool)
         jobs = [
-            Job(i, episode_seed(cfg.eval_seed, i), 0.0, "dqn_greedy", cfg.eval_seed)
+            Job(i, episode_seed(cfg.eval_seed, i), 0.0, "dqn_greedy", cfg.eval_seed, diagnose=True)
             for i in range(cfg.eval_episodes)
         ]
         results = pool.run(self.agent.get_weights(), jobs)
@@ -257,6 +290,7 @@ class Trainer:
                     **{k: summary[k] for k in EVAL_COLUMNS[1:8]},
                     "mean_reward": float(np.mean([r.episode_row["reward"] for r in results])),
                     "best": int(best),
+                    **evaluation_diagnostics(results, self.fixed_wins),
                 }
             ]
         )
@@ -265,6 +299,25 @@ class Trainer:
             self.best_success = summary["success_rate"]
             self.agent.save(self.ckpt_dir / "best.pt", self._checkpoint_extra(with_replay=False))
         self._save_latest()
+
+    def _fixed_action_wins(self, pool: WorkerPool) -> np.ndarray:
+        """Run each fixed action once on the evaluation episodes (eval_fixed_actions.csv, kept
+        across resumptions); True where at least one of them succeeds."""
+        cfg, path = self.cfg, self.out / "eval_fixed_actions.csv"
+        if path.is_file():
+            table = pd.read_csv(path)
+        else:
+            t0 = time.perf_counter()
+            table = pd.DataFrame({"episode": range(cfg.eval_episodes)})
+            for action in cfg.eval_fixed_actions:
+                jobs = [
+                    Job(i, episode_seed(cfg.eval_seed, i), 0.0, action, cfg.eval_seed, action)
+                    for i in range(cfg.eval_episodes)
+                ]
+                table[action] = [r.outcome for r in pool.run(self.agent.get_weights(), jobs)]
+            table.to_csv(path, index=False, lineterminator="\n")
+            self.timing["eval_s"] += time.perf_counter() - t0
+        return (table[list(cfg.eval_fixed_actions)] == "success").any(axis=1).to_numpy()
 
     # --- checkpoints -----------------------------------------------------------------------
     def _checkpoint_extra(self, with_replay: bool) -> dict:

@@ -23,13 +23,40 @@ class Job:
     epsilon: float  # exploration rate; 0 = greedy
     policy_name: str  # written to the records
     base_seed: int  # the run's seed, written to the records
+    fixed_action: str = ""  # run this fixed action (simulate's rule) instead of the agent
+    diagnose: bool = False  # record Q-values for the learning diagnostics (greedy episodes)
+
+
+def _run_job(env, agent, job: Job):
+    from rlmpc_sumo.simulate import fixed_policy
+    from rlmpc_sumo.train.diagnostics import episode_diagnostics
+    from rlmpc_sumo.train.episodes import run_episode
+
+    if job.fixed_action:
+        policy = fixed_policy(job.fixed_action, np.random.default_rng(0))
+        return run_episode(env, policy, job.index, job.seed, job.policy_name, job.base_seed)
+    rng = np.random.default_rng([job.seed, 7])  # exploration draws
+    agent.reset_episode()
+    qs, masks, actions = [], [], []
+
+    def policy(obs, mask):
+        action = agent.act(obs, mask, job.epsilon, rng)
+        if job.diagnose:
+            qs.append(agent.last_q)
+            masks.append(mask)
+            actions.append(action)
+        return action
+
+    result = run_episode(env, policy, job.index, job.seed, job.policy_name, job.base_seed)
+    if job.diagnose:
+        result.diagnostics = episode_diagnostics(qs, masks, actions)
+    return result
 
 
 def _worker_main(conn, env_cfg, dqn_cfg, net_cfg) -> None:
     torch.set_num_threads(1)
     from rlmpc_sumo.agent.dqn import DQNAgent
     from rlmpc_sumo.env.intersection_env import IntersectionEnv
-    from rlmpc_sumo.train.episodes import run_episode
 
     env = None
     try:
@@ -43,19 +70,7 @@ def _worker_main(conn, env_cfg, dqn_cfg, net_cfg) -> None:
             if msg == "weights":
                 agent.set_weights(payload)
                 continue
-            jobs = payload
-            results = []
-            for job in jobs:
-                rng = np.random.default_rng([job.seed, 7])  # exploration draws
-                agent.reset_episode()
-
-                def policy(obs, mask, job=job, rng=rng):
-                    return agent.act(obs, mask, job.epsilon, rng)
-
-                results.append(
-                    run_episode(env, policy, job.index, job.seed, job.policy_name, job.base_seed)
-                )
-            conn.send(("done", results))
+            conn.send(("done", [_run_job(env, agent, job) for job in payload]))
     except Exception as exc:  # forwarded to the learner, which raises it there
         kind = "user" if isinstance(exc, RlmpcError) else "bug"
         conn.send(("error", (kind, str(exc), traceback.format_exc())))
