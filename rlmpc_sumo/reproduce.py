@@ -30,6 +30,7 @@ import pandas as pd  # noqa: E402
 
 from rlmpc_sumo.agent.dqn import read_checkpoint  # noqa: E402
 from rlmpc_sumo.config import differences, from_dict, to_dict  # noqa: E402
+from rlmpc_sumo.env.intersection_env import ACTION_NAMES  # noqa: E402
 from rlmpc_sumo.errors import ConfigError  # noqa: E402
 from rlmpc_sumo.rundir import write_run_info  # noqa: E402
 from rlmpc_sumo.simulate import run_action_batch  # noqa: E402
@@ -58,8 +59,8 @@ class ReproduceConfig:
     workers: int = 0  # rollout processes per run; 0 = one per core
     controllers: tuple[str, ...] = ("sm", "mpc")  # agents compared
     scenarios: tuple[str, ...] = ("single", "double")  # double: d_cross drawn per episode
-    baseline_actions: tuple[str, ...] = ("take_way", "give_way")  # fixed-action policies scored
-    # on the same test episodes: what the DQN must beat
+    baseline_actions: tuple[str, ...] = ACTION_NAMES  # fixed-action policies scored on the
+    # same test episodes: what the DQN must beat; all six give the hindsight ceiling
     convergence_tolerance: float = 0.01  # within 1 point of the final plateau
     bootstrap_samples: int = 2000  # resamples for the intervals
     train: TrainConfig = field(default_factory=TrainConfig)  # everything else of a run
@@ -100,14 +101,16 @@ def run_all(cfg: ReproduceConfig, out: Path, show_progress: bool = True) -> dict
 
 def _check_same_config(cfg: ReproduceConfig, out: Path) -> None:
     """Resuming into a results folder made with other settings would mix two experiments;
-    only the number of episodes may grow (runs then continue from their checkpoints)."""
+    only the number of episodes may grow (runs then continue from their checkpoints) and
+    seeds may be added (the runs of the earlier seeds are kept)."""
     path = out / "config.json"
     if not path.is_file():
         return
     # keys this version added take their defaults, as the older version behaved
     saved = from_dict(ReproduceConfig, json.loads(path.read_text()), str(path))
     plain = lambda c: json.loads(json.dumps(to_dict(c)))  # noqa: E731 (tuples -> lists)
-    changed = differences(plain(replace(saved, episodes=cfg.episodes)), plain(cfg))
+    seeds = cfg.seeds if set(saved.seeds) <= set(cfg.seeds) else saved.seeds
+    changed = differences(plain(replace(saved, episodes=cfg.episodes, seeds=seeds)), plain(cfg))
     if changed:
         raise ConfigError(
             f"{out} holds a reproduction with other settings ({'; '.join(changed[:3])}); "
@@ -211,9 +214,31 @@ def _rates(frames: list, n: int, rng: np.random.Generator) -> dict:
     return row
 
 
+def hindsight_ceiling(cfg: ReproduceConfig, out: Path, controller: str, scenario: str) -> float:
+    """Share of the test episodes that at least one fixed-action baseline solves (nan until
+    every baseline has all its episodes)."""
+    solved = None
+    for action in cfg.baseline_actions:
+        path = out / "baselines" / f"{controller}_{scenario}_{action}" / "episodes.csv"
+        if not path.is_file() or len(frame := pd.read_csv(path)) != cfg.eval_episodes:
+            return np.nan
+        won = (frame.sort_values("episode")["outcome"] == "success").to_numpy()
+        solved = won if solved is None else solved | won
+    return float(solved.mean()) if solved is not None else np.nan
+
+
+def _switches_median(frames: list) -> float:
+    """Median action switches per episode (nan for evaluations older than the column)."""
+    if not frames or any("switches" not in f for f in frames):
+        return np.nan
+    return float(pd.concat([f["switches"] for f in frames]).median())
+
+
 def table(cfg: ReproduceConfig, out: Path) -> pd.DataFrame:
     """One row per controller, scenario and checkpoint (final, best), then the fixed-action
-    baselines (checkpoint 'always <action>', seeds = 0: no training behind them)."""
+    baselines (checkpoint 'always <action>', seeds = 0: no training behind them). Every row
+    carries the hindsight ceiling of its cell (the share of test episodes some fixed action
+    solves) and its success as a fraction of it."""
     rows = []
     for controller in cfg.controllers:
         for scenario in cfg.scenarios:
@@ -227,9 +252,11 @@ def table(cfg: ReproduceConfig, out: Path) -> pd.DataFrame:
                 if path.is_file() and len(frame := pd.read_csv(path)) == cfg.eval_episodes:
                     cells.append((f"always {action}", 0, [frame]))  # unfinished ones wait
             paper = PAPER.get((controller, scenario), {})
+            ceiling = hindsight_ceiling(cfg, out, controller, scenario)
             for which, seeds, frames in cells:
                 # one stream per row: a row's interval does not move when other rows appear
                 rng = np.random.default_rng(zlib.crc32(f"{controller}/{scenario}/{which}".encode()))
+                rates = _rates(frames, cfg.bootstrap_samples, rng)
                 rows.append(
                     {
                         "controller": controller,
@@ -237,7 +264,10 @@ def table(cfg: ReproduceConfig, out: Path) -> pd.DataFrame:
                         "checkpoint": which,
                         "seeds": seeds,
                         "episodes": sum(len(f) for f in frames),
-                        **_rates(frames, cfg.bootstrap_samples, rng),
+                        **rates,
+                        "ceiling": ceiling,
+                        "success_of_ceiling": rates["success_rate"] / ceiling,
+                        "switches_median": _switches_median(frames),
                         "paper_success_rate": paper.get("success_rate", np.nan),
                         "paper_ctr": paper.get("ctr", np.nan),
                     }
@@ -343,10 +373,15 @@ def curves(cfg: ReproduceConfig, out: Path) -> Path:
 
 
 def _markdown(tab: pd.DataFrame) -> str:
+    lead = ["variant"] if "variant" in tab else []
     lines = [
-        "| controller | scenario | checkpoint | success [95% CI] | paper | collision | "
-        "timeout | CTR [95% CI] | paper CTR | seeds x episodes |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| "
+        + " | ".join(lead)
+        + " | " * bool(lead)
+        + "controller | scenario | checkpoint | success [95% CI] | paper | collision | "
+        "timeout | CTR [95% CI] | paper CTR | ceiling | success / ceiling | median switches | "
+        "seeds x episodes |",
+        "|---" * (13 + len(lead)) + "|",
     ]
     for _, r in tab.iterrows():
         ctr = (
@@ -355,12 +390,19 @@ def _markdown(tab: pd.DataFrame) -> str:
             else "-"
         )
         lines.append(
-            f"| {r.controller} | {r.scenario} | {r.checkpoint} | {r.success_rate:.3f} "
+            "| "
+            + "".join(f"{r[k]} | " for k in lead)
+            + f"{r.controller} | {r.scenario} | {r.checkpoint} | {r.success_rate:.3f} "
             f"[{r.success_rate_lo:.3f}, {r.success_rate_hi:.3f}] | {r.paper_success_rate:.3f} | "
             f"{r.collision_rate:.3f} | {r.timeout_rate:.3f} | {ctr} | {r.paper_ctr:.2f} | "
+            f"{_num(r.ceiling)} | {_num(r.success_of_ceiling)} | {_num(r.switches_median, 1)} | "
             f"{r.seeds if r.seeds else 'fixed'} x {r.episodes // max(r.seeds, 1)} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def _num(value: float, digits: int = 3) -> str:
+    return "-" if pd.isna(value) else f"{value:.{digits}f}"
 
 
 def summarise(cfg: ReproduceConfig, out: Path) -> dict:

@@ -6,13 +6,14 @@ import subprocess
 import sys
 from dataclasses import replace
 
+import numpy as np
 import pandas as pd
 import pytest
 
 from rlmpc_sumo.agent.dqn import DQNConfig
 from rlmpc_sumo.config import to_dict
 from rlmpc_sumo.errors import CheckpointError, ConfigError
-from rlmpc_sumo.reproduce import ReproduceConfig, run_all, summarise, table
+from rlmpc_sumo.reproduce import ReproduceConfig, _check_same_config, run_all, summarise, table
 from rlmpc_sumo.train.trainer import TrainConfig
 
 
@@ -104,6 +105,9 @@ def test_reproduce_refuses_to_mix_settings_into_an_existing_folder(tmp_path):
     with pytest.raises(ConfigError, match=r"train\.dqn\.n_step: 1 -> 3"):
         run_all(changed, out, show_progress=False)
     assert not (out / "runs").exists()
+    with pytest.raises(ConfigError, match=r"seeds: \[1\] -> \[2\]"):  # a seed swapped, not added
+        _check_same_config(replace(cfg, seeds=(2,)), out)
+    _check_same_config(replace(cfg, seeds=(1, 2), episodes=50), out)  # seeds added, episodes grow
 
 
 def test_config_file_overrides_and_command_line_wins(tmp_path):
@@ -167,10 +171,36 @@ def test_table_lists_only_finished_baselines(tmp_path):
     for action, outcomes in (("take_way", ["success"] * 3), ("give_way", ["timeout"] * 2)):
         folder = tmp_path / "baselines" / f"sm_single_{action}"
         folder.mkdir(parents=True)
-        pd.DataFrame({"outcome": outcomes}).to_csv(folder / "episodes.csv", index=False)
+        frame = pd.DataFrame({"episode": range(len(outcomes)), "outcome": outcomes})
+        frame.to_csv(folder / "episodes.csv", index=False)
     tab = table(cfg, tmp_path)
     assert tab["checkpoint"].tolist() == ["always take_way"]  # give way: 2 of 3 episodes so far
     assert tab["success_rate"].iloc[0] == 1.0
+    assert np.isnan(tab["ceiling"].iloc[0])  # no ceiling before every baseline has finished
+
+
+def test_table_reports_the_hindsight_ceiling_and_success_as_its_fraction(tmp_path):
+    cfg = ReproduceConfig(
+        controllers=("sm",),
+        scenarios=("single",),
+        eval_episodes=4,
+        seeds=(1,),
+        baseline_actions=("take_way", "give_way"),
+    )
+    outcomes = {
+        "baselines/sm_single_take_way": ["success", "collision", "collision", "collision"],
+        "baselines/sm_single_give_way": ["timeout", "success", "collision", "timeout"],
+        "evals/sm_single_s1_final": ["success", "success", "collision", "timeout"],
+    }
+    for folder, outs in outcomes.items():
+        (tmp_path / folder).mkdir(parents=True)
+        frame = pd.DataFrame({"episode": range(4), "outcome": outs, "switches": [0, 1, 3, 5]})
+        frame.to_csv(tmp_path / folder / "episodes.csv", index=False)
+    tab = table(cfg, tmp_path).set_index("checkpoint")
+    assert (tab["ceiling"] == 0.5).all()  # episodes 0 and 1 have a winning fixed action
+    assert tab.loc["final", "success_of_ceiling"] == pytest.approx(1.0)
+    assert tab.loc["always take_way", "success_of_ceiling"] == pytest.approx(0.5)
+    assert tab.loc["final", "switches_median"] == 2.0
 
 
 def test_the_committed_protocol_config_resolves():
