@@ -1,9 +1,14 @@
 """What do the trained policies do, and where do they beat the fixed actions? Reads the
 evaluations (results/NAME/evals/*) and baselines (results/NAME/baselines/*) of a reproduction,
 which share their test episodes, and prints per evaluation: the share of each action over all
-decisions, action switches per episode, and the episodes won/lost against each fixed action.
+decisions, action switches per episode (mean and median, from the `switches` column), and the
+episodes won/lost against each fixed action.
 
     python scripts/policy_vs_baselines.py results/NAME
+
+Evaluations written before the `switches` column existed report no switches ("-"): their
+`actions` column holds per-action totals, not the sequence, so switches cannot be recovered
+from it (re-run the evaluation to get them).
 """
 
 import argparse
@@ -14,21 +19,22 @@ import pandas as pd
 
 
 def action_counts(actions: str) -> list[tuple[str, int]]:
-    """'take_way:8;follow_1:20' -> [('take_way', 8), ('follow_1', 20)] (runs of one action)."""
-    runs = [part.rsplit(":", 1) for part in actions.split(";") if part]
-    return [(name, int(n)) for name, n in runs]
+    """'take_way:8;follow_1:20' -> [('take_way', 8), ('follow_1', 20)]: decisions per action
+    over the whole episode (totals, not runs: the order of the decisions is not in it)."""
+    totals = [part.rsplit(":", 1) for part in actions.split(";") if part]
+    return [(name, int(n)) for name, n in totals]
 
 
 def describe(ep: pd.DataFrame) -> dict:
-    shares, switches = Counter(), []
+    shares = Counter()
     for actions in ep["actions"]:
-        runs = action_counts(actions)
-        for name, n in runs:
+        for name, n in action_counts(actions):
             shares[name] += n
-        switches.append(len(runs) - 1)
     total = sum(shares.values())
     row = {f"share_{k}": v / total for k, v in sorted(shares.items())}
-    row["switches_per_episode"] = sum(switches) / len(switches)
+    if "switches" in ep:
+        row["switches_mean"] = float(ep["switches"].mean())
+        row["switches_median"] = float(ep["switches"].median())
     row["success_rate"] = float((ep["outcome"] == "success").mean())
     return row
 
