@@ -23,9 +23,9 @@ def _script(name: str):
 def test_switches_are_counted_from_the_decision_sequence():
     """The old report read the per-action totals as runs: T G T G T has 4 switches, not 1."""
     env = IntersectionEnv(EnvConfig(scenario="single", controller="sm"))
-    sequence = [0, 1, 0, 1, 0] + [0] * 200
+    sequence = iter([0, 1, 0, 1, 0] + [0] * 200)
     try:
-        r = run_episode(env, lambda obs, mask, it=iter(sequence): next(it), 0, 11, "x", 0)
+        r = run_episode(env, lambda obs, mask: next(sequence), 0, 11, "x", 0)
     finally:
         env.close()
     n = r.episode_row["n_decisions"]

@@ -9,8 +9,9 @@ import pytest
 
 from rlmpc_sumo.agent.dqn import DQNConfig
 from rlmpc_sumo.agent.network import QNetConfig
-from rlmpc_sumo.env.intersection_env import EnvConfig
-from rlmpc_sumo.errors import CheckpointError
+from rlmpc_sumo.env.intersection_env import ACTION_NAMES, EnvConfig
+from rlmpc_sumo.errors import CheckpointError, ConfigError
+from rlmpc_sumo.plots import plot_training_curves
 from rlmpc_sumo.record.records import EPISODE_COLUMNS
 from rlmpc_sumo.train import trainer as trainer_mod
 from rlmpc_sumo.train.episodes import DECISION_COLUMNS
@@ -60,6 +61,27 @@ def test_training_smoke_run_writes_the_documented_files(tmp_path):
     run = json.loads((out / "run.json").read_text())
     assert run["seed"] == 3 and run["git_revision"]
     assert json.loads((out / "config.json").read_text())["env"]["controller"] == "sm"
+    # the learning diagnostics: plausible values, and the fixed actions on the same episodes
+    fixed = pd.read_csv(out / "eval_fixed_actions.csv")
+    assert list(fixed.columns) == ["episode", *ACTION_NAMES] and len(fixed) == 4
+    solved = (fixed[list(ACTION_NAMES)] == "success").any(axis=1).mean()
+    assert (evals["fixed_ceiling"] == solved).all()
+    assert (evals["lost_to_fixed"] <= evals["fixed_ceiling"]).all()
+    assert (evals["lost_to_fixed"] >= evals["fixed_ceiling"] - evals["success_rate"] - 1e-9).all()
+    q_cols = ["q_last_success", "q_last_collision", "q_last_timeout"]
+    assert evals[q_cols].notna().any(axis=None) and (evals[q_cols].abs().fillna(0) < 5).all(
+        axis=None
+    )
+    assert (evals["action_gap_median"] >= 0).all() and (evals["switches_mean"] >= 0).all()
+    png = plot_training_curves([out], tmp_path / "curve.png")
+    assert png.stat().st_size > 10_000
+
+
+def test_plot_curve_of_a_run_without_evaluations_is_a_clear_error(tmp_path):
+    (tmp_path / "run").mkdir()
+    pd.DataFrame(columns=EVAL_COLUMNS).to_csv(tmp_path / "run" / "evals.csv", index=False)
+    with pytest.raises(ConfigError, match="no evaluations yet"):
+        plot_training_curves([tmp_path / "run"], tmp_path / "c.png")
 
 
 def test_resume_after_interruption_continues_without_gaps_or_duplicates(tmp_path, monkeypatch):
