@@ -209,13 +209,21 @@ def _given(ctx: click.Context, options: dict, places: dict) -> dict:
     help="Evaluation seed set (2019 is the training runs' evaluation set).",
 )
 @click.option("--workers", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option(
+    "--switch-margin",
+    type=click.FloatRange(min=0.0),
+    default=None,
+    help="Act with this hysteresis margin (DQNConfig.switch_margin). Default: the checkpoint's.",
+)
 @click.option("--out", type=click.Path(path_type=Path), required=True)
-def evaluate(checkpoint, scenario, controller, episodes, seed, workers, out) -> None:
+def evaluate(checkpoint, scenario, controller, episodes, seed, workers, switch_margin, out) -> None:
     """Greedy evaluation of a checkpoint; writes episodes.csv, trips.csv, summary.json."""
     from rlmpc_sumo.train.evaluate import evaluate as run
     from rlmpc_sumo.train.evaluate import format_summary
 
-    summary = run(checkpoint, out, scenario, episodes, seed, workers, controller)
+    summary = run(
+        checkpoint, out, scenario, episodes, seed, workers, controller, switch_margin=switch_margin
+    )
     click.echo(format_summary(summary))
 
 

@@ -155,3 +155,18 @@ def test_diagnostics_calibration_gap_switches_and_hindsight():
     assert out["action_gap_median"] == pytest.approx(0.06)
     assert (out["switches_mean"], out["switches_median"]) == (1.75, 1.5)
     assert out["fixed_ceiling"] == 0.75 and out["lost_to_fixed"] == 0.5  # episodes 1 and 3
+
+
+def test_switch_margin_keeps_the_previous_action_within_the_margin():
+    mask = np.array([True, True, False, False, False, False])
+    rng = np.random.default_rng(0)
+    obs = np.zeros((4, 8), dtype=np.float32)
+    for margin, expected in [(0.0, [1, 1]), (0.01, [1, 1]), (0.05, [0, 0])]:
+        agent = _with_q(DQNAgent(DQNConfig(switch_margin=margin), QNetConfig()), 0.5)
+        agent.reset_episode()
+        agent._previous_action = 0  # as if the last decision was take way
+        with torch.no_grad():
+            agent.online.head.bias[1] = 0.52  # give way 0.02 better
+        assert [agent.act(obs, mask, 0.0, rng) for _ in range(2)] == expected
+        agent.reset_episode()  # a new episode has no previous action: plain greedy
+        assert agent.act(obs, mask, 0.0, rng) == 1

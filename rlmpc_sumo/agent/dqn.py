@@ -106,6 +106,10 @@ class DQNConfig:
     """Learner updates per new decision step stored; each update trains batch_size*seq_len
     = 128 steps, so each transition is replayed ~32 times (stand-in: keeps 1e4 episodes
     under an hour, DESIGN.md section 5)."""
+    switch_margin: float = 0.0
+    """Acting only (beyond the paper): keep the previous action while its Q is within this
+    margin of the best allowed Q (hysteresis against dithering on tiny action gaps); 0 = the
+    plain greedy policy. Applies to greedy steps, in training and evaluation."""
 
     def __post_init__(self) -> None:
         checks = {
@@ -123,6 +127,7 @@ class DQNConfig:
             "priority_beta": 0.0 <= self.priority_beta <= 1.0,
             "priority_eta": 0.0 <= self.priority_eta <= 1.0,
             "terminal_share": 0.0 <= self.terminal_share <= 1.0,
+            "switch_margin": self.switch_margin >= 0,
             "target_update_every": self.target_update_every >= 1,
             "tau": 0.0 < self.tau <= 1.0,
             "epsilon_start": 0.0 <= self.epsilon_start <= 1.0,
@@ -316,11 +321,13 @@ class DQNAgent:
         self.n_updates = 0
         self._update_credit = 0.0
         self._act_state: LSTMState | None = None
+        self._previous_action: int | None = None
 
     # ----------------------------------------------------------------- acting
     def reset_episode(self) -> None:
-        """Forget the acting LSTM state (call at every episode start)."""
+        """Forget the acting LSTM state and the previous action (call at every episode start)."""
         self._act_state = None
+        self._previous_action = None
 
     @torch.no_grad()
     def q_values(self, obs: np.ndarray) -> np.ndarray:
@@ -341,8 +348,15 @@ class DQNAgent:
         q = self.q_values(obs)  # always, so the recurrent state follows the episode
         self.last_q = q
         if rng.random() < epsilon:
-            return int(rng.choice(np.flatnonzero(mask)))
-        return int(np.argmax(np.where(mask, q, -np.inf)))
+            action = int(rng.choice(np.flatnonzero(mask)))
+        else:
+            action = int(np.argmax(np.where(mask, q, -np.inf)))
+            keep = self._previous_action
+            margin = self.cfg.switch_margin
+            if margin > 0 and keep is not None and mask[keep] and q[keep] >= q[action] - margin:
+                action = keep
+        self._previous_action = action
+        return action
 
     # --------------------------------------------------------------- learning
     def updates_due(self, new_transitions: int, replay_size: int) -> int:

@@ -5,6 +5,7 @@ import json
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
@@ -40,11 +41,16 @@ def evaluate(
     controller: str | None = None,
     show_progress: bool = True,
     chunk: int = 20,
+    switch_margin: float | None = None,
 ) -> dict:
-    """Run `episodes` greedy episodes (episode i has seed episode_seed(seed, i))."""
+    """Run `episodes` greedy episodes (episode i has seed episode_seed(seed, i)); a
+    `switch_margin` replaces the checkpoint's acting hysteresis (DQNConfig.switch_margin)."""
     if episodes < 1:
         raise ConfigError(f"--episodes must be >= 1, got {episodes}")
     agent, train_cfg = load_policy(Path(checkpoint))
+    dqn_cfg = train_cfg.dqn
+    if switch_margin is not None:
+        dqn_cfg = replace(dqn_cfg, switch_margin=switch_margin)
     env_cfg = replace(
         train_cfg.env,
         scenario=scenario or train_cfg.env.scenario,
@@ -53,14 +59,21 @@ def evaluate(
     load_scenarios(env_cfg.scenario)
     out = prepare_run_dir(out)
     write_run_info(
-        out, {"checkpoint": str(checkpoint), "episodes": episodes, "env": to_dict(env_cfg)}, seed
+        out,
+        {
+            "checkpoint": str(checkpoint),
+            "episodes": episodes,
+            "switch_margin": dqn_cfg.switch_margin,
+            "env": to_dict(env_cfg),
+        },
+        seed,
     )
     ep_csv = CsvAppender(out / "episodes.csv", EPISODE_COLUMNS + DECISION_COLUMNS)
     trip_csv = CsvAppender(out / "trips.csv", TRIP_COLUMNS)
     n_workers = workers if workers > 0 else train_cfg.n_workers()
-    outcomes = []
+    outcomes, switches = [], []
     with (
-        WorkerPool(n_workers, env_cfg, train_cfg.dqn, train_cfg.net) as pool,
+        WorkerPool(n_workers, env_cfg, dqn_cfg, train_cfg.net) as pool,
         tqdm(total=episodes, unit="ep", desc="evaluating", disable=not show_progress) as bar,
     ):
         weights = agent.get_weights()
@@ -73,6 +86,7 @@ def evaluate(
                 ep_csv.append([r.episode_row])
                 trip_csv.append(r.trip_rows)
                 outcomes.append(r.outcome)
+                switches.append(r.episode_row["switches"])
             bar.update(len(jobs))
     summary = outcome_summary(pd.Series(outcomes))
     summary.update(
@@ -82,6 +96,9 @@ def evaluate(
             "scenario": env_cfg.scenario,
             "controller": env_cfg.controller,
             "seed": seed,
+            "switch_margin": dqn_cfg.switch_margin,
+            "switches_median": float(np.median(switches)),
+            "switches_mean": float(np.mean(switches)),
         }
     )
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -106,4 +123,5 @@ def format_summary(s: dict) -> str:
         ("ctr", "CTR"),
     ]:
         lines.append(f"{label:16s} {s[key]:7.3f}   [{s[key + '_lo']:.3f}, {s[key + '_hi']:.3f}]")
+    lines.append(f"{'switches':16s} median {s['switches_median']:g}, mean {s['switches_mean']:.2f}")
     return "\n".join(lines)
