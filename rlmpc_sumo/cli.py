@@ -138,6 +138,12 @@ def simulate(
     default=None,
     help="Transitions in the replay before learning starts (default: config).",
 )
+@click.option(
+    "--eval-fixed-actions",
+    default=None,
+    help="Comma-separated fixed actions run once on the evaluation episodes for the hindsight "
+    "diagnostics ('' = none; default: all six).",
+)
 @config_option("TrainConfig", "[dqn], [env], [net]")
 @click.option("--out", type=click.Path(path_type=Path), required=True, help="Run folder.")
 @click.option("--resume", is_flag=True, help="Continue the run in OUT from its latest checkpoint.")
@@ -155,6 +161,9 @@ def train(ctx, config_file, out, resume, **options) -> None:
         if ctx.get_parameter_source("episodes") == click.core.ParameterSource.COMMANDLINE:
             cfg = replace(cfg, episodes=options["episodes"])
     else:
+        if options["eval_fixed_actions"] is not None:
+            names = options["eval_fixed_actions"].split(",")
+            options["eval_fixed_actions"] = [n.strip() for n in names if n.strip()]
         cfg = TrainConfig()
         if config_file is not None:
             cfg = with_overrides(cfg, load_toml(config_file), str(config_file))
@@ -175,6 +184,7 @@ TRAIN_OPTIONS = {
     "eval_episodes": ("eval_episodes",),
     "epsilon_decay_episodes": ("dqn", "epsilon_decay_episodes"),
     "learning_starts": ("dqn", "learning_starts"),
+    "eval_fixed_actions": ("eval_fixed_actions",),
 }
 
 

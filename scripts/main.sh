@@ -11,6 +11,7 @@ rm -rf "$OUT"
 mkdir -p "$OUT"
 $BIN train --scenario single --controller mpc --episodes 400 --seed 1 \
   --eval-every 200 --eval-episodes 100 --epsilon-decay-episodes 300 --learning-starts 1000 \
+  --eval-fixed-actions take_way,give_way \
   --out "$OUT/train"
 $BIN evaluate --checkpoint "$OUT/train/checkpoints/best.pt" --episodes 300 --out "$OUT/eval"
 $BIN plot curve "$OUT/train" --out "$OUT/curve.png"
