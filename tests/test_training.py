@@ -188,3 +188,9 @@ def test_mpc_training_reaches_the_measured_plateau(tmp_path):
 
 def test_trainer_module_exports():
     assert trainer_mod.TrainConfig is TrainConfig
+
+
+def test_unknown_fixed_action_for_the_diagnostics_is_named(tmp_path):
+    with pytest.raises(ConfigError, match=r"eval_fixed_actions: unknown action\(s\) \['wait'\]"):
+        Trainer(replace(small_cfg(), eval_fixed_actions=("take_way", "wait")), tmp_path / "r")
+    assert not (tmp_path / "r").exists()
