@@ -11,7 +11,11 @@ def to_dict(cfg) -> dict:
 
 
 def from_dict(cls, data: dict, where: str = "config"):
-    """Rebuild dataclass `cls` from `data` (nested dataclasses and tuples included)."""
+    """Rebuild dataclass `cls` from `data` (nested dataclasses and tuples included).
+
+    A key missing from `data` takes the field's default, unless the class lists it in
+    ``LEGACY_VALUES``: the value that reproduces how configs saved before the field existed
+    behaved (a changed behaviour behind a new field must not change old runs)."""
     if not isinstance(data, dict):
         raise ConfigError(f"{where}: expected a mapping, got {type(data).__name__}")
     hints = typing.get_type_hints(cls)
@@ -19,7 +23,8 @@ def from_dict(cls, data: dict, where: str = "config"):
     unknown = sorted(set(data) - names)
     if unknown:
         raise ConfigError(f"{where}: unknown key(s) {unknown}")
-    values = {}
+    legacy = getattr(cls, "LEGACY_VALUES", {})
+    values = {name: value for name, value in legacy.items() if name not in data}
     for name, value in data.items():
         hint = hints[name]
         if dataclasses.is_dataclass(hint):

@@ -170,3 +170,12 @@ def test_switch_margin_keeps_the_previous_action_within_the_margin():
         assert [agent.act(obs, mask, 0.0, rng) for _ in range(2)] == expected
         agent.reset_episode()  # a new episode has no previous action: plain greedy
         assert agent.act(obs, mask, 0.0, rng) == 1
+
+
+def test_configs_saved_before_the_timeout_field_keep_their_truncated_timeouts():
+    from rlmpc_sumo.config import from_dict, to_dict
+
+    saved = to_dict(EnvConfig())
+    assert saved.pop("timeout_terminal") is True  # the default now: the paper's terminal state
+    assert from_dict(EnvConfig, saved).timeout_terminal is False  # how such runs behaved
+    assert from_dict(EnvConfig, to_dict(EnvConfig())).timeout_terminal is True

@@ -10,6 +10,7 @@ libsumo allows one simulation per process: one env per process (a second raises)
 """
 
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -58,6 +59,9 @@ class EnvConfig:
     mpc: MPCConfig = field(default_factory=MPCConfig)  # MPC ego
     constraints: ConstraintConfig = field(default_factory=ConstraintConfig)  # MPC bounds
     sm_ego: SMEgoConfig = field(default_factory=SMEgoConfig)  # SM ego (baseline)
+
+    # configs saved before these fields existed ran with these values (config.from_dict)
+    LEGACY_VALUES: ClassVar[dict] = {"timeout_terminal": False}
 
 
 def _validate(cfg: EnvConfig) -> None:
