@@ -61,7 +61,8 @@ def main() -> None:
     if not rows:
         raise SystemExit(f"no evaluation folders under {args.results}/evals")
     pd.set_option("display.width", 160)
-    print(pd.DataFrame(rows).set_index("evaluation").round(3).fillna("-").T.to_string())
+    table = pd.DataFrame(rows).set_index("evaluation").round(3).astype(object)
+    print(table.fillna("-").T.to_string())
 
 
 if __name__ == "__main__":
