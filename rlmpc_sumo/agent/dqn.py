@@ -27,7 +27,7 @@ import math
 import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -35,6 +35,7 @@ import torch.nn.functional as F
 
 from rlmpc_sumo.agent.network import LSTMState, QNetConfig, QNetwork, masked_q
 from rlmpc_sumo.agent.replay import SequenceBatch
+from rlmpc_sumo.config import from_dict
 from rlmpc_sumo.errors import CheckpointError, ConfigError
 
 CHECKPOINT_FORMAT = "rlmpc_sumo.dqn_agent"
@@ -110,6 +111,15 @@ class DQNConfig:
     """Acting only (beyond the paper): keep the previous action while its Q is within this
     margin of the best allowed Q (hysteresis against dithering on tiny action gaps); 0 = the
     plain greedy policy. Applies to greedy steps, in training and evaluation."""
+
+    # configs saved before these fields existed ran with these values (config.from_dict)
+    LEGACY_VALUES: ClassVar[dict] = {
+        "gamma_horizon_s": 0.0,
+        "loss": "huber",
+        "replay": "uniform",
+        "terminal_share": 0.0,
+        "switch_margin": 0.0,
+    }
 
     def __post_init__(self) -> None:
         checks = {
@@ -283,8 +293,8 @@ def read_checkpoint(path: str | os.PathLike) -> dict:
         if key not in data:
             raise CheckpointError(f"checkpoint {path}: missing entry {key!r}")
     try:
-        data["dqn_config"] = DQNConfig(**data["dqn_config"])
-        data["net_config"] = QNetConfig(**data["net_config"])
+        data["dqn_config"] = from_dict(DQNConfig, data["dqn_config"], f"{path} dqn_config")
+        data["net_config"] = from_dict(QNetConfig, data["net_config"], f"{path} net_config")
     except (TypeError, ConfigError) as exc:
         raise CheckpointError(f"checkpoint {path}: invalid stored config ({exc})") from None
     return data

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import torch
 from torch import nn
@@ -61,6 +62,9 @@ class QNetConfig:
     """Activation of h1, h2, h3: "tanh" (paper) or "relu"."""
     dueling: bool = False
     """Dueling head Q = V + A - mean(A) (beyond the paper, Wang et al. 2016); False = WQ h4."""
+
+    # configs saved before this field existed ran with this value (config.from_dict)
+    LEGACY_VALUES: ClassVar[dict] = {"dueling": False}
 
     def __post_init__(self) -> None:
         for name in ("n_slots", "n_features", "hidden_1", "hidden_2", "hidden_3"):

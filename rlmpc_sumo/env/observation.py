@@ -17,6 +17,7 @@ point, reads 1 or a negative value; an empty slot's car value is -1 like its oth
 """
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -38,6 +39,9 @@ class ObservationConfig:
     a_max_mps2: float = 5.0  # [m/s^2] accelerations are divided by this
     time_to_cross: bool = False  # beyond the paper: add d/v of the ego and car n to each slot
     time_scale_s: float = 10.0  # [s] the times to cross are divided by this
+
+    # configs saved before this field existed ran with this value (config.from_dict)
+    LEGACY_VALUES: ClassVar[dict] = {"time_to_cross": False}
 
 
 def n_features(cfg: ObservationConfig) -> int:
