@@ -214,3 +214,21 @@ def test_the_committed_protocol_config_resolves():
     assert cfg.train.env.episode.spawn_measured_from == "route_start"
     assert cfg.train.env.traffic.spawn_measured_from == "route_start"
     assert (cfg.train.dqn.n_step, cfg.train.dqn.target_update_every) == (3, 1000)
+    # it still describes what results/full_e10000 ran (a resume there would be accepted)
+    _check_same_config(cfg, path.parents[1] / "full_e10000")
+
+
+def test_the_paper_literal_config_is_the_stand_in_learner_and_the_default_is_not():
+    from pathlib import Path
+
+    from rlmpc_sumo.agent.dqn import DQNConfig
+    from rlmpc_sumo.agent.network import QNetConfig
+    from rlmpc_sumo.config import load_toml, with_overrides
+
+    path = Path(__file__).resolve().parents[1] / "results/configs/paper_literal.toml"
+    cfg = with_overrides(ReproduceConfig(), load_toml(path), str(path))
+    assert cfg.train.dqn == DQNConfig() and cfg.train.net == QNetConfig()  # stand-in values
+    assert not cfg.train.env.observation.time_to_cross
+    chosen = ReproduceConfig().train
+    assert chosen.dqn.replay == "prioritized" and chosen.net.dueling
+    assert chosen.env.observation.time_to_cross and chosen.dqn.gamma_horizon_s == 60.0

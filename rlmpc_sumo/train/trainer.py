@@ -33,7 +33,7 @@ from rlmpc_sumo.agent.network import QNetConfig
 from rlmpc_sumo.agent.replay import EpisodeReplay
 from rlmpc_sumo.config import from_dict, to_dict
 from rlmpc_sumo.env.intersection_env import ACTION_NAMES, EnvConfig
-from rlmpc_sumo.env.observation import n_features
+from rlmpc_sumo.env.observation import ObservationConfig, n_features
 from rlmpc_sumo.errors import CheckpointError, ConfigError
 from rlmpc_sumo.record.records import CsvAppender
 from rlmpc_sumo.rundir import prepare_run_dir, write_run_info
@@ -74,6 +74,31 @@ EVAL_COLUMNS = [
 ]
 
 
+def chosen_dqn() -> DQNConfig:
+    """The learner `train` and `reproduce` use by default: the "combined" variant of the SM
+    ablation (docs/learner.md, results/ablations/). `DQNConfig()` itself keeps the stand-in
+    values of the paper-literal learner (results/configs/paper_literal.toml)."""
+    return DQNConfig(
+        target_update_every=1000,
+        n_step=3,
+        gamma_horizon_s=60.0,
+        loss="mse",
+        replay="prioritized",
+        terminal_share=0.25,
+        updates_per_decision=0.5,
+    )
+
+
+def chosen_net() -> QNetConfig:
+    """The paper's network with a dueling head (the ablation's "combined" variant)."""
+    return QNetConfig(dueling=True)
+
+
+def chosen_env() -> EnvConfig:
+    """The paper's env plus the time-to-cross features (the ablation's "combined" variant)."""
+    return EnvConfig(observation=ObservationConfig(time_to_cross=True))
+
+
 @dataclass
 class TrainConfig:
     """A training run."""
@@ -88,9 +113,9 @@ class TrainConfig:
     checkpoint_every: int = 100  # episodes between latest.pt checkpoints
     eval_fixed_actions: tuple[str, ...] = ACTION_NAMES  # fixed actions run once on the
     # evaluation episodes for the hindsight diagnostics (a follow of an absent car gives way)
-    env: EnvConfig = field(default_factory=EnvConfig)  # scenario, controller, env settings
-    dqn: DQNConfig = field(default_factory=DQNConfig)  # learning hyperparameters
-    net: QNetConfig = field(default_factory=QNetConfig)  # network widths
+    env: EnvConfig = field(default_factory=chosen_env)  # scenario, controller, env settings
+    dqn: DQNConfig = field(default_factory=chosen_dqn)  # learning hyperparameters
+    net: QNetConfig = field(default_factory=chosen_net)  # network widths
 
     def n_workers(self) -> int:
         return self.workers if self.workers > 0 else max(1, os.cpu_count() or 1)
