@@ -416,18 +416,3 @@ def summarise(cfg: ReproduceConfig, out: Path) -> dict:
     result = {"rows": len(tab)}
     (out / "reproduce_summary.json").write_text(json.dumps(result) + "\n")
     return result
-
-
-def ablation_summary(configs: dict[str, ReproduceConfig], out: Path) -> pd.DataFrame:
-    """One table across the variants of an ablation (scripts/ablation.py): each variant's
-    reproduction table rows, with the variant's name first."""
-    frames = []
-    for name, cfg in configs.items():
-        if (out / name).is_dir():
-            frames.append(table(cfg, out / name).assign(variant=name))
-    tab = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
-    if len(tab):
-        tab = tab[["variant", *[c for c in tab.columns if c != "variant"]]]
-    out.mkdir(parents=True, exist_ok=True)
-    tab.to_csv(out / "table.csv", index=False, float_format="%.4f")
-    return tab

@@ -1,5 +1,5 @@
 """A learner ablation: one reproduction per variant (shared settings + the variant's
-overrides), run side by side, then one table across the variants.
+overrides), run side by side, then one table across the variants (rlmpc_sumo/ablation.py).
 
     python scripts/ablation.py --config results/configs/ablation_sm_single.toml \
         --out results/ablations --parallel 2 [--variants base,combined] [--summary-only]
@@ -7,7 +7,8 @@ overrides), run side by side, then one table across the variants.
 Each variant is a `rlmpc-sumo reproduce` folder, OUT/VARIANT (resumable: finished runs and
 evaluations are skipped). OUT/table.md and table.csv: the final and best checkpoints of each
 variant on the held-out test episodes (success, collision, timeout with 95% intervals, the
-hindsight ceiling, median switches), and OUT/curves.png: the learning curves per variant.
+hindsight ceiling, median switches, the last training evaluation's diagnostics), and
+OUT/curves.png: the learning curves per variant.
 """
 
 import argparse
@@ -18,21 +19,9 @@ from pathlib import Path
 
 import pandas as pd
 
-from rlmpc_sumo.config import load_toml, with_overrides
+from rlmpc_sumo.ablation import variant_configs, write_summary
 from rlmpc_sumo.errors import RlmpcError
-from rlmpc_sumo.reproduce import ReproduceConfig, ablation_summary, run_all, summarise
-
-
-def variant_configs(path: Path) -> dict[str, ReproduceConfig]:
-    spec = load_toml(path)
-    unknown = sorted(set(spec) - {"common", "variants"})
-    if unknown or not spec.get("variants"):
-        raise RlmpcError(f"{path}: needs [common] and [variants.NAME] tables (unknown: {unknown})")
-    common = with_overrides(ReproduceConfig(), spec.get("common", {}), f"{path} [common]")
-    return {
-        name: with_overrides(common, overrides, f"{path} [variants.{name}]")
-        for name, overrides in spec["variants"].items()
-    }
+from rlmpc_sumo.reproduce import ReproduceConfig, run_all, summarise
 
 
 def _run(name: str, cfg: ReproduceConfig, out: Path) -> str:
@@ -62,12 +51,12 @@ def main() -> int:
         for name in names:
             if (args.out / name).is_dir():
                 summarise(configs[name], args.out / name)
-        tab = ablation_summary({n: configs[n] for n in names}, args.out)
+        tab = write_summary({n: configs[n] for n in names}, args.out)
     except RlmpcError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     pd.set_option("display.width", 200)
-    print(tab.to_string(index=False))
+    print((args.out / "table.md").read_text() if len(tab) else "no runs yet")
     (args.out / "command.json").write_text(json.dumps({"argv": sys.argv}, indent=2) + "\n")
     return 0
 

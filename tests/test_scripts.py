@@ -57,3 +57,50 @@ def test_the_committed_ablation_config_resolves_and_bad_files_are_named(tmp_path
     bad.write_text("[common]\nseeds = [1]\n[variants.x.train.dqn]\nlos = 'mse'\n")
     with pytest.raises(RlmpcError, match=r"variants\.x.*unknown key\(s\) \['los'\]"):
         ablation.variant_configs(bad)
+
+
+def _fake_variant(folder: Path, cfg, success: list[str], q_collision: float, baselines: bool):
+    """A finished one-seed variant: final.pt, the run's evals.csv, a test evaluation."""
+    from rlmpc_sumo.agent.dqn import DQNAgent
+    from rlmpc_sumo.agent.network import QNetConfig
+
+    run = folder / "runs" / "sm_single_s1"
+    (run / "checkpoints").mkdir(parents=True)
+    extra = {"next_episode": cfg.episodes, "last_eval_at": cfg.episodes}
+    tiny = QNetConfig(hidden_1=4, hidden_2=4, hidden_3=4, lstm_size=4)
+    DQNAgent(net_cfg=tiny).save(run / "checkpoints" / "final.pt", extra)
+    evals = {"after_episodes": [5, 10], "success_rate": [0.5, 0.75]}
+    evals |= {"q_last_collision": [0.9, q_collision], "lost_to_fixed": [0.4, 0.25]}
+    pd.DataFrame(evals).to_csv(run / "evals.csv", index=False)
+    ep = {"episode": range(4), "outcome": success, "switches": [1, 2, 3, 4]}
+    (folder / "evals" / "sm_single_s1_final").mkdir(parents=True)
+    pd.DataFrame(ep).to_csv(folder / "evals" / "sm_single_s1_final" / "episodes.csv")
+    for action in cfg.baseline_actions if baselines else ():
+        (folder / "baselines" / f"sm_single_{action}").mkdir(parents=True)
+        outcomes = ["success", "collision", "collision", "collision"]
+        frame = pd.DataFrame({"episode": range(4), "outcome": outcomes})
+        frame.to_csv(folder / "baselines" / f"sm_single_{action}" / "episodes.csv", index=False)
+
+
+def test_ablation_table_rows_and_last_evaluation_diagnostics(tmp_path):
+    from rlmpc_sumo.ablation import ablation_table, write_summary
+    from rlmpc_sumo.reproduce import ReproduceConfig
+
+    cfg = ReproduceConfig(
+        seeds=(1,),
+        episodes=10,
+        eval_episodes=4,
+        controllers=("sm",),
+        scenarios=("single",),
+        baseline_actions=("take_way", "give_way"),
+    )
+    _fake_variant(tmp_path / "a", cfg, ["success"] * 3 + ["collision"], -0.5, baselines=True)
+    _fake_variant(tmp_path / "b", cfg, ["success"] + ["collision"] * 3, 0.7, baselines=False)
+    tab = ablation_table({"a": cfg, "b": cfg, "missing": cfg}, tmp_path)
+    assert tab["variant"].tolist() == ["a", "b", "fixed actions", "fixed actions"]
+    assert tab["success_rate"].tolist()[:2] == [0.75, 0.25]
+    assert tab["last_eval_q_last_collision"].tolist()[:2] == [-0.5, 0.7]  # the last evaluation
+    assert tab["ceiling"].iloc[0] == 0.25 and pd.isna(tab["ceiling"].iloc[1])  # b: no baselines
+    write_summary({"a": cfg, "b": cfg}, tmp_path)
+    assert "last_eval_q_last_collision" in (tmp_path / "table.md").read_text()
+    assert (tmp_path / "curves.png").stat().st_size > 10_000
