@@ -91,6 +91,7 @@ class EpisodeReplay:
         self.alpha, self.beta = float(priority_alpha), float(priority_beta)
         self._episodes: list[dict[str, np.ndarray | bool]] = []
         self._lengths = np.zeros(self.capacity, dtype=np.int64)
+        self._outcomes = np.full(self.capacity, "", dtype=object)  # per slot, for balancing
         self._prio = np.zeros((self.capacity, 1))  # [slot, step] priority^alpha; 0 past the end
         self._max_prio = 1.0
         self._next = 0  # slot the next episode overwrites once the buffer is full
@@ -164,6 +165,7 @@ class EpisodeReplay:
             self._episodes[slot] = ep
             self._next = (self._next + 1) % self.capacity
         self._lengths[slot] = t
+        self._outcomes[slot] = str(outcome)
         if t > self._prio.shape[1]:  # grow the priority table to the longest episode
             self._prio = np.pad(self._prio, ((0, 0), (0, t - self._prio.shape[1])))
         self._prio[slot] = 0.0
@@ -195,13 +197,10 @@ class EpisodeReplay:
 
     def _draw_terminal(self, count: int, seq_len: int, rng: np.random.Generator):
         """Windows whose learning part holds an episode's last transition, outcome-balanced."""
-        groups: dict[str, list[int]] = {}
-        for slot, ep in enumerate(self._episodes):
-            groups.setdefault(ep.get("outcome", ""), []).append(slot)
-        names = sorted(groups)
-        slot = np.array(
-            [rng.choice(groups[names[i]]) for i in rng.integers(len(names), size=count)]
-        )
+        outcomes = self._outcomes[: len(self._episodes)]
+        names = sorted(set(outcomes))
+        groups = [np.flatnonzero(outcomes == name) for name in names]
+        slot = np.array([rng.choice(groups[i]) for i in rng.integers(len(names), size=count)])
         t = self._lengths[slot]
         lo = np.maximum(t - seq_len, 0)
         first = lo + (rng.random(count) * (t - lo)).astype(np.int64)
@@ -316,6 +315,7 @@ class EpisodeReplay:
         if int(state["capacity"]) == self.capacity:  # same ring layout as when saved
             self._episodes = [dict(ep) for ep in episodes]
             self._lengths[:n] = [ep["actions"].shape[0] for ep in episodes]
+            self._outcomes[:n] = [str(ep.get("outcome", "")) for ep in episodes]
             self._next = nxt
             if "priorities" in state:  # older checkpoints: every transition at priority 1
                 prio = np.asarray(state["priorities"], dtype=np.float64)
