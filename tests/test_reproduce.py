@@ -101,8 +101,8 @@ def test_reproduce_refuses_to_mix_settings_into_an_existing_folder(tmp_path):
     out.mkdir()
     cfg = ReproduceConfig(seeds=(1,), controllers=("sm",), scenarios=("single",))
     (out / "config.json").write_text(json.dumps(to_dict(cfg)))
-    changed = replace(cfg, train=replace(cfg.train, dqn=DQNConfig(n_step=3)))
-    with pytest.raises(ConfigError, match=r"train\.dqn\.n_step: 1 -> 3"):
+    changed = replace(cfg, train=replace(cfg.train, dqn=replace(cfg.train.dqn, n_step=5)))
+    with pytest.raises(ConfigError, match=r"train\.dqn\.n_step: 3 -> 5\)"):
         run_all(changed, out, show_progress=False)
     assert not (out / "runs").exists()
     with pytest.raises(ConfigError, match=r"seeds: \[1\] -> \[2\]"):  # a seed swapped, not added

@@ -16,7 +16,15 @@ from rlmpc_sumo.record.records import EPISODE_COLUMNS
 from rlmpc_sumo.train import trainer as trainer_mod
 from rlmpc_sumo.train.episodes import DECISION_COLUMNS
 from rlmpc_sumo.train.evaluate import evaluate
-from rlmpc_sumo.train.trainer import EVAL_COLUMNS, TRAIN_COLUMNS, TrainConfig, Trainer, train
+from rlmpc_sumo.train.trainer import (
+    EVAL_COLUMNS,
+    TRAIN_COLUMNS,
+    TrainConfig,
+    Trainer,
+    chosen_dqn,
+    chosen_env,
+    train,
+)
 
 
 def small_cfg(controller="sm", episodes=12, **kw):
@@ -28,8 +36,8 @@ def small_cfg(controller="sm", episodes=12, **kw):
         eval_every=6,
         eval_episodes=4,
         checkpoint_every=6,
-        env=EnvConfig(scenario="double", controller=controller),
-        dqn=DQNConfig(learning_starts=20, epsilon_decay_episodes=8, updates_per_decision=0.5),
+        env=replace(chosen_env(), scenario="double", controller=controller),
+        dqn=replace(chosen_dqn(), learning_starts=20, epsilon_decay_episodes=8),
         **kw,
     )
 
