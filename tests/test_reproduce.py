@@ -232,3 +232,16 @@ def test_the_paper_literal_config_is_the_stand_in_learner_and_the_default_is_not
     chosen = ReproduceConfig().train
     assert chosen.dqn.replay == "prioritized" and chosen.net.dueling
     assert chosen.env.observation.time_to_cross and chosen.dqn.gamma_horizon_s == 60.0
+
+
+def test_the_mpc_confirmation_config_uses_the_chosen_learner():
+    from pathlib import Path
+
+    from rlmpc_sumo.config import load_toml, with_overrides
+    from rlmpc_sumo.train.trainer import chosen_dqn
+
+    path = Path(__file__).resolve().parents[1] / "results/configs/confirm_mpc_single.toml"
+    cfg = with_overrides(ReproduceConfig(), load_toml(path), str(path))
+    assert cfg.controllers == ("mpc",) and cfg.scenarios == ("single",) and len(cfg.seeds) == 3
+    assert replace(cfg.train.dqn, epsilon_decay_episodes=5000) == chosen_dqn()
+    assert cfg.train.env.observation.time_to_cross and cfg.train.net.dueling
