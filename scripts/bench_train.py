@@ -13,9 +13,10 @@ import argparse
 import json
 import tempfile
 import time
-from dataclasses import replace
 from pathlib import Path
 
+from rlmpc_sumo.agent.dqn import DQNConfig
+from rlmpc_sumo.agent.network import QNetConfig
 from rlmpc_sumo.env.intersection_env import EnvConfig
 from rlmpc_sumo.train.trainer import TrainConfig, train
 
@@ -29,9 +30,12 @@ def bench(controller: str, scenario: str, episodes: int, workers: int, seed: int
         eval_episodes=1,
         checkpoint_every=max(episodes, 100),
         env=EnvConfig(scenario=scenario, controller=controller),
+        # the paper-literal learner (0.25 updates per decision, uniform replay), as measured
+        # in the README; the `train` default makes 0.5 updates per decision
+        dqn=DQNConfig(learning_starts=2000),  # learning from the start, as in a steady state
+        net=QNetConfig(),
+        eval_fixed_actions=(),
     )
-    # learning from the start (after 2,000 transitions), as in a long run's steady state
-    cfg = replace(cfg, dqn=replace(cfg.dqn, learning_starts=2000))
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         train(cfg, Path(tmp) / "run", show_progress=False)
