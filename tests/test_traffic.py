@@ -95,3 +95,28 @@ def test_sm_follow_keeps_its_distance():
     assert min(gaps) > cfg.follow_gap_m  # never closer than the standstill gap
     assert gaps[-1] == pytest.approx(cfg.follow_gap_m + cfg.follow_time_gap_s * 10.0, abs=0.1)
     assert v == pytest.approx(10.0, abs=0.01)
+
+
+def _stop_run(cfg: SlidingModeConfig, p: float, v: float, target: float, v_set: float = 30.0):
+    """Integrate the SM stop law (as the SM ego does: accel reached in one step)."""
+    ps = []
+    for _ in range(900):
+        a = sm_command(cfg, p, v, v_set, target, 0.0)
+        v = max(0.0, v + a * 0.033)
+        p += v * 0.033
+        ps.append(p)
+    return np.array(ps), v
+
+
+def test_sm_stop_overshoots_from_speed_without_the_envelope_and_stops_with_it():
+    # 80 m and 22 m/s before the target: 48 m of braking at 5 m/s^2 would do
+    plain = SlidingModeConfig()
+    ps, _ = _stop_run(plain, 0.0, 22.0, 80.0)
+    assert ps.max() > 80.0 + 5.0  # the linear surface cannot be tracked above 10 m/s
+    env = SlidingModeConfig(brake_envelope_mps2=2.5)
+    ps, v = _stop_run(env, 0.0, 22.0, 80.0)
+    assert ps.max() <= 80.0 + 0.05 and v == 0.0  # stops at the target
+    assert 80.0 - ps[-1] < 1.0
+    # below the envelope nothing changes: a slow car far from the target
+    for p, v in ((0.0, 5.0), (60.0, 8.0)):
+        assert sm_command(env, p, v, 30.0, 80.0, 0.0) == sm_command(plain, p, v, 30.0, 80.0, 0.0)

@@ -10,6 +10,17 @@ exponential approach to the target at rate c1/c2. The paper prints -c1*x2, which
 law with x2 defined as v - v_target. sat() is sign() with a boundary layer phi, which removes
 chattering (the paper's sign() makes the acceleration jump between +-mu/c2 every step).
 
+Braking envelope (beyond the paper, ``brake_envelope_mps2 > 0``): on the linear surface
+``v = v_target + (c1/c2) x1`` the car needs a deceleration of ``(c1/c2) (v - v_target)``, more
+than ``|a_min|`` above ``v_target + |a_min| c2/c1`` (10 m/s with the default gains). Above that
+speed the saturated law falls behind its surface and overshoots a stop target: from 80 m and
+22 m/s the law first accelerates (the surface allows 40 m/s there), brakes at -5 m/s^2 from 50 m
+and enters the intersection at 10 m/s. With the envelope the law also brakes with the constant
+deceleration that reaches ``v_target`` at the target, ``(v^2 - v_target^2) / (2 x1)``, as soon as
+that reaches ``brake_envelope_mps2``: the car then arrives on the linear surface at a speed it can
+track, provided ``brake_envelope_mps2 <= |a_min| / 2`` (the envelope meets the surface where its
+slope is ``|a_min|``).
+
 Stopping: on the surface the approach to a stop target is exponential and never ends, so a car
 that is within stop_capture_m of a stop target and slower than stop_capture_speed_mps brakes to
 standstill (speed is clamped at 0: cars do not reverse).
@@ -33,6 +44,8 @@ class SlidingModeConfig:
     stop_capture_speed_mps: float = 1.0  # [m/s] ... and slower than this: brake to standstill
     follow_gap_m: float = 2.0  # [m] standstill gap (bumper to bumper) when following
     follow_time_gap_s: float = 1.0  # [s] extra gap per m/s of own speed when following
+    brake_envelope_mps2: float = 0.0  # [m/s^2] brake towards a target once the constant
+    # deceleration that reaches it gets this large (beyond the paper, module docstring); 0 = off
 
 
 def _sat(x: float) -> float:
@@ -53,6 +66,19 @@ def speed_accel(cfg: SlidingModeConfig, v: float, v_set: float) -> float:
     return cfg.k_speed * (v_set - v)
 
 
+def envelope_accel(cfg: SlidingModeConfig, p: float, v: float, p_target: float, v_target: float):
+    """The braking envelope's command: -(v^2 - v_target^2) / (2 x1) once that deceleration
+    reaches ``brake_envelope_mps2`` (and at or past the target while faster), else None."""
+    b = cfg.brake_envelope_mps2
+    if b <= 0.0 or v <= v_target:
+        return None
+    x1 = p_target - p
+    if x1 <= 0.0:
+        return cfg.a_min_mps2
+    need = (v * v - v_target * v_target) / (2.0 * x1)
+    return -need if need >= b else None
+
+
 def saturate(cfg: SlidingModeConfig, a: float) -> float:
     return min(max(a, cfg.a_min_mps2), cfg.a_max_mps2)
 
@@ -71,6 +97,9 @@ def sm_command(
         if v_target <= 0.0 and p_target - p < cfg.stop_capture_m and v < cfg.stop_capture_speed_mps:
             return cfg.a_min_mps2
         a = min(a, sliding_mode_accel(cfg, p, v, p_target, v_target))
+        a_env = envelope_accel(cfg, p, v, p_target, v_target)
+        if a_env is not None:
+            a = min(a, a_env)
     return saturate(cfg, a)
 
 
