@@ -1,3 +1,17 @@
-"""rlmpc-sumo: learning when to drive in intersections (DQN decisions, MPC control, SUMO)."""
+"""rlmpc-sumo: learning when to drive in intersections (DQN decisions, MPC control, SUMO).
+
+Importing the package registers the gymnasium environment ``rlmpc_sumo/Intersection-v0``
+(by entry point: SUMO and the controllers load only when an env is built)::
+
+    import gymnasium as gym
+    env = gym.make("rlmpc_sumo:rlmpc_sumo/Intersection-v0", scenario="single", controller="sm")
+"""
+
+import gymnasium as _gym
 
 __version__ = "0.1.0"
+
+ENV_ID = "rlmpc_sumo/Intersection-v0"
+
+if ENV_ID not in _gym.registry:
+    _gym.register(id=ENV_ID, entry_point="rlmpc_sumo.env.intersection_env:IntersectionEnv")

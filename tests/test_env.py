@@ -133,7 +133,7 @@ def test_sm_give_way_forever_stops_before_the_crossing_and_times_out(env_factory
 
 
 def test_bad_actions_are_clear_errors(env_factory):
-    env = env_factory(scenario="single", controller="sm")
+    env = env_factory(scenario="single", controller="sm", invalid_action="raise")
     env.reset(seed=3)
     n = len(env.sim.cars)
     with pytest.raises(ControllerError, match="out of range"):

@@ -5,8 +5,17 @@ One `step(action)` is one decision: the controller (MPC or SM) runs every SUMO s
 `terminated`; so is the 25 s timeout by default (the paper: "three states that terminate an
 episode: success, failure, and timeout", worth +0.5). With `timeout_terminal = False` a timeout
 is `truncated` instead, and a learner bootstraps through it. Reward: env/reward.py.
-`info` carries the outcome, p_crash, p_comf, the MPC solve times and the action mask.
-libsumo allows one simulation per process: one env per process (a second raises).
+`info` carries the outcome, p_crash, p_comf, the MPC solve times and the action mask (int8, as
+gymnasium's `Discrete.sample(mask=...)` wants it; also `action_masks()`, for sb3-contrib).
+
+Actions the mask forbids (follow an empty car slot): with `invalid_action = "take_way"` (the
+default, Tram et al. 2018) take way is executed instead, `RewardConfig.invalid_action` is added
+and `info["invalid_action"]` is True, so unmasked algorithms can train; with `"raise"` such an
+action raises `ControllerError`. An action outside 0..5 always raises.
+
+SUMO starts at the first `reset()`, not in `__init__`, and `close()` releases it (idempotent):
+libsumo allows one simulation per process, so one *running* env per process (a second env's
+`reset()` raises a clear `SimulationError`); an env that was built but never reset holds nothing.
 """
 
 from dataclasses import dataclass, field
@@ -15,7 +24,7 @@ from typing import ClassVar
 import gymnasium as gym
 import numpy as np
 
-from rlmpc_sumo.control.constraints import N_ACTIONS, ConstraintConfig
+from rlmpc_sumo.control.constraints import FOLLOW_0, N_ACTIONS, TAKE_WAY, ConstraintConfig
 from rlmpc_sumo.control.ego_controllers import (
     CONTROLLERS,
     MPCEgo,
@@ -51,6 +60,8 @@ class EnvConfig:
     controller: str = "mpc"  # ego controller: "mpc" or "sm"
     decision_steps: int = 6  # SUMO steps per DQN decision (6 x 33 ms ~ 0.2 s; stand-in)
     timeout_terminal: bool = True  # a timeout is a terminal state (paper); False: truncation
+    invalid_action: str = "take_way"  # a masked action: "take_way" is executed (Tram 2018) with
+    # RewardConfig.invalid_action added, or "raise" (ControllerError)
     sumo: SumoConfig = field(default_factory=SumoConfig)  # SUMO options
     traffic: TrafficConfig = field(default_factory=TrafficConfig)  # background cars
     episode: EpisodeConfig = field(default_factory=EpisodeConfig)  # spawning and ending
@@ -61,13 +72,21 @@ class EnvConfig:
     sm_ego: SMEgoConfig = field(default_factory=SMEgoConfig)  # SM ego (baseline)
 
     # configs saved before these fields existed ran with these values (config.from_dict)
-    LEGACY_VALUES: ClassVar[dict] = {"timeout_terminal": False}
+    LEGACY_VALUES: ClassVar[dict] = {"timeout_terminal": False, "invalid_action": "raise"}
+
+
+INVALID_ACTION_MODES = ("take_way", "raise")
 
 
 def _validate(cfg: EnvConfig) -> None:
     if cfg.controller not in CONTROLLERS:
         raise ConfigError(
             f"unknown controller {cfg.controller!r}; choose from {', '.join(CONTROLLERS)}"
+        )
+    if cfg.invalid_action not in INVALID_ACTION_MODES:
+        raise ConfigError(
+            f"unknown invalid_action {cfg.invalid_action!r}; choose from "
+            f"{', '.join(INVALID_ACTION_MODES)}"
         )
     if cfg.decision_steps < 1:
         raise ConfigError(f"decision_steps must be >= 1, got {cfg.decision_steps}")
@@ -145,7 +164,7 @@ class IntersectionEnv(gym.Env):
             raise SimulationError("call reset() before step()")
         if self.sim.outcome is not Outcome.RUNNING:
             raise SimulationError(f"the episode has ended ({self.sim.outcome}); call reset()")
-        action = check_action(action, self.slots)
+        action, invalid = self._executed_action(action)
         self.stats.actions.append(action)
         # The slots seen at decision time stay the controller's view for the whole decision: a
         # car that leaves the network meanwhile is past its crossing and constrains nothing.
@@ -168,6 +187,7 @@ class IntersectionEnv(gym.Env):
         )
         outcome = self.sim.outcome
         reward += terminal_reward(self.cfg.reward, outcome)
+        reward += self.cfg.reward.invalid_action if invalid else 0.0
         timeout = outcome is Outcome.TIMEOUT
         terminated = outcome in (Outcome.SUCCESS, Outcome.COLLISION) or (
             timeout and self.cfg.timeout_terminal
@@ -179,16 +199,35 @@ class IntersectionEnv(gym.Env):
             float(reward),
             terminated,
             truncated,
-            self._info(p_crash, p_comf, solve_times),
+            self._info(p_crash, p_comf, solve_times, invalid),
         )
 
     def action_masks(self) -> np.ndarray:
-        return action_mask(self.slots)
+        """int8 (6,): 1 where the action is allowed now."""
+        return action_mask(self.slots).astype(np.int8)
 
     def close(self) -> None:
+        """Stop SUMO (idempotent; the env can be reset again afterwards)."""
         self.sim.close()
 
+    def __del__(self):
+        # a dropped env must not keep the process's only libsumo session
+        sim = getattr(self, "sim", None)
+        if sim is not None:
+            try:
+                sim.close()
+            except Exception:  # interpreter shutdown: libsumo may be gone already
+                pass
+
     # --- helpers ---------------------------------------------------------------------------
+    def _executed_action(self, action) -> tuple[int, bool]:
+        """(action to execute, whether the requested one was masked and replaced)."""
+        if self.cfg.invalid_action == "take_way" and _is_int(action):
+            a = int(action)
+            if FOLLOW_0 <= a < N_ACTIONS and self.slots[a - FOLLOW_0] is None:
+                return TAKE_WAY, True
+        return check_action(action, self.slots), False
+
     def _controller_for(self, spec):
         """One controller per speed reference: scenarios of a family share its solver setup
         (the QP's matrices do not depend on the road geometry, only its bounds do)."""
@@ -203,7 +242,9 @@ class IntersectionEnv(gym.Env):
     def _observe(self) -> np.ndarray:
         return observe(self.sim, self.cfg.observation, self.slots)
 
-    def _info(self, p_crash: float, p_comf: float, solve_times: list[float]) -> dict:
+    def _info(
+        self, p_crash: float, p_comf: float, solve_times: list[float], invalid: bool = False
+    ) -> dict:
         return {
             "outcome": self.sim.outcome.value,
             "p_crash": p_crash,
@@ -211,7 +252,12 @@ class IntersectionEnv(gym.Env):
             "solve_time_s": WallTime(max(solve_times, default=0.0)),
             "action_mask": self.action_masks(),
             "time_s": self.sim.time_s,
+            "invalid_action": invalid,
         }
+
+
+def _is_int(x) -> bool:
+    return hasattr(x, "__index__") and not isinstance(x, bool)
 
 
 class WallTime(float):

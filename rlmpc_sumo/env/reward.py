@@ -28,6 +28,8 @@ class RewardConfig:
     timeout: float = 0.5  # paper
     alpha_crash: float = 0.5  # weight of p_crash (paper: alpha + beta = 1; split is a stand-in)
     beta_comfort: float = 0.5  # weight of p_comf
+    invalid_action: float = -0.1  # added when a masked action is replaced by take way (Tram
+    # 2018 penalise it; the value is a stand-in)
 
     def __post_init__(self):
         if (

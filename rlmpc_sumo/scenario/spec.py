@@ -25,7 +25,16 @@ from pathlib import Path
 
 from rlmpc_sumo.errors import ScenarioError
 
-SCENARIO_DIR = Path(__file__).resolve().parents[2] / "sumo_scenarios"
+
+def _scenario_dir() -> Path:
+    """The committed scenarios: sumo_scenarios/ of a source checkout (editable install), else
+    the copy a wheel ships as rlmpc_sumo/scenario_data/ (pyproject.toml)."""
+    package = Path(__file__).resolve().parents[1]
+    checkout = package.parent / "sumo_scenarios"
+    return checkout if checkout.is_dir() else package / "scenario_data"
+
+
+SCENARIO_DIR = _scenario_dir()
 
 
 @dataclass(frozen=True)

@@ -79,8 +79,7 @@ class CoSimulation:
         self.episode_cfg = episode_cfg or EpisodeConfig()
         self.dt_s = self.sumo_cfg.step_length_s
         self.max_steps = math.ceil(self.episode_cfg.timeout_s / self.dt_s - 1e-9)
-        self.session = SumoSession(geometry, self.sumo_cfg)
-        self.session.start()
+        self.session = SumoSession(geometry, self.sumo_cfg)  # started by the first reset()
         self.ego: EgoModel | None = None
         self.cars: list[BackgroundCar] = []
         self.step_count = 0
@@ -90,6 +89,7 @@ class CoSimulation:
         self.colliders: set[str] = set()  # background cars the ego collided with
 
     def close(self) -> None:
+        """Release the SUMO session (idempotent; a later reset() starts a new one)."""
         self.session.close()
 
     # --- reset -----------------------------------------------------------------------------
@@ -107,7 +107,12 @@ class CoSimulation:
         cfg = self.episode_cfg
         if geometry is not None and geometry is not self.geometry:
             self.geometry = geometry
-            self.session.switch(geometry)
+            if self.session.started:
+                self.session.switch(geometry)
+            else:
+                self.session.geometry = geometry
+        if not self.session.started:
+            self.session.start()
         if ego_state is None:
             v0 = float(rng.uniform(*cfg.ego_spawn_speed_mps))
             p0 = float(rng.uniform(*cfg.ego_spawn_distance_m))

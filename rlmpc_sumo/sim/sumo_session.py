@@ -83,6 +83,10 @@ class SumoSession:
         SumoSession._live = self
         self._started = True
 
+    @property
+    def started(self) -> bool:
+        return self._started
+
     def switch(self, geometry: ScenarioGeometry) -> None:
         """Load another scenario's network into the running simulation (~4 ms)."""
         self._require()

@@ -52,14 +52,14 @@ def run_episode(
 ) -> EpisodeResult:
     """Roll out one episode; `policy(obs, mask) -> action` (stateful policies reset first)."""
     obs, info = env.reset(seed=seed)
-    obs_list, masks, actions, rewards = [obs], [info["action_mask"]], [], []
+    obs_list, masks, actions, rewards = [obs], [info["action_mask"].astype(bool)], [], []
     while True:
-        action = policy(obs, info["action_mask"])
+        action = policy(obs, masks[-1])
         obs, reward, terminated, truncated, info = env.step(action)
         actions.append(action)
         rewards.append(reward)
         obs_list.append(obs)
-        masks.append(info["action_mask"])
+        masks.append(info["action_mask"].astype(bool))
         if terminated or truncated:
             break
     row = episode_row(

@@ -1,0 +1,114 @@
+"""The env as gymnasium and SB3 clients meet it: registration by `import rlmpc_sumo`, the
+checkers on `gym.make(...)`, lazy SUMO start, unmasked actions and int8 masks."""
+
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import rlmpc_sumo
+from rlmpc_sumo.env.intersection_env import IntersectionEnv
+from rlmpc_sumo.errors import SimulationError
+
+ID = rlmpc_sumo.ENV_ID
+
+
+def test_importing_the_package_registers_the_env_without_loading_sumo():
+    code = (
+        "import sys, gymnasium as gym, rlmpc_sumo\n"
+        f"assert {ID!r} in gym.registry\n"
+        "assert 'libsumo' not in sys.modules and 'torch' not in sys.modules\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
+    # the module:id form imports the package itself
+    code = f"import gymnasium as gym\ngym.make('rlmpc_sumo:{ID}', controller='sm').close()\n"
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+@pytest.mark.parametrize("scenario", ["single", "double"])
+def test_gymnasium_and_sb3_checkers_pass_on_gym_make(scenario):
+    sb3_checker = pytest.importorskip("stable_baselines3.common.env_checker")
+    for seed in range(8):
+        env = gym.make(ID, scenario=scenario, controller="sm")
+        env.action_space.seed(seed)  # the checkers step with unmasked random actions
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # "no render modes" and similar advice
+            check_env(env)  # default checks: builds and closes a second env from the spec
+            sb3_checker.check_env(env.unwrapped, warn=False)
+        env.close()
+        env.close()  # idempotent
+
+
+def test_sumo_starts_at_reset_and_close_releases_it():
+    a = IntersectionEnv(scenario="single", controller="sm")
+    b = IntersectionEnv(scenario="single", controller="sm")  # building holds nothing
+    a.reset(seed=0)
+    with pytest.raises(SimulationError, match="one simulation per process"):
+        b.reset(seed=0)
+    a.close()
+    b.reset(seed=0)  # the session is free again
+    b.close()
+    a.reset(seed=1)  # a closed env can be reset again
+    a.close()
+
+
+def _unmasked_episode(env):
+    obs, info = env.reset(seed=5)
+    rows = []
+    while True:
+        mask = info["action_mask"]
+        action = int(np.flatnonzero(mask == 0)[0]) if (mask == 0).any() else 1
+        obs, reward, term, trunc, info = env.step(action)
+        rows.append((action, reward, info["invalid_action"], env.stats.actions[-1]))
+        if term or trunc:
+            return rows
+
+
+def test_a_masked_action_runs_take_way_with_a_penalty():
+    env = IntersectionEnv(scenario="single", controller="sm", invalid_action="take_way")
+    invalid = _unmasked_episode(env)
+    env.close()
+    ref = IntersectionEnv(scenario="single", controller="sm")
+    obs, info = ref.reset(seed=5)
+    ref_rewards = []
+    for action, *_ in invalid:
+        obs, reward, term, trunc, info = ref.step(0 if info["action_mask"][action] == 0 else action)
+        ref_rewards.append(reward)
+    ref.close()
+    flagged = [r for r in invalid if r[2]]
+    assert flagged, "the episode should have tried a follow of an empty slot"
+    assert all(executed == 0 for _, _, _, executed in flagged)  # take way was executed
+    penalty = ref.cfg.reward.invalid_action
+    for (_, reward, was_invalid, _), ref_reward in zip(invalid, ref_rewards, strict=True):
+        assert reward == pytest.approx(ref_reward + (penalty if was_invalid else 0.0))
+
+
+def test_masks_are_int8_and_sample_with_gymnasium():
+    env = IntersectionEnv(scenario="single", controller="sm")
+    obs, info = env.reset(seed=2)
+    mask = env.action_masks()
+    assert mask.dtype == np.int8 and info["action_mask"].dtype == np.int8
+    assert (mask == info["action_mask"]).all()
+    env.action_space.seed(0)
+    picks = {env.action_space.sample(mask=mask) for _ in range(200)}
+    assert picks == set(np.flatnonzero(mask))
+    env.close()
+
+
+@pytest.mark.parametrize("algo", ["maskable_ppo", "dqn"])
+def test_sb3_client_example_trains_and_evaluates(tmp_path, algo):
+    pytest.importorskip("sb3_contrib")
+    import json
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "train_sb3.py"
+    out = tmp_path / algo
+    args = ["--algo", algo, "--timesteps", "300", "--envs", "2", "--eval-episodes", "2"]
+    subprocess.run([sys.executable, script, *args, "--out", out], check=True, cwd=tmp_path)
+    summary = json.loads((out / "eval.json").read_text())
+    assert (out / "model.zip").is_file() and (out / "run.json").is_file()
+    assert summary["success"] + summary["collision"] + summary["timeout"] == pytest.approx(1.0)
