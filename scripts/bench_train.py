@@ -31,7 +31,7 @@ def bench(controller: str, scenario: str, episodes: int, workers: int, seed: int
         checkpoint_every=max(episodes, 100),
         env=EnvConfig(scenario=scenario, controller=controller),
         # the paper-literal learner (0.25 updates per decision, uniform replay), as measured
-        # in the README; the `train` default makes 0.5 updates per decision
+        # in docs/results.md; the `train` default makes 0.5 updates per decision
         dqn=DQNConfig(learning_starts=2000),  # learning from the start, as in a steady state
         net=QNetConfig(),
         eval_fixed_actions=(),
