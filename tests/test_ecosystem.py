@@ -112,3 +112,20 @@ def test_sb3_client_example_trains_and_evaluates(tmp_path, algo):
     summary = json.loads((out / "eval.json").read_text())
     assert (out / "model.zip").is_file() and (out / "run.json").is_file()
     assert summary["success"] + summary["collision"] + summary["timeout"] == pytest.approx(1.0)
+
+
+def _make_sm_env():
+    return gym.make(ID, scenario="single", controller="sm")
+
+
+def test_vector_envs_async_works_sync_gives_the_clear_error():
+    sync = gym.vector.SyncVectorEnv([_make_sm_env, _make_sm_env])
+    with pytest.raises(SimulationError, match="one simulation per process"):
+        sync.reset(seed=0)
+    sync.close()
+    asyn = gym.vector.AsyncVectorEnv([_make_sm_env, _make_sm_env], context="spawn")
+    obs, info = asyn.reset(seed=[3, 4])
+    assert obs.shape == (2, 4, 8) and info["action_mask"].shape == (2, 6)
+    obs, reward, term, trunc, info = asyn.step(np.array([1, 1]))
+    assert reward.shape == (2,)
+    asyn.close()
