@@ -24,6 +24,8 @@ def ego_at(sim, dist_m, speed, accel=0.0):
 
 def test_second_live_session_is_refused(make_sim):
     sim = make_sim("single")
+    assert not sim.session.started  # SUMO starts at the first reset, not at construction
+    sim.reset(np.random.default_rng(0))
     with pytest.raises(SimulationError, match="one simulation per process"):
         SumoSession(sim.geometry).start()
     sim.reset(np.random.default_rng(1))  # the first session still works

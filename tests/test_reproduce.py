@@ -230,18 +230,22 @@ def test_the_paper_literal_config_is_the_stand_in_learner_and_the_default_is_not
     assert cfg.train.dqn == DQNConfig() and cfg.train.net == QNetConfig()  # stand-in values
     assert not cfg.train.env.observation.time_to_cross
     chosen = ReproduceConfig().train
-    assert chosen.dqn.replay == "prioritized" and chosen.net.dueling
-    assert chosen.env.observation.time_to_cross and chosen.dqn.gamma_horizon_s == 60.0
+    assert chosen.dqn.replay == "uniform" and not chosen.net.dueling  # the "ttc3" variant
+    assert chosen.dqn.n_step == 3 and chosen.dqn.target_update_every == 1000
+    assert chosen.env.observation.time_to_cross and chosen.env.observation.time_scale_s == 3.0
 
 
 def test_the_mpc_confirmation_config_uses_the_chosen_learner():
     from pathlib import Path
 
     from rlmpc_sumo.config import load_toml, with_overrides
-    from rlmpc_sumo.train.trainer import chosen_dqn
+    from rlmpc_sumo.train.trainer import chosen_dqn, chosen_env, chosen_net
 
     path = Path(__file__).resolve().parents[1] / "results/configs/confirm_mpc_single.toml"
     cfg = with_overrides(ReproduceConfig(), load_toml(path), str(path))
     assert cfg.controllers == ("mpc",) and cfg.scenarios == ("single",) and len(cfg.seeds) == 3
     assert replace(cfg.train.dqn, epsilon_decay_episodes=5000) == chosen_dqn()
-    assert cfg.train.env.observation.time_to_cross and cfg.train.net.dueling
+    assert cfg.train.env == replace(
+        chosen_env(), episode=cfg.train.env.episode, traffic=cfg.train.env.traffic
+    )
+    assert cfg.train.net == chosen_net()

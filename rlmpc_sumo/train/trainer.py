@@ -75,28 +75,22 @@ EVAL_COLUMNS = [
 
 
 def chosen_dqn() -> DQNConfig:
-    """The learner `train` and `reproduce` use by default: the "combined" variant of the SM
-    ablation (docs/learner.md, results/ablations/). `DQNConfig()` itself keeps the stand-in
-    values of the paper-literal learner (results/configs/paper_literal.toml)."""
-    return DQNConfig(
-        target_update_every=1000,
-        n_step=3,
-        gamma_horizon_s=60.0,
-        loss="mse",
-        replay="prioritized",
-        terminal_share=0.25,
-        updates_per_decision=0.5,
-    )
+    """The learner `train` and `reproduce` use by default: the "ttc3" variant of the SM
+    ablation (docs/learner.md, results/ablations/): the stand-in learner with target syncs
+    every 1,000 updates and 3-step targets. `DQNConfig()` itself keeps the stand-in values of
+    the paper-literal learner (results/configs/paper_literal.toml)."""
+    return DQNConfig(target_update_every=1000, n_step=3)
 
 
 def chosen_net() -> QNetConfig:
-    """The paper's network with a dueling head (the ablation's "combined" variant)."""
-    return QNetConfig(dueling=True)
+    """The paper's network (the ablation's "ttc3" variant)."""
+    return QNetConfig()
 
 
 def chosen_env() -> EnvConfig:
-    """The paper's env plus the time-to-cross features (the ablation's "combined" variant)."""
-    return EnvConfig(observation=ObservationConfig(time_to_cross=True))
+    """The paper's env plus the time-to-cross features on a 3 s scale (beyond the paper; the
+    ablation's "ttc3" variant: 0.871 over 3 seeds against 0.801 without them)."""
+    return EnvConfig(observation=ObservationConfig(time_to_cross=True, time_scale_s=3.0))
 
 
 @dataclass
