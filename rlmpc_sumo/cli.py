@@ -328,6 +328,65 @@ def plot_curve(run_dirs, out: Path) -> None:
     click.echo(f"wrote {plot_training_curves(list(run_dirs), out)}")
 
 
+@cli.command()
+@click.option(
+    "--checkpoint",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Replay this policy's greedy episode (else --ego and --action).",
+)
+@click.option("--scenario", default=None, help="Default: the checkpoint's (or single).")
+@click.option(
+    "--ego",
+    "controller",
+    type=click.Choice(["mpc", "sm"]),
+    default=None,
+    help="Ego controller. Default: the checkpoint's.",
+)
+@click.option(
+    "--action",
+    default=None,
+    help="Without --checkpoint: a fixed action (take_way, give_way, follow_1..4, random).",
+)
+@click.option(
+    "--seed",
+    type=click.IntRange(min=0),
+    default=2019,
+    show_default=True,
+    help="The evaluation's seed (rlmpc-sumo evaluate --seed; a reproduction's test set: 7).",
+)
+@click.option(
+    "--episode",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="Episode index within that evaluation.",
+)
+@click.option("--gui", is_flag=True, help="Run the episode in sumo-gui (needs a display).")
+@click.option("--hide-intentions", is_flag=True, help="Draw background cars in grey.")
+@click.option(
+    "--fps",
+    type=click.FloatRange(min=0.1),
+    default=5.0,
+    show_default=True,
+    help="GIF frames (decisions) per second.",
+)
+@click.option("--out", type=click.Path(path_type=Path), required=True)
+def replay(
+    checkpoint, scenario, controller, action, seed, episode, gui, hide_intentions, fps, out
+) -> None:
+    """Re-simulate one evaluation episode: episode.gif, space_time.png, episode.csv."""
+    from rlmpc_sumo.replay import replay as run
+
+    row = run(
+        out, seed, episode, checkpoint, scenario, controller, action, gui, hide_intentions, fps
+    )
+    click.echo(
+        f"episode {episode} (seed {seed}): {row['outcome']} after {row['episode_time_s']:.2f} s, "
+        f"actions {row['action_sequence']}; wrote {out}/episode.gif, space_time.png, episode.csv"
+    )
+
+
 def _check_parent(path: Path) -> None:
     if not path.parent.exists():
         raise RlmpcError(f"folder {path.parent} does not exist; create it or choose another --out")

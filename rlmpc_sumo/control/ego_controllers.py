@@ -13,6 +13,8 @@ Both return a `ControlOutput`; only the MPC fills p_crash, p_comf and the solve 
 
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from rlmpc_sumo.control.constraints import (
     FOLLOW_0,
     GIVE_WAY,
@@ -42,6 +44,9 @@ class ControlOutput:
     p_comf: float = 0.0  # comfort cost of the plan in [0, 1] (MPC only)
     solve_time_s: float = 0.0  # [s] OSQP solve time (MPC only)
     fallback: bool = False  # the MPC used its safe fallback instead of a solution
+    plan_positions_m: np.ndarray | None = None  # [m] MPC plan p_0..p_N (MPC only; for views)
+    lower_m: np.ndarray | None = None  # [m] the action's lower position bounds k = 0..N (MPC)
+    upper_m: np.ndarray | None = None  # [m] the action's upper position bounds k = 0..N (MPC)
 
 
 @dataclass
@@ -95,7 +100,16 @@ class MPCEgo:
         ego = sim.ego.state
         lower, upper = self.builder.bounds(action, ego.position_m, predictions(slots))
         res = self.mpc.solve(ego.as_array(), lower, upper)
-        return ControlOutput(res.jerk_mps3, res.p_crash, res.p_comf, res.solve_time_s, res.fallback)
+        return ControlOutput(
+            res.jerk_mps3,
+            res.p_crash,
+            res.p_comf,
+            res.solve_time_s,
+            res.fallback,
+            res.positions_m,
+            lower,
+            upper,
+        )
 
 
 class SMEgo:

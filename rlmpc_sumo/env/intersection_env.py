@@ -48,6 +48,8 @@ from rlmpc_sumo.scenario.network import CAR_LENGTH_M
 from rlmpc_sumo.sim.cosim import CoSimulation, EpisodeConfig, Outcome
 from rlmpc_sumo.sim.sumo_session import SumoConfig
 from rlmpc_sumo.sim.traffic import TrafficConfig
+from rlmpc_sumo.view.frame import check_render_mode, draw_frame, show_frame
+from rlmpc_sumo.view.trace import step_record
 
 ACTION_NAMES = ("take_way", "give_way", "follow_1", "follow_2", "follow_3", "follow_4")
 
@@ -121,11 +123,18 @@ def _check_spawn_fits(spec, cfg: EnvConfig) -> None:
 class IntersectionEnv(gym.Env):
     """Decide when to drive: Discrete(6) actions over four observed cars."""
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 5}
 
-    def __init__(self, config: EnvConfig | None = None, **overrides):
+    def __init__(
+        self, config: EnvConfig | None = None, render_mode: str | None = None, **overrides
+    ):
         self.cfg = config or EnvConfig(**overrides)
         _validate(self.cfg)
+        self.render_mode = check_render_mode(render_mode)
+        self.show_intentions = True  # render: colour background cars by their true intention
+        self.trace: list[dict] | None = None  # a list: every control step appends a record
+        self.last_action: int | None = None
+        self.last_control = None  # the last ControlOutput (the MPC plan and bounds, for views)
         self.scenarios = load_scenarios(self.cfg.scenario)
         for spec, _ in self.scenarios:
             _check_spawn_fits(spec, self.cfg)
@@ -157,6 +166,9 @@ class IntersectionEnv(gym.Env):
         self.controller.reset()
         self.slots = car_slots(self.sim)
         self.stats = EpisodeStats()
+        self.last_action, self.last_control = None, None
+        if self.trace is not None:
+            self.trace.clear()
         return self._observe(), self._info(0.0, 0.0, [])
 
     def step(self, action):
@@ -166,6 +178,7 @@ class IntersectionEnv(gym.Env):
             raise SimulationError(f"the episode has ended ({self.sim.outcome}); call reset()")
         action, invalid = self._executed_action(action)
         self.stats.actions.append(action)
+        self.last_action = action
         # The slots seen at decision time stay the controller's view for the whole decision: a
         # car that leaves the network meanwhile is past its crossing and constrains nothing.
         decided_on = self.slots
@@ -178,6 +191,9 @@ class IntersectionEnv(gym.Env):
             if self.cfg.controller == "mpc":
                 solve_times.append(out.solve_time_s)
                 self.stats.record_solve(out)
+            self.last_control = out
+            if self.trace is not None:
+                self.trace.append(step_record(self.sim, action, out, len(self.stats.actions) - 1))
             self.sim.step(out.jerk_mps3)
             steps += 1
         self.slots = car_slots(self.sim)
@@ -201,6 +217,21 @@ class IntersectionEnv(gym.Env):
             truncated,
             self._info(p_crash, p_comf, solve_times, invalid),
         )
+
+    def render(self):
+        """rgb_array: a top-down frame, uint8 (600, 800, 3); human: the same in a window."""
+        if self.render_mode is None:
+            raise ConfigError(
+                "render() needs a render mode: IntersectionEnv(render_mode='rgb_array') or "
+                "gym.make(..., render_mode='rgb_array')"
+            )
+        if self.sim.ego is None:
+            raise SimulationError("call reset() before render()")
+        frame = draw_frame(self)
+        if self.render_mode == "human":
+            show_frame(frame)
+            return None
+        return frame
 
     def action_masks(self) -> np.ndarray:
         """int8 (6,): 1 where the action is allowed now."""

@@ -29,6 +29,7 @@ class SumoConfig:
     step_length_s: float = 0.033  # [s] 30 Hz (paper); SUMO keeps whole ms, so 1/30 s is 33 ms
     seed: int = 42  # SUMO's own random seed (nothing here uses SUMO randomness; set for safety)
     collision_mingap_factor: float = 0.0  # 0: only true overlap is a collision
+    gui: bool = False  # run sumo-gui instead of sumo (needs a display; rlmpc-sumo replay --gui)
 
 
 class SumoSession:
@@ -75,7 +76,7 @@ class SumoSession:
                 "start would silently reset the first). Close it first, or use a worker process."
             )
         try:
-            libsumo.start(["sumo"] + self._args())
+            libsumo.start(["sumo-gui" if self.cfg.gui else "sumo"] + self._args())
         except libsumo.TraCIException as exc:
             raise SimulationError(
                 f"SUMO failed to start scenario {self.geometry.name!r}: {exc}"

@@ -27,6 +27,14 @@ class Job:
     diagnose: bool = False  # record Q-values for the learning diagnostics (greedy episodes)
 
 
+def job_policy(agent, job: Job):
+    """The DQN's `policy(obs, mask) -> action` for one job's episode (fresh LSTM state; the
+    exploration draws come from the job's seed, so an episode is the same wherever it runs)."""
+    rng = np.random.default_rng([job.seed, 7])
+    agent.reset_episode()
+    return lambda obs, mask: agent.act(obs, mask, job.epsilon, rng)
+
+
 def _run_job(env, agent, job: Job):
     from rlmpc_sumo.simulate import fixed_policy
     from rlmpc_sumo.train.diagnostics import episode_diagnostics
@@ -35,12 +43,11 @@ def _run_job(env, agent, job: Job):
     if job.fixed_action:
         policy = fixed_policy(job.fixed_action, np.random.default_rng(0))
         return run_episode(env, policy, job.index, job.seed, job.policy_name, job.base_seed)
-    rng = np.random.default_rng([job.seed, 7])  # exploration draws
-    agent.reset_episode()
+    act = job_policy(agent, job)
     qs, masks, actions = [], [], []
 
     def policy(obs, mask):
-        action = agent.act(obs, mask, job.epsilon, rng)
+        action = act(obs, mask)
         if job.diagnose:
             qs.append(agent.last_q)
             masks.append(mask)

@@ -1,0 +1,126 @@
+"""`rlmpc-sumo replay`: re-simulate one evaluation episode and draw it.
+
+Episode K of an evaluation with seed S (`rlmpc-sumo evaluate --seed S`, or a reproduction's
+test set, seed 7) is re-run exactly: the same env config (the checkpoint's, with the same
+--scenario / --controller overrides), the same episode seed `episode_seed(S, K)` and the same
+greedy policy code (`train.workers.job_policy`). Without a checkpoint, `--ego` and
+`--action` replay a fixed action as `rlmpc-sumo simulate` / the reproduction baselines run it.
+Writes OUT/episode.gif (one frame before each decision and one of the end state),
+OUT/space_time.png (view/space_time.py), OUT/episode.csv (the per-step trace,
+view/trace.py) and OUT/summary.json (the episode's row of episodes.csv).
+"""
+
+import json
+import os
+from dataclasses import replace
+from pathlib import Path
+
+from rlmpc_sumo.errors import ConfigError
+from rlmpc_sumo.rundir import prepare_run_dir, write_run_info
+
+
+def _display() -> bool:
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def _setup(checkpoint, scenario, controller, action, seed, episode):
+    """(env config, policy factory, policy name) for the replayed episode."""
+    from rlmpc_sumo.simulate import episode_rng, fixed_policy
+    from rlmpc_sumo.train.episodes import episode_seed
+    from rlmpc_sumo.train.trainer import chosen_env
+    from rlmpc_sumo.train.workers import Job, job_policy
+
+    if checkpoint is not None:
+        if action is not None:
+            raise ConfigError("--action replays a fixed action; leave out --checkpoint")
+        from rlmpc_sumo.train.evaluate import load_policy
+
+        agent, train_cfg = load_policy(Path(checkpoint))
+        env_cfg = replace(
+            train_cfg.env,
+            scenario=scenario or train_cfg.env.scenario,
+            controller=controller or train_cfg.env.controller,
+        )
+        job = Job(episode, episode_seed(seed, episode), 0.0, "dqn_greedy", seed)
+        return env_cfg, lambda: job_policy(agent, job), "dqn_greedy"
+    if controller is None or action is None:
+        raise ConfigError("give --checkpoint, or --ego (mpc or sm) and --action")
+    env_cfg = replace(chosen_env(), scenario=scenario or "single", controller=controller)
+    policy = fixed_policy(action, episode_rng(seed, episode))  # validates the action name
+    return env_cfg, lambda: policy, f"{controller}:{action}"
+
+
+def replay(
+    out: Path,
+    seed: int,
+    episode: int,
+    checkpoint: Path | None = None,
+    scenario: str | None = None,
+    controller: str | None = None,
+    action: str | None = None,
+    gui: bool = False,
+    hide_intentions: bool = False,
+    fps: float = 5.0,
+) -> dict:
+    from PIL import Image
+
+    from rlmpc_sumo.env.intersection_env import IntersectionEnv
+    from rlmpc_sumo.train.episodes import episode_seed, run_episode
+    from rlmpc_sumo.view.space_time import draw_space_time
+    from rlmpc_sumo.view.trace import trace_frame
+
+    if episode < 0 or seed < 0:
+        raise ConfigError("--seed and --episode must be >= 0")
+    if fps <= 0:
+        raise ConfigError(f"--fps must be > 0, got {fps}")
+    if gui and not _display():
+        raise ConfigError(
+            "--gui needs a display (neither DISPLAY nor WAYLAND_DISPLAY is set); leave it "
+            "out to write the GIF and the space-time diagram instead"
+        )
+    env_cfg, make_policy, name = _setup(checkpoint, scenario, controller, action, seed, episode)
+    if gui:
+        env_cfg = replace(env_cfg, sumo=replace(env_cfg.sumo, gui=True))
+    out = prepare_run_dir(Path(out))
+    info = {
+        "checkpoint": None if checkpoint is None else str(checkpoint),
+        "episode": episode,
+        "action": action,
+        "env": env_cfg,
+    }
+    write_run_info(out, json.loads(json.dumps(info, default=_as_dict)), seed)
+    env = IntersectionEnv(env_cfg, render_mode="rgb_array")
+    env.trace, env.show_intentions = [], not hide_intentions
+    frames = []
+    try:
+        inner = make_policy()
+
+        def policy(obs, mask):
+            frames.append(env.render())
+            return inner(obs, mask)
+
+        result = run_episode(env, policy, episode, episode_seed(seed, episode), name, seed)
+        frames.append(env.render())
+        trace = trace_frame(env.trace)
+        trace.to_csv(out / "episode.csv", index=False)
+        label = f"{env.scenario_spec.name}, {name}, seed {seed} episode {episode}"
+        draw_space_time(trace, env, label, out / "space_time.png")
+    finally:
+        env.close()
+    images = [Image.fromarray(f) for f in frames]
+    images[0].save(
+        out / "episode.gif",
+        save_all=True,
+        append_images=images[1:],
+        duration=int(1000 / fps),
+        loop=0,
+    )
+    row = dict(result.episode_row)
+    (out / "summary.json").write_text(json.dumps(row, indent=2, default=str) + "\n")
+    return row
+
+
+def _as_dict(obj):
+    import dataclasses
+
+    return dataclasses.asdict(obj) if dataclasses.is_dataclass(obj) else str(obj)

@@ -1,0 +1,1 @@
+"""Views of an episode: the per-step trace, the top-down frame and the space-time diagram."""
