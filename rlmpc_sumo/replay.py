@@ -80,7 +80,7 @@ def replay(
         )
     env_cfg, make_policy, name = _setup(checkpoint, scenario, controller, action, seed, episode)
     if gui:
-        env_cfg = replace(env_cfg, sumo=replace(env_cfg.sumo, gui=True))
+        env_cfg = replace(env_cfg, sumo=replace(env_cfg.sumo, gui=True, backend="traci"))
     out = prepare_run_dir(Path(out))
     info = {
         "checkpoint": None if checkpoint is None else str(checkpoint),

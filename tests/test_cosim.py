@@ -9,7 +9,7 @@ from rlmpc_sumo.errors import SimulationError
 from rlmpc_sumo.scenario.catalog import load_scenario
 from rlmpc_sumo.sim.cosim import EGO_ID, CoSimulation, EpisodeConfig, Outcome
 from rlmpc_sumo.sim.ego import EgoState
-from rlmpc_sumo.sim.sumo_session import SumoSession
+from rlmpc_sumo.sim.sumo_session import SumoConfig, SumoSession
 from rlmpc_sumo.sim.traffic import BackgroundCar, Intention
 
 
@@ -176,3 +176,33 @@ def test_mirror_holds_for_the_sm_ego_stop_and_go(make_sim):
         go = go or (state.speed_mps < 0.3 and state.accel_mps2 <= -4.0)  # still braking hard
         sim.step(ego.control(sim, 0 if go else 1, [None] * 4).jerk_mps3)  # give, then take way
     assert go and sim.outcome is Outcome.SUCCESS
+
+
+def _traced_episode(make_sim, backend: str) -> list[tuple]:
+    """An episode with traffic and a random jerk profile: (SUMO ego position, collisions)."""
+    sim = make_sim("single", sumo_cfg=SumoConfig(backend=backend))
+    rng = np.random.default_rng(5)
+    sim.reset(rng)
+    trace = []
+    while sim.outcome is Outcome.RUNNING:
+        jerk = float(rng.uniform(-10, 10)) if sim.ego.state.speed_mps > 3 else 5.0
+        sim.step(jerk)
+        trace.append(
+            (
+                sim.session.distance_driven(EGO_ID) if sim.outcome is Outcome.RUNNING else None,
+                sim.collision_sumo,
+                sim.outcome.value,
+            )
+        )
+    sim.close()
+    return trace
+
+
+def test_the_traci_backend_simulates_the_same_episode_as_libsumo(make_sim):
+    # the sumo-gui path (replay --gui) runs over TraCI: it must be the same simulation
+    assert _traced_episode(make_sim, "traci") == _traced_episode(make_sim, "libsumo")
+
+
+def test_sumo_gui_without_the_traci_backend_is_a_clear_error(make_sim):
+    with pytest.raises(SimulationError, match="traci backend"):
+        make_sim("single", sumo_cfg=SumoConfig(gui=True))

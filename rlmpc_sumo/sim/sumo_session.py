@@ -1,5 +1,10 @@
 """The only module that imports libsumo: start, reset, step, command speeds, read collisions.
 
+With `SumoConfig.backend = "traci"` the same calls go to SUMO over TraCI (the `traci` package,
+same API) instead, which is what `gui = True` (sumo-gui, `rlmpc-sumo replay --gui`) needs:
+the libsumo wheel has no GUI (`libsumo.hasGUI()` is False). TraCI is slower and otherwise
+identical (tests/test_cosim.py runs an episode both ways).
+
 Facts this relies on (DESIGN.md section 3, pinned in tests/test_sumo_session.py):
 - speed mode 32 + setSpeed each step makes SUMO apply the commanded speed exactly and ignore
   right of way; with the default Euler update, position += v_new * dt;
@@ -29,7 +34,35 @@ class SumoConfig:
     step_length_s: float = 0.033  # [s] 30 Hz (paper); SUMO keeps whole ms, so 1/30 s is 33 ms
     seed: int = 42  # SUMO's own random seed (nothing here uses SUMO randomness; set for safety)
     collision_mingap_factor: float = 0.0  # 0: only true overlap is a collision
-    gui: bool = False  # run sumo-gui instead of sumo (needs a display; rlmpc-sumo replay --gui)
+    backend: str = "libsumo"  # "libsumo" (in-process, fast) or "traci" (a SUMO process)
+    gui: bool = False  # run sumo-gui instead of sumo (needs a display and backend "traci")
+
+
+BACKENDS = ("libsumo", "traci")
+
+
+def _backend(cfg: SumoConfig):
+    """The module behind the session: libsumo, or traci (same API) for sumo-gui."""
+    if cfg.backend not in BACKENDS:
+        raise SimulationError(
+            f"unknown SUMO backend {cfg.backend!r}; choose from {', '.join(BACKENDS)}"
+        )
+    if cfg.gui and cfg.backend != "traci":
+        raise SimulationError(
+            "sumo-gui needs the traci backend (this libsumo has no GUI): set backend = 'traci'"
+        )
+    if cfg.backend == "libsumo":
+        return libsumo
+    import traci
+
+    return traci
+
+
+def sumo_binary(name: str) -> str:
+    """Path of a SUMO executable shipped by eclipse-sumo (sumo, sumo-gui)."""
+    import sumolib
+
+    return sumolib.checkBinary(name)
 
 
 class SumoSession:
@@ -40,6 +73,7 @@ class SumoSession:
     def __init__(self, geometry: ScenarioGeometry, cfg: SumoConfig | None = None):
         self.geometry = geometry
         self.cfg = cfg or SumoConfig()
+        self._api = _backend(self.cfg)
         self.step_index = 0  # SUMO steps since start (across episodes)
         self._started = False
 
@@ -76,8 +110,9 @@ class SumoSession:
                 "start would silently reset the first). Close it first, or use a worker process."
             )
         try:
-            libsumo.start(["sumo-gui" if self.cfg.gui else "sumo"] + self._args())
-        except libsumo.TraCIException as exc:
+            binary = sumo_binary("sumo-gui" if self.cfg.gui else "sumo")
+            self._api.start([binary] + self._args())
+        except self._api.TraCIException as exc:
             raise SimulationError(
                 f"SUMO failed to start scenario {self.geometry.name!r}: {exc}"
             ) from None
@@ -93,14 +128,14 @@ class SumoSession:
         self._require()
         self.geometry = geometry
         try:
-            libsumo.load(self._args())
-        except libsumo.TraCIException as exc:
+            self._api.load(self._args())
+        except self._api.TraCIException as exc:
             raise self.error(f"cannot load network: {exc}") from None
 
     def close(self) -> None:
         if self._started:
             try:
-                libsumo.close()
+                self._api.close()
             finally:
                 self._started = False
                 SumoSession._live = None
@@ -116,10 +151,10 @@ class SumoSession:
     def clear(self) -> None:
         """Remove every vehicle: a reset without reloading the network (~0.2 ms)."""
         self._require()
-        for veh in libsumo.vehicle.getIDList():
-            libsumo.vehicle.remove(veh)
-        for veh in libsumo.simulation.getPendingVehicles():
-            libsumo.vehicle.remove(veh)
+        for veh in self._api.vehicle.getIDList():
+            self._api.vehicle.remove(veh)
+        for veh in self._api.simulation.getPendingVehicles():
+            self._api.vehicle.remove(veh)
 
     def add_car(self, veh_id: str, route_id: str, depart_pos_m: float, speed_mps: float) -> None:
         """Queue a car with its front at depart_pos_m on the route; inserted at the next step.
@@ -131,7 +166,7 @@ class SumoSession:
         """
         self._require()
         try:
-            libsumo.vehicle.add(
+            self._api.vehicle.add(
                 veh_id,
                 route_id,
                 typeID=VTYPE_ID,
@@ -139,17 +174,17 @@ class SumoSession:
                 departPos=f"{depart_pos_m:.9f}",
                 departSpeed="0",
             )
-            libsumo.vehicle.setSpeedMode(veh_id, SPEED_MODE_IGNORE_ALL)
-            libsumo.vehicle.setSpeed(veh_id, speed_mps)
-        except libsumo.TraCIException as exc:
+            self._api.vehicle.setSpeedMode(veh_id, SPEED_MODE_IGNORE_ALL)
+            self._api.vehicle.setSpeed(veh_id, speed_mps)
+        except self._api.TraCIException as exc:
             raise self.error(f"cannot add car {veh_id!r} on {route_id!r}: {exc}") from None
 
     def check_inserted(self, veh_ids: list[str]) -> None:
         """Raise if SUMO left any of these cars waiting instead of inserting them."""
-        present = set(libsumo.vehicle.getIDList())
+        present = set(self._api.vehicle.getIDList())
         missing = [v for v in veh_ids if v not in present]
         if missing:
-            pending = set(libsumo.simulation.getPendingVehicles())
+            pending = set(self._api.simulation.getPendingVehicles())
             raise self.error(
                 f"SUMO did not insert car(s) {missing} (pending: "
                 f"{sorted(pending & set(missing))}); their spawn spots overlap "
@@ -161,27 +196,27 @@ class SumoSession:
         if not speed_mps >= 0.0:  # a negative speed would hand the car back to SUMO's model
             raise self.error(f"commanded speed {speed_mps} m/s for {veh_id!r} is not >= 0")
         try:
-            libsumo.vehicle.setSpeed(veh_id, speed_mps)
-        except libsumo.TraCIException as exc:
+            self._api.vehicle.setSpeed(veh_id, speed_mps)
+        except self._api.TraCIException as exc:
             raise self.error(f"cannot command car {veh_id!r}: {exc}") from None
 
     def step(self) -> None:
         try:
-            libsumo.simulationStep()
-        except libsumo.TraCIException as exc:
+            self._api.simulationStep()
+        except self._api.TraCIException as exc:
             raise self.error(f"simulation step failed: {exc}") from None
         self.step_index += 1
 
     def collisions(self) -> list[tuple[str, str]]:
         """(collider, victim) pairs SUMO detected in the last step."""
-        return [(c.collider, c.victim) for c in libsumo.simulation.getCollisions()]
+        return [(c.collider, c.victim) for c in self._api.simulation.getCollisions()]
 
     def vehicle_ids(self) -> tuple[str, ...]:
-        return libsumo.vehicle.getIDList()
+        return self._api.vehicle.getIDList()
 
     def distance_driven(self, veh_id: str) -> float:
         """[m] odometer since insertion; route position = depart position + this."""
-        return libsumo.vehicle.getDistance(veh_id)
+        return self._api.vehicle.getDistance(veh_id)
 
     # --- helpers ---------------------------------------------------------------------------
     def _require(self) -> None:
