@@ -1,5 +1,6 @@
-"""A learner ablation: one `reproduce` folder per variant (shared settings + the variant's
-overrides), and one table and figure across the variants (scripts/ablation.py runs it).
+"""A sweep (or learner ablation): one `reproduce` folder per variant (shared settings + the
+variant's overrides), and one table and figure across the variants (`rlmpc-sumo sweep`,
+sweep.py, runs it).
 
 The spec is a TOML file with a `[common]` reproduce config and `[variants.NAME]` tables merged
 over it (results/configs/ablation_sm_single.toml). Per variant, the table gives the final (and
@@ -9,6 +10,7 @@ evaluation (mean over the finished seeds); the fixed actions come once, from the
 variant (they do not depend on the learner).
 """
 
+import itertools
 from pathlib import Path
 
 import matplotlib
@@ -30,16 +32,63 @@ from rlmpc_sumo.reproduce import (  # noqa: E402
 LAST_EVAL_COLUMNS = ["q_last_success", "q_last_collision", "action_gap_median", "lost_to_fixed"]
 
 
+def _nested(dotted: str, value) -> dict:
+    """{"a.b.c": v} -> {"a": {"b": {"c": v}}}."""
+    node: dict = {}
+    keys = dotted.split(".")
+    cur = node
+    for key in keys[:-1]:
+        cur = cur.setdefault(key, {})
+    cur[keys[-1]] = value
+    return node
+
+
+def _merge(a: dict, b: dict) -> dict:
+    out = dict(a)
+    for key, value in b.items():
+        out[key] = (
+            _merge(out[key], value)
+            if isinstance(value, dict) and isinstance(out.get(key), dict)
+            else value
+        )
+    return out
+
+
+def grid_variants(grid: dict, path: Path) -> dict[str, dict]:
+    """[grid] "a.b.c" = [v1, v2], ... -> one variant per combination, named "c=v1,..."."""
+    for key, values in grid.items():
+        if not isinstance(values, list) or not values:
+            raise ConfigError(f"{path} [grid] {key!r}: expected a non-empty list of values")
+    variants: dict[str, dict] = {}
+    if not grid:
+        return variants
+    for combo in itertools.product(*grid.values()):
+        name = ",".join(f"{k.split('.')[-1]}={v}" for k, v in zip(grid, combo, strict=True))
+        overrides: dict = {}
+        for key, value in zip(grid, combo, strict=True):
+            overrides = _merge(overrides, _nested(key, value))
+        variants[name] = overrides
+    return variants
+
+
 def variant_configs(path: Path) -> dict[str, ReproduceConfig]:
-    """The variants of an ablation spec, each a complete ReproduceConfig."""
+    """The variants of a sweep / ablation spec, each a complete ReproduceConfig: `[common]`
+    plus each `[variants.NAME]` table, and one variant per combination of `[grid]`."""
     spec = load_toml(path)
-    unknown = sorted(set(spec) - {"common", "variants"})
-    if unknown or not spec.get("variants"):
-        raise ConfigError(f"{path}: needs [common] and [variants.NAME] tables (unknown: {unknown})")
+    unknown = sorted(set(spec) - {"common", "variants", "grid"})
+    if unknown or not (spec.get("variants") or spec.get("grid")):
+        raise ConfigError(
+            f"{path}: needs [common] and [variants.NAME] or [grid] tables (unknown: {unknown})"
+        )
     common = with_overrides(ReproduceConfig(), spec.get("common", {}), f"{path} [common]")
+    variants = dict(spec.get("variants", {}))
+    for name, overrides in grid_variants(spec.get("grid", {}), path).items():
+        if name in variants:
+            raise ConfigError(f"{path}: grid point {name!r} is also a [variants] table")
+        variants[name] = overrides
     return {
         name: with_overrides(common, overrides, f"{path} [variants.{name}]")
-        for name, overrides in spec["variants"].items()
+        for name, overrides in variants.items()
     }
 
 

@@ -255,8 +255,23 @@ def evaluate(checkpoint, scenario, controller, episodes, seed, workers, switch_m
 @click.option("--epsilon-decay-episodes", type=click.IntRange(min=1), default=None)
 @config_option("ReproduceConfig", "[train.dqn], [train.env]")
 @click.option("--summary-only", is_flag=True, help="Only rebuild the tables and the figure.")
+@click.option(
+    "--backend",
+    type=click.Choice(["local", "ray"]),
+    default="local",
+    show_default=True,
+    help="Where the runs go: local processes, or Ray tasks (the [ray] extra).",
+)
+@click.option("--address", default=None, help="Ray cluster address (default: a local one).")
+@click.option(
+    "--parallel",
+    type=click.IntRange(min=1),
+    default=1,
+    show_default=True,
+    help="Local backend: runs side by side (each with --workers rollout workers).",
+)
 @click.pass_context
-def reproduce(ctx, out, config_file, summary_only, **options) -> None:
+def reproduce(ctx, out, config_file, summary_only, backend, address, parallel, **options) -> None:
     """Train and evaluate SM and MPC agents on single and double crossings (paper, Table I).
     Re-running the same command resumes: finished runs and evaluations are skipped."""
     from rlmpc_sumo.config import load_toml, with_overrides
@@ -284,9 +299,53 @@ def reproduce(ctx, out, config_file, summary_only, **options) -> None:
     if summary_only:
         summarise(cfg, out)
     else:
-        run_all(cfg, out)
+        run_all(cfg, out, backend=backend, parallel=parallel, address=address)
     click.echo(f"wrote {out}/table.md, table.csv, curves.png, convergence.csv, dcross.csv")
     click.echo((Path(out) / "table.md").read_text())
+
+
+@cli.command()
+@click.option(
+    "--config",
+    "config_file",
+    type=click.Path(path_type=Path),
+    required=True,
+    help="Sweep file: [common], [variants.NAME] and/or [grid] tables.",
+)
+@click.option("--out", type=click.Path(path_type=Path), required=True, help="Results folder.")
+@click.option("--backend", type=click.Choice(["local", "ray"]), default="local", show_default=True)
+@click.option("--address", default=None, help="Ray cluster address (default: a local one).")
+@click.option(
+    "--parallel",
+    type=click.IntRange(min=1),
+    default=1,
+    show_default=True,
+    help="Local backend: runs side by side.",
+)
+@click.option("--variants", default="", help="Comma-separated subset of the variants, in order.")
+@click.option("--summary-only", is_flag=True, help="Only rebuild the tables and the figures.")
+def sweep(config_file, out, backend, address, parallel, variants, summary_only) -> None:
+    """Run every variant x seed of a sweep file as independent tasks; one table across them.
+    Re-running the same command resumes: finished runs and evaluations are skipped."""
+    from rlmpc_sumo.ablation import variant_configs, write_summary
+    from rlmpc_sumo.errors import ConfigError
+    from rlmpc_sumo.reproduce import summarise
+    from rlmpc_sumo.sweep import sweep as run
+
+    configs = variant_configs(config_file)
+    names = [v.strip() for v in variants.split(",") if v.strip()] or list(configs)
+    missing = sorted(set(names) - set(configs))
+    if missing:
+        raise ConfigError(f"unknown variant(s) {missing}; {config_file} has {list(configs)}")
+    chosen = {n: configs[n] for n in names}
+    if summary_only:
+        for name, cfg in chosen.items():
+            if (out / name).is_dir():
+                summarise(cfg, out / name)
+        write_summary(chosen, out)
+    else:
+        run(chosen, out, backend, parallel, address)
+    click.echo((out / "table.md").read_text())
 
 
 # command-line option -> its place in ReproduceConfig

@@ -80,22 +80,29 @@ def _finished(run: Path, episodes: int) -> bool:
     return extra.get("next_episode") == episodes and extra.get("last_eval_at") == episodes
 
 
-def run_all(cfg: ReproduceConfig, out: Path, show_progress: bool = True) -> dict:
+def prepare_reproduction(cfg: ReproduceConfig, out: Path) -> None:
+    """Refuse a folder made with other settings; write config.json and run.json."""
     out = Path(out)
     _check_same_config(cfg, out)
     (out / "runs").mkdir(parents=True, exist_ok=True)
     write_run_info(out, cfg, cfg.seeds[0])
+
+
+def run_all(
+    cfg: ReproduceConfig,
+    out: Path,
+    show_progress: bool = True,
+    backend: str = "local",
+    parallel: int = 1,
+    address: str | None = None,
+) -> dict:
+    """Every run and baseline of the protocol (as `sweep.py` tasks), then the tables."""
+    from rlmpc_sumo.sweep import reproduction_tasks, run_tasks
+
+    out = Path(out)
+    prepare_reproduction(cfg, out)
     # seed-major order: an unfinished reproduction already compares every cell on some seeds
-    for seed in cfg.seeds:
-        for controller in cfg.controllers:
-            for scenario in cfg.scenarios:
-                _train_one(cfg, out, controller, scenario, seed, show_progress)
-                for which in ("final", "best"):
-                    _evaluate_one(cfg, out, controller, scenario, seed, which, show_progress)
-    for controller in cfg.controllers:
-        for scenario in cfg.scenarios:
-            for action in cfg.baseline_actions:
-                _baseline_one(cfg, out, controller, scenario, action, show_progress)
+    run_tasks(reproduction_tasks(cfg, out), backend, parallel, address, show_progress)
     return summarise(cfg, out)
 
 

@@ -1,5 +1,7 @@
 """A learner ablation: one reproduction per variant (shared settings + the variant's
-overrides), run side by side, then one table across the variants (rlmpc_sumo/ablation.py).
+overrides), its runs side by side, then one table across the variants (rlmpc_sumo/ablation.py).
+The same as `rlmpc-sumo sweep --config FILE --out OUT --parallel N` (local backend); kept
+because the committed ablation's commands name it.
 
     python scripts/ablation.py --config results/configs/ablation_sm_single.toml \
         --out results/ablations --parallel 2 [--variants base,combined] [--summary-only]
@@ -14,26 +16,21 @@ OUT/curves.png: the learning curves per variant.
 import argparse
 import json
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import pandas as pd
 
 from rlmpc_sumo.ablation import variant_configs, write_summary
 from rlmpc_sumo.errors import RlmpcError
-from rlmpc_sumo.reproduce import ReproduceConfig, run_all, summarise
-
-
-def _run(name: str, cfg: ReproduceConfig, out: Path) -> str:
-    run_all(cfg, out / name, show_progress=False)
-    return name
+from rlmpc_sumo.reproduce import summarise
+from rlmpc_sumo.sweep import sweep
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--config", type=Path, required=True)
     ap.add_argument("--out", type=Path, required=True)
-    ap.add_argument("--parallel", type=int, default=1, help="variants run side by side")
+    ap.add_argument("--parallel", type=int, default=1, help="runs side by side")
     ap.add_argument("--variants", default="", help="comma-separated subset, in this order")
     ap.add_argument("--summary-only", action="store_true", help="only re-make the tables")
     args = ap.parse_args()
@@ -43,15 +40,14 @@ def main() -> int:
         missing = sorted(set(names) - set(configs))
         if missing:
             raise RlmpcError(f"unknown variant(s) {missing}; {args.config} has {list(configs)}")
-        if not args.summary_only:
-            with ProcessPoolExecutor(max(1, args.parallel)) as pool:
-                jobs = [pool.submit(_run, n, configs[n], args.out) for n in names]
-                for job in jobs:
-                    print(f"finished variant {job.result()}", flush=True)
-        for name in names:
-            if (args.out / name).is_dir():
-                summarise(configs[name], args.out / name)
-        tab = write_summary({n: configs[n] for n in names}, args.out)
+        chosen = {n: configs[n] for n in names}
+        if args.summary_only:
+            for name in names:
+                if (args.out / name).is_dir():
+                    summarise(configs[name], args.out / name)
+            tab = write_summary(chosen, args.out)
+        else:  # the runs as independent tasks, side by side (rlmpc-sumo sweep, local backend)
+            tab = sweep(chosen, args.out, "local", max(1, args.parallel), show_progress=False)
     except RlmpcError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

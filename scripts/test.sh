@@ -3,8 +3,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
-# the SB3 client example and the SB3 env checker are tested too (optional extra, ~4 s)
-.venv/bin/python -m pip install -q --disable-pip-version-check -e ".[dev,sb3]"
+# the optional extras are tested too: the SB3 client example and env checker (~4 s to
+# install), the Ray backend of sweep / reproduce (~15 s)
+.venv/bin/python -m pip install -q --disable-pip-version-check -e ".[dev,sb3,ray]"
 .venv/bin/ruff check rlmpc_sumo tests scripts
 .venv/bin/ruff format --check rlmpc_sumo tests scripts
 .venv/bin/python -m pytest -q "$@"

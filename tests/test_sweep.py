@@ -1,0 +1,141 @@
+"""Sweeps and reproductions as independent tasks: the grid, the local and Ray backends give
+the same files, and a Ray task whose process is killed continues from its checkpoint."""
+
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from rlmpc_sumo.ablation import grid_variants, variant_configs
+from rlmpc_sumo.agent.dqn import DQNConfig
+from rlmpc_sumo.errors import ConfigError
+from rlmpc_sumo.reproduce import ReproduceConfig, run_all
+from rlmpc_sumo.sweep import reproduction_tasks, run_tasks
+from rlmpc_sumo.train.trainer import TrainConfig
+
+
+def tiny(episodes: int = 8, seeds=(1, 2)) -> ReproduceConfig:
+    train = TrainConfig(
+        eval_every=4,
+        eval_episodes=3,
+        checkpoint_every=4,
+        dqn=DQNConfig(learning_starts=20, epsilon_decay_episodes=4),
+    )
+    return ReproduceConfig(
+        seeds=seeds,
+        episodes=episodes,
+        eval_episodes=3,
+        workers=1,
+        controllers=("sm",),
+        scenarios=("single",),
+        train=train,
+        bootstrap_samples=200,
+        baseline_actions=("take_way",),
+    )
+
+
+def _read(path: Path) -> pd.DataFrame:
+    try:
+        return pd.read_csv(path)
+    except pd.errors.EmptyDataError:  # e.g. dcross.csv of a single-crossing reproduction
+        return pd.DataFrame()
+
+
+def csv_files(folder: Path) -> dict[str, pd.DataFrame]:
+    return {str(p.relative_to(folder)): _read(p) for p in sorted(folder.rglob("*.csv"))}
+
+
+def assert_same_results(a: Path, b: Path) -> None:
+    fa, fb = csv_files(a), csv_files(b)
+    assert fa.keys() == fb.keys() and len(fa) > 5
+    for name in fa:
+        pd.testing.assert_frame_equal(fa[name], fb[name], obj=name)
+
+
+def test_grid_makes_one_variant_per_combination(tmp_path):
+    spec = tmp_path / "sweep.toml"
+    spec.write_text(
+        '[common]\nseeds = [1]\ncontrollers = ["sm"]\n\n[grid]\n'
+        '"train.dqn.n_step" = [1, 3]\n"train.dqn.lr" = [0.0001, 0.0005]\n\n'
+        "[variants.base]\n"
+    )
+    configs = variant_configs(spec)
+    assert set(configs) == {
+        "base",
+        "n_step=1,lr=0.0001",
+        "n_step=1,lr=0.0005",
+        "n_step=3,lr=0.0001",
+        "n_step=3,lr=0.0005",
+    }
+    picked = configs["n_step=3,lr=0.0001"].train.dqn
+    assert picked.n_step == 3 and picked.lr == 0.0001 and configs["base"].seeds == (1,)
+    with pytest.raises(ConfigError, match="non-empty list"):
+        grid_variants({"train.dqn.lr": 0.1}, spec)
+    assert grid_variants({}, spec) == {}  # no grid: only the [variants] tables
+    ablation = Path(__file__).resolve().parents[1] / "results/configs/ablation_sm_single.toml"
+    assert "" not in variant_configs(ablation) and "base" in variant_configs(ablation)
+
+
+def test_tasks_are_the_runs_then_the_baselines():
+    cfg = tiny()
+    tasks = reproduction_tasks(cfg, Path("out"))
+    assert [t.name for t in tasks] == [
+        "out/sm_single_s1",
+        "out/sm_single_s2",
+        "out/sm_single_take_way",
+    ]
+    assert [t.cpus for t in tasks] == [1, 1, 1]
+    with pytest.raises(ConfigError, match="unknown backend"):
+        run_tasks(tasks, backend="slurm")
+
+
+def test_local_parallel_and_ray_give_the_same_files(tmp_path):
+    ray = pytest.importorskip("ray")
+    run_all(tiny(), tmp_path / "serial", show_progress=False)
+    run_all(tiny(), tmp_path / "parallel", show_progress=False, parallel=2)
+    assert_same_results(tmp_path / "serial", tmp_path / "parallel")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        run_all(tiny(), tmp_path / "ray", show_progress=False, backend="ray")
+    finally:
+        ray.shutdown()
+    assert_same_results(tmp_path / "serial", tmp_path / "ray")
+
+
+def _kill_the_task_after_its_first_checkpoint(run: Path, killed: list) -> None:
+    import psutil
+
+    deadline = time.time() + 240
+    while time.time() < deadline and not (run / "checkpoints" / "latest.pt").is_file():
+        time.sleep(0.2)
+    for proc in psutil.process_iter(["cmdline"]):
+        cmd = " ".join(proc.info["cmdline"] or [])
+        if "ray::" in cmd and "sm_single_s1" in cmd:
+            os.kill(proc.pid, signal.SIGKILL)
+            killed.append(proc.pid)
+
+
+def test_a_killed_ray_task_is_retried_from_its_checkpoint(tmp_path):
+    ray = pytest.importorskip("ray")
+    cfg = tiny(episodes=16, seeds=(1,))
+    run_all(cfg, tmp_path / "straight", show_progress=False)
+    killed: list = []
+    watcher = threading.Thread(
+        target=_kill_the_task_after_its_first_checkpoint,
+        args=(tmp_path / "killed" / "runs" / "sm_single_s1", killed),
+    )
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        watcher.start()
+        run_all(cfg, tmp_path / "killed", show_progress=False, backend="ray")
+        watcher.join()
+    finally:
+        ray.shutdown()
+    assert killed, "the task's process was not found"
+    run = tmp_path / "killed" / "runs" / "sm_single_s1"
+    assert list(run.glob("run_resumed_at_*.json")), "the retry did not resume a checkpoint"
+    assert_same_results(tmp_path / "straight", tmp_path / "killed")
