@@ -9,8 +9,8 @@
   masked action executes take way and costs `RewardConfig.invalid_action`).
 
 Each env lives in its own process (SubprocVecEnv): libsumo runs one simulation per process,
-so an in-process vector env (DummyVecEnv, gymnasium's SyncVectorEnv) of two or more envs stops
-at the second env's reset with "a SUMO session ... is already running in this process".
+so in an in-process vector env (DummyVecEnv) every env after the first runs over TraCI,
+several times slower.
 Writes OUT/model.zip, OUT/eval.json (greedy outcome shares on --eval-episodes episodes) and
 OUT/run.json (command, seed, revision).
 """

@@ -22,12 +22,17 @@ def ego_at(sim, dist_m, speed, accel=0.0):
     return EgoState(sim.geometry.crossings[0].p_cross_ego_m - dist_m, speed, accel)
 
 
-def test_second_live_session_is_refused(make_sim):
+def test_a_second_live_session_runs_over_traci_and_says_so(make_sim):
     sim = make_sim("single")
     assert not sim.session.started  # SUMO starts at the first reset, not at construction
     sim.reset(np.random.default_rng(0))
-    with pytest.raises(SimulationError, match="one simulation per process"):
-        SumoSession(sim.geometry).start()
+    assert not sim.session.over_traci  # the first session holds libsumo
+    second = SumoSession(sim.geometry)
+    SumoSession._warned = False
+    with pytest.warns(RuntimeWarning, match="over TraCI"):
+        second.start()
+    assert second.over_traci
+    second.close()
     sim.reset(np.random.default_rng(1))  # the first session still works
     assert sim.step(0.0) in (Outcome.RUNNING, Outcome.COLLISION, Outcome.SUCCESS)
 

@@ -13,7 +13,6 @@ from gymnasium.utils.env_checker import check_env
 
 import rlmpc_sumo
 from rlmpc_sumo.env.intersection_env import IntersectionEnv
-from rlmpc_sumo.errors import SimulationError
 
 ID = rlmpc_sumo.ENV_ID
 
@@ -47,14 +46,18 @@ def test_gymnasium_and_sb3_checkers_pass_on_gym_make(scenario):
 def test_sumo_starts_at_reset_and_close_releases_it():
     a = IntersectionEnv(scenario="single", controller="sm")
     b = IntersectionEnv(scenario="single", controller="sm")  # building holds nothing
+    assert not a.sim.session.started and not b.sim.session.started
     a.reset(seed=0)
-    with pytest.raises(SimulationError, match="one simulation per process"):
-        b.reset(seed=0)
-    a.close()
-    b.reset(seed=0)  # the session is free again
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        b.reset(seed=0)  # libsumo is taken: b runs over TraCI
+    assert b.sim.session.over_traci and not a.sim.session.over_traci
     b.close()
-    a.reset(seed=1)  # a closed env can be reset again
     a.close()
+    b.reset(seed=0)  # libsumo is free again
+    assert not b.sim.session.over_traci
+    b.close()
+    b.close()  # idempotent
 
 
 def _unmasked_episode(env):
@@ -118,14 +121,17 @@ def _make_sm_env():
     return gym.make(ID, scenario="single", controller="sm")
 
 
-def test_vector_envs_async_works_sync_gives_the_clear_error():
-    sync = gym.vector.SyncVectorEnv([_make_sm_env, _make_sm_env])
-    with pytest.raises(SimulationError, match="one simulation per process"):
-        sync.reset(seed=0)
-    sync.close()
+def test_vector_envs_sync_and_async_give_the_same_episodes():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # the second env runs over TraCI
+        sync = gym.vector.SyncVectorEnv([_make_sm_env, _make_sm_env])
+        s_obs, _ = sync.reset(seed=[3, 4])
+        s_step = sync.step(np.array([1, 1]))
+        sync.close()
     asyn = gym.vector.AsyncVectorEnv([_make_sm_env, _make_sm_env], context="spawn")
-    obs, info = asyn.reset(seed=[3, 4])
-    assert obs.shape == (2, 4, 8) and info["action_mask"].shape == (2, 6)
-    obs, reward, term, trunc, info = asyn.step(np.array([1, 1]))
-    assert reward.shape == (2,)
+    a_obs, info = asyn.reset(seed=[3, 4])
+    assert a_obs.shape == (2, 4, 8) and info["action_mask"].shape == (2, 6)
+    a_step = asyn.step(np.array([1, 1]))
     asyn.close()
+    assert np.array_equal(s_obs, a_obs)
+    assert np.array_equal(s_step[0], a_step[0]) and np.array_equal(s_step[1], a_step[1])

@@ -14,8 +14,9 @@ and `info["invalid_action"]` is True, so unmasked algorithms can train; with `"r
 action raises `ControllerError`. An action outside 0..5 always raises.
 
 SUMO starts at the first `reset()`, not in `__init__`, and `close()` releases it (idempotent):
-libsumo allows one simulation per process, so one *running* env per process (a second env's
-`reset()` raises a clear `SimulationError`); an env that was built but never reset holds nothing.
+an env that was built but never reset holds nothing. libsumo allows one simulation per
+process: a second running env in the same process runs over TraCI, the same simulation but
+several times slower (a RuntimeWarning says so once); for speed use one env per process.
 """
 
 from dataclasses import dataclass, field
@@ -48,7 +49,12 @@ from rlmpc_sumo.scenario.network import CAR_LENGTH_M
 from rlmpc_sumo.sim.cosim import CoSimulation, EpisodeConfig, Outcome
 from rlmpc_sumo.sim.sumo_session import SumoConfig
 from rlmpc_sumo.sim.traffic import TrafficConfig
-from rlmpc_sumo.view.frame import check_render_mode, draw_frame, show_frame
+from rlmpc_sumo.view.frame import (
+    available_render_modes,
+    check_render_mode,
+    draw_frame,
+    show_frame,
+)
 from rlmpc_sumo.view.trace import step_record
 
 ACTION_NAMES = ("take_way", "give_way", "follow_1", "follow_2", "follow_3", "follow_4")
@@ -123,7 +129,8 @@ def _check_spawn_fits(spec, cfg: EnvConfig) -> None:
 class IntersectionEnv(gym.Env):
     """Decide when to drive: Discrete(6) actions over four observed cars."""
 
-    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 5}
+    # "human" is declared only where a window can open (gymnasium's check_env tries each mode)
+    metadata = {"render_modes": available_render_modes(), "render_fps": 5}
 
     def __init__(
         self, config: EnvConfig | None = None, render_mode: str | None = None, **overrides

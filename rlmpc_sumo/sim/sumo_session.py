@@ -1,20 +1,24 @@
 """The only module that imports libsumo: start, reset, step, command speeds, read collisions.
 
-With `SumoConfig.backend = "traci"` the same calls go to SUMO over TraCI (the `traci` package,
-same API) instead, which is what `gui = True` (sumo-gui, `rlmpc-sumo replay --gui`) needs:
-the libsumo wheel has no GUI (`libsumo.hasGUI()` is False). TraCI is slower and otherwise
-identical (tests/test_cosim.py runs an episode both ways).
+libsumo runs ONE simulation per process (a second start would silently reset the first). A
+session therefore runs in libsumo when that is free and otherwise, announced once per process
+by a RuntimeWarning, over TraCI (the `traci` package: the same API, SUMO in a child process,
+several times slower, the same simulation: tests/test_cosim.py runs an episode both ways).
+So a second env in one process works (gymnasium's check_env, SyncVectorEnv), only slower.
+`SumoConfig.backend = "traci"` asks for TraCI always, which `gui = True` (sumo-gui,
+`rlmpc-sumo replay --gui`) needs: the libsumo wheel has no GUI (`libsumo.hasGUI()` is False).
 
 Facts this relies on (DESIGN.md section 3, pinned in tests/test_sumo_session.py):
 - speed mode 32 + setSpeed each step makes SUMO apply the commanded speed exactly and ignore
   right of way; with the default Euler update, position += v_new * dt;
 - libsumo holds ONE simulation per process and a second start silently resets the first, so
-  this class refuses a second live session;
+  this class never starts a second libsumo session (see above);
 - a car added onto an occupied spot waits silently in the pending list: we check insertion;
 - junction collisions are reported only with --collision.check-junctions, and with the default
   mingap factor a small gap already counts as a collision: we set it to 0.
 """
 
+import warnings
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -41,8 +45,7 @@ class SumoConfig:
 BACKENDS = ("libsumo", "traci")
 
 
-def _backend(cfg: SumoConfig):
-    """The module behind the session: libsumo, or traci (same API) for sumo-gui."""
+def _check_backend(cfg: SumoConfig) -> None:
     if cfg.backend not in BACKENDS:
         raise SimulationError(
             f"unknown SUMO backend {cfg.backend!r}; choose from {', '.join(BACKENDS)}"
@@ -51,11 +54,6 @@ def _backend(cfg: SumoConfig):
         raise SimulationError(
             "sumo-gui needs the traci backend (this libsumo has no GUI): set backend = 'traci'"
         )
-    if cfg.backend == "libsumo":
-        return libsumo
-    import traci
-
-    return traci
 
 
 def sumo_binary(name: str) -> str:
@@ -68,12 +66,16 @@ def sumo_binary(name: str) -> str:
 class SumoSession:
     """A headless SUMO simulation of one scenario, reset between episodes without restarting."""
 
-    _live: ClassVar["SumoSession | None"] = None
+    _live: ClassVar["SumoSession | None"] = None  # the session holding libsumo
+    _traci_sessions: ClassVar[int] = 0  # TraCI connections opened (their labels)
+    _warned: ClassVar[bool] = False
 
     def __init__(self, geometry: ScenarioGeometry, cfg: SumoConfig | None = None):
         self.geometry = geometry
         self.cfg = cfg or SumoConfig()
-        self._api = _backend(self.cfg)
+        _check_backend(self.cfg)
+        self._api = None  # libsumo, or a traci Connection (the same API)
+        self._errors: tuple = (libsumo.TraCIException,)
         self.step_index = 0  # SUMO steps since start (across episodes)
         self._started = False
 
@@ -103,21 +105,42 @@ class SumoSession:
         ]
 
     def start(self) -> None:
-        if SumoSession._live is not None:
-            raise SimulationError(
-                f"a SUMO session for scenario {SumoSession._live.geometry.name!r} is already "
-                "running in this process; libsumo allows one simulation per process (a second "
-                "start would silently reset the first). Close it first, or use a worker process."
-            )
+        over_traci = self.cfg.backend == "traci" or SumoSession._live is not None
+        binary = sumo_binary("sumo-gui" if self.cfg.gui else "sumo")
+        if over_traci:
+            import traci
+
+            if self.cfg.backend == "libsumo" and not SumoSession._warned:
+                SumoSession._warned = True
+                warnings.warn(
+                    f"a SUMO session ({SumoSession._live.geometry.name!r}) already runs in this "
+                    "process and libsumo allows one: this one runs over TraCI, the same "
+                    "simulation several times slower. For speed use one env per process "
+                    "(gymnasium AsyncVectorEnv, SB3 SubprocVecEnv).",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
+            self._errors = (traci.exceptions.TraCIException, traci.exceptions.FatalTraCIError)
         try:
-            binary = sumo_binary("sumo-gui" if self.cfg.gui else "sumo")
-            self._api.start([binary] + self._args())
-        except self._api.TraCIException as exc:
+            if over_traci:
+                SumoSession._traci_sessions += 1
+                label = f"rlmpc_sumo_{SumoSession._traci_sessions}"
+                traci.start([binary] + self._args(), label=label)
+                self._api = traci.getConnection(label)
+            else:
+                libsumo.start([binary] + self._args())
+                self._api = libsumo
+                SumoSession._live = self
+        except self._errors as exc:
             raise SimulationError(
                 f"SUMO failed to start scenario {self.geometry.name!r}: {exc}"
             ) from None
-        SumoSession._live = self
         self._started = True
+
+    @property
+    def over_traci(self) -> bool:
+        """True if this session runs over TraCI (a second session, or backend 'traci')."""
+        return self._started and self._api is not libsumo
 
     @property
     def started(self) -> bool:
@@ -129,7 +152,7 @@ class SumoSession:
         self.geometry = geometry
         try:
             self._api.load(self._args())
-        except self._api.TraCIException as exc:
+        except self._errors as exc:
             raise self.error(f"cannot load network: {exc}") from None
 
     def close(self) -> None:
@@ -138,7 +161,8 @@ class SumoSession:
                 self._api.close()
             finally:
                 self._started = False
-                SumoSession._live = None
+                if SumoSession._live is self:
+                    SumoSession._live = None
 
     def __enter__(self) -> "SumoSession":
         self.start()
@@ -176,7 +200,7 @@ class SumoSession:
             )
             self._api.vehicle.setSpeedMode(veh_id, SPEED_MODE_IGNORE_ALL)
             self._api.vehicle.setSpeed(veh_id, speed_mps)
-        except self._api.TraCIException as exc:
+        except self._errors as exc:
             raise self.error(f"cannot add car {veh_id!r} on {route_id!r}: {exc}") from None
 
     def check_inserted(self, veh_ids: list[str]) -> None:
@@ -197,13 +221,13 @@ class SumoSession:
             raise self.error(f"commanded speed {speed_mps} m/s for {veh_id!r} is not >= 0")
         try:
             self._api.vehicle.setSpeed(veh_id, speed_mps)
-        except self._api.TraCIException as exc:
+        except self._errors as exc:
             raise self.error(f"cannot command car {veh_id!r}: {exc}") from None
 
     def step(self) -> None:
         try:
             self._api.simulationStep()
-        except self._api.TraCIException as exc:
+        except self._errors as exc:
             raise self.error(f"simulation step failed: {exc}") from None
         self.step_index += 1
 

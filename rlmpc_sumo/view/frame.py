@@ -32,10 +32,19 @@ ACTION_LABELS = (
 )
 
 
+def _display() -> bool:
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def available_render_modes() -> list[str]:
+    """rgb_array always; human where a display exists."""
+    return ["rgb_array", "human"] if _display() else ["rgb_array"]
+
+
 def check_render_mode(mode: str | None) -> str | None:
     if mode is not None and mode not in RENDER_MODES:
         raise ConfigError(f"unknown render_mode {mode!r}; choose from {', '.join(RENDER_MODES)}")
-    if mode == "human" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+    if mode == "human" and not _display():
         raise ConfigError(
             "render_mode='human' needs a display (neither DISPLAY nor WAYLAND_DISPLAY is set); "
             "use render_mode='rgb_array' and save the frames (rlmpc-sumo replay writes a GIF)"
