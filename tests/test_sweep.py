@@ -78,6 +78,8 @@ def test_grid_makes_one_variant_per_combination(tmp_path):
     assert grid_variants({}, spec) == {}  # no grid: only the [variants] tables
     ablation = Path(__file__).resolve().parents[1] / "results/configs/ablation_sm_single.toml"
     assert "" not in variant_configs(ablation) and "base" in variant_configs(ablation)
+    example = variant_configs(ablation.parent / "sweep_example.toml")
+    assert len(example) == 4 and all(c.seeds == (1, 2) for c in example.values())
 
 
 def test_tasks_are_the_runs_then_the_baselines():
