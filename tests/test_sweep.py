@@ -141,3 +141,15 @@ def test_a_killed_ray_task_is_retried_from_its_checkpoint(tmp_path):
     run = tmp_path / "killed" / "runs" / "sm_single_s1"
     assert list(run.glob("run_resumed_at_*.json")), "the retry did not resume a checkpoint"
     assert_same_results(tmp_path / "straight", tmp_path / "killed")
+
+
+def test_the_committed_ablation_folders_match_their_sweep_file():
+    # so that re-running the sweep command resumes them (adds seeds) instead of refusing
+    from rlmpc_sumo.reproduce import _check_same_config
+
+    repo = Path(__file__).resolve().parents[1]
+    configs = variant_configs(repo / "results/configs/ablation_sm_single.toml")
+    folders = [n for n in configs if (repo / "results/ablations" / n).is_dir()]
+    assert len(folders) >= 10
+    for name in folders:
+        _check_same_config(configs[name], repo / "results/ablations" / name)
