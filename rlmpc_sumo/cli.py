@@ -5,7 +5,12 @@ from pathlib import Path
 
 import click
 
+from rlmpc_sumo import __version__
 from rlmpc_sumo.errors import RlmpcError
+
+# rollout processes per run: each holds a SUMO and a torch copy (~0.5 GB); beyond this a typo
+# (--workers 1000) would spawn processes until memory runs out
+MAX_WORKERS = 64
 
 
 def config_option(config_name: str, tables: str):
@@ -21,6 +26,7 @@ def config_option(config_name: str, tables: str):
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="rlmpc-sumo")
 def cli() -> None:
     """Learning when to drive in intersections: DQN decisions, MPC control, SUMO traffic."""
 
@@ -71,7 +77,7 @@ def scenarios_list() -> None:
     help="Scenario name, family ('double') or .toml path.",
 )
 @click.option("--episodes", type=click.IntRange(min=1), default=100, show_default=True)
-@click.option("--seed", type=int, default=1, show_default=True)
+@click.option("--seed", type=click.IntRange(min=0), default=1, show_default=True)
 @click.option(
     "--ego",
     "ego_policy",
@@ -109,10 +115,10 @@ def simulate(
 )
 @click.option("--controller", type=click.Choice(["mpc", "sm"]), default="mpc", show_default=True)
 @click.option("--episodes", type=click.IntRange(min=1), default=1000, show_default=True)
-@click.option("--seed", type=int, default=1, show_default=True)
+@click.option("--seed", type=click.IntRange(min=0), default=1, show_default=True)
 @click.option(
     "--workers",
-    type=click.IntRange(min=0),
+    type=click.IntRange(min=0, max=MAX_WORKERS),
     default=0,
     show_default=True,
     help="Rollout processes (0: one per CPU core).",
@@ -213,12 +219,14 @@ def _given(ctx: click.Context, options: dict, places: dict) -> dict:
 @click.option("--episodes", type=click.IntRange(min=1), default=300, show_default=True)
 @click.option(
     "--seed",
-    type=int,
+    type=click.IntRange(min=0),
     default=2019,
     show_default=True,
     help="Evaluation seed set (2019 is the training runs' evaluation set).",
 )
-@click.option("--workers", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option(
+    "--workers", type=click.IntRange(min=0, max=MAX_WORKERS), default=0, show_default=True
+)
 @click.option(
     "--switch-margin",
     type=click.FloatRange(min=0.0),
@@ -249,7 +257,9 @@ def evaluate(checkpoint, scenario, controller, episodes, seed, workers, switch_m
 )
 @click.option("--eval-every", type=click.IntRange(min=1), default=300, show_default=True)
 @click.option("--eval-episodes", type=click.IntRange(min=1), default=300, show_default=True)
-@click.option("--workers", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option(
+    "--workers", type=click.IntRange(min=0, max=MAX_WORKERS), default=0, show_default=True
+)
 @click.option("--controllers", default="sm,mpc", show_default=True)
 @click.option("--scenarios", default="single,double", show_default=True)
 @click.option("--epsilon-decay-episodes", type=click.IntRange(min=1), default=None)
@@ -286,6 +296,8 @@ def reproduce(ctx, out, config_file, summary_only, backend, address, parallel, *
         raise ConfigError(
             f"--seeds must be comma-separated integers, got {options['seeds']}"
         ) from None
+    if not options["seeds"] or min(options["seeds"]) < 0:
+        raise ConfigError("--seeds needs at least one seed, each >= 0 (e.g. --seeds 1,2,3)")
     given = _given(ctx, options, REPRODUCE_OPTIONS)
     if "eval_episodes" in given:  # the same number for the training evaluations
         given.setdefault("train", {})["eval_episodes"] = given["eval_episodes"]

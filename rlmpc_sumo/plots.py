@@ -51,6 +51,12 @@ def intention_profiles(
     return profiles
 
 
+def png_path(out: Path) -> Path:
+    """The file matplotlib writes: OUT as given, or OUT.png when OUT has no suffix."""
+    out = Path(out)
+    return out if out.suffix else out.with_name(out.name + ".png")
+
+
 def plot_intentions(out: Path, cfg: TrafficConfig | None = None, ego_passes_s: float = 9.0) -> Path:
     profiles = intention_profiles(cfg or TrafficConfig(), ego_passes_s=ego_passes_s)
     fig, ax = plt.subplots(figsize=(6, 3.5))
@@ -61,6 +67,7 @@ def plot_intentions(out: Path, cfg: TrafficConfig | None = None, ego_passes_s: f
     ax.legend()
     ax.grid(alpha=0.3)
     fig.tight_layout()
+    out = png_path(out)
     fig.savefig(out, dpi=120)
     plt.close(fig)
     return Path(out)
@@ -105,7 +112,10 @@ def plot_training_curves(run_dirs: list[Path], out: Path) -> Path:
         path = run / "evals.csv"
         if not path.is_file():
             raise ConfigError(f"{path} not found: is {run} a training run folder?")
-        ev = pd.read_csv(path)
+        try:
+            ev = pd.read_csv(path)
+        except pd.errors.EmptyDataError:  # a zero-byte file: not even the header
+            ev = pd.DataFrame()
         if ev.empty:
             raise ConfigError(f"{path} has no evaluations yet: nothing to plot for {run}")
         cfg = (
@@ -154,6 +164,7 @@ def plot_training_curves(run_dirs: list[Path], out: Path) -> Path:
     for ax in axes:
         ax.grid(alpha=0.3)
     fig.tight_layout()
+    out = png_path(out)
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return Path(out)

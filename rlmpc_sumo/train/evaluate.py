@@ -112,7 +112,8 @@ def trained_episodes(checkpoint: Path) -> int | None:
 
 def format_summary(s: dict) -> str:
     lines = [
-        f"{s['n_episodes']} greedy episodes, scenario {s['scenario']}, controller "
+        f"{s['n_episodes']} greedy episode{'s' * (s['n_episodes'] != 1)}, scenario "
+        f"{s['scenario']}, controller "
         f"{s['controller']}",
         f"{'metric':16s} {'value':>7s}   95% CI",
     ]
@@ -122,6 +123,9 @@ def format_summary(s: dict) -> str:
         ("timeout_rate", "timeout rate"),
         ("ctr", "CTR"),
     ]:
+        if s[key] != s[key]:  # nan: CTR needs at least one episode that crossed
+            lines.append(f"{label:16s} {'n/a':>7s}   (no episode crossed the intersection)")
+            continue
         lines.append(f"{label:16s} {s[key]:7.3f}   [{s[key + '_lo']:.3f}, {s[key + '_hi']:.3f}]")
     lines.append(f"{'switches':16s} median {s['switches_median']:g}, mean {s['switches_mean']:.2f}")
     return "\n".join(lines)
