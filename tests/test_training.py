@@ -202,3 +202,25 @@ def test_unknown_fixed_action_for_the_diagnostics_is_named(tmp_path):
     with pytest.raises(ConfigError, match=r"eval_fixed_actions: unknown action\(s\) \['wait'\]"):
         Trainer(replace(small_cfg(), eval_fixed_actions=("take_way", "wait")), tmp_path / "r")
     assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("resume", [False, True])
+def test_a_run_interrupted_before_its_first_checkpoint_starts_over(tmp_path, monkeypatch, resume):
+    train(small_cfg(), tmp_path / "straight", show_progress=False)
+    real_learn = Trainer._learn
+
+    def crash_at_3(self, result):
+        if result.index == 3:
+            raise KeyboardInterrupt  # before the first checkpoint (episode 6)
+        real_learn(self, result)
+
+    monkeypatch.setattr(Trainer, "_learn", crash_at_3)
+    with pytest.raises(KeyboardInterrupt):
+        train(small_cfg(), tmp_path / "broken", show_progress=False)
+    assert not list((tmp_path / "broken" / "checkpoints").glob("*.pt"))
+    monkeypatch.setattr(Trainer, "_learn", real_learn)
+    train(small_cfg(), tmp_path / "broken", resume=resume, show_progress=False)  # no refusal
+    pd.testing.assert_frame_equal(
+        pd.read_csv(tmp_path / "broken" / "train_episodes.csv"),
+        pd.read_csv(tmp_path / "straight" / "train_episodes.csv"),
+    )

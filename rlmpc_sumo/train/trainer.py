@@ -18,6 +18,7 @@ continues exactly where the checkpoint left it.
 
 import json
 import os
+import sys
 import time
 from collections import deque
 from dataclasses import dataclass, field, replace
@@ -180,6 +181,13 @@ class Trainer:
             "episodes": 0,
         }  # [s] and counts of the whole run, carried across resumptions by latest.pt
         # (work done after the last checkpoint of an interrupted process is not counted)
+        if _interrupted_before_first_checkpoint(self.out):
+            print(
+                f"note: {self.out} was interrupted before its first checkpoint; starting it over",
+                file=sys.stderr,
+            )
+            _clear_run(self.out)
+            resume = False
         if resume:
             self._restore()
         else:
@@ -402,6 +410,30 @@ def load_run_config(out: Path) -> TrainConfig:
     if not path.is_file():
         raise ConfigError(f"{path} not found: is {out} a training run folder?")
     return from_dict(TrainConfig, json.loads(path.read_text()), str(path))
+
+
+RUN_FILES = (
+    "train_episodes.csv",
+    "evals.csv",
+    "eval_fixed_actions.csv",
+    "config.json",
+    "run.json",
+    "timing.json",
+)
+
+
+def _interrupted_before_first_checkpoint(out: Path) -> bool:
+    """A run folder with training rows but no checkpoint at all: nothing to resume from."""
+    ckpts = Path(out) / "checkpoints"
+    has_ckpt = ckpts.is_dir() and any(ckpts.glob("*.pt"))
+    return (Path(out) / "train_episodes.csv").is_file() and not has_ckpt
+
+
+def _clear_run(out: Path) -> None:
+    for name in RUN_FILES:
+        (Path(out) / name).unlink(missing_ok=True)
+    for extra in Path(out).glob("run_resumed_at_*.json"):
+        extra.unlink()
 
 
 def train(cfg: TrainConfig, out: Path, resume: bool = False, show_progress: bool = True):
