@@ -339,22 +339,13 @@ def reproduce(ctx, out, config_file, summary_only, backend, address, parallel, *
 def sweep(config_file, out, backend, address, parallel, variants, summary_only) -> None:
     """Run every variant x seed of a sweep file as independent tasks; one table across them.
     Re-running the same command resumes: finished runs and evaluations are skipped."""
-    from rlmpc_sumo.ablation import variant_configs, write_summary
-    from rlmpc_sumo.errors import ConfigError
-    from rlmpc_sumo.reproduce import summarise
+    from rlmpc_sumo.ablation import variant_configs
+    from rlmpc_sumo.sweep import select_variants, summarise_sweep
     from rlmpc_sumo.sweep import sweep as run
 
-    configs = variant_configs(config_file)
-    names = [v.strip() for v in variants.split(",") if v.strip()] or list(configs)
-    missing = sorted(set(names) - set(configs))
-    if missing:
-        raise ConfigError(f"unknown variant(s) {missing}; {config_file} has {list(configs)}")
-    chosen = {n: configs[n] for n in names}
+    chosen = select_variants(variant_configs(config_file), variants, config_file)
     if summary_only:
-        for name, cfg in chosen.items():
-            if (out / name).is_dir():
-                summarise(cfg, out / name)
-        write_summary(chosen, out)
+        summarise_sweep(chosen, out)
     else:
         run(chosen, out, backend, parallel, address)
     click.echo((out / "table.md").read_text())

@@ -11,16 +11,12 @@ view/trace.py) and OUT/summary.json (the episode's row of episodes.csv).
 """
 
 import json
-import os
 from dataclasses import replace
 from pathlib import Path
 
 from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.rundir import prepare_run_dir, write_run_info
-
-
-def _display() -> bool:
-    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+from rlmpc_sumo.view.frame import has_display
 
 
 def _setup(checkpoint, scenario, controller, action, seed, episode):
@@ -73,7 +69,7 @@ def replay(
         raise ConfigError("--seed and --episode must be >= 0")
     if fps <= 0:
         raise ConfigError(f"--fps must be > 0, got {fps}")
-    if gui and not _display():
+    if gui and not has_display():
         raise ConfigError(
             "--gui needs a display (neither DISPLAY nor WAYLAND_DISPLAY is set); leave it "
             "out to write the GIF and the space-time diagram instead"

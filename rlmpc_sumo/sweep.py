@@ -144,6 +144,29 @@ def _run_ray(tasks: list[Task], address: str | None) -> None:
         )
 
 
+def select_variants(configs: dict, names: str, path: Path) -> dict:
+    """The comma-separated subset `names` of a sweep file's variants, in that order (all if
+    empty); an unknown name is a ConfigError."""
+    chosen = [v.strip() for v in names.split(",") if v.strip()] or list(configs)
+    missing = sorted(set(chosen) - set(configs))
+    if missing:
+        raise ConfigError(f"unknown variant(s) {missing}; {path} has {list(configs)}")
+    return {n: configs[n] for n in chosen}
+
+
+def summarise_sweep(configs: dict, out: Path):
+    """Each started variant's tables and curves, then table.md / table.csv / curves.png across
+    the variants (rebuilt from the files alone: `--summary-only`)."""
+    from rlmpc_sumo.ablation import write_summary
+    from rlmpc_sumo.reproduce import summarise
+
+    out = Path(out)
+    for name, cfg in configs.items():
+        if (out / name).is_dir():
+            summarise(cfg, out / name)
+    return write_summary(configs, out)
+
+
 def sweep(
     configs: dict,
     out: Path,
@@ -153,8 +176,7 @@ def sweep(
     show_progress: bool = True,
 ):
     """Every variant's reproduction as tasks, then each variant's tables and one across them."""
-    from rlmpc_sumo.ablation import write_summary
-    from rlmpc_sumo.reproduce import prepare_reproduction, summarise
+    from rlmpc_sumo.reproduce import prepare_reproduction
 
     out = Path(out)
     tasks = []
@@ -162,6 +184,4 @@ def sweep(
         prepare_reproduction(cfg, out / name)
         tasks += reproduction_tasks(cfg, out / name)
     run_tasks(tasks, backend, parallel, address, show_progress and parallel == 1)
-    for name, cfg in configs.items():
-        summarise(cfg, out / name)
-    return write_summary(configs, out)
+    return summarise_sweep(configs, out)

@@ -20,10 +20,9 @@ from pathlib import Path
 
 import pandas as pd
 
-from rlmpc_sumo.ablation import variant_configs, write_summary
+from rlmpc_sumo.ablation import variant_configs
 from rlmpc_sumo.errors import RlmpcError
-from rlmpc_sumo.reproduce import summarise
-from rlmpc_sumo.sweep import sweep
+from rlmpc_sumo.sweep import select_variants, summarise_sweep, sweep
 
 
 def main() -> int:
@@ -35,17 +34,9 @@ def main() -> int:
     ap.add_argument("--summary-only", action="store_true", help="only re-make the tables")
     args = ap.parse_args()
     try:
-        configs = variant_configs(args.config)
-        names = [v.strip() for v in args.variants.split(",") if v.strip()] or list(configs)
-        missing = sorted(set(names) - set(configs))
-        if missing:
-            raise RlmpcError(f"unknown variant(s) {missing}; {args.config} has {list(configs)}")
-        chosen = {n: configs[n] for n in names}
+        chosen = select_variants(variant_configs(args.config), args.variants, args.config)
         if args.summary_only:
-            for name in names:
-                if (args.out / name).is_dir():
-                    summarise(configs[name], args.out / name)
-            tab = write_summary(chosen, args.out)
+            tab = summarise_sweep(chosen, args.out)
         else:  # the runs as independent tasks, side by side (rlmpc-sumo sweep, local backend)
             tab = sweep(chosen, args.out, "local", max(1, args.parallel), show_progress=False)
     except RlmpcError as exc:

@@ -32,19 +32,20 @@ ACTION_LABELS = (
 )
 
 
-def _display() -> bool:
+def has_display() -> bool:
+    """True where a window can open (X11 or Wayland)."""
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
 def available_render_modes() -> list[str]:
     """rgb_array always; human where a display exists."""
-    return ["rgb_array", "human"] if _display() else ["rgb_array"]
+    return ["rgb_array", "human"] if has_display() else ["rgb_array"]
 
 
 def check_render_mode(mode: str | None) -> str | None:
     if mode is not None and mode not in RENDER_MODES:
         raise ConfigError(f"unknown render_mode {mode!r}; choose from {', '.join(RENDER_MODES)}")
-    if mode == "human" and not _display():
+    if mode == "human" and not has_display():
         raise ConfigError(
             "render_mode='human' needs a display (neither DISPLAY nor WAYLAND_DISPLAY is set); "
             "use render_mode='rgb_array' and save the frames (rlmpc-sumo replay writes a GIF)"
@@ -97,24 +98,20 @@ def _mpc_overlay(ax, env) -> None:
         label="MPC plan (every 5th step)",
     )
     upper, lower = out.upper_m[1:], out.lower_m[1:]
-    if np.isfinite(upper).any():
-        ax.plot(
-            [upper.min()] * 2,
-            [-2.5, 2.5],
-            color="tab:red",
-            lw=3,
-            zorder=3,
-            label="tightest upper bound (time-varying)",
-        )
-    if np.isfinite(lower).any():
-        ax.plot(
-            [lower.max()] * 2,
-            [-2.5, 2.5],
-            color="tab:green",
-            lw=3,
-            zorder=3,
-            label="largest lower bound (time-varying)",
-        )
+    bars = (
+        (upper, np.min, "tab:red", "tightest upper bound"),
+        (lower, np.max, "tab:green", "largest lower bound"),
+    )
+    for bounds, pick, colour, label in bars:
+        if np.isfinite(bounds).any():
+            ax.plot(
+                [pick(bounds)] * 2,
+                [-2.5, 2.5],
+                color=colour,
+                lw=3,
+                zorder=3,
+                label=f"{label} (time-varying)",
+            )
 
 
 def draw_frame(env) -> np.ndarray:

@@ -31,9 +31,14 @@ def _occupied(dist_m: np.ndarray, delta_own_m: float) -> np.ndarray:
     return (dist_m <= delta_own_m) & (dist_m >= -delta_own_m - CAR_LENGTH_M)
 
 
-def _window_rect(ax, t0, t1, crossing, colour, **kw) -> None:
+def _zone(crossing) -> tuple[float, float]:
+    """[m] ego front positions at which the ego is inside this crossing's intersection."""
     lo = crossing.p_cross_ego_m - crossing.delta_ego_m
-    hi = crossing.p_cross_ego_m + crossing.delta_ego_m + CAR_LENGTH_M
+    return lo, crossing.p_cross_ego_m + crossing.delta_ego_m + CAR_LENGTH_M
+
+
+def _window_rect(ax, t0, t1, crossing, colour, **kw) -> None:
+    lo, hi = _zone(crossing)
     ax.fill_between([t0, t1], lo, hi, color=colour, lw=0, **kw)
 
 
@@ -47,8 +52,8 @@ def _predicted_windows(ax, trace, car_j, crossing, colour) -> None:
         v = max(v, 0.1)
         t_in = row.time_s + max(d - crossing.delta_own_m, 0.0) / v
         t_out = row.time_s + (d + crossing.delta_own_m + CAR_LENGTH_M) / v
-        lo = crossing.p_cross_ego_m - crossing.delta_ego_m
-        h = 2 * crossing.delta_ego_m + CAR_LENGTH_M
+        lo, hi = _zone(crossing)
+        h = hi - lo
         ax.add_patch(
             Rectangle(
                 (t_in, lo),
