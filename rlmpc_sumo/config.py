@@ -1,6 +1,8 @@
 """Dataclass configs <-> plain dicts (JSON), with errors that name the offending key."""
 
 import dataclasses
+import math
+import types
 import typing
 
 from rlmpc_sumo.errors import ConfigError
@@ -28,14 +30,71 @@ def from_dict(cls, data: dict, where: str = "config"):
     for name, value in data.items():
         hint = hints[name]
         if dataclasses.is_dataclass(hint):
-            value = from_dict(hint, value, f"{where}.{name}")
-        elif typing.get_origin(hint) is tuple and isinstance(value, list):
-            value = tuple(value)
+            value = from_dict(hint, value, _key(where, name))
+        else:
+            check_type(hint, value, _key(where, name))
+            if typing.get_origin(hint) is tuple and isinstance(value, list):
+                value = tuple(value)
         values[name] = value
     try:
         return cls(**values)
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"{where}: {exc}") from None
+
+
+def _key(where: str, name: str) -> str:
+    """'file.toml: env.scenario': the source, then the dotted key inside it."""
+    return f"{where}.{name}" if ": " in where else f"{where}: {name}"
+
+
+def _type_name(hint) -> str:
+    names = {float: "a number", int: "an integer", bool: "true or false", str: "a string"}
+    return names.get(hint, getattr(hint, "__name__", str(hint)))
+
+
+def _matches(hint, value) -> bool:
+    """Whether `value` (from JSON / TOML) fits the field type `hint`; unknown types pass."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        return any(_matches(a, value) for a in args)
+    if hint is type(None):
+        return value is None
+    if hint is bool:
+        return isinstance(value, bool)
+    if hint is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if hint is float:
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+        return ok and not math.isnan(value)
+    if hint is str:
+        return isinstance(value, str)
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            return False
+        if len(args) == 2 and args[1] is Ellipsis:
+            return all(_matches(args[0], v) for v in value)
+        return len(value) == len(args) and all(map(_matches, args, value))
+    if hint is dict or origin is dict:
+        return isinstance(value, dict)
+    return True
+
+
+def check_type(hint, value, where: str) -> None:
+    """ConfigError naming the key if `value` does not fit the field type `hint`."""
+    if _matches(hint, value):
+        return
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin is tuple:
+        want = (
+            f"a list of {_type_name(args[0])}s"
+            if len(args) == 2 and args[1] is Ellipsis
+            else f"a list of {len(args)} values ({', '.join(map(_type_name, args))})"
+        )
+    elif origin in (typing.Union, types.UnionType):
+        want = " or ".join("nothing" if a is type(None) else _type_name(a) for a in args)
+    else:
+        want = _type_name(hint)
+    raise ConfigError(f"{where}: expected {want}, got {value!r} ({type(value).__name__})")
 
 
 def load_toml(path) -> dict:

@@ -63,3 +63,45 @@ def test_one_episode_summary_reads_well():
         s |= {key: value, f"{key}_lo": value, f"{key}_hi": value}
     text = format_summary(s)
     assert text.startswith("1 greedy episode,") and "nan" not in text and "n/a" in text
+
+
+@pytest.mark.parametrize(
+    "toml, message",
+    [
+        ('[dqn]\nlr = "fast"\n', "dqn.lr: expected a number, got 'fast'"),
+        ("[dqn]\nbatch_size = 3.5\n", "dqn.batch_size: expected an integer, got 3.5"),
+        ('[env]\ndecision_steps = "six"\n', "env.decision_steps: expected an integer"),
+        ('[env.observation]\ntime_to_cross = "yes"\n', "time_to_cross: expected true or false"),
+        ("[env]\nscenario = 3\n", "env.scenario: expected a string, got 3"),
+    ],
+)
+def test_wrong_value_types_in_a_config_name_the_key(tmp_path, toml, message):
+    (tmp_path / "c.toml").write_text(toml)
+    r = rlmpc("train", "--config", "c.toml", "--episodes", "2", "--out", "x", cwd=tmp_path)
+    assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "x").exists()
+
+
+def test_type_check_rules():
+    from rlmpc_sumo.config import check_type
+    from rlmpc_sumo.errors import ConfigError
+
+    for hint, value in [
+        (float, 3),
+        (float, 0.5),
+        (int, 2),
+        (str | None, None),
+        (tuple[str, ...], ["a", "b"]),
+        (tuple[float, float], [1, 2.5]),
+    ]:
+        check_type(hint, value, "k")  # accepted
+    for hint, value in [
+        (float, True),
+        (float, float("nan")),
+        (int, 2.0),
+        (bool, 1),
+        (tuple[float, float], [1.0]),
+        (tuple[str, ...], "ab"),
+    ]:
+        with pytest.raises(ConfigError, match="^k: expected"):
+            check_type(hint, value, "k")
