@@ -162,18 +162,16 @@ def train(ctx, config_file, out, resume, **options) -> None:
     from rlmpc_sumo.train.trainer import TrainConfig, load_run_config
     from rlmpc_sumo.train.trainer import train as run
 
+    if options["eval_fixed_actions"] is not None:
+        names = options["eval_fixed_actions"].split(",")
+        options["eval_fixed_actions"] = [n.strip() for n in names if n.strip()]
+    cfg = load_run_config(out) if resume else TrainConfig()
+    saved = cfg
+    if config_file is not None:
+        cfg = with_overrides(cfg, load_toml(config_file), str(config_file))
+    cfg = with_overrides(cfg, _given(ctx, options, TRAIN_OPTIONS), "command line")
     if resume:
-        cfg = load_run_config(out)
-        if ctx.get_parameter_source("episodes") == click.core.ParameterSource.COMMANDLINE:
-            cfg = replace(cfg, episodes=options["episodes"])
-    else:
-        if options["eval_fixed_actions"] is not None:
-            names = options["eval_fixed_actions"].split(",")
-            options["eval_fixed_actions"] = [n.strip() for n in names if n.strip()]
-        cfg = TrainConfig()
-        if config_file is not None:
-            cfg = with_overrides(cfg, load_toml(config_file), str(config_file))
-        cfg = with_overrides(cfg, _given(ctx, options, TRAIN_OPTIONS), "command line")
+        _refuse_changes_on_resume(saved, replace(cfg, episodes=saved.episodes), out)
     run(cfg, out, resume=resume)
     click.echo(f"wrote {out}: train_episodes.csv, evals.csv, checkpoints/latest.pt, best.pt")
 
@@ -192,6 +190,19 @@ TRAIN_OPTIONS = {
     "learning_starts": ("dqn", "learning_starts"),
     "eval_fixed_actions": ("eval_fixed_actions",),
 }
+
+
+def _refuse_changes_on_resume(saved, wanted, out: Path) -> None:
+    """--resume continues a run as configured: only --episodes may change."""
+    from rlmpc_sumo.config import differences, to_dict
+
+    changed = differences(to_dict(saved), to_dict(wanted))
+    if changed:
+        raise click.UsageError(
+            f"--resume continues {out} with its saved settings, and only --episodes may "
+            f"change; these options would change it: {'; '.join(changed)}. Drop them, or "
+            "train into a new --out folder."
+        )
 
 
 def _given(ctx: click.Context, options: dict, places: dict) -> dict:

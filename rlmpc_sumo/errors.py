@@ -23,3 +23,11 @@ class CheckpointError(RlmpcError):
 
 class ConfigError(RlmpcError):
     """A configuration value or command-line option is invalid."""
+
+
+def announce(message: str) -> None:
+    """One line on stderr for a setting that differs from what the user may expect (an
+    override, a substituted action): never silent, never an error."""
+    import sys
+
+    print(f"note: {message}", file=sys.stderr, flush=True)

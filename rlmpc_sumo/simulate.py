@@ -11,7 +11,7 @@ import numpy as np
 from tqdm import tqdm
 
 from rlmpc_sumo.control.scripted import SCRIPTED_PROFILES, ScriptedConfig, ScriptedEgo
-from rlmpc_sumo.errors import ConfigError
+from rlmpc_sumo.errors import ConfigError, announce
 from rlmpc_sumo.record.records import (
     EPISODE_COLUMNS,
     TRIP_COLUMNS,
@@ -66,20 +66,35 @@ def run_episode(sim: CoSimulation, scenarios, cfg: SimulateConfig, episode: int)
     return row, trip_rows(sim, episode)
 
 
-def fixed_policy(action: str, rng: np.random.Generator):
-    """`policy(obs, mask) -> action` for the batch simulator: one action name, or random."""
-    from rlmpc_sumo.env.intersection_env import ACTION_NAMES
+class FixedPolicy:
+    """`policy(obs, mask) -> action` for the batch simulator: one action name, or random.
 
-    if action == "random":
-        return lambda obs, mask: int(rng.choice(np.flatnonzero(mask)))
-    if action not in ACTION_NAMES:
-        raise ConfigError(
-            f"unknown action {action!r}; choose random or one of {', '.join(ACTION_NAMES)}"
-        )
-    index = ACTION_NAMES.index(action)
-    give_way = ACTION_NAMES.index("give_way")
-    # a followed car that is absent (or has left): give way instead, and the record says so
-    return lambda obs, mask: index if mask[index] else give_way
+    A follow of a car that is absent (not spawned yet, or left) gives way instead; the record
+    says so (action_sequence) and `gave_way_for_absent` counts those decisions."""
+
+    def __init__(self, action: str, rng: np.random.Generator):
+        from rlmpc_sumo.env.intersection_env import ACTION_NAMES
+
+        if action != "random" and action not in ACTION_NAMES:
+            raise ConfigError(
+                f"unknown action {action!r}; choose random or one of {', '.join(ACTION_NAMES)}"
+            )
+        self.action, self.rng = action, rng
+        self.index = None if action == "random" else ACTION_NAMES.index(action)
+        self.give_way = ACTION_NAMES.index("give_way")
+        self.gave_way_for_absent = 0
+
+    def __call__(self, obs, mask) -> int:
+        if self.index is None:
+            return int(self.rng.choice(np.flatnonzero(mask)))
+        if mask[self.index]:
+            return self.index
+        self.gave_way_for_absent += 1
+        return self.give_way
+
+
+def fixed_policy(action: str, rng: np.random.Generator) -> FixedPolicy:
+    return FixedPolicy(action, rng)
 
 
 def simulate_controller(cfg: SimulateConfig, out: Path, show_progress: bool) -> dict[str, int]:
@@ -108,6 +123,7 @@ def run_action_batch(
     fixed_policy(action, np.random.default_rng(0))  # validate before starting anything
     env = IntersectionEnv(env_cfg)
     counts = {o.value: 0 for o in Outcome if o is not Outcome.RUNNING}
+    decisions = substituted = 0
     try:
         out = prepare_run_dir(out)
         write_run_info(out, info, seed)
@@ -121,9 +137,16 @@ def run_action_batch(
             episodes_csv.append([r.episode_row])
             trips_csv.append(r.trip_rows)
             counts[r.outcome] += 1
+            decisions += r.episode_row["n_decisions"]
+            substituted += policy.gave_way_for_absent
             bar.set_postfix(counts, refresh=False)
     finally:
         env.close()
+    if substituted:
+        announce(
+            f"{action}: the followed car was absent at {substituted} of {decisions} decisions; "
+            "the ego gave way there (action_sequence in episodes.csv shows it)"
+        )
     return counts
 
 
@@ -133,6 +156,11 @@ def simulate(cfg: SimulateConfig, out: Path, show_progress: bool = True) -> dict
         raise ConfigError(f"--episodes must be at least 1, got {cfg.episodes}")
     if cfg.ego_policy in ("mpc", "sm"):
         return simulate_controller(cfg, out, show_progress)
+    if cfg.action != "random":
+        raise ConfigError(
+            f"--action {cfg.action} needs --ego mpc or --ego sm; the scripted profile "
+            f"{cfg.ego_policy!r} drives without decisions (drop --action, or pick a controller)"
+        )
     if cfg.ego_policy not in SCRIPTED_PROFILES:
         raise ConfigError(
             f"unknown ego policy {cfg.ego_policy!r}; choose from "

@@ -105,3 +105,36 @@ def test_type_check_rules():
     ]:
         with pytest.raises(ConfigError, match="^k: expected"):
             check_type(hint, value, "k")
+
+
+def test_resume_refuses_changed_options_and_accepts_more_episodes(tmp_path):
+    first = ["train", "--controller", "sm", "--episodes", "2", "--workers", "1"]
+    first += ["--eval-every", "2", "--eval-episodes", "1", "--eval-fixed-actions", "", "--out", "r"]
+    assert rlmpc(*first, cwd=tmp_path).returncode == 0
+    r = rlmpc("train", "--out", "r", "--resume", "--controller", "mpc", cwd=tmp_path)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "only --episodes may change" in r.stderr and "env.controller: 'sm' -> 'mpc'" in r.stderr
+    rows = (tmp_path / "r" / "train_episodes.csv").read_text().splitlines()
+    assert len(rows) == 3  # header + 2 episodes: the refused command changed nothing
+    more = ["--controller", "sm", "--episodes", "3"]  # the same controller, more episodes
+    r = rlmpc("train", "--out", "r", "--resume", *more, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert len((tmp_path / "r" / "train_episodes.csv").read_text().splitlines()) == 4
+
+
+def test_action_needs_a_controller_ego(tmp_path):
+    r = rlmpc("simulate", "--ego", "stop", "--action", "take_way", "--out", "x", cwd=tmp_path)
+    assert r.returncode == 2 and "--action take_way needs --ego mpc or --ego sm" in r.stderr
+    assert not (tmp_path / "x").exists()
+
+
+def test_following_an_absent_car_is_announced(tmp_path):
+    r = rlmpc("simulate", "--ego", "sm", "--action", "follow_4", "--scenario", "single",
+              "--episodes", "2", "--out", "x", cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert "note: follow_4: the followed car was absent at" in r.stderr
+    import pandas as pd
+
+    seq = pd.read_csv(tmp_path / "x" / "episodes.csv")["action_sequence"].str.cat()
+    n_absent = int(r.stderr.split("absent at ")[1].split(" of")[0])
+    assert seq.count("G") == n_absent > 0  # each substituted decision is a recorded give way

@@ -134,7 +134,7 @@ def test_resume_refuses_a_different_config(tmp_path):
         Trainer(small_cfg(), tmp_path / "nothing", resume=True, show_progress=False)
 
 
-def test_evaluate_writes_csvs_and_summary(tmp_path):
+def test_evaluate_writes_csvs_and_summary(tmp_path, capsys):
     train(small_cfg(episodes=6), tmp_path / "r", show_progress=False)
     summary = evaluate(
         tmp_path / "r" / "checkpoints" / "latest.pt",
@@ -152,6 +152,8 @@ def test_evaluate_writes_csvs_and_summary(tmp_path):
     for key in ("success_rate", "collision_rate", "timeout_rate"):
         assert summary[f"{key}_lo"] <= summary[key] <= summary[f"{key}_hi"]
     assert (tmp_path / "ev" / "trips.csv").is_file()
+    err = capsys.readouterr().err
+    assert "note: evaluating with scenario single; the checkpoint was trained with double" in err
 
 
 def test_corrupt_and_mismatched_checkpoints_name_the_file(tmp_path):

@@ -11,7 +11,7 @@ from tqdm import tqdm
 
 from rlmpc_sumo.agent.dqn import DQNAgent, read_checkpoint
 from rlmpc_sumo.config import from_dict, to_dict
-from rlmpc_sumo.errors import CheckpointError, ConfigError
+from rlmpc_sumo.errors import CheckpointError, ConfigError, announce
 from rlmpc_sumo.record.records import EPISODE_COLUMNS, TRIP_COLUMNS, CsvAppender
 from rlmpc_sumo.rundir import prepare_run_dir, write_run_info
 from rlmpc_sumo.scenario.catalog import load_scenarios
@@ -56,6 +56,13 @@ def evaluate(
         scenario=scenario or train_cfg.env.scenario,
         controller=controller or train_cfg.env.controller,
     )
+    for what, now, then in [
+        ("scenario", env_cfg.scenario, train_cfg.env.scenario),
+        ("controller", env_cfg.controller, train_cfg.env.controller),
+        ("switch margin", dqn_cfg.switch_margin, train_cfg.dqn.switch_margin),
+    ]:
+        if now != then:
+            announce(f"evaluating with {what} {now}; the checkpoint was trained with {then}")
     load_scenarios(env_cfg.scenario)
     out = prepare_run_dir(out)
     write_run_info(
