@@ -33,6 +33,7 @@ from rlmpc_sumo.config import differences, from_dict, to_dict  # noqa: E402
 from rlmpc_sumo.env.intersection_env import ACTION_NAMES  # noqa: E402
 from rlmpc_sumo.errors import ConfigError  # noqa: E402
 from rlmpc_sumo.rundir import write_run_info  # noqa: E402
+from rlmpc_sumo.scenario.catalog import load_scenarios  # noqa: E402
 from rlmpc_sumo.simulate import run_action_batch  # noqa: E402
 from rlmpc_sumo.train.evaluate import evaluate, trained_episodes  # noqa: E402
 from rlmpc_sumo.train.trainer import TrainConfig, train  # noqa: E402
@@ -83,6 +84,8 @@ def _finished(run: Path, episodes: int) -> bool:
 def prepare_reproduction(cfg: ReproduceConfig, out: Path) -> None:
     """Refuse a folder made with other settings; write config.json and run.json."""
     out = Path(out)
+    for scenario in cfg.scenarios:  # an unknown scenario fails here, before any file exists
+        load_scenarios(scenario)
     _check_same_config(cfg, out)
     (out / "runs").mkdir(parents=True, exist_ok=True)
     write_run_info(out, cfg, cfg.seeds[0])
@@ -106,13 +109,20 @@ def run_all(
     return summarise(cfg, out)
 
 
+def _holds_results(out: Path) -> bool:
+    """Whether any run, evaluation or baseline of the folder has written a file."""
+    return any(
+        p.is_file() for sub in ("runs", "evals", "baselines") for p in (out / sub).rglob("*")
+    )
+
+
 def _check_same_config(cfg: ReproduceConfig, out: Path) -> None:
     """Resuming into a results folder made with other settings would mix two experiments;
     only the number of episodes may grow (runs then continue from their checkpoints) and
     seeds may be added (the runs of the earlier seeds are kept)."""
     path = out / "config.json"
-    if not path.is_file():
-        return
+    if not path.is_file() or not _holds_results(out):
+        return  # a folder whose command failed before any result: the new settings replace it
     # keys this version added take their defaults, as the older version behaved
     saved = from_dict(ReproduceConfig, json.loads(path.read_text()), str(path))
     plain = lambda c: json.loads(json.dumps(to_dict(c)))  # noqa: E731 (tuples -> lists)
@@ -273,7 +283,10 @@ def table(cfg: ReproduceConfig, out: Path) -> pd.DataFrame:
                         "episodes": sum(len(f) for f in frames),
                         **rates,
                         "ceiling": ceiling,
-                        "success_of_ceiling": rates["success_rate"] / ceiling,
+                        # no test episode solvable by a fixed action: the ratio is undefined
+                        "success_of_ceiling": rates["success_rate"] / ceiling
+                        if ceiling > 0
+                        else np.nan,
                         "switches_median": _switches_median(frames),
                         "paper_success_rate": paper.get("success_rate", np.nan),
                         "paper_ctr": paper.get("ctr", np.nan),

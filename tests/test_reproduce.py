@@ -101,6 +101,8 @@ def test_reproduce_refuses_to_mix_settings_into_an_existing_folder(tmp_path):
     out.mkdir()
     cfg = ReproduceConfig(seeds=(1,), controllers=("sm",), scenarios=("single",))
     (out / "config.json").write_text(json.dumps(to_dict(cfg)))
+    (out / "baselines" / "sm_single_take_way").mkdir(parents=True)
+    (out / "baselines" / "sm_single_take_way" / "episodes.csv").write_text("episode\n0\n")
     changed = replace(cfg, train=replace(cfg.train, dqn=replace(cfg.train.dqn, n_step=5)))
     with pytest.raises(ConfigError, match=r"train\.dqn\.n_step: 3 -> 5\)"):
         run_all(changed, out, show_progress=False)
@@ -108,6 +110,23 @@ def test_reproduce_refuses_to_mix_settings_into_an_existing_folder(tmp_path):
     with pytest.raises(ConfigError, match=r"seeds: \[1\] -> \[2\]"):  # a seed swapped, not added
         _check_same_config(replace(cfg, seeds=(2,)), out)
     _check_same_config(replace(cfg, seeds=(1, 2), episodes=50), out)  # seeds added, episodes grow
+
+
+def test_a_failed_command_leaves_nothing_that_blocks_the_corrected_one(tmp_path):
+    from rlmpc_sumo.errors import ScenarioError
+    from rlmpc_sumo.reproduce import prepare_reproduction
+
+    cfg = ReproduceConfig(seeds=(1,), controllers=("sm",), scenarios=("single",))
+    with pytest.raises(ScenarioError, match="unknown scenario 'nosuch'"):
+        prepare_reproduction(replace(cfg, scenarios=("nosuch",)), tmp_path / "rep")
+    assert not (tmp_path / "rep").exists()
+    # a folder whose command failed after writing its config but before any result
+    (tmp_path / "rep" / "runs").mkdir(parents=True)
+    stale = replace(cfg, eval_episodes=1)
+    (tmp_path / "rep" / "config.json").write_text(json.dumps(to_dict(stale)))
+    prepare_reproduction(cfg, tmp_path / "rep")  # accepted: the new settings replace it
+    saved = json.loads((tmp_path / "rep" / "config.json").read_text())
+    assert saved["eval_episodes"] == cfg.eval_episodes == 300
 
 
 def test_config_file_overrides_and_command_line_wins(tmp_path):
