@@ -6,7 +6,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from rlmpc_sumo.env import ENV_ID, EnvConfig, IntersectionEnv
-from rlmpc_sumo.env.observation import ObservationConfig
+from rlmpc_sumo.env.observation import INTENTIONS, ObservationConfig
 from rlmpc_sumo.errors import ConfigError, ControllerError, SimulationError
 from rlmpc_sumo.sim.cosim import EpisodeConfig
 from rlmpc_sumo.sim.traffic import TrafficConfig
@@ -90,6 +90,18 @@ def test_time_to_cross_features_are_d_over_v(env_factory):
     assert obs[0, 8] == pytest.approx((c.p_cross_ego_m - ego.position_m) / ego.speed_mps / 10.0)
     assert obs[0, 9] == pytest.approx(min(car.dist_to_cross_m / car.speed_mps / 10.0, 1.0))
     assert np.all(obs[len(env.sim.cars) :, 9] == -1.0)  # empty slots: car part -1
+
+
+def test_revealed_intentions_are_one_hot_after_the_other_features(env_factory):
+    obs_cfg = ObservationConfig(time_to_cross=True, reveal_intentions=True)
+    env = env_factory(scenario="single", controller="sm", observation=obs_cfg)
+    assert env.observation_space.shape == (4, 13)
+    for seed in range(4):
+        obs, _ = env.reset(seed=seed)
+        for j, car in enumerate(env.sim.cars[:4]):
+            hot = [i is car.intention for i in INTENTIONS]
+            assert obs[j, 10:13].tolist() == [float(h) for h in hot], (seed, j)
+        assert np.all(obs[len(env.sim.cars) :, 10:13] == -1.0)  # empty slots
 
 
 def test_reward_total_stays_in_bounds_and_terminal_flags(env_factory):

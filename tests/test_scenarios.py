@@ -83,6 +83,11 @@ def test_user_written_triple_crossing(tmp_path):
         ("name = 'x'\n[ego]\nexit_m = 'far'\n[[crossing]]\noffset_m = 0\n", "expected a number"),
         ("name = 'x'\n[[crossing]]\noffset_m = 5\n", "first crossing must have offset_m = 0"),
         ("name = 'x'\n[[crossing]\n", "not valid TOML"),
+        ("name = 'x'\n[ego]\napproach_m = nan\n[[crossing]]\noffset_m = 0\n", "finite number"),
+        ("name = 'x'\n[ego]\nspeed_limit_mps = inf\n[[crossing]]\noffset_m = 0\n", "finite"),
+        ("name = 'x'\n[[crossing]]\noffset_m = 0\nspeed_limit_mps = 61\n", "at most 60.0 m/s"),
+        ("name = 'x'\n[ego]\nlane_width_m = 0.01\n[[crossing]]\noffset_m = 0\n", "[2.0, 10.0]"),
+        ("name = 'x'\n[[crossing]]\noffset_m = 0\nlane_width_m = 1000\n", "[2.0, 10.0]"),
     ],
 )
 def test_bad_specs_are_named(text, message):
@@ -106,3 +111,37 @@ def test_missing_network_says_how_to_generate(tmp_path):
     (tmp_path / "fresh.toml").write_text("name = 'fresh'\n[[crossing]]\noffset_m = 0\n")
     with pytest.raises(ScenarioError, match="scenarios generate"):
         load_scenario(str(tmp_path / "fresh.toml"))
+
+
+def test_a_network_generated_from_another_spec_is_refused(tmp_path):
+    path = tmp_path / "edit.toml"
+    path.write_text("name = 'edit'\n[[crossing]]\noffset_m = 0\n")
+    spec = resolve_spec(str(path))
+    generate_network(spec, scenario_folder(spec, str(path)))
+    load_scenario(str(path))  # fresh: accepted
+    path.write_text("name = 'edit'\n[[crossing]]\noffset_m = 0\nspeed_limit_mps = 20\n")
+    with pytest.raises(ScenarioError, match=r"spec changed .*crossing\[0\].speed_limit_mps: 30.0 -> 20.0"):
+        load_scenario(str(path))
+    (tmp_path / "edit" / "edit.spec.json").unlink()  # a network of an older version
+    with pytest.raises(ScenarioError, match="does not record the spec .* scenarios generate"):
+        load_scenario(str(path))
+    spec = resolve_spec(str(path))
+    generate_network(spec, scenario_folder(spec, str(path)))
+    assert load_scenario(str(path))[0].crossings[0].speed_limit_mps == 20.0
+
+
+def test_a_failed_generation_leaves_the_old_network(tmp_path, monkeypatch):
+    from rlmpc_sumo.scenario import geometry
+
+    spec = resolve_spec("single")
+    files = generate_network(spec, tmp_path / "single")
+    before = files["net.xml"].read_bytes()
+
+    def broken(*_):
+        raise ScenarioError("measured geometry is wrong")
+
+    monkeypatch.setattr(geometry, "measure_geometry", broken)
+    with pytest.raises(ScenarioError, match="measured geometry is wrong"):
+        generate_network(spec, tmp_path / "single")
+    assert files["net.xml"].read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["single"]  # no half-written folder

@@ -14,6 +14,11 @@ Beyond the paper (`ObservationConfig.time_to_cross`, off by default): two more f
 slot, the ego's and car n's time to reach the crossing point at their current speed, d / v,
 divided by `time_scale_s` and clipped to [-1, 1] (a car at rest, or one that has passed the
 point, reads 1 or a negative value; an empty slot's car value is -1 like its other features).
+
+Diagnostic only (`ObservationConfig.reveal_intentions`, off by default): three more features per
+slot, car n's true intention one-hot (take way, give way, cautious; -1 for an empty slot). An
+agent trained with them is an upper-bound experiment (how well could the learner do if the
+hidden intentions were known?), not a deployable policy.
 """
 
 from dataclasses import dataclass
@@ -23,7 +28,7 @@ import numpy as np
 
 from rlmpc_sumo.control.constraints import FOLLOW_0, N_ACTIONS, N_SLOTS
 from rlmpc_sumo.sim.cosim import CoSimulation
-from rlmpc_sumo.sim.traffic import BackgroundCar
+from rlmpc_sumo.sim.traffic import BackgroundCar, Intention
 
 N_FEATURES = 8  # the paper's features per slot
 EGO_PART = slice(0, 4)
@@ -39,14 +44,19 @@ class ObservationConfig:
     a_max_mps2: float = 5.0  # [m/s^2] accelerations are divided by this
     time_to_cross: bool = False  # beyond the paper: add d/v of the ego and car n to each slot
     time_scale_s: float = 10.0  # [s] the times to cross are divided by this
+    reveal_intentions: bool = False  # diagnostic: add car n's true intention (one-hot)
 
-    # configs saved before this field existed ran with this value (config.from_dict)
-    LEGACY_VALUES: ClassVar[dict] = {"time_to_cross": False}
+    # configs saved before these fields existed ran with these values (config.from_dict)
+    LEGACY_VALUES: ClassVar[dict] = {"time_to_cross": False, "reveal_intentions": False}
+
+
+INTENTIONS = tuple(Intention)  # order of the one-hot intention features
 
 
 def n_features(cfg: ObservationConfig) -> int:
-    """Features per slot: the paper's 8, plus 2 with `time_to_cross`."""
-    return N_FEATURES + 2 * bool(cfg.time_to_cross)
+    """Features per slot: the paper's 8, plus 2 with `time_to_cross`, plus 3 with
+    `reveal_intentions`."""
+    return N_FEATURES + 2 * bool(cfg.time_to_cross) + len(INTENTIONS) * cfg.reveal_intentions
 
 
 def car_slots(sim: CoSimulation) -> list[BackgroundCar | None]:
@@ -96,6 +106,9 @@ def observe(
         )
         if cfg.time_to_cross:
             obs[j, N_FEATURES + 1] = _time_to(car.dist_to_cross_m, car.speed_mps, cfg)
+        if cfg.reveal_intentions:
+            first = N_FEATURES + 2 * bool(cfg.time_to_cross)
+            obs[j, first : first + len(INTENTIONS)] = [i is car.intention for i in INTENTIONS]
     np.clip(obs, -1.0, 1.0, out=obs)
     return obs
 

@@ -5,6 +5,7 @@ and along the crossing road's own route, and the paper's delta for each car: the
 the crossing point back to where the intersection (the junction) starts on that car's route.
 """
 
+import json
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -12,9 +13,10 @@ from pathlib import Path
 import sumolib
 from sumolib.geomhelper import intersectsAtLengths2D
 
+from rlmpc_sumo.config import differences
 from rlmpc_sumo.errors import ScenarioError
 from rlmpc_sumo.scenario.network import crossing_edges, ego_edges, scenario_files
-from rlmpc_sumo.scenario.spec import ScenarioSpec
+from rlmpc_sumo.scenario.spec import ScenarioSpec, spec_record
 
 
 @dataclass(frozen=True)
@@ -76,14 +78,31 @@ def _junction_start(lanes, starts, junction_id: str) -> float:
     raise ScenarioError(f"no internal lane of junction {junction_id} on the route")
 
 
-@lru_cache(maxsize=32)
-def _read_geometry(spec: ScenarioSpec, folder: str) -> ScenarioGeometry:
-    files = scenario_files(spec.name, Path(folder))
+def _check_not_stale(spec: ScenarioSpec, files: dict[str, Path]) -> None:
+    """The network must come from this spec: refuse one generated from an edited spec."""
+    fix = f"run `rlmpc-sumo scenarios generate {spec.name}` (or the spec's .toml path)"
     if not files["net.xml"].is_file():
+        raise ScenarioError(f"network {files['net.xml']} is missing; {fix}")
+    try:
+        recorded = json.loads(files["spec.json"].read_text())
+    except (OSError, ValueError):
         raise ScenarioError(
-            f"network {files['net.xml']} is missing; run "
-            f"`rlmpc-sumo scenarios generate {spec.name}`"
+            f"{files['net.xml']} does not record the spec it was generated from "
+            f"({files['spec.json'].name} is missing or unreadable); {fix}"
+        ) from None
+    changed = differences(recorded, json.loads(json.dumps(spec_record(spec))))
+    if changed:
+        raise ScenarioError(
+            f"scenario {spec.name!r}: the spec changed since its network was generated "
+            f"({'; '.join(changed[:3])}); {fix}"
         )
+
+
+def measure_geometry(spec: ScenarioSpec, folder: Path) -> ScenarioGeometry:
+    """Geometry of `spec` from the network in `folder` (no cache); the network must have been
+    generated from this very spec."""
+    files = scenario_files(spec.name, Path(folder))
+    _check_not_stale(spec, files)
     net = sumolib.net.readNet(str(files["net.xml"]), withInternal=True)
     ego_lanes = _route_lanes(net, ego_edges(spec))
     ego_shape, ego_starts = _polyline_and_starts(ego_lanes)
@@ -95,7 +114,9 @@ def _read_geometry(spec: ScenarioSpec, folder: str) -> ScenarioGeometry:
         on_own = intersectsAtLengths2D(shape, ego_shape)
         if len(on_ego) != 1 or len(on_own) != 1:
             raise ScenarioError(
-                f"{spec.name}: crossing {i} meets the ego route {len(on_ego)} times, expected once"
+                f"{spec.name}: in the generated network the ego route and crossing {i} meet "
+                f"{len(on_ego)} / {len(on_own)} times (measured along each), expected once; "
+                "check the spec's lane widths and lengths"
             )
         crossings.append(
             CrossingGeometry(
@@ -118,6 +139,11 @@ def _read_geometry(spec: ScenarioSpec, folder: str) -> ScenarioGeometry:
         files["net.xml"],
         files["sumocfg"],
     )
+
+
+@lru_cache(maxsize=32)
+def _read_geometry(spec: ScenarioSpec, folder: str) -> ScenarioGeometry:
+    return measure_geometry(spec, Path(folder))
 
 
 def read_geometry(spec: ScenarioSpec, folder: Path) -> ScenarioGeometry:

@@ -9,6 +9,7 @@ Output is deterministic: netconvert runs in the output folder on relative names,
 timestamp line of its header comment is removed.
 """
 
+import json
 import re
 import shutil
 import subprocess
@@ -17,7 +18,7 @@ from pathlib import Path
 import sumolib
 
 from rlmpc_sumo.errors import ScenarioError
-from rlmpc_sumo.scenario.spec import ScenarioSpec
+from rlmpc_sumo.scenario.spec import ScenarioSpec, spec_record
 
 CAR_LENGTH_M = 4.0  # [m] paper
 CAR_WIDTH_M = 2.0  # [m] paper
@@ -107,12 +108,13 @@ def scenario_files(name: str, folder: Path) -> dict[str, Path]:
     """Paths of every file a scenario folder holds."""
     return {
         ext: Path(folder) / f"{name}.{ext}"
-        for ext in ("nod.xml", "edg.xml", "con.xml", "rou.xml", "net.xml", "sumocfg")
+        for ext in ("nod.xml", "edg.xml", "con.xml", "rou.xml", "net.xml", "sumocfg", "spec.json")
     }
 
 
 def generate_network(spec: ScenarioSpec, folder: Path) -> dict[str, Path]:
-    """Write all SUMO files for `spec` into `folder` (created); atomic: all or nothing."""
+    """Write all SUMO files for `spec` into `folder` (created), and `NAME.spec.json`, the spec
+    they were made from (a stale network is then recognised); atomic: all or nothing."""
     folder = Path(folder)
     tmp = folder.parent / f".{folder.name}.tmp"
     shutil.rmtree(tmp, ignore_errors=True)
@@ -130,6 +132,10 @@ def generate_network(spec: ScenarioSpec, folder: Path) -> dict[str, Path]:
         files["rou.xml"].write_text(_routes_xml(spec))
         files["sumocfg"].write_text(_sumocfg_xml(spec.name))
         _run_netconvert(spec.name, tmp)
+        files["spec.json"].write_text(json.dumps(spec_record(spec), indent=2) + "\n")
+        from rlmpc_sumo.scenario.geometry import measure_geometry  # (geometry imports us)
+
+        measure_geometry(spec, tmp)  # a network SUMO built differently never replaces one
         if folder.exists():
             shutil.rmtree(folder)
         tmp.rename(folder)

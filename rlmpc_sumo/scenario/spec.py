@@ -19,8 +19,9 @@ crossing roads at right angles to it. Example (`sumo_scenarios/double_d8.toml`):
 Every crossing field except offset_m has a default (see CrossingSpec).
 """
 
+import math
 import tomllib
-from dataclasses import dataclass, fields
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 from rlmpc_sumo.errors import ScenarioError
@@ -35,6 +36,8 @@ def _scenario_dir() -> Path:
 
 
 SCENARIO_DIR = _scenario_dir()
+LANE_WIDTH_RANGE_M = (2.0, 10.0)  # [m] a car is 2 m wide; a one-lane road is not 10 m wide
+MAX_SPEED_LIMIT_MPS = 60.0  # [m/s] the vType's maxSpeed (network.py): SUMO would cap above it
 
 
 @dataclass(frozen=True)
@@ -90,6 +93,8 @@ def _build(cls, table: dict, where: str):
         if expected is float:
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise ScenarioError(f"{where}.{name}: expected a number, got {value!r}")
+            if not math.isfinite(value):
+                raise ScenarioError(f"{where}.{name}: expected a finite number, got {value!r}")
             value = float(value)
         elif expected is str and not isinstance(value, str):
             raise ScenarioError(f"{where}.{name}: expected a string, got {value!r}")
@@ -112,6 +117,21 @@ def _validate(spec: ScenarioSpec, where: str) -> None:
     ]:
         if value <= 0:
             raise ScenarioError(f"{where}: {label} must be positive, got {value}")
+    for label, lane in [
+        ("ego", spec.ego),
+        *((f"crossing[{i}]", c) for i, c in enumerate(spec.crossings)),
+    ]:
+        lo, hi = LANE_WIDTH_RANGE_M
+        if not lo <= lane.lane_width_m <= hi:
+            raise ScenarioError(
+                f"{where}: {label}.lane_width_m must lie in [{lo}, {hi}] m (a car is 2 m wide), "
+                f"got {lane.lane_width_m}"
+            )
+        if lane.speed_limit_mps > MAX_SPEED_LIMIT_MPS:
+            raise ScenarioError(
+                f"{where}: {label}.speed_limit_mps must be at most {MAX_SPEED_LIMIT_MPS} m/s, "
+                f"got {lane.speed_limit_mps}"
+            )
     if spec.crossings[0].offset_m != 0.0:
         raise ScenarioError(
             f"{where}: the first crossing must have offset_m = 0 (offsets are "
@@ -145,6 +165,14 @@ def _validate(spec: ScenarioSpec, where: str) -> None:
             f"{where}: ego.approach_m must be >= 60 m so the ego can spawn up to "
             f"55 m before the first crossing, got {spec.ego.approach_m}"
         )
+
+
+def spec_record(spec: ScenarioSpec) -> dict:
+    """The spec as plain data, one entry per crossing ("crossing[0]", ...): what a generated
+    network records it was made from, so a stale one can say which field changed."""
+    record = asdict(spec)
+    crossings = record.pop("crossings")
+    return record | {f"crossing[{i}]": c for i, c in enumerate(crossings)}
 
 
 def parse_spec(text: str, where: str) -> ScenarioSpec:
