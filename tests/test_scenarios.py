@@ -120,7 +120,8 @@ def test_a_network_generated_from_another_spec_is_refused(tmp_path):
     generate_network(spec, scenario_folder(spec, str(path)))
     load_scenario(str(path))  # fresh: accepted
     path.write_text("name = 'edit'\n[[crossing]]\noffset_m = 0\nspeed_limit_mps = 20\n")
-    with pytest.raises(ScenarioError, match=r"spec changed .*crossing\[0\].speed_limit_mps: 30.0 -> 20.0"):
+    changed = r"spec changed .*crossing\[0\].speed_limit_mps: 30.0 -> 20.0"
+    with pytest.raises(ScenarioError, match=changed):
         load_scenario(str(path))
     (tmp_path / "edit" / "edit.spec.json").unlink()  # a network of an older version
     with pytest.raises(ScenarioError, match="does not record the spec .* scenarios generate"):
