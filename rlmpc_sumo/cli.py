@@ -1,5 +1,6 @@
 """The `rlmpc-sumo` command line. Every project error ends as one message and exit code 2."""
 
+import errno
 import sys
 from pathlib import Path
 
@@ -465,6 +466,10 @@ def _check_parent(path: Path) -> None:
         raise RlmpcError(f"folder {path.parent} does not exist; create it or choose another --out")
 
 
+# errors of writing results: the user can fix them (free space, permissions)
+OUTPUT_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EACCES, errno.EPERM}
+
+
 def main() -> None:
     """Entry point: usage errors as click prints them, project errors as one line, exit 2."""
     try:
@@ -474,6 +479,17 @@ def main() -> None:
         sys.exit(exc.exit_code)
     except RlmpcError as exc:
         click.echo(f"error: {exc}", err=True)
+        sys.exit(2)
+    except OSError as exc:
+        if exc.errno not in OUTPUT_ERRNOS:
+            raise
+        click.echo(
+            f"error: cannot write {exc.filename or 'the output'}: {exc.strerror} (disk full, "
+            "a file size limit, or a folder made read-only?). Every finished episode is on "
+            "disk; fix it, then re-run (a training run resumes with `rlmpc-sumo train --out "
+            "DIR --resume`, a reproduction or sweep with the same command)",
+            err=True,
+        )
         sys.exit(2)
     except (KeyboardInterrupt, click.exceptions.Abort):
         click.echo(

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import io
 import math
 import os
 from dataclasses import asdict, dataclass
@@ -496,8 +497,15 @@ class DQNAgent:
             "extra": dict(extra or {}),
         }
         tmp = path.with_name(path.name + ".tmp")
-        torch.save(data, tmp)
-        os.replace(tmp, path)
+        buffer = io.BytesIO()  # serialise first: a failed write then raises OSError (disk
+        torch.save(data, buffer)  # full), where torch's own file writer raises RuntimeError
+        try:
+            tmp.write_bytes(buffer.getbuffer())
+            os.replace(tmp, path)
+        except OSError as exc:
+            raise OSError(exc.errno, exc.strerror, str(path)) from None
+        finally:  # a failed write (disk full) leaves the previous checkpoint, and no .tmp
+            tmp.unlink(missing_ok=True)
 
     def load(self, path: str | os.PathLike, strict_config: bool = True) -> dict:
         """Restore a checkpoint into this agent and return its ``extra`` dict.

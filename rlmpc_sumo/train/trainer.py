@@ -16,6 +16,7 @@ deterministic, and a resumed run (CSV rows after the checkpoint are dropped and 
 continues exactly where the checkpoint left it.
 """
 
+import csv
 import json
 import os
 import sys
@@ -179,6 +180,7 @@ class Trainer:
             "updates": 0,
             "control_steps": 0,
             "episodes": 0,
+            "worker_restarts": 0,  # rollout workers replaced after dying (episode re-run)
         }  # [s] and counts of the whole run, carried across resumptions by latest.pt
         # (work done after the last checkpoint of an interrupted process is not counted)
         if _interrupted_before_first_checkpoint(self.out):
@@ -210,7 +212,9 @@ class Trainer:
             disable=not self.show_progress,
         )
         self._wall_since = (time.perf_counter(), self.timing["wall_s"])
+        self._restarts_since = self.timing["worker_restarts"]
         with WorkerPool(cfg.n_workers(), cfg.env, cfg.dqn, cfg.net) as pool:
+            self._pool = pool
             while self.next_episode < cfg.episodes:
                 due = self.next_episode % cfg.eval_every == 0 and self.next_episode > 0
                 if due and self.last_eval_at != self.next_episode:
@@ -364,6 +368,8 @@ class Trainer:
     def _tick_wall(self) -> None:
         start, before = self._wall_since
         self.timing["wall_s"] = before + time.perf_counter() - start
+        if getattr(self, "_pool", None) is not None:
+            self.timing["worker_restarts"] = self._restarts_since + self._pool.restarts
 
     def _save_latest(self) -> None:
         self._tick_wall()
@@ -395,13 +401,22 @@ class Trainer:
 
 
 def _truncate_csv(path: Path, column: str, last_kept: int) -> None:
-    """Drop rows written after the checkpoint (they will be produced again)."""
+    """Drop rows written after the checkpoint (they will be produced again), and a last line
+    cut short by a failed write; the kept lines stay byte for byte."""
     if not path.exists():
         return
-    frame = pd.read_csv(path)
-    frame[frame[column] <= last_kept].to_csv(
-        path, index=False, float_format="%.6f", lineterminator="\n"
-    )
+    lines = path.read_text().splitlines(keepends=True)
+    if not lines:
+        return
+    names = next(csv.reader([lines[0]]))
+    at = names.index(column)
+    kept = [lines[0]]
+    for line in lines[1:]:
+        fields = next(csv.reader([line]), [])
+        complete = line.endswith("\n") and len(fields) == len(names)
+        if complete and int(float(fields[at])) <= last_kept:
+            kept.append(line)
+    path.write_text("".join(kept))
 
 
 def load_run_config(out: Path) -> TrainConfig:

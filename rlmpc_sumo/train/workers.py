@@ -1,10 +1,16 @@
 """Rollout workers: one process per worker (libsumo holds one simulation per process), each
 with its own env and an acting copy of the Q-network. The learner sends jobs with the latest
 weights and gets finished episodes back, in job order, so results do not depend on timing.
+
+A worker that dies (killed, or SUMO crashing the process) is replaced by a fresh one and its
+episode is run again: an episode is fully determined by its seed and the weights, so the run's
+results are those of an uninterrupted run. `WorkerPool.restarts` counts the replacements.
+Workers ignore Ctrl-C: the learner handles it (and saves what is finished).
 """
 
 import multiprocessing as mp
 import multiprocessing.connection as mp_connection
+import signal
 import traceback
 from dataclasses import dataclass
 
@@ -60,7 +66,11 @@ def _run_job(env, agent, job: Job):
     return result
 
 
+MAX_TRIES_PER_JOB = 3  # a job whose worker dies this often is an error, not bad luck
+
+
 def _worker_main(conn, env_cfg, dqn_cfg, net_cfg) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the learner's to handle
     torch.set_num_threads(1)
     from rlmpc_sumo.agent.dqn import DQNAgent
     from rlmpc_sumo.env.intersection_env import IntersectionEnv
@@ -86,22 +96,36 @@ def _worker_main(conn, env_cfg, dqn_cfg, net_cfg) -> None:
             env.close()
 
 
+class WorkerDied(RlmpcError):
+    """A rollout worker process ended without an answer (killed, or crashed inside SUMO)."""
+
+    def __init__(self):
+        super().__init__("a rollout worker died unexpectedly (see its output above)")
+
+
 class WorkerPool:
     """N worker processes; `run(weights, jobs)` spreads jobs and returns results in order."""
 
     def __init__(self, n_workers: int, env_cfg, dqn_cfg, net_cfg):
-        ctx = mp.get_context("spawn")  # no inherited libsumo or torch thread state
+        self._ctx = mp.get_context("spawn")  # no inherited libsumo or torch thread state
+        self._args = (env_cfg, dqn_cfg, net_cfg)
         self._conns, self._procs = [], []
+        self.restarts = 0  # workers replaced after dying
         for _ in range(max(1, n_workers)):
-            parent, child = ctx.Pipe()
-            proc = ctx.Process(
-                target=_worker_main, args=(child, env_cfg, dqn_cfg, net_cfg), daemon=True
-            )
-            proc.start()
+            self._start_worker()
+
+    def _start_worker(self, slot: int | None = None) -> None:
+        """Start a worker (in `slot`, replacing a dead one) and wait until it is ready."""
+        parent, child = self._ctx.Pipe()
+        proc = self._ctx.Process(target=_worker_main, args=(child, *self._args), daemon=True)
+        proc.start()
+        child.close()  # only the worker holds it: its death then reads as EOF here
+        if slot is None:
             self._conns.append(parent)
             self._procs.append(proc)
-        for conn in self._conns:
-            self._receive(conn)
+        else:
+            self._conns[slot], self._procs[slot] = parent, proc
+        self._receive(parent)
 
     @property
     def size(self) -> int:
@@ -111,23 +135,56 @@ class WorkerPool:
         """Run jobs on whichever worker is free; all jobs of a call use the same weights and
         each episode is fully determined by its own seed, so the assignment of jobs to
         workers does not change any result (results are returned in index order)."""
-        for conn in self._conns:  # new weights first, then one job at a time
-            conn.send(("weights", weights))
+        for conn in list(self._conns):  # new weights first, then one job at a time
+            self._send(conn, ("weights", weights), weights)
         pending = list(reversed(jobs))
-        idle, results = list(self._conns), []
-        while pending or len(idle) < len(self._conns):
-            while idle and pending:
-                idle.pop().send(("run", [pending.pop()]))
-            for conn in mp_connection.wait([c for c in self._conns if c not in idle]):
-                results.extend(self._receive(conn))
-                idle.append(conn)
+        running: dict = {}  # conn -> the job it runs
+        tries: dict[int, int] = {}
+        results = []
+        while pending or running:
+            for conn in list(self._conns):
+                if conn not in running and pending:
+                    job = pending.pop()
+                    if self._send(conn, ("run", [job]), weights):
+                        running[conn] = job
+                    else:
+                        pending.append(job)
+            for conn in mp_connection.wait(list(running)):
+                job = running.pop(conn)
+                try:
+                    results.extend(self._receive(conn))
+                except WorkerDied:
+                    tries[job.index] = tries.get(job.index, 0) + 1
+                    if tries[job.index] >= MAX_TRIES_PER_JOB:
+                        raise RlmpcError(
+                            f"episode {job.index} (seed {job.seed}) killed its rollout worker "
+                            f"{MAX_TRIES_PER_JOB} times; see the worker output above"
+                        ) from None
+                    self._replace(conn, weights)
+                    pending.append(job)  # run it again, first
         return sorted(results, key=lambda r: r.index)
+
+    def _send(self, conn, message, weights) -> bool:
+        """Send to a worker; one found dead is replaced (False: the message was not sent)."""
+        try:
+            conn.send(message)
+            return True
+        except (BrokenPipeError, ConnectionResetError, OSError):
+            self._replace(conn, weights)
+            return False
+
+    def _replace(self, dead_conn, weights) -> None:
+        slot = self._conns.index(dead_conn)
+        self._procs[slot].join(timeout=5)
+        self._start_worker(slot)
+        self._conns[slot].send(("weights", weights))
+        self.restarts += 1
 
     def _receive(self, conn):
         try:
             msg, payload = conn.recv()
-        except EOFError:
-            raise RlmpcError("a rollout worker died unexpectedly (see its output above)") from None
+        except (EOFError, ConnectionResetError):
+            raise WorkerDied() from None
         if msg == "error":
             kind, text, trace = payload
             raise RlmpcError(text if kind == "user" else f"rollout worker failed:\n{trace}")

@@ -1,0 +1,117 @@
+"""Faults a week-long run meets: a rollout worker killed mid-run, Ctrl-C, the disk filling up.
+Each is survived or ends in one clear message, and no finished episode is lost."""
+
+import json
+import multiprocessing as mp
+import os
+import resource
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import replace
+
+import pandas as pd
+
+from rlmpc_sumo.train.trainer import TrainConfig, _truncate_csv, chosen_dqn, chosen_env, train
+
+
+def small_cfg(episodes=12):
+    return TrainConfig(
+        episodes=episodes,
+        seed=5,
+        workers=1,
+        episodes_per_worker=2,
+        eval_every=6,
+        eval_episodes=4,
+        checkpoint_every=6,
+        eval_fixed_actions=(),
+        env=replace(chosen_env(), scenario="single", controller="sm"),
+        dqn=replace(chosen_dqn(), learning_starts=20, epsilon_decay_episodes=8),
+    )
+
+
+def _kill_a_worker_once_rows_appear(csv_path, rows: int, killed: list) -> None:
+    deadline = time.time() + 120
+    while time.time() < deadline:
+        if csv_path.is_file() and len(csv_path.read_text().splitlines()) > rows:
+            for child in mp.active_children():
+                os.kill(child.pid, signal.SIGKILL)
+                killed.append(child.pid)
+                return
+        time.sleep(0.005)
+
+
+def test_a_killed_worker_is_replaced_and_the_run_equals_an_uninterrupted_one(tmp_path):
+    train(small_cfg(), tmp_path / "straight", show_progress=False)
+    killed: list = []
+    killer = threading.Thread(
+        target=_kill_a_worker_once_rows_appear,
+        args=(tmp_path / "killed" / "train_episodes.csv", 3, killed),
+    )
+    killer.start()
+    train(small_cfg(), tmp_path / "killed", show_progress=False)
+    killer.join()
+    assert len(killed) == 1
+    for name in ("train_episodes.csv", "evals.csv"):
+        assert (tmp_path / "killed" / name).read_bytes() == (
+            tmp_path / "straight" / name
+        ).read_bytes(), name
+    timing = json.loads((tmp_path / "killed" / "timing.json").read_text())
+    assert timing["worker_restarts"] == 1
+    assert json.loads((tmp_path / "straight" / "timing.json").read_text())["worker_restarts"] == 0
+
+
+def _cli(args, cwd, **kwargs):
+    return subprocess.Popen(
+        [sys.executable, "-m", "rlmpc_sumo.cli", *args],
+        cwd=cwd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        **kwargs,
+    )
+
+
+TRAIN = ["train", "--controller", "sm", "--workers", "1", "--eval-fixed-actions", ""]
+
+
+def test_ctrl_c_is_one_clean_line_and_the_run_resumes(tmp_path):
+    args = TRAIN + ["--episodes", "400", "--eval-every", "400", "--eval-episodes", "2"]
+    proc = _cli([*args, "--out", "r"], tmp_path, start_new_session=True)
+    ckpt = tmp_path / "r" / "checkpoints" / "latest.pt"
+    deadline = time.time() + 300
+    while not ckpt.is_file() and time.time() < deadline:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does: the whole group
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130 and "interrupted: finished episodes are on disk" in err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err  # workers too
+    rows = len(pd.read_csv(tmp_path / "r" / "train_episodes.csv"))
+    assert rows >= 100
+
+
+def _limit_file_size():
+    resource.setrlimit(resource.RLIMIT_FSIZE, (400_000, 400_000))  # [bytes] per file
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past it fails with EFBIG
+
+
+def test_a_full_disk_is_one_message_and_keeps_every_finished_episode(tmp_path):
+    args = TRAIN + ["--episodes", "300", "--eval-every", "300", "--eval-episodes", "2"]
+    proc = _cli([*args, "--out", "r"], tmp_path, preexec_fn=_limit_file_size)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 2 and "Traceback" not in err, err
+    assert "error: cannot write r/checkpoints/latest.pt: File too large" in err
+    rows = pd.read_csv(tmp_path / "r" / "train_episodes.csv")  # the checkpoint (with the replay)
+    assert rows["episode"].tolist() == list(range(100))  # was too large; the rows are intact
+    assert not list((tmp_path / "r" / "checkpoints").glob("*.tmp"))
+
+
+def test_resume_drops_a_row_cut_short_by_a_failed_write(tmp_path):
+    path = tmp_path / "t.csv"
+    path.write_text("episode,x\n0,1.5\n1,2.5\n2,3.5\n3,4")  # the last write was cut short
+    _truncate_csv(path, "episode", 2)
+    assert path.read_text() == "episode,x\n0,1.5\n1,2.5\n2,3.5\n"
+    _truncate_csv(path, "episode", 0)
+    assert path.read_text() == "episode,x\n0,1.5\n"
