@@ -115,3 +115,28 @@ def test_resume_drops_a_row_cut_short_by_a_failed_write(tmp_path):
     assert path.read_text() == "episode,x\n0,1.5\n1,2.5\n2,3.5\n"
     _truncate_csv(path, "episode", 0)
     assert path.read_text() == "episode,x\n0,1.5\n"
+
+
+def test_memory_stays_flat_once_the_replay_is_full(tmp_path):
+    """The short guard of the long measurement in the README: 800 SM episodes with a 100-episode
+    replay (full after 100); RSS is recorded at every checkpoint (memory.csv)."""
+    from rlmpc_sumo.train.memory import MEMORY_COLUMNS, growth_after_warmup
+
+    cfg = replace(
+        small_cfg(episodes=800),
+        eval_every=800,
+        eval_episodes=2,
+        checkpoint_every=50,
+        episodes_per_worker=10,
+    )
+    cfg = replace(cfg, dqn=replace(cfg.dqn, learning_starts=500, replay_capacity_episodes=100))
+    train(cfg, tmp_path / "r", show_progress=False)
+    memory = pd.read_csv(tmp_path / "r" / "memory.csv")
+    assert list(memory.columns) == MEMORY_COLUMNS
+    assert memory["episode"].tolist() == list(range(50, 801, 50))  # one row per checkpoint
+    assert (memory["learner_rss_mb"] > 50).all() and (memory["worker_rss_mb_max"] > 50).all()
+    g = growth_after_warmup(memory, warmup_episodes=200)
+    # measured 3.0 and 0.6 MB per 1,000 episodes (of ~470 MB); a leak of 10 kB per episode
+    # (one episode's arrays) would read 10
+    assert g["learner_rss_mb_mb_per_1000_episodes"] < 8.0, g
+    assert g["worker_rss_mb_max_mb_per_1000_episodes"] < 4.0, g

@@ -42,6 +42,7 @@ from rlmpc_sumo.rundir import prepare_run_dir, write_run_info
 from rlmpc_sumo.scenario.catalog import load_scenarios
 from rlmpc_sumo.train.diagnostics import DIAGNOSTIC_COLUMNS, evaluation_diagnostics
 from rlmpc_sumo.train.episodes import EpisodeResult, episode_seed
+from rlmpc_sumo.train.memory import MEMORY_COLUMNS, memory_row
 from rlmpc_sumo.train.metrics import outcome_summary
 from rlmpc_sumo.train.workers import Job, WorkerPool
 
@@ -200,6 +201,7 @@ class Trainer:
         write_run_info(self.out, cfg, cfg.seed, {"start_episode": self.next_episode}, name)
         self.train_csv = CsvAppender(self.out / "train_episodes.csv", TRAIN_COLUMNS)
         self.eval_csv = CsvAppender(self.out / "evals.csv", EVAL_COLUMNS)
+        self.memory_csv = CsvAppender(self.out / "memory.csv", MEMORY_COLUMNS)
 
     # --- main loop -------------------------------------------------------------------------
     def run(self) -> None:
@@ -373,6 +375,11 @@ class Trainer:
 
     def _save_latest(self) -> None:
         self._tick_wall()
+        if self.next_episode != getattr(self, "_memory_at", None):  # once per episode count
+            self._memory_at = self.next_episode
+            self.memory_csv.append(
+                [memory_row(self.next_episode, self._pool.pids, self.replay.n_episodes)]
+            )
         self.agent.save(self.ckpt_dir / "latest.pt", self._checkpoint_extra(with_replay=True))
 
     def _restore(self) -> None:
@@ -398,6 +405,7 @@ class Trainer:
         self.timing.update(extra.get("timing", {}))  # older checkpoints: from this resumption
         _truncate_csv(self.out / "train_episodes.csv", "episode", self.next_episode - 1)
         _truncate_csv(self.out / "evals.csv", "after_episodes", self.last_eval_at)
+        _truncate_csv(self.out / "memory.csv", "episode", self.next_episode)
 
 
 def _truncate_csv(path: Path, column: str, last_kept: int) -> None:
@@ -429,6 +437,7 @@ def load_run_config(out: Path) -> TrainConfig:
 
 RUN_FILES = (
     "train_episodes.csv",
+    "memory.csv",
     "evals.csv",
     "eval_fixed_actions.csv",
     "config.json",

@@ -131,6 +131,10 @@ class WorkerPool:
     def size(self) -> int:
         return len(self._conns)
 
+    @property
+    def pids(self) -> list[int]:
+        return [proc.pid for proc in self._procs]
+
     def run(self, weights, jobs: list[Job]) -> list:
         """Run jobs on whichever worker is free; all jobs of a call use the same weights and
         each episode is fully determined by its own seed, so the assignment of jobs to

@@ -1,0 +1,48 @@
+"""Memory of a training run: the resident set size (RSS) of the learner and of each rollout
+worker, recorded at every checkpoint into memory.csv, and the growth after warm-up (the replay
+fills up first, so RSS rises until it holds `replay_capacity_episodes`; after that a flat RSS
+means no leak). Linux only (/proc); elsewhere the values are empty."""
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+MEMORY_COLUMNS = ["episode", "learner_rss_mb", "worker_rss_mb_max", "replay_episodes"]
+
+
+def rss_mb(pid: int | str = "self") -> float:
+    """[MB] resident set size of a process; nan where /proc is not available."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0  # kB
+    except (OSError, ValueError, IndexError):
+        pass
+    return float("nan")
+
+
+def memory_row(episode: int, worker_pids: list[int], replay_episodes: int) -> dict:
+    workers = [rss_mb(pid) for pid in worker_pids]
+    return {
+        "episode": episode,
+        "learner_rss_mb": rss_mb(),
+        "worker_rss_mb_max": max(workers) if workers else float("nan"),
+        "replay_episodes": replay_episodes,
+    }
+
+
+def growth_after_warmup(memory: pd.DataFrame, warmup_episodes: int) -> dict[str, float]:
+    """Relative RSS change from the first record at or after `warmup_episodes` to the last
+    one (0.03 = +3 %), and the slope in MB per 1,000 episodes (least squares), per column."""
+    after = memory[memory["episode"] >= warmup_episodes]
+    out: dict[str, float] = {"records": float(len(after))}
+    for col in ("learner_rss_mb", "worker_rss_mb_max"):
+        values = after[col].to_numpy(dtype=float)
+        if len(values) < 2 or np.isnan(values).any():
+            out[f"{col}_growth"] = out[f"{col}_mb_per_1000_episodes"] = float("nan")
+            continue
+        out[f"{col}_growth"] = float(values[-1] / values[0] - 1.0)
+        slope = np.polyfit(after["episode"].to_numpy(dtype=float), values, 1)[0]
+        out[f"{col}_mb_per_1000_episodes"] = float(slope * 1000.0)
+    return out
