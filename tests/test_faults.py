@@ -140,3 +140,26 @@ def test_memory_stays_flat_once_the_replay_is_full(tmp_path):
     # (one episode's arrays) would read 10
     assert g["learner_rss_mb_mb_per_1000_episodes"] < 8.0, g
     assert g["worker_rss_mb_max_mb_per_1000_episodes"] < 4.0, g
+
+
+def test_a_sumo_error_in_a_worker_counts_as_a_dead_worker():
+    import libsumo
+
+    from rlmpc_sumo.errors import SimulationError
+    from rlmpc_sumo.train.workers import WorkerDied, WorkerPool, error_kind
+
+    assert error_kind(libsumo.TraCIException("vehicle 'x' is not known")) == "sumo"
+    assert error_kind(SimulationError("bad spec")) == "user"
+    assert error_kind(ZeroDivisionError()) == "bug"
+
+    class Conn:
+        def recv(self):
+            return "error", ("sumo", "vehicle 'x' is not known", "trace")
+
+    pool = WorkerPool.__new__(WorkerPool)
+    try:
+        pool._receive(Conn())
+    except WorkerDied as died:  # run() restarts the worker and runs the episode again
+        assert "SUMO failed in a rollout worker: vehicle 'x' is not known" in str(died)
+    else:
+        raise AssertionError("expected WorkerDied")

@@ -2,10 +2,10 @@
 with its own env and an acting copy of the Q-network. The learner sends jobs with the latest
 weights and gets finished episodes back, in job order, so results do not depend on timing.
 
-A worker that dies (killed, or SUMO crashing the process) is replaced by a fresh one and its
-episode is run again: an episode is fully determined by its seed and the weights, so the run's
-results are those of an uninterrupted run. `WorkerPool.restarts` counts the replacements.
-Workers ignore Ctrl-C: the learner handles it (and saves what is finished).
+A worker that dies (killed, SUMO crashing the process, or a libsumo error) is replaced by a
+fresh one and its episode is run again: an episode is fully determined by its seed and the
+weights, so the run's results are those of an uninterrupted run. `WorkerPool.restarts` counts
+the replacements. Workers ignore Ctrl-C: the learner handles it (and saves what is finished).
 """
 
 import multiprocessing as mp
@@ -66,6 +66,16 @@ def _run_job(env, agent, job: Job):
     return result
 
 
+def error_kind(exc: Exception) -> str:
+    """ "user" (a project error: its message), "sumo" (SUMO failed inside the worker: the
+    learner starts a new worker and re-runs the episode) or "bug" (with its traceback)."""
+    if isinstance(exc, RlmpcError):
+        return "user"
+    if type(exc).__module__.split(".")[0] in ("libsumo", "traci"):
+        return "sumo"
+    return "bug"
+
+
 MAX_TRIES_PER_JOB = 3  # a job whose worker dies this often is an error, not bad luck
 
 
@@ -89,8 +99,7 @@ def _worker_main(conn, env_cfg, dqn_cfg, net_cfg) -> None:
                 continue
             conn.send(("done", [_run_job(env, agent, job) for job in payload]))
     except Exception as exc:  # forwarded to the learner, which raises it there
-        kind = "user" if isinstance(exc, RlmpcError) else "bug"
-        conn.send(("error", (kind, str(exc), traceback.format_exc())))
+        conn.send(("error", (error_kind(exc), str(exc), traceback.format_exc())))
     finally:
         if env is not None:
             env.close()
@@ -99,8 +108,8 @@ def _worker_main(conn, env_cfg, dqn_cfg, net_cfg) -> None:
 class WorkerDied(RlmpcError):
     """A rollout worker process ended without an answer (killed, or crashed inside SUMO)."""
 
-    def __init__(self):
-        super().__init__("a rollout worker died unexpectedly (see its output above)")
+    def __init__(self, why: str = "a rollout worker died unexpectedly (see its output above)"):
+        super().__init__(why)
 
 
 class WorkerPool:
@@ -157,12 +166,12 @@ class WorkerPool:
                 job = running.pop(conn)
                 try:
                     results.extend(self._receive(conn))
-                except WorkerDied:
+                except WorkerDied as died:
                     tries[job.index] = tries.get(job.index, 0) + 1
                     if tries[job.index] >= MAX_TRIES_PER_JOB:
                         raise RlmpcError(
                             f"episode {job.index} (seed {job.seed}) killed its rollout worker "
-                            f"{MAX_TRIES_PER_JOB} times; see the worker output above"
+                            f"{MAX_TRIES_PER_JOB} times; the last time: {died}"
                         ) from None
                     self._replace(conn, weights)
                     pending.append(job)  # run it again, first
@@ -191,6 +200,8 @@ class WorkerPool:
             raise WorkerDied() from None
         if msg == "error":
             kind, text, trace = payload
+            if kind == "sumo":
+                raise WorkerDied(f"SUMO failed in a rollout worker: {text}")
             raise RlmpcError(text if kind == "user" else f"rollout worker failed:\n{trace}")
         return payload
 
