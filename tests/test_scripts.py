@@ -104,3 +104,26 @@ def test_ablation_table_rows_and_last_evaluation_diagnostics(tmp_path):
     write_summary({"a": cfg, "b": cfg}, tmp_path)
     assert "last_eval_q_last_collision" in (tmp_path / "table.md").read_text()
     assert (tmp_path / "curves.png").stat().st_size > 10_000
+
+
+def test_memory_report_reads_growth_after_the_replay_is_full(tmp_path, capsys):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text('{"dqn": {"replay_capacity_episodes": 200}}')
+    memory = pd.DataFrame(
+        {
+            "episode": [100, 200, 300, 400],
+            "learner_rss_mb": [300.0, 400.0, 402.0, 404.0],  # fills, then +1 % in 200 episodes
+            "worker_rss_mb_max": [450.0, 450.0, 450.0, 450.0],
+            "replay_episodes": [100, 200, 200, 200],
+        }
+    )
+    memory.to_csv(run / "memory.csv", index=False)
+    row = _script("memory_report").report(run)
+    assert row["episodes"] == "200-400"
+    assert row["learner_growth_%"] == pytest.approx(1.0)
+    assert row["learner_mb_per_1000"] == pytest.approx(20.0)
+    assert row["worker_growth_%"] == 0.0
+    assert _script("memory_report").main([str(run)]) == 0
+    assert "200-400" in capsys.readouterr().out
+    assert _script("memory_report").main([str(tmp_path)]) == 2
