@@ -6,7 +6,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from rlmpc_sumo.env import ENV_ID, EnvConfig, IntersectionEnv
-from rlmpc_sumo.env.observation import INTENTIONS, ObservationConfig
+from rlmpc_sumo.env.observation import INTENTIONS, ObservationConfig, conflict_gaps
 from rlmpc_sumo.errors import ConfigError, ControllerError, SimulationError
 from rlmpc_sumo.sim.cosim import EpisodeConfig
 from rlmpc_sumo.sim.traffic import TrafficConfig
@@ -90,6 +90,28 @@ def test_time_to_cross_features_are_d_over_v(env_factory):
     assert obs[0, 8] == pytest.approx((c.p_cross_ego_m - ego.position_m) / ego.speed_mps / 10.0)
     assert obs[0, 9] == pytest.approx(min(car.dist_to_cross_m / car.speed_mps / 10.0, 1.0))
     assert np.all(obs[len(env.sim.cars) :, 9] == -1.0)  # empty slots: car part -1
+
+
+def test_conflict_gaps_are_the_two_order_margins():
+    # ego 20 m before the point at 10 m/s: in the area (front within [-1, 5] m) from 1.9 s to
+    # 2.5 s; car 30 m before at 10 m/s: from 2.9 s to 3.5 s
+    ego_first, car_first = conflict_gaps(20.0, 10.0, 30.0, 10.0)
+    assert ego_first == pytest.approx(2.9 - 2.5) and car_first == pytest.approx(1.9 - 3.5)
+    a, b = conflict_gaps(20.0, 10.0, 20.0, 10.0)  # the same arrival: they meet
+    assert a < 0 and b < 0
+    assert conflict_gaps(-6.0, 10.0, 2.0, 5.0) == (np.inf, np.inf)  # the ego has cleared it
+
+
+def test_optional_features_sit_in_their_columns(env_factory):
+    obs_cfg = ObservationConfig(time_to_cross=True, conflict_gaps=True)
+    env = env_factory(scenario="single", controller="sm", observation=obs_cfg)
+    assert env.observation_space.shape == (4, 12)
+    obs, _ = env.reset(seed=3)
+    ego, car = env.sim.ego.state, env.sim.cars[0]
+    p_e = car.crossing.p_cross_ego_m - ego.position_m
+    gaps = conflict_gaps(p_e, ego.speed_mps, car.dist_to_cross_m, car.speed_mps)
+    assert obs[0, 10:12] == pytest.approx(np.clip(np.divide(gaps, 10.0), -1, 1))
+    assert np.all(obs[len(env.sim.cars) :, 10:12] == 1.0)  # no car, no conflict
 
 
 def test_revealed_intentions_are_one_hot_after_the_other_features(env_factory):

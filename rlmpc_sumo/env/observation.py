@@ -15,6 +15,14 @@ slot, the ego's and car n's time to reach the crossing point at their current sp
 divided by `time_scale_s` and clipped to [-1, 1] (a car at rest, or one that has passed the
 point, reads 1 or a negative value; an empty slot's car value is -1 like its other features).
 
+Beyond the paper (`ObservationConfig.conflict_gaps`, off by default): two more per slot, the
+time margins of the two orders through the conflict area at current speeds, each divided by
+`time_scale_s` and clipped: car n's time to enter minus the ego's time to clear ("the ego goes
+first" margin) and the ego's time to enter minus car n's time to clear ("car n goes first").
+Both negative: at constant speeds the two cars meet. The area is where the bodies can touch:
+a front within [-W/2, W/2 + L] of the crossing point (W = 2 m car width, L = 4 m length). An
+empty slot reads +1 (no conflict), a car that has cleared the area reads +1 in both.
+
 Diagnostic only (`ObservationConfig.reveal_intentions`, off by default): three more features per
 slot, car n's true intention one-hot (take way, give way, cautious; -1 for an empty slot). An
 agent trained with them is an upper-bound experiment (how well could the learner do if the
@@ -27,6 +35,7 @@ from typing import ClassVar
 import numpy as np
 
 from rlmpc_sumo.control.constraints import FOLLOW_0, N_ACTIONS, N_SLOTS
+from rlmpc_sumo.scenario.network import CAR_LENGTH_M, CAR_WIDTH_M
 from rlmpc_sumo.sim.cosim import CoSimulation
 from rlmpc_sumo.sim.traffic import BackgroundCar, Intention
 
@@ -44,19 +53,55 @@ class ObservationConfig:
     a_max_mps2: float = 5.0  # [m/s^2] accelerations are divided by this
     time_to_cross: bool = False  # beyond the paper: add d/v of the ego and car n to each slot
     time_scale_s: float = 10.0  # [s] the times to cross are divided by this
+    conflict_gaps: bool = False  # beyond the paper: add the two order margins per car
     reveal_intentions: bool = False  # diagnostic: add car n's true intention (one-hot)
 
     # configs saved before these fields existed ran with these values (config.from_dict)
-    LEGACY_VALUES: ClassVar[dict] = {"time_to_cross": False, "reveal_intentions": False}
+    LEGACY_VALUES: ClassVar[dict] = {
+        "time_to_cross": False,
+        "conflict_gaps": False,
+        "reveal_intentions": False,
+    }
 
 
 INTENTIONS = tuple(Intention)  # order of the one-hot intention features
 
 
+def _offsets(cfg: ObservationConfig) -> dict[str, int]:
+    """First column of each optional feature group, in order after the paper's 8."""
+    sizes = {
+        "time_to_cross": 2 * cfg.time_to_cross,
+        "conflict_gaps": 2 * cfg.conflict_gaps,
+        "reveal_intentions": len(INTENTIONS) * cfg.reveal_intentions,
+    }
+    out, at = {}, N_FEATURES
+    for name, size in sizes.items():
+        out[name] = at
+        at += size
+    out["end"] = at
+    return out
+
+
 def n_features(cfg: ObservationConfig) -> int:
-    """Features per slot: the paper's 8, plus 2 with `time_to_cross`, plus 3 with
-    `reveal_intentions`."""
-    return N_FEATURES + 2 * bool(cfg.time_to_cross) + len(INTENTIONS) * cfg.reveal_intentions
+    """Features per slot: the paper's 8, plus 2 with `time_to_cross`, 2 with
+    `conflict_gaps` and 3 with `reveal_intentions`."""
+    return _offsets(cfg)["end"]
+
+
+def conflict_gaps(ego_dist_m, ego_speed_mps, car_dist_m, car_speed_mps) -> tuple[float, float]:
+    """[s] (ego-first margin, car-first margin) at current speeds; +inf once a car has
+    cleared the conflict area (front distances to the crossing point, negative past it)."""
+    near, far = CAR_WIDTH_M / 2, CAR_WIDTH_M / 2 + CAR_LENGTH_M
+
+    def enter_clear(d, v):
+        v = max(v, MIN_SPEED_MPS)
+        if d + far < 0:
+            return np.inf, -np.inf  # has cleared it
+        return max(d - near, 0.0) / v, (d + far) / v
+
+    ego_in, ego_out = enter_clear(ego_dist_m, ego_speed_mps)
+    car_in, car_out = enter_clear(car_dist_m, car_speed_mps)
+    return car_in - ego_out, ego_in - car_out
 
 
 def car_slots(sim: CoSimulation) -> list[BackgroundCar | None]:
@@ -82,7 +127,8 @@ def observe(
     sim: CoSimulation, cfg: ObservationConfig, slots: list[BackgroundCar | None]
 ) -> np.ndarray:
     """float32 (4, n_features(cfg)) in [-1, 1]."""
-    obs = np.full((N_SLOTS, n_features(cfg)), -1.0, dtype=np.float32)
+    offsets = _offsets(cfg)
+    obs = np.full((N_SLOTS, offsets["end"]), -1.0, dtype=np.float32)
     ego = sim.ego.state
     free = _next_crossing(sim)  # the ego part of empty slots refers to this crossing
     for j, car in enumerate(slots):
@@ -97,6 +143,8 @@ def observe(
         if cfg.time_to_cross:
             obs[j, N_FEATURES] = _time_to(p_e, ego.speed_mps, cfg)
         if car is None:
+            if cfg.conflict_gaps:  # no car, no conflict
+                obs[j, offsets["conflict_gaps"] : offsets["conflict_gaps"] + 2] = 1.0
             continue
         obs[j, 4:N_FEATURES] = (
             car.dist_to_cross_m / cfg.sight_range_m,
@@ -106,9 +154,13 @@ def observe(
         )
         if cfg.time_to_cross:
             obs[j, N_FEATURES + 1] = _time_to(car.dist_to_cross_m, car.speed_mps, cfg)
+        if cfg.conflict_gaps:
+            gaps = conflict_gaps(p_e, ego.speed_mps, car.dist_to_cross_m, car.speed_mps)
+            at = offsets["conflict_gaps"]
+            obs[j, at : at + 2] = np.divide(gaps, cfg.time_scale_s)
         if cfg.reveal_intentions:
-            first = N_FEATURES + 2 * bool(cfg.time_to_cross)
-            obs[j, first : first + len(INTENTIONS)] = [i is car.intention for i in INTENTIONS]
+            at = offsets["reveal_intentions"]
+            obs[j, at : at + len(INTENTIONS)] = [i is car.intention for i in INTENTIONS]
     np.clip(obs, -1.0, 1.0, out=obs)
     return obs
 
