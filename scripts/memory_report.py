@@ -2,8 +2,11 @@
 
     python scripts/memory_report.py RUN [RUN ...] [--warmup EPISODES]
 
-The warm-up defaults to the run's replay capacity (config.json: dqn.replay_capacity_episodes):
-RSS grows while the replay fills, and must be flat after it (issue: reliability, "within 5 %").
+The warm-up defaults to twice the run's replay capacity (config.json:
+dqn.replay_capacity_episodes): RSS grows while the replay fills, and the allocator settles
+within about half a capacity more (measured on a 10,000-episode run: peak at 2,600 episodes,
+flat from 3,000 with a 2,000-episode replay); after that it must stay flat (issue:
+reliability, "within 5 %").
 """
 
 import argparse
@@ -16,32 +19,35 @@ import pandas as pd
 from rlmpc_sumo.train.memory import growth_after_warmup
 
 
+def _ends(values: pd.Series) -> tuple[float, float]:
+    """Medians of the first and the last fifth (as `growth_after_warmup` compares them)."""
+    if values.empty:
+        return float("nan"), float("nan")
+    k = max(1, len(values) // 5)
+    return float(values.iloc[:k].median()), float(values.iloc[-k:].median())
+
+
 def report(run: Path, warmup: int | None = None) -> dict:
     memory = pd.read_csv(run / "memory.csv")
     if warmup is None:
-        warmup = json.loads((run / "config.json").read_text())["dqn"]["replay_capacity_episodes"]
+        capacity = json.loads((run / "config.json").read_text())["dqn"]["replay_capacity_episodes"]
+        warmup = 2 * capacity
     after = memory[memory["episode"] >= warmup]
     g = growth_after_warmup(memory, warmup)
-    return {
-        "run": str(run),
-        "episodes": f"{int(after['episode'].min())}-{int(after['episode'].max())}"
-        if len(after)
-        else "-",
-        "learner_mb_first": after["learner_rss_mb"].iloc[0] if len(after) else float("nan"),
-        "learner_mb_last": after["learner_rss_mb"].iloc[-1] if len(after) else float("nan"),
-        "learner_growth_%": 100 * g["learner_rss_mb_growth"],
-        "learner_mb_per_1000": g["learner_rss_mb_mb_per_1000_episodes"],
-        "worker_mb_first": after["worker_rss_mb_max"].iloc[0] if len(after) else float("nan"),
-        "worker_mb_last": after["worker_rss_mb_max"].iloc[-1] if len(after) else float("nan"),
-        "worker_growth_%": 100 * g["worker_rss_mb_max_growth"],
-        "worker_mb_per_1000": g["worker_rss_mb_max_mb_per_1000_episodes"],
-    }
+    row = {"run": str(run), "episodes": "-"}
+    if len(after):
+        row["episodes"] = f"{int(after['episode'].min())}-{int(after['episode'].max())}"
+    for name, col in (("learner", "learner_rss_mb"), ("worker", "worker_rss_mb_max")):
+        row[f"{name}_mb_start"], row[f"{name}_mb_end"] = _ends(after[col])
+        row[f"{name}_growth_%"] = 100 * g[f"{col}_growth"]
+        row[f"{name}_mb_per_1000"] = g[f"{col}_mb_per_1000_episodes"]
+    return row
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", type=Path)
-    parser.add_argument("--warmup", type=int, default=None, help="episodes (default: replay)")
+    parser.add_argument("--warmup", type=int, default=None, help="episodes (default: 2 x replay)")
     args = parser.parse_args(argv)
     missing = [str(r) for r in args.runs if not (r / "memory.csv").is_file()]
     if missing:

@@ -109,7 +109,7 @@ def test_ablation_table_rows_and_last_evaluation_diagnostics(tmp_path):
 def test_memory_report_reads_growth_after_the_replay_is_full(tmp_path, capsys):
     run = tmp_path / "run"
     run.mkdir()
-    (run / "config.json").write_text('{"dqn": {"replay_capacity_episodes": 200}}')
+    (run / "config.json").write_text('{"dqn": {"replay_capacity_episodes": 100}}')
     memory = pd.DataFrame(
         {
             "episode": [100, 200, 300, 400],

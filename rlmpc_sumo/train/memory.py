@@ -33,8 +33,10 @@ def memory_row(episode: int, worker_pids: list[int], replay_episodes: int) -> di
 
 
 def growth_after_warmup(memory: pd.DataFrame, warmup_episodes: int) -> dict[str, float]:
-    """Relative RSS change from the first record at or after `warmup_episodes` to the last
-    one (0.03 = +3 %), and the slope in MB per 1,000 episodes (least squares), per column."""
+    """Relative RSS change after `warmup_episodes` (0.03 = +3 %): the median of the last fifth
+    of the records over the median of the first fifth (a checkpoint right after an evaluation
+    reads a transient peak; medians ignore it), and the slope in MB per 1,000 episodes (least
+    squares), per column."""
     after = memory[memory["episode"] >= warmup_episodes]
     out: dict[str, float] = {"records": float(len(after))}
     for col in ("learner_rss_mb", "worker_rss_mb_max"):
@@ -42,7 +44,8 @@ def growth_after_warmup(memory: pd.DataFrame, warmup_episodes: int) -> dict[str,
         if len(values) < 2 or np.isnan(values).any():
             out[f"{col}_growth"] = out[f"{col}_mb_per_1000_episodes"] = float("nan")
             continue
-        out[f"{col}_growth"] = float(values[-1] / values[0] - 1.0)
+        k = max(1, len(values) // 5)
+        out[f"{col}_growth"] = float(np.median(values[-k:]) / np.median(values[:k]) - 1.0)
         slope = np.polyfit(after["episode"].to_numpy(dtype=float), values, 1)[0]
         out[f"{col}_mb_per_1000_episodes"] = float(slope * 1000.0)
     return out
