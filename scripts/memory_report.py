@@ -39,6 +39,7 @@ def report(run: Path, warmup: int | None = None) -> dict:
         row["episodes"] = f"{int(after['episode'].min())}-{int(after['episode'].max())}"
     for name, col in (("learner", "learner_rss_mb"), ("worker", "worker_rss_mb_max")):
         row[f"{name}_mb_start"], row[f"{name}_mb_end"] = _ends(after[col])
+        row[f"{name}_mb_min"], row[f"{name}_mb_max"] = after[col].min(), after[col].max()
         row[f"{name}_growth_%"] = 100 * g[f"{col}_growth"]
         row[f"{name}_mb_per_1000"] = g[f"{col}_mb_per_1000_episodes"]
     return row
