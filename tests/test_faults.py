@@ -78,15 +78,20 @@ TRAIN = ["train", "--controller", "sm", "--workers", "1", "--eval-fixed-actions"
 
 
 def test_ctrl_c_is_one_clean_line_and_the_run_resumes(tmp_path):
-    args = TRAIN + ["--episodes", "400", "--eval-every", "400", "--eval-episodes", "2"]
+    args = TRAIN + ["--episodes", "5000", "--eval-every", "5000", "--eval-episodes", "2"]
     proc = _cli([*args, "--out", "r"], tmp_path, start_new_session=True)
     ckpt = tmp_path / "r" / "checkpoints" / "latest.pt"
     deadline = time.time() + 300
     while not ckpt.is_file() and time.time() < deadline:
         time.sleep(0.05)
     os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does: the whole group
-    _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130 and "interrupted: finished episodes are on disk" in err
+    try:
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, err[-2000:]
+    assert "interrupted: finished episodes are on disk" in err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err  # workers too
     rows = len(pd.read_csv(tmp_path / "r" / "train_episodes.csv"))
     assert rows >= 100

@@ -53,6 +53,8 @@ def assert_same_results(a: Path, b: Path) -> None:
     fa, fb = csv_files(a), csv_files(b)
     assert fa.keys() == fb.keys() and len(fa) > 5
     for name in fa:
+        if name.endswith("memory.csv"):  # measured RSS differs; when it was measured does not
+            fa[name], fb[name] = (f[name][["episode", "replay_episodes"]] for f in (fa, fb))
         pd.testing.assert_frame_equal(fa[name], fb[name], obj=name)
 
 

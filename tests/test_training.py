@@ -113,6 +113,8 @@ def test_resume_after_interruption_continues_without_gaps_or_duplicates(tmp_path
     straight = pd.read_csv(tmp_path / "straight" / "train_episodes.csv")
     assert resumed["episode"].tolist() == list(range(12))
     pd.testing.assert_frame_equal(resumed, straight)  # exactly the uninterrupted run
+    memory = [pd.read_csv(tmp_path / r / "memory.csv")["episode"] for r in ("broken", "straight")]
+    assert memory[0].tolist() == memory[1].tolist() == [6, 12]  # one RSS row per checkpoint
     evals = pd.read_csv(tmp_path / "broken" / "evals.csv")
     assert evals["after_episodes"].tolist() == [6, 12]
     assert (tmp_path / "broken" / "run.json").is_file()  # the original command is kept

@@ -406,6 +406,7 @@ class Trainer:
         _truncate_csv(self.out / "train_episodes.csv", "episode", self.next_episode - 1)
         _truncate_csv(self.out / "evals.csv", "after_episodes", self.last_eval_at)
         _truncate_csv(self.out / "memory.csv", "episode", self.next_episode)
+        self._memory_at = self.next_episode  # its row was written just before latest.pt
 
 
 def _truncate_csv(path: Path, column: str, last_kept: int) -> None:
