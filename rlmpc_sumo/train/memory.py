@@ -1,7 +1,8 @@
-"""Memory of a training run: the resident set size (RSS) of the learner and of each rollout
-worker, recorded at every checkpoint into memory.csv, and the growth after warm-up (the replay
-fills up first, so RSS rises until it holds `replay_capacity_episodes`; after that a flat RSS
-means no leak). Linux only (/proc); elsewhere the values are empty."""
+"""Memory of a training run: the resident set size (RSS) of the learner (after returning its
+freed heap to the OS) and of each rollout worker, recorded at every checkpoint into
+memory.csv, and the growth after warm-up (the replay fills up first, so RSS rises until it
+holds `replay_capacity_episodes`; after that a flat RSS means no leak). Linux only (/proc);
+elsewhere the values are empty."""
 
 from pathlib import Path
 
@@ -22,7 +23,21 @@ def rss_mb(pid: int | str = "self") -> float:
     return float("nan")
 
 
+def release_free_memory() -> None:
+    """Return freed heap pages to the OS (glibc malloc_trim; nothing elsewhere). The learner
+    frees a checkpoint's serialisation buffer (~19 MB with the replay) and an evaluation's
+    arrays; without this, its RSS moves between levels depending on what the allocator
+    kept, which hides a real trend."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
+
+
 def memory_row(episode: int, worker_pids: list[int], replay_episodes: int) -> dict:
+    release_free_memory()
     workers = [rss_mb(pid) for pid in worker_pids]
     return {
         "episode": episode,
