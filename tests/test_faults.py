@@ -79,7 +79,10 @@ TRAIN = ["train", "--controller", "sm", "--workers", "1", "--eval-fixed-actions"
 
 def test_ctrl_c_is_one_clean_line_and_the_run_resumes(tmp_path):
     args = TRAIN + ["--episodes", "5000", "--eval-every", "5000", "--eval-episodes", "2"]
-    proc = _cli([*args, "--out", "r"], tmp_path, start_new_session=True)
+    # as from a terminal: SIGINT at its default (a parent that ignores it, as an earlier test
+    # or a background shell job may, would hand SIG_IGN down) and a process group of its own
+    restore = lambda: signal.signal(signal.SIGINT, signal.SIG_DFL)  # noqa: E731
+    proc = _cli([*args, "--out", "r"], tmp_path, start_new_session=True, preexec_fn=restore)
     ckpt = tmp_path / "r" / "checkpoints" / "latest.pt"
     deadline = time.time() + 300
     while not ckpt.is_file() and time.time() < deadline:
