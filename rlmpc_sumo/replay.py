@@ -21,7 +21,7 @@ from rlmpc_sumo.view.frame import has_display
 
 def _setup(checkpoint, scenario, controller, action, seed, episode):
     """(env config, policy factory, policy name) for the replayed episode."""
-    from rlmpc_sumo.simulate import episode_rng, fixed_policy
+    from rlmpc_sumo.simulate import FixedPolicy, episode_rng
     from rlmpc_sumo.train.episodes import episode_seed
     from rlmpc_sumo.train.trainer import chosen_env
     from rlmpc_sumo.train.workers import Job, job_policy
@@ -42,7 +42,7 @@ def _setup(checkpoint, scenario, controller, action, seed, episode):
     if controller is None or action is None:
         raise ConfigError("give --checkpoint, or --ego (mpc or sm) and --action")
     env_cfg = replace(chosen_env(), scenario=scenario or "single", controller=controller)
-    policy = fixed_policy(action, episode_rng(seed, episode))  # validates the action name
+    policy = FixedPolicy(action, episode_rng(seed, episode))  # validates the action name
     return env_cfg, lambda: policy, f"{controller}:{action}"
 
 

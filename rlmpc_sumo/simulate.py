@@ -93,10 +93,6 @@ class FixedPolicy:
         return self.give_way
 
 
-def fixed_policy(action: str, rng: np.random.Generator) -> FixedPolicy:
-    return FixedPolicy(action, rng)
-
-
 def simulate_controller(cfg: SimulateConfig, out: Path, show_progress: bool) -> dict[str, int]:
     """The batch with the MPC or SM ego under a fixed or random action policy."""
     from rlmpc_sumo.env.intersection_env import EnvConfig
@@ -120,7 +116,7 @@ def run_action_batch(
     from rlmpc_sumo.env.intersection_env import IntersectionEnv
     from rlmpc_sumo.train.episodes import DECISION_COLUMNS, episode_seed, run_episode
 
-    fixed_policy(action, np.random.default_rng(0))  # validate before starting anything
+    FixedPolicy(action, np.random.default_rng(0))  # validate before starting anything
     env = IntersectionEnv(env_cfg)
     counts = {o.value: 0 for o in Outcome if o is not Outcome.RUNNING}
     decisions = substituted = 0
@@ -132,7 +128,7 @@ def run_action_batch(
         name = f"{env_cfg.controller}:{action}"
         bar = tqdm(range(episodes), desc="episodes", unit="ep", disable=not show_progress)
         for k in bar:
-            policy = fixed_policy(action, episode_rng(seed, k))
+            policy = FixedPolicy(action, episode_rng(seed, k))
             r = run_episode(env, policy, k, episode_seed(seed, k), name, seed)
             episodes_csv.append([r.episode_row])
             trips_csv.append(r.trip_rows)

@@ -19,14 +19,6 @@ import pandas as pd
 from rlmpc_sumo.train.memory import growth_after_warmup
 
 
-def _ends(values: pd.Series) -> tuple[float, float]:
-    """Medians of the first and the last fifth (as `growth_after_warmup` compares them)."""
-    if values.empty:
-        return float("nan"), float("nan")
-    k = max(1, len(values) // 5)
-    return float(values.iloc[:k].median()), float(values.iloc[-k:].median())
-
-
 def report(run: Path, warmup: int | None = None) -> dict:
     memory = pd.read_csv(run / "memory.csv")
     if warmup is None:
@@ -38,7 +30,7 @@ def report(run: Path, warmup: int | None = None) -> dict:
     if len(after):
         row["episodes"] = f"{int(after['episode'].min())}-{int(after['episode'].max())}"
     for name, col in (("learner", "learner_rss_mb"), ("worker", "worker_rss_mb_max")):
-        row[f"{name}_mb_start"], row[f"{name}_mb_end"] = _ends(after[col])
+        row[f"{name}_mb_start"], row[f"{name}_mb_end"] = g[f"{col}_start"], g[f"{col}_end"]
         row[f"{name}_mb_min"], row[f"{name}_mb_max"] = after[col].min(), after[col].max()
         row[f"{name}_growth_%"] = 100 * g[f"{col}_growth"]
         row[f"{name}_mb_per_1000"] = g[f"{col}_mb_per_1000_episodes"]

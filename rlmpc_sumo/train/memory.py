@@ -49,18 +49,20 @@ def memory_row(episode: int, worker_pids: list[int], replay_episodes: int) -> di
 
 def growth_after_warmup(memory: pd.DataFrame, warmup_episodes: int) -> dict[str, float]:
     """Relative RSS change after `warmup_episodes` (0.03 = +3 %): the median of the last fifth
-    of the records over the median of the first fifth (a checkpoint right after an evaluation
-    reads a transient peak; medians ignore it), and the slope in MB per 1,000 episodes (least
-    squares), per column."""
+    of the records (`_end`) over the median of the first fifth (`_start`; a checkpoint right
+    after an evaluation reads a transient peak, medians ignore it), and the slope in MB per
+    1,000 episodes (least squares), per column."""
     after = memory[memory["episode"] >= warmup_episodes]
     out: dict[str, float] = {"records": float(len(after))}
     for col in ("learner_rss_mb", "worker_rss_mb_max"):
         values = after[col].to_numpy(dtype=float)
+        k = max(1, len(values) // 5)
+        start, end = (float(np.median(v)) if len(v) else np.nan for v in (values[:k], values[-k:]))
+        out[f"{col}_start"], out[f"{col}_end"] = start, end
         if len(values) < 2 or np.isnan(values).any():
             out[f"{col}_growth"] = out[f"{col}_mb_per_1000_episodes"] = float("nan")
             continue
-        k = max(1, len(values) // 5)
-        out[f"{col}_growth"] = float(np.median(values[-k:]) / np.median(values[:k]) - 1.0)
+        out[f"{col}_growth"] = float(end / start - 1.0)
         slope = np.polyfit(after["episode"].to_numpy(dtype=float), values, 1)[0]
         out[f"{col}_mb_per_1000_episodes"] = float(slope * 1000.0)
     return out

@@ -19,7 +19,6 @@ continues exactly where the checkpoint left it.
 import csv
 import json
 import os
-import sys
 import time
 from collections import deque
 from dataclasses import dataclass, field, replace
@@ -36,7 +35,7 @@ from rlmpc_sumo.agent.replay import EpisodeReplay
 from rlmpc_sumo.config import from_dict, to_dict
 from rlmpc_sumo.env.intersection_env import ACTION_NAMES, EnvConfig
 from rlmpc_sumo.env.observation import ObservationConfig, n_features
-from rlmpc_sumo.errors import CheckpointError, ConfigError
+from rlmpc_sumo.errors import CheckpointError, ConfigError, announce
 from rlmpc_sumo.record.records import CsvAppender
 from rlmpc_sumo.rundir import prepare_run_dir, write_run_info
 from rlmpc_sumo.scenario.catalog import load_scenarios
@@ -184,11 +183,10 @@ class Trainer:
             "worker_restarts": 0,  # rollout workers replaced after dying (episode re-run)
         }  # [s] and counts of the whole run, carried across resumptions by latest.pt
         # (work done after the last checkpoint of an interrupted process is not counted)
+        self._pool: WorkerPool | None = None  # the rollout workers while `run` runs
+        self._memory_at: int | None = None  # episode count of the last memory.csv row
         if _interrupted_before_first_checkpoint(self.out):
-            print(
-                f"note: {self.out} was interrupted before its first checkpoint; starting it over",
-                file=sys.stderr,
-            )
+            announce(f"{self.out} was interrupted before its first checkpoint; starting it over")
             _clear_run(self.out)
             resume = False
         if resume:
@@ -370,12 +368,12 @@ class Trainer:
     def _tick_wall(self) -> None:
         start, before = self._wall_since
         self.timing["wall_s"] = before + time.perf_counter() - start
-        if getattr(self, "_pool", None) is not None:
+        if self._pool is not None:
             self.timing["worker_restarts"] = self._restarts_since + self._pool.restarts
 
     def _save_latest(self) -> None:
         self._tick_wall()
-        if self.next_episode != getattr(self, "_memory_at", None):  # once per episode count
+        if self.next_episode != self._memory_at:  # once per episode count
             self._memory_at = self.next_episode
             self.memory_csv.append(
                 [memory_row(self.next_episode, self._pool.pids, self.replay.n_episodes)]

@@ -42,12 +42,12 @@ def job_policy(agent, job: Job):
 
 
 def _run_job(env, agent, job: Job):
-    from rlmpc_sumo.simulate import fixed_policy
+    from rlmpc_sumo.simulate import FixedPolicy
     from rlmpc_sumo.train.diagnostics import episode_diagnostics
     from rlmpc_sumo.train.episodes import run_episode
 
     if job.fixed_action:
-        policy = fixed_policy(job.fixed_action, np.random.default_rng(0))
+        policy = FixedPolicy(job.fixed_action, np.random.default_rng(0))
         return run_episode(env, policy, job.index, job.seed, job.policy_name, job.base_seed)
     act = job_policy(agent, job)
     qs, masks, actions = [], [], []
