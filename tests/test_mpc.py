@@ -1,4 +1,4 @@
-"""The MPC (OSQP + clarabel): plan validity, actions, soft infeasibility, optimum, closed loop."""
+"""The MPC, both backends: plan validity, actions, exact p_crash, optimum, closed loop."""
 
 import numpy as np
 import pytest
@@ -15,8 +15,14 @@ N = CFG.horizon
 STOP, PASS = CCFG.stop_padding_m, CCFG.pass_padding_m
 
 
-def make(v_ref=25.0):
-    return MPCController(CFG, v_ref), ConstraintBuilder(CCFG, N, CFG.dt_s)
+@pytest.fixture(params=["ipm", "osqp"])
+def backend(request):
+    return request.param
+
+
+def make(backend="ipm", v_ref=25.0):
+    mpc = MPCController(MPCConfig(backend=backend), v_ref)
+    return mpc, ConstraintBuilder(CCFG, N, CFG.dt_s)
 
 
 def cars(*c):
@@ -38,20 +44,20 @@ def check_plan(r, x0, lo, up, tol=TOL):
     assert 0.0 <= r.p_comf <= 1.0
 
 
-def test_feasible_plan_satisfies_everything():
-    mpc, b = make()
+def test_feasible_plan_satisfies_everything(backend):
+    mpc, b = make(backend)
     x0 = np.array([0.0, 20.0, 0.0])
     car = CarPrediction(45.0, 20.0, 10.0)
     lo, up = b.bounds(1, 0.0, cars(car))
     assert np.isfinite(up).sum() > 10
     r = mpc.solve(x0, lo, up)
-    assert r.p_crash == 0.0 and not r.fallback and r.max_slack_m <= CFG.slack_tol_m
+    assert r.p_crash == 0.0 and not r.fallback and r.max_slack_m <= CFG.feasibility_tol_m
     check_plan(r, x0, lo, up)
     assert r.jerk_mps3 == r.jerks_mps3[0]
 
 
-def test_take_way_passes_before_occupancy():
-    mpc, b = make()
+def test_take_way_passes_before_occupancy(backend):
+    mpc, b = make(backend)
     x0 = np.array([0.0, 20.0, 0.0])
     c1, c2 = CarPrediction(30.0, 25.0, 10.0), CarPrediction(34.0, 30.0, 12.0)
     lo, up = b.bounds(0, 0.0, cars(c1, c2))
@@ -62,8 +68,8 @@ def test_take_way_passes_before_occupancy():
     assert r.positions_m[first] >= 34.0 + PASS - TOL
 
 
-def test_give_way_stops_before_crossing():
-    mpc, b = make()
+def test_give_way_stops_before_crossing(backend):
+    mpc, b = make(backend)
     x0 = np.array([0.0, 10.0, 0.0])
     slow = CarPrediction(15.0, 0.0, 0.5)  # in the crossing for the whole horizon
     lo, up = b.bounds(1, 0.0, cars(slow))
@@ -89,7 +95,7 @@ def test_give_way_stops_before_crossing():
 
 
 def test_uncertified_osqp_answer_is_not_reported_as_osqp():
-    mpc, b = make()
+    mpc, b = make("osqp")
     x0 = np.array([0.0, 10.0, 0.0])
     lo, up = b.bounds(1, 0.0, cars(CarPrediction(15.0, 0.0, 0.5)))
     r = mpc.solve(x0, lo, up)
@@ -99,8 +105,8 @@ def test_uncertified_osqp_answer_is_not_reported_as_osqp():
     assert r2.status != "osqp" or r2.cost == pytest.approx(r.cost, rel=1e-6)
 
 
-def test_follow_crosses_after_j_and_before_later_car():
-    mpc, b = make()
+def test_follow_crosses_after_j_and_before_later_car(backend):
+    mpc, b = make(backend)
     x0 = np.array([0.0, 10.0, 0.0])
     j = CarPrediction(30.0, 15.0, 10.0)  # passes its crossing at ~2.05 s
     i = CarPrediction(20.0, 30.0, 10.0)  # earlier point on the ego route, arrives at ~2.85 s
@@ -117,8 +123,8 @@ def test_follow_crosses_after_j_and_before_later_car():
     assert k_cross_j > np.flatnonzero(j_in)[-1]
 
 
-def test_follow_same_crossing_car_ahead_is_waited_for():
-    mpc, b = make()
+def test_follow_same_crossing_car_ahead_is_waited_for(backend):
+    mpc, b = make(backend)
     x0 = np.array([0.0, 15.0, 0.0])
     j = CarPrediction(30.0, 30.0, 10.0)
     ahead = CarPrediction(30.0, 15.0, 10.0)  # same road, enters before j
@@ -129,21 +135,21 @@ def test_follow_same_crossing_car_ahead_is_waited_for():
     assert np.all(r.positions_m[b.not_passed(j)] <= 30.0 - STOP + TOL)
 
 
-def test_impossible_take_way_is_soft_infeasible():
-    mpc, b = make()
+def test_impossible_take_way_is_soft_infeasible(backend):
+    mpc, b = make(backend)
     x0 = np.array([0.0, 5.0, 0.0])
     car = CarPrediction(50.0, 1.0, 10.0)  # in the crossing right now
     lo, up = b.bounds(0, 0.0, cars(car))
     r = mpc.solve(x0, lo, up)
     assert r.p_crash == 1.0
-    assert r.max_slack_m > CFG.slack_tol_m
+    assert r.max_slack_m > CFG.feasibility_tol_m and r.phase == "relaxed"
     assert np.isfinite(r.jerk_mps3) and abs(r.jerk_mps3) <= CFG.j_max_mps3
     assert r.jerk_mps3 == pytest.approx(CFG.j_max_mps3)  # best effort: accelerate flat out
     check_plan(r, x0, np.full(N + 1, -np.inf), np.full(N + 1, np.inf))
 
 
-def test_bad_input():
-    mpc, b = make()
+def test_bad_input(backend):
+    mpc, b = make(backend)
     car = CarPrediction(30.0, 20.0, 10.0)
     with pytest.raises(ControllerError):
         b.bounds(7, 0.0, cars(car))
@@ -157,8 +163,8 @@ def test_bad_input():
         mpc.solve(np.array([0.0, np.nan, 0.0]), np.zeros(N + 1), np.zeros(N + 1))
 
 
-def test_fallback_is_finite_and_within_bounds():
-    mpc, _ = make()
+def test_fallback_is_finite_and_within_bounds(backend):
+    mpc, _ = make(backend)
     # measured state breaks the hard limits (braking hard at almost standstill): no QP solution
     x0 = np.array([0.0, 0.05, -5.0])
     r = mpc.solve(x0, np.full(N + 1, -np.inf), np.full(N + 1, np.inf))
@@ -168,11 +174,12 @@ def test_fallback_is_finite_and_within_bounds():
     assert np.all(np.isfinite(r.positions_m)) and r.speeds_mps.min() >= 0.0
 
 
-def _clarabel_cost(x0, lo, up, v_ref=25.0):
+def _clarabel_cost(x0, lo, up, v_ref=25.0, kind="soft"):
     """The MPC's QP built from scratch (not from the controller's matrices) and solved by clarabel.
 
     Variables [x_1..x_N (p, v, a each), u_0..u_{N-1}, s_1..s_N]; objective of paper eq. 2 plus the
-    L1 slack penalty; only the finite position bounds become rows.
+    L1 slack penalty ("soft"), eq. 2 with every slack 0 ("hard"), or the total slack alone
+    ("feasibility": the least violation); only the finite position bounds become rows.
     """
     clarabel = pytest.importorskip("clarabel")
     import scipy.sparse as sp
@@ -191,6 +198,9 @@ def _clarabel_cost(x0, lo, up, v_ref=25.0):
         q[ix(k, 1)] = -2 * w[0] * v_ref
         pd[iu(k - 1)] = 2 * c.r_jerk
         q[isl(k)] = c.slack_weight
+    if kind == "feasibility":
+        pd[:], q[:] = 0.0, 0.0
+        q[4 * N :] = 1.0
     const = c.q_speed * (x0[1] - v_ref) ** 2 + c.q_accel * x0[2] ** 2
     const += v_ref**2 * ((N - 1) * c.q_speed + c.terminal_q_speed)
     eq, ineq = [], []  # rows (dict col -> coef, rhs): eq: a'z = b; ineq: a'z <= b
@@ -204,6 +214,8 @@ def _clarabel_cost(x0, lo, up, v_ref=25.0):
                 else:
                     row[ix(k, j)] = row.get(ix(k, j), 0.0) - A[i, j]
             eq.append((row, rhs))
+    if kind == "hard":
+        eq += [({isl(k): 1.0}, 0.0) for k in range(1, N + 1)]
     cs = c.j_max_mps3 / -c.a_min_mps2
     for k in range(1, N + 1):
         v, a, p, s, u = ix(k, 1), ix(k, 2), ix(k, 0), isl(k), iu(k - 1)
@@ -229,8 +241,10 @@ def _clarabel_cost(x0, lo, up, v_ref=25.0):
     st.tol_gap_abs = st.tol_gap_rel = st.tol_feas = 1e-10
     Pm = sp.diags(pd, format="csc")
     sol = clarabel.DefaultSolver(Pm, q, Am, np.array(b_), cones, st).solve()
-    assert str(sol.status) == "Solved"
-    return sol.obj_val + const
+    assert str(sol.status) in ("Solved", "PrimalInfeasible")
+    if str(sol.status) != "Solved":
+        return np.nan
+    return sol.obj_val + (0.0 if kind == "feasibility" else const)
 
 
 @pytest.mark.parametrize(
@@ -244,28 +258,55 @@ def _clarabel_cost(x0, lo, up, v_ref=25.0):
         (1, [3.0, 28.0, -2.0], [CarPrediction(40.0, 5.0, 3.0)]),  # soft-infeasible give way
     ],
 )
-def test_cost_matches_clarabel(action, x0, slots):
-    mpc, b = make()
+def test_cost_matches_clarabel(action, x0, slots, backend):
+    """p_crash is the hard problem's infeasibility; the cost is the hard (or widened) optimum."""
+    mpc, b = make(backend)
     x0 = np.array(x0)
     lo, up = b.bounds(action, float(x0[0]), cars(*slots))
     r = mpc.solve(x0, lo, up)
-    assert not r.fallback and r.status in ("osqp", "clarabel")
-    ref = _clarabel_cost(x0, lo, up)
-    assert r.cost == pytest.approx(ref, rel=1e-4)
-    # and the plan itself attains that cost (exact rollout, eq. 2 + slack penalty)
+    assert not r.fallback
+    least = _clarabel_cost(x0, lo, up, kind="feasibility")
+    assert r.p_crash == float(least > CFG.feasibility_tol_m)
+    if r.p_crash == 0.0:
+        assert r.phase in ("soft", "hard") and r.max_slack_m <= CFG.feasibility_tol_m
+        assert r.cost == pytest.approx(_clarabel_cost(x0, lo, up, kind="hard"), rel=1e-6)
+    else:  # the plan violates the bounds by the least total violation, no more
+        assert r.phase == "relaxed"
+        assert r.violation_m == pytest.approx(least, rel=1e-6, abs=N * CFG.relax_margin_m + 1e-8)
+    # the reported cost is the plan's own (exact rollout, eq. 2)
     c = CFG
     v, a, j = r.speeds_mps, r.accels_mps2, r.jerks_mps3
     wv = np.r_[np.full(N, c.q_speed), c.terminal_q_speed]
     wa = np.r_[np.full(N, c.q_accel), c.terminal_q_accel]
-    stop_pt = r.positions_m.copy()  # the upper bound at N holds the stop point p_N + v_N / c
-    stop_pt[N] += v[N] * -c.a_min_mps2 / c.j_max_mps3
-    viol = np.maximum(0.0, np.maximum(lo[1:] - r.positions_m[1:], stop_pt[1:] - up[1:]))
-    plan_cost = wv @ (v - 25.0) ** 2 + wa @ a**2 + c.r_jerk * j @ j + c.slack_weight * viol.sum()
-    assert plan_cost == pytest.approx(ref, rel=1e-4)
+    plan_cost = wv @ (v - 25.0) ** 2 + wa @ a**2 + c.r_jerk * j @ j
+    assert plan_cost == pytest.approx(r.cost, rel=1e-9)
 
 
-def test_closed_loop_give_way_respects_bounds():
-    mpc, b = make()
+def test_soft_plan_that_uses_slack_is_replaced_by_the_hard_optimum(backend):
+    """Issue 12's defect: with the slack weight below the bound's multiplier, the soft plan creeps
+    past a line the hard problem can keep; the executed plan must keep it (p_crash = 0)."""
+    mpc, _ = make(backend)
+    x0 = np.array([0.0, 14.0, 0.3])
+
+    def stop_line(at):
+        return np.full(N + 1, -np.inf), np.r_[np.inf, np.full(N, at)]
+
+    near, far = 20.0, 30.0  # bisect the closest line the car can stop at (clarabel, LP)
+    for _ in range(30):
+        mid = 0.5 * (near + far)
+        feasible = _clarabel_cost(x0, *stop_line(mid), kind="feasibility") <= 1e-9
+        near, far = (near, mid) if feasible else (mid, far)
+    lo, up = stop_line(far + 1e-3)  # 1 mm farther: feasible, but only with a large multiplier
+    hard = _clarabel_cost(x0, lo, up, kind="hard")
+    assert _clarabel_cost(x0, lo, up) < hard - 50.0  # the soft optimum prefers to creep over
+    r = mpc.solve(x0, lo, up)
+    assert r.p_crash == 0.0 and r.phase == "hard"
+    assert r.positions_m[1:].max() <= up[1] + CFG.feasibility_tol_m
+    assert r.cost == pytest.approx(hard, rel=1e-6)
+
+
+def test_closed_loop_give_way_respects_bounds(backend):
+    mpc, b = make(backend)
     ego = EgoModel(CFG.dt_s, EgoState(0.0, 15.0, 0.0))
     car_d, car_v, p_cross = 25.0, 8.0, 40.0
     worst, crashes, solvers = 0.0, 0, []
@@ -282,6 +323,6 @@ def test_closed_loop_give_way_respects_bounds():
         check_plan(r, r.positions_m[[0]].tolist() + [r.speeds_mps[0], r.accels_mps2[0]], lo, up)
         solvers.append(r.status)
     assert crashes == 0
-    assert set(solvers) <= {"osqp", "clarabel"}
+    assert set(solvers) <= {"ipm", "osqp", "clarabel"}
     assert worst <= TOL
     assert ego.state.position_m > p_cross + PASS  # drove on after the car had passed
