@@ -8,6 +8,8 @@ from rlmpc_sumo.control.mpc import MPCConfig, MPCController
 from rlmpc_sumo.errors import ControllerError
 from rlmpc_sumo.sim.ego import EgoModel, EgoState, triple_integrator
 
+from mpc_reference import clarabel_cost as _clarabel_cost  # noqa: E402
+
 TOL = 1e-4
 CFG = MPCConfig()
 CCFG = ConstraintConfig()
@@ -172,79 +174,6 @@ def test_fallback_is_finite_and_within_bounds(backend):
     assert np.isfinite(r.jerk_mps3) and abs(r.jerk_mps3) <= CFG.j_max_mps3
     assert r.jerk_mps3 > 0  # releases the brake
     assert np.all(np.isfinite(r.positions_m)) and r.speeds_mps.min() >= 0.0
-
-
-def _clarabel_cost(x0, lo, up, v_ref=25.0, kind="soft"):
-    """The MPC's QP built from scratch (not from the controller's matrices) and solved by clarabel.
-
-    Variables [x_1..x_N (p, v, a each), u_0..u_{N-1}, s_1..s_N]; objective of paper eq. 2 plus the
-    L1 slack penalty ("soft"), eq. 2 with every slack 0 ("hard"), or the total slack alone
-    ("feasibility": the least violation); only the finite position bounds become rows.
-    """
-    clarabel = pytest.importorskip("clarabel")
-    import scipy.sparse as sp
-
-    c = CFG
-    A, B = triple_integrator(c.dt_s)
-    nx, nz = 3 * N, 5 * N
-    ix = lambda k, i: 3 * (k - 1) + i  # noqa: E731  state i of x_k, k = 1..N
-    iu = lambda k: nx + k  # noqa: E731  u_k, k = 0..N-1
-    isl = lambda k: 4 * N + k - 1  # noqa: E731  s_k, k = 1..N
-    pd = np.zeros(nz)
-    q = np.zeros(nz)
-    for k in range(1, N + 1):
-        w = (c.q_speed, c.q_accel) if k < N else (c.terminal_q_speed, c.terminal_q_accel)
-        pd[ix(k, 1)], pd[ix(k, 2)] = 2 * w[0], 2 * w[1]
-        q[ix(k, 1)] = -2 * w[0] * v_ref
-        pd[iu(k - 1)] = 2 * c.r_jerk
-        q[isl(k)] = c.slack_weight
-    if kind == "feasibility":
-        pd[:], q[:] = 0.0, 0.0
-        q[4 * N :] = 1.0
-    const = c.q_speed * (x0[1] - v_ref) ** 2 + c.q_accel * x0[2] ** 2
-    const += v_ref**2 * ((N - 1) * c.q_speed + c.terminal_q_speed)
-    eq, ineq = [], []  # rows (dict col -> coef, rhs): eq: a'z = b; ineq: a'z <= b
-    for k in range(N):
-        for i in range(3):
-            row = {ix(k + 1, i): 1.0, iu(k): -B[i]}
-            rhs = 0.0
-            for j in range(3):
-                if k == 0:
-                    rhs += A[i, j] * x0[j]
-                else:
-                    row[ix(k, j)] = row.get(ix(k, j), 0.0) - A[i, j]
-            eq.append((row, rhs))
-    if kind == "hard":
-        eq += [({isl(k): 1.0}, 0.0) for k in range(1, N + 1)]
-    cs = c.j_max_mps3 / -c.a_min_mps2
-    for k in range(1, N + 1):
-        v, a, p, s, u = ix(k, 1), ix(k, 2), ix(k, 0), isl(k), iu(k - 1)
-        ineq += [({v: 1.0}, c.v_max_mps), ({v: -1.0}, 0.0)]
-        ineq += [({a: 1.0}, c.a_max_mps2), ({a: -1.0}, -c.a_min_mps2)]
-        ineq += [({u: 1.0}, c.j_max_mps3), ({u: -1.0}, c.j_max_mps3)]
-        ineq += [({a: -1.0, v: -cs}, 0.0), ({s: -1.0}, 0.0)]
-        if np.isfinite(up[k]):  # at k = N on the stop point p_N + v_N / c (module docstring)
-            ineq.append(({p: 1.0, s: -1.0} | ({v: 1.0 / cs} if k == N else {}), up[k]))
-        if np.isfinite(lo[k]):
-            ineq.append(({p: -1.0, s: -1.0}, -lo[k]))
-    r_, c_, v_, b_ = [], [], [], []
-    for r, (row, rhs) in enumerate(eq + ineq):
-        for col, val in row.items():
-            r_.append(r)
-            c_.append(col)
-            v_.append(val)
-        b_.append(rhs)
-    Am = sp.csc_matrix((v_, (r_, c_)), shape=(len(b_), nz))
-    cones = [clarabel.ZeroConeT(len(eq)), clarabel.NonnegativeConeT(len(ineq))]
-    st = clarabel.DefaultSettings()
-    st.verbose = False
-    st.tol_gap_abs = st.tol_gap_rel = st.tol_feas = 1e-10
-    Pm = sp.diags(pd, format="csc")
-    sol = clarabel.DefaultSolver(Pm, q, Am, np.array(b_), cones, st).solve()
-    assert str(sol.status) in ("Solved", "PrimalInfeasible")
-    if str(sol.status) != "Solved":
-        return np.nan
-    return sol.obj_val + (0.0 if kind == "feasibility" else const)
 
 
 @pytest.mark.parametrize(

@@ -32,8 +32,10 @@ controller therefore solves up to three problems, all with the same hard limits:
 2. ``feasibility``: the least total violation ``min sum_k s_k`` under the hard limits (an LP).
    ``p_crash = 1`` exactly when that least violation exceeds ``feasibility_tol_m`` at some step.
 3. ``hard``: the paper's cost with the bounds made hard, each widened by step 2's violation at
-   that step (zero when feasible) plus ``relax_margin_m``. The executed plan is this one: it
-   meets every bound the hard problem can meet, and violates the others by no more than needed.
+   that step (at most ``feasibility_tol_m`` when feasible), and when infeasible also by
+   ``relax_margin_m`` (0.1 mm: without it the widened problem has no interior and interior
+   points stall). The executed plan is this one: it meets every bound the hard problem can
+   meet, and violates the others by no more than needed (plus the margin).
 
 ``MPCResult.phase`` says which problem the executed plan solves ("soft", "hard", "relaxed"
 (step 3 with p_crash = 1), "feasibility" (step 3 failed numerically: the least-violation plan),
@@ -97,7 +99,7 @@ class MPCConfig:
     p_crash_rule: str = "exact"  # "exact" (module docstring) or "slack" (configs before it)
     slack_weight: float = 3e3  # L1 weight per metre of position-bound slack (soft QP)
     feasibility_tol_m: float = 1e-6  # [m] a bound counts as met within this (p_crash, "exact")
-    relax_margin_m: float = 1e-9  # [m] added to each widened bound of the hard step (interior)
+    relax_margin_m: float = 1e-4  # [m] p_crash = 1: added to each widened bound (an interior)
     slack_tol_m: float = 0.01  # [m] "slack" rule only: p_crash = 1 above this largest slack
     accept_tol: float = 1e-5  # max hard-limit violation of an accepted plan's rollout
     ipm_tol: float = 1e-9  # interior point: residuals and complementarity, relative
@@ -248,7 +250,8 @@ class MPCController:
                 plan = None
             else:
                 p_crash = bool(least.violations.max() > cfg.feasibility_tol_m)
-                widen = np.r_[0.0, least.violations + cfg.relax_margin_m]
+                margin = cfg.relax_margin_m if p_crash else 0.0
+                widen = np.r_[0.0, least.violations + margin]
                 hard = self._backend.solve("hard", x0, lower - widen, upper + widen)
                 iters += hard.iterations
                 plan = self._accept(x0, hard.jerks, lower - widen, upper + widen, bounds=True)

@@ -14,8 +14,11 @@ The three kinds of ``solve``:
   max|q|`` with multipliers of the wrong sign or on inactive rows set to 0 is at most ``kkt_tol``
   (polishing's answers are bimodal, ~1e-11 or >= 0.1, so the test is sharp). Otherwise clarabel
   solves the same QP; its duals warm-start the next OSQP solve.
-* ``feasibility`` (least total violation: ``min sum s`` under the hard limits, an LP) and
-  ``hard`` (the cost with every slack fixed at 0, i.e. the bounds as given are hard): clarabel.
+* ``hard`` (the cost with every slack fixed at 0: the bounds as given are hard): the same, from
+  the soft solve's answer (the S rows' bounds set to [0, 0]).
+* ``feasibility`` (least total violation: ``min sum s`` under the hard limits, an LP): clarabel.
+  It and the hard problem's clarabel run refined at 1/100 of the tolerance: widened hard
+  problems have a thin interior, where the unrefined answers broke the limits by ~6e-5.
 
 Clarabel form: ``A z + s = b``, ``s`` in {0} (equality rows) x R+ (one row per finite side of
 every other row). Each instance is set up once with fixed sparsity (``presolve_enable =
@@ -34,6 +37,9 @@ from rlmpc_sumo.control.qp_answer import QPAnswer
 _INF = 1e30  # OSQP's infinity
 _OSQP_USABLE = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
 _CLARABEL_OK = (clarabel.SolverStatus.Solved, clarabel.SolverStatus.AlmostSolved)
+# the widened hard problem has a thin interior: clarabel may stop short of its tolerances there;
+# such an answer is still used if its rollout passes the controller's checks
+_CLARABEL_USABLE = (*_CLARABEL_OK, clarabel.SolverStatus.InsufficientProgress)
 
 
 def osqp_settings(cfg, warm_starting: bool = True) -> dict:
@@ -53,8 +59,9 @@ def osqp_settings(cfg, warm_starting: bool = True) -> dict:
 class _ClarabelQP:
     """One QP in clarabel's form, set up once; ``solve(l, u)`` only rewrites ``b``."""
 
-    def __init__(self, cfg, P, q, A, lo, up, eq, both):
-        """``eq``: equality rows; ``both``: rows given both sides whatever their template bounds."""
+    def __init__(self, cfg, P, q, A, lo, up, eq, both, refine=None):
+        """``eq``: equality rows; ``both``: rows given both sides whatever their template bounds;
+        ``refine``: iterative refinement (default ``cfg.clarabel_refine``)."""
         A = sp.csr_matrix(A)
         self._eq = np.flatnonzero(eq)
         self._up = np.flatnonzero(~eq & ((up < _INF / 2) | both))
@@ -65,16 +72,13 @@ class _ClarabelQP:
         st.verbose = False
         st.presolve_enable = False  # both needed for in-place data updates
         st.input_sparse_dropzeros = False
-        st.tol_gap_abs = st.tol_gap_rel = st.tol_feas = cfg.clarabel_tol
+        st.tol_gap_abs = st.tol_gap_rel = st.tol_feas = cfg.clarabel_tol * (1e-2 if refine else 1.0)
         st.max_iter = cfg.clarabel_max_iter
-        st.iterative_refinement_enable = cfg.clarabel_refine
+        st.iterative_refinement_enable = cfg.clarabel_refine if refine is None else refine
         ne = len(self._eq)
         cones = [clarabel.ZeroConeT(ne), clarabel.NonnegativeConeT(Ac.shape[0] - ne)]
         self._solver = clarabel.DefaultSolver(sp.triu(P).tocsc(), q, Ac, self._b, cones, st)
         self.m = A.shape[0]
-
-    def update_q(self, q: np.ndarray) -> None:
-        self._solver.update(q=q)
 
     def solve(self, lo: np.ndarray, up: np.ndarray, big: float):
         """(z, OSQP-convention duals y, status, iterations); z is None on failure."""
@@ -86,7 +90,7 @@ class _ClarabelQP:
         self._solver.update(b=b)
         sol = self._solver.solve()
         z = np.asarray(sol.x, dtype=float)
-        if sol.status not in _CLARABEL_OK or not np.all(np.isfinite(z)):
+        if sol.status not in _CLARABEL_USABLE or not np.all(np.isfinite(z)):
             return None, None, str(sol.status), int(sol.iterations)
         d = np.asarray(sol.z, dtype=float)
         y = np.zeros(self.m)  # OSQP convention: P z + q + A' y = 0
@@ -170,16 +174,13 @@ class OsqpBackend:
         eq[: self._rV] = True
         both = np.zeros(self.m, dtype=bool)
         both[self._rPL : self._rS] = True
-        self._cl_soft = _ClarabelQP(cfg, self._P, self._q, self._Acon, self._l, self._u, eq, both)
+        self._eq, self._both = eq, both
         q_feas = np.zeros(self.nz)
         q_feas[self._is :] = 1.0
         P0 = sp.csc_matrix((self.nz, self.nz))
-        self._cl_feas = _ClarabelQP(cfg, P0, q_feas, self._Acon, self._l, self._u, eq, both)
-        eq_hard = eq.copy()
-        eq_hard[self._rS : self._rW] = True  # s = 0
-        self._cl_hard = _ClarabelQP(
-            cfg, self._P, self._q, self._Acon, self._l, self._u, eq_hard, both
-        )
+        # the feasibility and hard problems are rare and thin: refined, tolerance / 100
+        self._cl_feas = _ClarabelQP(cfg, P0, q_feas, self._Acon, self._l, self._u, eq, both, True)
+        self._cl_soft = self._cl_hard = None  # set up per speed reference (set_reference)
 
         self._xw, self._yw = np.zeros(self.nz), np.zeros(self.m)  # warm start
         self._have_prev, self._prev_p0 = False, 0.0
@@ -189,10 +190,17 @@ class OsqpBackend:
         self._q[1 : self.nx : 3] = -2.0 * self._wx[1::3] * v_ref_mps
         self._q_scale = max(1.0, float(np.abs(self._q).max()))
         self._osqp.update(q=self._q)
-        self._cl_soft.update_q(self._q)
+        # clarabel scales its data at setup, and an update of q does not rescale (measured:
+        # InsufficientProgress on widened hard problems), so both are set up anew
+        cfg, eq, both = self.cfg, self._eq, self._both
+        self._cl_soft = _ClarabelQP(cfg, self._P, self._q, self._Acon, self._l, self._u, eq, both)
+        eq_hard = eq.copy()
+        eq_hard[self._rS : self._rW] = True  # s = 0
         q_hard = self._q.copy()
         q_hard[self._is :] = 0.0
-        self._cl_hard.update_q(q_hard)
+        self._cl_hard = _ClarabelQP(
+            cfg, self._P, q_hard, self._Acon, self._l, self._u, eq_hard, both, True
+        )
 
     def reset(self) -> None:
         self._have_prev = False
@@ -209,21 +217,17 @@ class OsqpBackend:
         return l_, u_
 
     def solve(self, kind: str, x0, lower, upper) -> QPAnswer:
-        if kind == "soft":
-            return self._solve_soft(x0, lower, upper)
-        l_, u_ = self._bounds(x0, lower, upper, hard=kind == "hard")
-        cl = self._cl_hard if kind == "hard" else self._cl_feas
-        z, _, status, iters = cl.solve(l_, u_, self._reach_m)
-        jerks = None if z is None else z[self._iu : self._is]
-        return QPAnswer(jerks, "clarabel" if z is not None else f"clarabel {status}", iters)
-
-    def _solve_soft(self, x0, lower, upper) -> QPAnswer:
+        hard = kind == "hard"
+        l_, u_ = self._bounds(x0, lower, upper, hard)
+        if kind == "feasibility":  # an LP: clarabel alone
+            z, _, status, iters = self._cl_feas.solve(l_, u_, self._reach_m)
+            jerks = None if z is None else z[self._iu : self._is]
+            return QPAnswer(jerks, "clarabel" if z is not None else f"clarabel {status}", iters)
         cfg = self.cfg
-        l_, u_ = self._bounds(x0, lower, upper, hard=False)
         self._osqp.update(l=l_, u=u_)
-        if self._have_prev and cfg.warm_start_shift:
+        if self._have_prev and cfg.warm_start_shift and not hard:
             self._shift_warm_start(float(x0[0]))
-        else:  # cold start: deterministic, independent of the previous episode
+        elif not self._have_prev:  # cold start: deterministic, independent of earlier episodes
             self._xw[:] = 0.0
             self._yw[:] = 0.0
         self._osqp.warm_start(x=self._xw, y=self._yw)
@@ -240,7 +244,8 @@ class OsqpBackend:
             return QPAnswer(z[self._iu : self._is].copy(), "osqp", iters, True, rough)
         why = f"osqp {res.info.status}" + ("" if polished else " (unpolished)")
         if cfg.use_clarabel:
-            zc, yc, cstat, citers = self._cl_soft.solve(l_, u_, self._reach_m)
+            cl = self._cl_hard if hard else self._cl_soft
+            zc, yc, cstat, citers = cl.solve(l_, u_, self._reach_m)
             if zc is not None:
                 self._remember(zc, yc, x0)
                 jerks = zc[self._iu : self._is].copy()

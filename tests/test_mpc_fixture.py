@@ -1,0 +1,68 @@
+"""Every MPC backend against independent reference answers on recorded env problems.
+
+tests/data/mpc_fixture.npz (``scripts/make_mpc_fixture.py``): problems from the double
+crossing under random and take-way actions, with the reference (tests/mpc_reference.py, a
+separate clarabel formulation) least total violation, feasibility, and hard (or widened)
+optimum. It includes the problems where the soft QP's optimum uses slack although the hard
+problem is feasible: there the soft plan creeps past a line the car can keep.
+"""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rlmpc_sumo.control.mpc import BACKENDS, MPCConfig, MPCController
+
+FIXTURE = np.load(Path(__file__).parent / "data" / "mpc_fixture.npz")
+CFG = MPCConfig()
+WIDENED_COST_TOL = {"ipm": 1e-6, "osqp": 1e-4}  # see the last assertion below
+
+
+def test_fixture_covers_the_cases():
+    assert len(FIXTURE["x0"]) >= 300
+    assert FIXTURE["feasible"].sum() >= 100 and (~FIXTURE["feasible"]).sum() >= 100
+    assert FIXTURE["soft_uses_slack"].sum() >= 20
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_backend_agrees_with_the_reference(backend):
+    cfg = MPCConfig(backend=backend)
+    ctrls = {v: MPCController(cfg, float(v)) for v in np.unique(FIXTURE["v_ref"])}
+    wrong_decisions, crept = [], []
+    cost_err = {True: [], False: []}  # feasible: hard optimum; infeasible: widened optimum
+    for i in range(len(FIXTURE["x0"])):
+        ctrl = ctrls[FIXTURE["v_ref"][i]]
+        ctrl.reset()
+        x0, lo, up = FIXTURE["x0"][i], FIXTURE["lower"][i], FIXTURE["upper"][i]
+        r = ctrl.solve(x0, lo, up)
+        assert not r.fallback, (i, r.status)
+        feasible = bool(FIXTURE["feasible"][i])
+        if r.p_crash != float(not feasible):
+            wrong_decisions.append(i)
+        if feasible:  # the executed plan keeps every bound and is the hard optimum
+            crept.append(r.max_slack_m)
+            cost_err[True].append(abs(r.cost - FIXTURE["cost"][i]) / abs(FIXTURE["cost"][i]))
+        else:  # the least total violation, and the widened optimum on the reference's widening
+            least = FIXTURE["least_violation"][i]
+            assert r.violation_m <= least + CFG.horizon * CFG.relax_margin_m + 1e-6
+            w = FIXTURE["widen"][i]
+            ctrl.reset()
+            hard = ctrl._backend.solve("hard", x0, lo - w, up + w)
+            plan = ctrl._accept(x0, hard.jerks, lo - w, up + w, bounds=True)
+            assert plan is not None, (i, hard.status)
+            ref = FIXTURE["cost"][i]
+            cost_err[False].append(abs(ctrl._plan_cost(plan) - ref) / abs(ref))
+    assert wrong_decisions == []
+    assert max(crept) <= CFG.feasibility_tol_m
+    assert max(cost_err[True]) <= 1e-6
+    print(
+        backend,
+        "max relative cost error: feasible",
+        max(cost_err[True]),
+        "widened",
+        max(cost_err[False]),
+    )
+    # widened problems have a thin interior and bound multipliers up to ~2e5 per metre:
+    # clarabel's plans there break the widened bounds by ~1e-6 m and gain ~1e-5 in cost
+    assert max(cost_err[False]) <= WIDENED_COST_TOL[backend]
