@@ -5,9 +5,9 @@ records every QP the controller is given (state, bounds, speed reference), and s
 the independent clarabel formulation of ``tests/mpc_reference.py``: the least total violation
 (LP), hence feasibility (least <= ``feasibility_tol_m``), the hard optimum when feasible, and
 when infeasible the optimum with every bound widened by the reference's own per-step violation
-plus ``relax_margin_m`` (as the controller does). Keeps every problem where the soft QP's optimum uses slack although the
-hard problem is feasible (the weight-too-small cases), every infeasible one with a least
-violation under 1 cm, and a seeded sample of the others.
+plus ``relax_margin_m`` (as the controller does). Keeps every problem where the soft QP's
+optimum uses slack although the hard problem is feasible (the weight-too-small cases), every
+infeasible one with a least violation under 1 cm, and a seeded sample of the others.
 
     python scripts/make_mpc_fixture.py --out tests/data/mpc_fixture.npz
 """
