@@ -28,7 +28,9 @@ controller therefore solves up to three problems, all with the same hard limits:
 
 1. ``soft``: the paper's soft QP. If its plan meets every bound to ``feasibility_tol_m``, it is
    a plan of the hard problem and optimal for it (its slacks are zero, so its multipliers are the
-   hard problem's): ``p_crash = 0``, done. This is the common case.
+   hard problem's): ``p_crash = 0``, done. This is the common case. After a solve with
+   ``p_crash = 1`` (until ``reset``) this step is skipped: infeasibility usually persists, and
+   when it does not, step 3 with zero widening finds the same optimum ("hard" phase).
 2. ``feasibility``: the least total violation ``min sum_k s_k`` under the hard limits (an LP).
    ``p_crash = 1`` exactly when that least violation exceeds ``feasibility_tol_m`` at some step.
 3. ``hard``: the paper's cost with the bounds made hard, each widened by step 2's violation at
@@ -208,6 +210,7 @@ class MPCController:
         # fallback memory: last accepted plan's jerks and how many steps ago it was made
         self._plan_jerks: np.ndarray | None = None
         self._steps_since_plan = 0
+        self._last_infeasible = False  # the previous solve had p_crash = 1 (skip step 1)
         a_hat = max(-cfg.a_min_mps2, cfg.a_max_mps2)
         self._comf_norm = (n + 1) * a_hat**2 + n * cfg.j_max_mps3**2  # sigma * N
 
@@ -224,24 +227,28 @@ class MPCController:
         self._backend.reset()
         self._plan_jerks = None
         self._steps_since_plan = 0
+        self._last_infeasible = False
 
     # ------------------------------------------------------------------------------------
     def solve(self, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> MPCResult:
         """Plan from state ``x0 = [p, v, a]`` under position bounds for k = 0..N (k = 0 ignored)."""
         x0, lower, upper = self._checked(x0, lower, upper)
         cfg, t0 = self.cfg, time.perf_counter()
-        ans = self._backend.solve("soft", x0, lower, upper)
-        iters, status, why = ans.iterations, ans.status, ans.status
-        plan = self._accept(x0, ans.jerks, lower, upper)
-        phase = "soft"
+        iters, status, why, plan, p_crash, phase = 0, "", "", None, False, "soft"
+        polished = False
+        # after an infeasible step, infeasibility usually persists: skip step 1 (the answer
+        # is the same optimum either way, step 3 with zero widening; only the phase differs)
+        if cfg.p_crash_rule == "slack" or not self._last_infeasible:
+            ans = self._backend.solve("soft", x0, lower, upper)
+            iters, status, why, polished = ans.iterations, ans.status, ans.status, ans.polished
+            plan = self._accept(x0, ans.jerks, lower, upper)
         if cfg.p_crash_rule == "slack":
             if plan is None and ans.rough_jerks is not None:
                 plan = self._accept(x0, ans.rough_jerks, lower, upper, cfg.inaccurate_tol)
                 status = "osqp-inaccurate"
             p_crash = plan is not None and plan.violations.max() > cfg.slack_tol_m
-        elif plan is not None and plan.violations.max() <= cfg.feasibility_tol_m:
-            p_crash = False
-        else:  # steps 2 and 3 of the module docstring
+        elif plan is None or plan.violations.max() > cfg.feasibility_tol_m:
+            # steps 2 and 3 of the module docstring
             feas = self._backend.solve("feasibility", x0, lower, upper)
             iters += feas.iterations
             least = self._accept(x0, feas.jerks, lower, upper)
@@ -260,6 +267,7 @@ class MPCController:
                     plan.violations = self._violations(plan, lower, upper)
                 else:  # numerically borderline: execute the least-violation plan
                     status, phase, plan = feas.status, "feasibility", least
+        self._last_infeasible = bool(p_crash)
         solve_time = time.perf_counter() - t0
         if plan is None:
             return self._fallback(x0, lower, upper, why, solve_time, iters)
@@ -281,7 +289,7 @@ class MPCController:
             fallback=False,
             cost=self._plan_cost(plan),
             iterations=iters,
-            polished=ans.polished and phase == "soft" and status == "osqp",
+            polished=polished and phase == "soft" and status == "osqp",
         )
 
     def _checked(self, x0, lower, upper):

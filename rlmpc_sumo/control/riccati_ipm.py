@@ -38,16 +38,17 @@ from numba import njit
 
 from rlmpc_sumo.control.qp_answer import QPAnswer
 
-N_ROWS = 8  # inequality rows per step (table above); input rows are kept apart
+N_ROWS = 10  # inequality rows per step: the table above, then u >= -j_max and -u >= -j_max
+N_Y = 5  # a step's variables y = [p, v, a, s] of x_{k+1} and its input u_k
 STATUS = {0: "solved", 1: "max_iter", 2: "numerical"}
 
 
 @njit(cache=True)
-def _rows(n, c_stop, alpha_n, v_max, a_min, a_max, lower, upper, soft):
-    """Row matrix C (n, 8, 4), right-hand side b (n, 8) and activity mask of the table above."""
-    C = np.zeros((n, N_ROWS, 4))
+def _rows(n, c_stop, alpha_n, v_max, a_min, a_max, j_max, lower, upper, soft):
+    """Row matrix C (n, 10, 5), right-hand side b (n, 10) and activity mask of the rows."""
+    C = np.zeros((n, N_ROWS, N_Y))
     b = np.zeros((n, N_ROWS))
-    act = np.zeros((n, N_ROWS), dtype=np.bool_)
+    act = np.ones((n, N_ROWS), dtype=np.bool_)
     sig = 1.0 if soft else 0.0
     for k in range(n):
         C[k, 0, 1] = 1.0
@@ -59,21 +60,21 @@ def _rows(n, c_stop, alpha_n, v_max, a_min, a_max, lower, upper, soft):
         b[k, 3] = -a_max
         C[k, 4, 1] = c_stop
         C[k, 4, 2] = 1.0
-        act[k, 0:5] = True
         C[k, 5, 0] = 1.0
         C[k, 5, 3] = sig
-        b[k, 5] = lower[k]
-        act[k, 5] = np.isfinite(lower[k])
         C[k, 6, 0] = -1.0
         C[k, 6, 1] = -alpha_n if k == n - 1 else 0.0
         C[k, 6, 3] = sig
-        b[k, 6] = -upper[k]
-        act[k, 6] = np.isfinite(upper[k])
         C[k, 7, 3] = 1.0
+        C[k, 8, 4] = 1.0
+        b[k, 8] = -j_max
+        C[k, 9, 4] = -1.0
+        b[k, 9] = -j_max
+        act[k, 5] = np.isfinite(lower[k])
+        act[k, 6] = np.isfinite(upper[k])
         act[k, 7] = soft
-        for i in range(N_ROWS):
-            if not act[k, i]:
-                b[k, i] = 0.0
+        b[k, 5] = lower[k] if act[k, 5] else 0.0
+        b[k, 6] = -upper[k] if act[k, 6] else 0.0
     return C, b, act
 
 
@@ -87,7 +88,7 @@ def _rollout(A, B, x0, u, X):
 
 
 @njit(cache=True, fastmath=True)
-def _factor(A, B, hx, hu, C, act, w, wu, soft, Hk, Ru, mxs, mss):
+def _factor(A, B, hx, hu, C, act, w, soft, Hk, Ru, mxs, mss):
     """Riccati factorisation of the Newton step's LQ problem (Hessian H + C'WC; see `_solve`).
 
     Per step: the coupling ``mxs`` (n, 3) and curvature ``mss`` (n,) of the slack (eliminated),
@@ -106,7 +107,7 @@ def _factor(A, B, hx, hu, C, act, w, wu, soft, Hk, Ru, mxs, mss):
                 Q[i, j] = 0.0
             Q[i, i] = hx[k, i]
             mxs[k, i] = 0.0
-        m_s = 0.0
+        m_s, r_u = 0.0, hu
         for r in range(N_ROWS):
             if act[k, r]:
                 wr = w[k, r]
@@ -117,6 +118,7 @@ def _factor(A, B, hx, hu, C, act, w, wu, soft, Hk, Ru, mxs, mss):
                             Q[i, j] += wr * ci * C[k, r, j]
                         mxs[k, i] += wr * ci * C[k, r, 3]
                 m_s += wr * C[k, r, 3] * C[k, r, 3]
+                r_u += wr * C[k, r, 4] * C[k, r, 4]
         mss[k] = m_s if soft else 1.0
         for i in range(3):
             for j in range(3):
@@ -126,7 +128,7 @@ def _factor(A, B, hx, hu, C, act, w, wu, soft, Hk, Ru, mxs, mss):
         # input k: u_k = -(Hk x_k + B'p + rho) / Ru
         for i in range(3):
             PB[i] = P[i, 0] * B[0] + P[i, 1] * B[1] + P[i, 2] * B[2]
-        ru = hu + wu[k, 0] + wu[k, 1] + B[0] * PB[0] + B[1] * PB[1] + B[2] * PB[2]
+        ru = r_u + B[0] * PB[0] + B[1] * PB[1] + B[2] * PB[2]
         for j in range(3):
             h[j] = PB[0] * A[0, j] + PB[1] * A[1, j] + PB[2] * A[2, j]
         Hk[k, :] = h
@@ -142,253 +144,187 @@ def _factor(A, B, hx, hu, C, act, w, wu, soft, Hk, Ru, mxs, mss):
 
 
 @njit(cache=True, fastmath=True)
-def _solve(A, B, Hk, Ru, mxs, mss, gy, gu, soft, dX, du, ds):
-    """Newton directions from the factorisation and the gradients ``gy`` (n, 4), ``gu`` (n,):
-    min 1/2 d'(H + C'WC) d + g'd subject to the linearised dynamics, dX[0] = 0."""
+def _solve(A, B, Hk, Ru, mxs, mss, gl, soft, dy):
+    """Newton directions ``dy`` (n, 5) from the factorisation and the LQ gradient ``gl`` (n, 5):
+    min 1/2 d'(H + C'WC) d + gl'd subject to the linearised dynamics (dx_0 = 0)."""
     n = Ru.shape[0]
     p = np.zeros(3)
     pa = np.zeros(3)
     kf = np.zeros(n)
     for k in range(n - 1, -1, -1):
         for i in range(3):
-            q = gy[k, i]
+            q = gl[k, i]
             if soft:
-                q -= mxs[k, i] * gy[k, 3] / mss[k]
+                q -= mxs[k, i] * gl[k, 3] / mss[k]
             p[i] += q
-        kf[k] = -(gu[k] + B[0] * p[0] + B[1] * p[1] + B[2] * p[2]) / Ru[k]
+        kf[k] = -(gl[k, 4] + B[0] * p[0] + B[1] * p[1] + B[2] * p[2]) / Ru[k]
         for i in range(3):
             pa[i] = A[0, i] * p[0] + A[1, i] * p[1] + A[2, i] * p[2] + Hk[k, i] * kf[k]
         p[:] = pa
-    dX[0, :] = 0.0
+    x0, x1, x2 = 0.0, 0.0, 0.0  # dx_k
     for k in range(n):
-        hdx = Hk[k, 0] * dX[k, 0] + Hk[k, 1] * dX[k, 1] + Hk[k, 2] * dX[k, 2]
-        du[k] = -hdx / Ru[k] + kf[k]
-        for i in range(3):
-            dX[k + 1, i] = (
-                A[i, 0] * dX[k, 0] + A[i, 1] * dX[k, 1] + A[i, 2] * dX[k, 2] + B[i] * du[k]
-            )
+        du = -(Hk[k, 0] * x0 + Hk[k, 1] * x1 + Hk[k, 2] * x2) / Ru[k] + kf[k]
+        n0 = A[0, 0] * x0 + A[0, 1] * x1 + A[0, 2] * x2 + B[0] * du
+        n1 = A[1, 0] * x0 + A[1, 1] * x1 + A[1, 2] * x2 + B[1] * du
+        n2 = A[2, 0] * x0 + A[2, 1] * x1 + A[2, 2] * x2 + B[2] * du
+        x0, x1, x2 = n0, n1, n2
+        dy[k, 0], dy[k, 1], dy[k, 2], dy[k, 4] = x0, x1, x2, du
         if soft:
-            mdx = mxs[k, 0] * dX[k + 1, 0] + mxs[k, 1] * dX[k + 1, 1] + mxs[k, 2] * dX[k + 1, 2]
-            ds[k] = -(mdx + gy[k, 3]) / mss[k]
+            dy[k, 3] = -(mxs[k, 0] * x0 + mxs[k, 1] * x1 + mxs[k, 2] * x2 + gl[k, 3]) / mss[k]
         else:
-            ds[k] = 0.0
+            dy[k, 3] = 0.0
 
 
 @njit(cache=True, fastmath=True)
-def _max_step(t, dt, z, dz, act, tu, dtu, zu, dzu):
-    """Largest alpha <= 1 keeping t + alpha dt >= 0 and z + alpha dz >= 0 on active rows."""
-    alpha = 1.0
+def _direction(C, act, t, z, inv_t, w, rp, rc, gy, gl, A, B, Hk, Ru, mxs, mss, soft, dy, dt, dz):
+    """One Newton direction for the complementarity target ``rc`` (rows): dy, dt, dz; returns
+    the largest step in (0, 1] that keeps t and z non-negative."""
     n = t.shape[0]
+    for k in range(n):  # LQ gradient: gy - C'(rc / t - w rp)
+        for i in range(N_Y):
+            gl[k, i] = gy[k, i]
+        for r in range(N_ROWS):
+            if act[k, r]:
+                f = rc[k, r] * inv_t[k, r] - w[k, r] * rp[k, r]
+                for i in range(N_Y):
+                    gl[k, i] -= C[k, r, i] * f
+    _solve(A, B, Hk, Ru, mxs, mss, gl, soft, dy)
+    alpha = 1.0
     for k in range(n):
         for r in range(N_ROWS):
             if act[k, r]:
-                if dt[k, r] < 0.0:
-                    alpha = min(alpha, -t[k, r] / dt[k, r])
+                d = rp[k, r]
+                for i in range(N_Y):
+                    d += C[k, r, i] * dy[k, i]
+                dt[k, r] = d
+                dz[k, r] = (rc[k, r] - z[k, r] * d) * inv_t[k, r]
+                if d < 0.0:
+                    alpha = min(alpha, -t[k, r] / d)
                 if dz[k, r] < 0.0:
                     alpha = min(alpha, -z[k, r] / dz[k, r])
-        for r in range(2):
-            if dtu[k, r] < 0.0:
-                alpha = min(alpha, -tu[k, r] / dtu[k, r])
-            if dzu[k, r] < 0.0:
-                alpha = min(alpha, -zu[k, r] / dzu[k, r])
     return alpha
 
 
 @njit(cache=True, fastmath=True)
-def solve_ocp(A, B, x0, hx, gx, hu, ws, C, b, act, j_max, u, s, soft, tol, max_iter, mu0, t_min):
+def solve_ocp(A, B, x0, hx, gx, hu, ws, C, b, act, u, s, soft, tol, max_iter, mu0):
     """Solve the QP from the initial jerks ``u`` (n,) and slacks ``s`` (n,), both updated in place.
 
-    Returns (status, iterations, states X (n + 1, 3), row multipliers z (n, 8), input
-    multipliers zu (n, 2)): status 0 solved (complementarity, primal and dual residuals <= tol,
-    relative to the data's scale), 1 iteration cap, 2 numerical failure.
+    Returns (status, iterations, states X (n + 1, 3)): status 0 solved (complementarity, primal
+    and dual residuals <= tol, relative to the data's scale), 1 iteration cap, 2 numerical.
+    The start is the rollout of ``u`` with ``t = max(row value, 1)`` and ``z = mu0 / t``.
     """
     n = u.shape[0]
     X = np.zeros((n + 1, 3))
     _rollout(A, B, x0, u, X)
+    y = np.zeros((n, N_Y))
     t = np.ones((n, N_ROWS))
-    z = np.ones((n, N_ROWS))
-    tu = np.ones((n, 2))
-    zu = np.ones((n, 2))
-    y = np.zeros((n, 4))
-    g = np.zeros((n, N_ROWS))  # row values C y - b
-    m = 0
-    for k in range(n):
-        for r in range(N_ROWS):
-            m += 1 if act[k, r] else 0
-    m += 2 * n
-    scale = 1.0 + max(np.abs(gx).max(), ws, hu * j_max)
-    # work arrays
-    gy = np.zeros((n, 4))
-    gu = np.zeros(n)
+    z = np.zeros((n, N_ROWS))
+    inv_t = np.zeros((n, N_ROWS))
     w = np.zeros((n, N_ROWS))
-    wu = np.zeros((n, 2))
     rp = np.zeros((n, N_ROWS))
-    rpu = np.zeros((n, 2))
     rc = np.zeros((n, N_ROWS))
-    rcu = np.zeros((n, 2))
+    dt = np.zeros((n, N_ROWS))
+    dz = np.zeros((n, N_ROWS))
+    dta = np.zeros((n, N_ROWS))
+    dza = np.zeros((n, N_ROWS))
+    gy = np.zeros((n, N_Y))
+    gl = np.zeros((n, N_Y))
+    dy = np.zeros((n, N_Y))
     Hk = np.zeros((n, 3))
     Ru = np.zeros(n)
     mxs = np.zeros((n, 3))
     mss = np.ones(n)
+    m = 0
+    for k in range(n):
+        for r in range(N_ROWS):
+            m += 1 if act[k, r] else 0
+    scale = 1.0 + max(np.abs(gx).max(), ws, hu * np.abs(b[:, 8]).max())
     b_scale = 1.0 + np.abs(b).max()
-    dX = np.zeros((n + 1, 3))
-    du = np.zeros(n)
-    ds = np.zeros(n)
-    dt = np.zeros((n, N_ROWS))
-    dz = np.zeros((n, N_ROWS))
-    dtu = np.zeros((n, 2))
-    dzu = np.zeros((n, 2))
-    dta = np.zeros((n, N_ROWS))
-    dza = np.zeros((n, N_ROWS))
-    dtua = np.zeros((n, 2))
-    dzua = np.zeros((n, 2))
-    lam = np.zeros(3)
-    lam2 = np.zeros(3)
-    gyl = np.zeros((n, 4))
-    gul = np.zeros(n)
-    first = True
+    for k in range(n):
+        y[k, 0], y[k, 1], y[k, 2] = X[k + 1, 0], X[k + 1, 1], X[k + 1, 2]
+        y[k, 3], y[k, 4] = s[k], u[k]
+        for r in range(N_ROWS):
+            if act[k, r]:
+                g = -b[k, r]
+                for i in range(N_Y):
+                    g += C[k, r, i] * y[k, i]
+                t[k, r] = max(g, 1.0)
+                z[k, r] = mu0 / t[k, r]
     for it in range(max_iter + 1):
-        # ---- residuals: rows, complementarity, Lagrangian gradient
-        for k in range(n):
-            y[k, 0:3] = X[k + 1]
-            y[k, 3] = s[k] if soft else 0.0
-            for r in range(N_ROWS):
-                if act[k, r]:
-                    g[k, r] = (
-                        C[k, r, 0] * y[k, 0]
-                        + C[k, r, 1] * y[k, 1]
-                        + C[k, r, 2] * y[k, 2]
-                        + C[k, r, 3] * y[k, 3]
-                        - b[k, r]
-                    )
-                else:
-                    g[k, r] = 0.0
-        if first:  # start inside, centred: t from the row values, t z = mu0
-            for k in range(n):
-                for r in range(N_ROWS):
-                    t[k, r] = max(g[k, r], t_min) if act[k, r] else 1.0
-                    z[k, r] = mu0 / t[k, r]
-                tu[k, 0] = max(u[k] + j_max, t_min)
-                tu[k, 1] = max(j_max - u[k], t_min)
-                zu[k, 0] = mu0 / tu[k, 0]
-                zu[k, 1] = mu0 / tu[k, 1]
-            first = False
-        mu = 0.0
-        rp_max = 0.0
-        for k in range(n):
-            for r in range(N_ROWS):
-                if act[k, r]:
-                    rp[k, r] = g[k, r] - t[k, r]
-                    mu += t[k, r] * z[k, r]
-                    rp_max = max(rp_max, abs(rp[k, r]))
-            rpu[k, 0] = u[k] + j_max - tu[k, 0]
-            rpu[k, 1] = j_max - u[k] - tu[k, 1]
-            mu += tu[k, 0] * zu[k, 0] + tu[k, 1] * zu[k, 1]
-            rp_max = max(rp_max, abs(rpu[k, 0]), abs(rpu[k, 1]))
-        mu /= m
-        # Lagrangian gradient in (y, u) and the dual residual along the dynamics (adjoint pass)
+        # ---- residuals, complementarity, Lagrangian gradient, barrier weights (one pass)
+        mu, rp_max = 0.0, 0.0
         for k in range(n):
             for i in range(3):
                 gy[k, i] = hx[k, i] * y[k, i] + gx[k, i]
             gy[k, 3] = ws if soft else 0.0
+            gy[k, 4] = hu * y[k, 4]
             for r in range(N_ROWS):
                 if act[k, r]:
-                    for i in range(4):
-                        gy[k, i] -= C[k, r, i] * z[k, r]
-            gu[k] = hu * u[k] - zu[k, 0] + zu[k, 1]
-        rd_max = 0.0
-        lam[:] = 0.0
-        for k in range(n - 1, -1, -1):  # lam: adjoint of x_{k+1}
-            for i in range(3):
-                lam2[i] = gy[k, i] + A[0, i] * lam[0] + A[1, i] * lam[1] + A[2, i] * lam[2]
-            lam[:] = lam2
-            rd_max = max(rd_max, abs(gu[k] + B[0] * lam[0] + B[1] * lam[1] + B[2] * lam[2]))
+                    g = -b[k, r]
+                    zr = z[k, r]
+                    for i in range(N_Y):
+                        g += C[k, r, i] * y[k, i]
+                        gy[k, i] -= C[k, r, i] * zr
+                    rp[k, r] = g - t[k, r]
+                    rp_max = max(rp_max, abs(rp[k, r]))
+                    mu += t[k, r] * zr
+                    inv_t[k, r] = 1.0 / t[k, r]
+                    w[k, r] = zr * inv_t[k, r]
+        mu /= m
+        # dual residual along the dynamics: adjoint lam_{k+1} of x_{k+1}, reduced input gradient
+        rd_max, l0, l1, l2 = 0.0, 0.0, 0.0, 0.0
+        for k in range(n - 1, -1, -1):
+            n0 = gy[k, 0] + A[0, 0] * l0 + A[1, 0] * l1 + A[2, 0] * l2
+            n1 = gy[k, 1] + A[0, 1] * l0 + A[1, 1] * l1 + A[2, 1] * l2
+            n2 = gy[k, 2] + A[0, 2] * l0 + A[1, 2] * l1 + A[2, 2] * l2
+            l0, l1, l2 = n0, n1, n2
+            rd_max = max(rd_max, abs(gy[k, 4] + B[0] * l0 + B[1] * l1 + B[2] * l2))
             if soft:
                 rd_max = max(rd_max, abs(gy[k, 3]))
         if mu <= tol * scale and rp_max <= tol * b_scale and rd_max <= tol * scale:
-            return 0, it, X, z, zu
+            return 0, it, X
         if it == max_iter:
-            return 1, it, X, z, zu
+            return 1, it, X
+        _factor(A, B, hx, hu, C, act, w, soft, Hk, Ru, mxs, mss)
+        # ---- predictor (affine scaling): complementarity target 0
         for k in range(n):
             for r in range(N_ROWS):
-                w[k, r] = z[k, r] / t[k, r] if act[k, r] else 0.0
-            wu[k, 0] = zu[k, 0] / tu[k, 0]
-            wu[k, 1] = zu[k, 1] / tu[k, 1]
-        _factor(A, B, hx, hu, C, act, w, wu, soft, Hk, Ru, mxs, mss)
-        # ---- predictor (affine) and corrector: the same LQ factorisation pattern
-        sigma_mu = 0.0
-        for phase in range(2):
-            for k in range(n):
-                for r in range(N_ROWS):
-                    if act[k, r]:
-                        rc[k, r] = sigma_mu - t[k, r] * z[k, r]
-                        if phase == 1:
-                            rc[k, r] -= dta[k, r] * dza[k, r]
-                for r in range(2):
-                    rcu[k, r] = sigma_mu - tu[k, r] * zu[k, r]
-                    if phase == 1:
-                        rcu[k, r] -= dtua[k, r] * dzua[k, r]
-            # LQ gradient: grad f - C'(z + rc / t - w rp), i.e. gy + C'z - C'(...)
-            gyl[:] = gy
-            gul[:] = gu
-            for k in range(n):
-                for r in range(N_ROWS):
-                    if act[k, r]:
-                        f = rc[k, r] / t[k, r] - w[k, r] * rp[k, r]
-                        for i in range(4):
-                            gyl[k, i] -= C[k, r, i] * f
-                fu0 = rcu[k, 0] / tu[k, 0] - wu[k, 0] * rpu[k, 0]
-                fu1 = rcu[k, 1] / tu[k, 1] - wu[k, 1] * rpu[k, 1]
-                gul[k] -= fu0 - fu1
-            _solve(A, B, Hk, Ru, mxs, mss, gyl, gul, soft, dX, du, ds)
-            for k in range(n):
-                for r in range(N_ROWS):
-                    if act[k, r]:
-                        dt[k, r] = (
-                            C[k, r, 0] * dX[k + 1, 0]
-                            + C[k, r, 1] * dX[k + 1, 1]
-                            + C[k, r, 2] * dX[k + 1, 2]
-                            + C[k, r, 3] * ds[k]
-                            + rp[k, r]
-                        )
-                        dz[k, r] = (rc[k, r] - z[k, r] * dt[k, r]) / t[k, r]
-                    else:
-                        dt[k, r] = 0.0
-                        dz[k, r] = 0.0
-                dtu[k, 0] = du[k] + rpu[k, 0]
-                dtu[k, 1] = -du[k] + rpu[k, 1]
-                for r in range(2):
-                    dzu[k, r] = (rcu[k, r] - zu[k, r] * dtu[k, r]) / tu[k, r]
-            alpha = _max_step(t, dt, z, dz, act, tu, dtu, zu, dzu)
-            if phase == 0:
-                mu_aff = 0.0
-                for k in range(n):
-                    for r in range(N_ROWS):
-                        if act[k, r]:
-                            mu_aff += (t[k, r] + alpha * dt[k, r]) * (z[k, r] + alpha * dz[k, r])
-                    for r in range(2):
-                        mu_aff += (tu[k, r] + alpha * dtu[k, r]) * (zu[k, r] + alpha * dzu[k, r])
-                mu_aff /= m
-                sigma_mu = (mu_aff / mu) ** 3 * mu
-                dta[:] = dt
-                dza[:] = dz
-                dtua[:] = dtu
-                dzua[:] = dzu
+                rc[k, r] = -t[k, r] * z[k, r]
+        alpha = _direction(
+            C, act, t, z, inv_t, w, rp, rc, gy, gl, A, B, Hk, Ru, mxs, mss, soft, dy, dt, dz
+        )
+        mu_aff = 0.0
+        for k in range(n):
+            for r in range(N_ROWS):
+                if act[k, r]:
+                    mu_aff += (t[k, r] + alpha * dt[k, r]) * (z[k, r] + alpha * dz[k, r])
+                    dta[k, r] = dt[k, r]
+                    dza[k, r] = dz[k, r]
+        sigma_mu = (mu_aff / m / mu) ** 3 * mu
+        # ---- corrector: centring plus the second-order term of the affine step
+        for k in range(n):
+            for r in range(N_ROWS):
+                rc[k, r] = sigma_mu - t[k, r] * z[k, r] - dta[k, r] * dza[k, r]
+        alpha = _direction(
+            C, act, t, z, inv_t, w, rp, rc, gy, gl, A, B, Hk, Ru, mxs, mss, soft, dy, dt, dz
+        )
         alpha = min(1.0, 0.99 * alpha)
         if not np.isfinite(alpha) or alpha <= 0.0:
-            return 2, it, X, z, zu
+            return 2, it, X
         for k in range(n):
-            u[k] += alpha * du[k]
-            s[k] += alpha * ds[k]
+            for i in range(N_Y):
+                y[k, i] += alpha * dy[k, i]
             for r in range(N_ROWS):
                 if act[k, r]:
                     t[k, r] += alpha * dt[k, r]
                     z[k, r] += alpha * dz[k, r]
-            for r in range(2):
-                tu[k, r] += alpha * dtu[k, r]
-                zu[k, r] += alpha * dzu[k, r]
-        _rollout(A, B, x0, u, X)
-    return 1, max_iter, X, z, zu
+        for k in range(n):
+            u[k] = y[k, 4]
+            s[k] = y[k, 3]
+        _rollout(A, B, x0, u, X)  # exact dynamics (the directions keep them up to rounding)
+        for k in range(n):
+            y[k, 0], y[k, 1], y[k, 2] = X[k + 1, 0], X[k + 1, 1], X[k + 1, 2]
+    return 1, max_iter, X
 
 
 class RiccatiBackend:
@@ -427,6 +363,7 @@ class RiccatiBackend:
             cfg.v_max_mps,
             cfg.a_min_mps2,
             cfg.a_max_mps2,
+            cfg.j_max_mps3,
             lower[1:] - x0[0],
             upper[1:] - x0[0],
             soft,
@@ -437,9 +374,9 @@ class RiccatiBackend:
         ws = 1.0 if feas else cfg.slack_weight
         u, s = np.zeros(n), np.zeros(n)
         xr = np.array([0.0, x0[1], x0[2]])
-        status, iters, _, _, _ = solve_ocp(
-            self._A, self._B, xr, hx, gx, hu, ws, C, b, act, cfg.j_max_mps3, u, s, soft,
-            cfg.ipm_tol, cfg.ipm_max_iter, max(ws, 1.0) * cfg.ipm_mu0_scale, 1.0,
+        status, iters, _ = solve_ocp(
+            self._A, self._B, xr, hx, gx, hu, ws, C, b, act, u, s, soft,
+            cfg.ipm_tol, cfg.ipm_max_iter, max(ws, 1.0) * cfg.ipm_mu0_scale,
         )  # fmt: skip
         if status != 0:
             return QPAnswer(None, f"ipm {STATUS[status]}", iters)
