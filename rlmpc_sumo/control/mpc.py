@@ -70,6 +70,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from rlmpc_sumo.control.plan_check import bound_violations, rollout_check
 from rlmpc_sumo.control.qp_osqp import OsqpBackend
 from rlmpc_sumo.errors import ControllerError
 from rlmpc_sumo.sim.ego import triple_integrator
@@ -194,19 +195,11 @@ class MPCController:
         self._wp = np.r_[np.full(n - 1, cfg.q_position), cfg.terminal_q_position]
         self.set_reference(v_ref_mps)
 
-        # exact rollout matrices: [p; v; a] over k = 0..N = phi @ x0 + gamma @ u
-        A, B = self._A, self._B
-        phi = np.zeros((n + 1, 3, 3))
-        gamma = np.zeros((n + 1, 3, n))
-        phi[0] = np.eye(3)
-        for k in range(n):
-            phi[k + 1] = A @ phi[k]
-            gamma[k + 1] = A @ gamma[k]
-            gamma[k + 1][:, k] = B
-        self._phi = np.ascontiguousarray(phi.transpose(1, 0, 2).reshape(3 * (n + 1), 3))
-        self._gamma = np.ascontiguousarray(gamma.transpose(1, 0, 2).reshape(3 * (n + 1), n))
         # stop-point weight at N: the upper bound there holds p_N + v_N / c
-        self._stop = 1.0 / self._c_stop if cfg.terminal_stop_distance else 0.0
+        # (the "slack" rule ignored it, as configs before the exact rule did)
+        exact = cfg.terminal_stop_distance and cfg.p_crash_rule == "exact"
+        self._stop_w = 1.0 / self._c_stop if exact else 0.0
+        self._limits = (cfg.v_max_mps, cfg.a_min_mps2, cfg.a_max_mps2)
         # fallback memory: last accepted plan's jerks and how many steps ago it was made
         self._plan_jerks: np.ndarray | None = None
         self._steps_since_plan = 0
@@ -249,7 +242,8 @@ class MPCController:
             p_crash = plan is not None and plan.violations.max() > cfg.slack_tol_m
         elif plan is None or plan.violations.max() > cfg.feasibility_tol_m:
             # steps 2 and 3 of the module docstring
-            feas = self._backend.solve("feasibility", x0, lower, upper)
+            start = None if plan is None else (plan.jerks, plan.violations + 1.0)
+            feas = self._backend.solve("feasibility", x0, lower, upper, start)
             iters += feas.iterations
             least = self._accept(x0, feas.jerks, lower, upper)
             if least is None:
@@ -259,7 +253,8 @@ class MPCController:
                 p_crash = bool(least.violations.max() > cfg.feasibility_tol_m)
                 margin = cfg.relax_margin_m if p_crash else 0.0
                 widen = np.r_[0.0, least.violations + margin]
-                hard = self._backend.solve("hard", x0, lower - widen, upper + widen)
+                start = (least.jerks, np.zeros(self.n))
+                hard = self._backend.solve("hard", x0, lower - widen, upper + widen, start)
                 iters += hard.iterations
                 plan = self._accept(x0, hard.jerks, lower - widen, upper + widen, bounds=True)
                 if plan is not None:
@@ -313,25 +308,18 @@ class MPCController:
         if jerks is None or not np.all(np.isfinite(jerks)):
             return None
         tol = self.cfg.accept_tol if tol is None else tol
-        jmax = self.cfg.j_max_mps3
-        jerks = np.clip(jerks, -jmax, jmax)
-        positions, speeds, accels = self._rollout(x0, jerks)
-        if self._limit_violation(speeds, accels) > tol:
+        u, X, worst, viol = rollout_check(
+            self._A, self._B, x0, jerks, self.cfg.j_max_mps3, self._limits, self._c_stop,
+            self._stop_w, lower, upper,
+        )  # fmt: skip
+        if worst > tol or (bounds and viol.max() > tol):
             return None
-        plan = _Plan(jerks, positions, speeds, accels, np.zeros(self.n))
-        plan.violations = self._violations(plan, lower, upper)
-        if bounds and plan.violations.max() > tol:
-            return None
-        return plan
+        return _Plan(u, X[:, 0].copy(), X[:, 1].copy(), X[:, 2].copy(), viol)
 
     def _violations(self, plan: _Plan, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
-        """[m] per-step bound violation k = 1..N (the slack the plan needs); under the "slack"
-        rule without the stop point, as configs before the exact rule computed it."""
-        p = plan.positions[1:]
-        top = p.copy()
-        if self.cfg.p_crash_rule == "exact":
-            top[-1] += self._stop * plan.speeds[-1]
-        return np.maximum(np.maximum(lower[1:] - p, top - upper[1:]), 0.0)
+        """[m] per-step bound violation k = 1..N (the slack the plan needs)."""
+        X = np.column_stack([plan.positions, plan.speeds, plan.accels])
+        return bound_violations(X, self._stop_w, lower, upper)
 
     def _plan_cost(self, plan: _Plan) -> float:
         """Paper eq. 2 of the plan (k = 0 stage included)."""
@@ -341,29 +329,6 @@ class MPCController:
         rest = self._wv @ (v[1:] - self.v_ref_mps) ** 2 + self._wa @ a[1:] ** 2
         rest += self._wp @ plan.positions[1:] ** 2 + c.r_jerk * plan.jerks @ plan.jerks
         return float(k0 + rest)
-
-    def _rollout(
-        self, x0: np.ndarray, jerks: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Exact ZOH rollout of a jerk sequence: positions, speeds, accels for k = 0..N."""
-        out = self._phi @ x0 + self._gamma @ jerks  # (3 (N+1),), ordered [p..., v..., a...]
-        n1 = self.n + 1
-        return out[:n1], out[n1 : 2 * n1], out[2 * n1 :]
-
-    def _limit_violation(self, speeds: np.ndarray, accels: np.ndarray) -> float:
-        """Largest violation of the hard speed/acceleration/viability limits over k = 1..N."""
-        c = self.cfg
-        v, a = speeds[1:], accels[1:]
-        return float(
-            max(
-                (-v).max(),
-                (v - c.v_max_mps).max(),
-                (c.a_min_mps2 - a).max(),
-                (a - c.a_max_mps2).max(),
-                -(a + self._c_stop * v).min(),
-                0.0,
-            )
-        )
 
     # ------------------------------------------------------------------------------------
     def _p_comf(self, accels: np.ndarray, jerks: np.ndarray) -> float:

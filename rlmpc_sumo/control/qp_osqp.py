@@ -216,7 +216,8 @@ class OsqpBackend:
         u_[self._rS : self._rW] = 0.0 if hard else _INF
         return l_, u_
 
-    def solve(self, kind: str, x0, lower, upper) -> QPAnswer:
+    def solve(self, kind: str, x0, lower, upper, start=None) -> QPAnswer:
+        """``start`` is ignored: OSQP warm-starts from its own previous answer."""
         hard = kind == "hard"
         l_, u_ = self._bounds(x0, lower, upper, hard)
         if kind == "feasibility":  # an LP: clarabel alone
