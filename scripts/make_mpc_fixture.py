@@ -19,39 +19,10 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from bench_mpc import record_env_problems  # noqa: E402 (scripts/ is on the path)
 from mpc_reference import clarabel_solve  # noqa: E402
 
-from rlmpc_sumo.control import mpc as mpc_module  # noqa: E402
 from rlmpc_sumo.control.mpc import MPCConfig  # noqa: E402
-from rlmpc_sumo.env import EnvConfig, IntersectionEnv  # noqa: E402
-
-
-def record(episodes: int, seed: int) -> list[tuple]:
-    """(x0, lower, upper, v_ref) of every MPC solve in the env episodes."""
-    problems = []
-    solve = mpc_module.MPCController.solve
-
-    def recording_solve(self, x0, lower, upper):
-        problems.append((np.array(x0, float), np.array(lower), np.array(upper), self.v_ref_mps))
-        return solve(self, x0, lower, upper)
-
-    mpc_module.MPCController.solve = recording_solve
-    try:
-        for policy in ("random", "take_way"):
-            env = IntersectionEnv(EnvConfig(scenario="double", controller="mpc"))
-            rng = np.random.default_rng(seed)
-            for ep in range(episodes):
-                _, info = env.reset(seed=seed + ep)
-                done = False
-                while not done:
-                    allowed = np.flatnonzero(info["action_mask"])
-                    action = int(rng.choice(allowed)) if policy == "random" else 0
-                    _, _, term, trunc, info = env.step(action)
-                    done = term or trunc
-            env.close()
-    finally:
-        mpc_module.MPCController.solve = solve
-    return problems
 
 
 def reference(cfg: MPCConfig, x0, lo, up, v_ref) -> dict:
@@ -77,7 +48,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     opt = ap.parse_args()
     cfg = MPCConfig()
-    problems = record(opt.episodes, opt.seed)
+    problems = record_env_problems(opt.episodes, opt.seed)
     refs = [reference(cfg, *p) for p in problems]
     hard_cases = [i for i, r in enumerate(refs) if r["soft_uses_slack"]]
     near = [i for i, r in enumerate(refs) if not r["feasible"] and r["least_violation"] < 0.01]

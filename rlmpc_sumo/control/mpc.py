@@ -242,7 +242,7 @@ class MPCController:
             p_crash = plan is not None and plan.violations.max() > cfg.slack_tol_m
         elif plan is None or plan.violations.max() > cfg.feasibility_tol_m:
             # steps 2 and 3 of the module docstring
-            start = None if plan is None else (plan.jerks, plan.violations + 1.0)
+            start = self._feasibility_start(plan, x0, lower, upper)
             feas = self._backend.solve("feasibility", x0, lower, upper, start)
             iters += feas.iterations
             least = self._accept(x0, feas.jerks, lower, upper)
@@ -286,6 +286,13 @@ class MPCController:
             iterations=iters,
             polished=polished and phase == "soft" and status == "osqp",
         )
+
+    def _feasibility_start(self, plan, x0, lower, upper):
+        """Where step 2 starts: the soft plan, or when step 1 was skipped the previous step's
+        plan shifted by one step (a start changes the iterations, not the answer)."""
+        if plan is None and self._plan_jerks is not None and self._steps_since_plan == 0:
+            plan = self._accept(x0, np.r_[self._plan_jerks[1:], 0.0], lower, upper)
+        return None if plan is None else (plan.jerks, plan.violations + 1.0)
 
     def _checked(self, x0, lower, upper):
         n = self.n
