@@ -127,3 +127,28 @@ def test_memory_report_reads_growth_after_the_replay_is_full(tmp_path, capsys):
     assert _script("memory_report").main([str(run)]) == 0
     assert "200-400" in capsys.readouterr().out
     assert _script("memory_report").main([str(tmp_path)]) == 2
+
+
+def test_mpc_fixture_script_stores_consistent_references(tmp_path, monkeypatch):
+    """scripts/make_mpc_fixture.py on one short episode per policy: every stored problem's
+    feasibility matches its least violation, and feasible ones have a finite hard optimum."""
+    import sys
+
+    import numpy as np
+
+    monkeypatch.syspath_prepend(str(ROOT / "scripts"))
+    out = tmp_path / "fixture.npz"
+    monkeypatch.setattr(
+        sys,
+        "argv",
+        ["make_mpc_fixture.py", "--out", str(out), "--episodes", "1", "--per-class", "5"],
+    )
+    module = _script("make_mpc_fixture")
+    module.main()
+    data = np.load(out)
+    n = len(data["x0"])
+    assert 5 <= n and data["lower"].shape == data["upper"].shape == (n, 101)
+    tol = module.MPCConfig().feasibility_tol_m
+    np.testing.assert_array_equal(data["feasible"], data["least_violation"] <= tol)
+    assert np.all(np.isfinite(data["cost"]))
+    assert not np.any(data["soft_uses_slack"] & ~data["feasible"])
