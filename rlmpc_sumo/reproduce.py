@@ -116,6 +116,9 @@ def _holds_results(out: Path) -> bool:
     )
 
 
+_MPC_ONLY = ("train.env.mpc.", "train.env.constraints.")  # settings only the MPC ego reads
+
+
 def _check_same_config(cfg: ReproduceConfig, out: Path) -> None:
     """Resuming into a results folder made with other settings would mix two experiments;
     only the number of episodes may grow (runs then continue from their checkpoints) and
@@ -128,6 +131,8 @@ def _check_same_config(cfg: ReproduceConfig, out: Path) -> None:
     plain = lambda c: json.loads(json.dumps(to_dict(c)))  # noqa: E731 (tuples -> lists)
     seeds = cfg.seeds if set(saved.seeds) <= set(cfg.seeds) else saved.seeds
     changed = differences(plain(replace(saved, episodes=cfg.episodes, seeds=seeds)), plain(cfg))
+    if "mpc" not in cfg.controllers + saved.controllers:  # unused settings change nothing
+        changed = [c for c in changed if not c.startswith(_MPC_ONLY)]
     if changed:
         raise ConfigError(
             f"{out} holds a reproduction with other settings ({'; '.join(changed[:3])}); "

@@ -265,6 +265,10 @@ def test_the_mpc_confirmation_config_uses_the_chosen_learner():
     assert cfg.controllers == ("mpc",) and cfg.scenarios == ("single",) and len(cfg.seeds) == 3
     assert replace(cfg.train.dqn, epsilon_decay_episodes=5000) == chosen_dqn()
     assert cfg.train.env == replace(
-        chosen_env(), episode=cfg.train.env.episode, traffic=cfg.train.env.traffic
-    )
+        chosen_env(), episode=cfg.train.env.episode, traffic=cfg.train.env.traffic,
+        mpc=cfg.train.env.mpc,
+    )  # fmt: skip
+    # the MPC as it ran then (OSQP, the slack rule): the folder's runs resume with it
+    assert (cfg.train.env.mpc.backend, cfg.train.env.mpc.p_crash_rule) == ("osqp", "slack")
+    _check_same_config(cfg, path.parents[1] / "confirm_mpc_single")
     assert cfg.train.net == chosen_net()

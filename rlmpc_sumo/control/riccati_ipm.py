@@ -15,9 +15,11 @@ row   ``c' y >= b``              meaning
 5     ``p + s >= lower``         position lower bound (``s`` only in the soft form)
 6     ``-p - alpha v + s >= -upper``  position upper bound; ``alpha = 1 / c_stop`` at step N
 7     ``s >= 0``                 slack sign (soft form only)
+8     ``u >= -j_max``            jerk limit (the step's input)
+9     ``-u >= -j_max``           jerk limit
 ====  =========================  ===================================================
 
-plus ``-j_max <= u <= j_max``. A row whose bound is infinite is left out. The cost is
+A row whose bound is infinite is left out (inactive: ``t = 1, z = 0`` throughout). The cost is
 ``sum_k 1/2 x_k' diag(hx_k) x_k + gx_k' x_k + 1/2 hu u_k^2 + ws s_k`` over steps 1..N (inputs
 0..N-1), with ``x_0`` fixed.
 
@@ -28,7 +30,9 @@ LQ problem in the step directions; the slack ``s_k`` touches only step ``k``'s p
 eliminated per step and the Riccati recursion has one input: a scalar division per step, no
 matrix factorisation. The dynamics hold exactly along every iterate (the start is a rollout
 and each direction satisfies the linearised dynamics), so the returned plan *is* the rollout of
-its jerks. Cost per iteration: O(N) with small constants (about 10 us for N = 100).
+its jerks. Cost per iteration: O(N), about 20 us for N = 100 on the 2-core VM (Riccati
+factorisation 2.7 us, each back-substitution 2.3 us, the rest elementwise passes over the 10 x N
+rows, bounded by their divisions); 8 iterations for a typical feasible problem.
 
 All functions are compiled by numba on first use and cached on disk (``cache=True``).
 """
