@@ -327,9 +327,10 @@ class RiccatiBackend:
     ``soft``: the paper's cost plus ``slack_weight * sum s``; ``feasibility``: ``sum s`` alone
     (an LP: every input keeps the curvature of its jerk-limit barrier, so the Riccati step stays
     defined); ``hard``: the paper's cost, no slacks. A solve starts from zero jerks, or from the
-    controller's ``start``: within one control step, the soft plan for the feasibility problem
-    and the least-violation plan for the hard one (measured on env problems: 16 -> 11 and 13 ->
-    11 median iterations). Nothing is carried from one control step to the next.
+    controller's ``start``: the soft plan (or, when the soft step was skipped, the previous
+    step's plan shifted) for the feasibility problem and the least-violation plan for the hard
+    one (measured on env problems: 16 -> 11 and 13 -> 11 median iterations). A start changes
+    the iterations, not the answer (up to ``ipm_tol``).
     """
 
     def __init__(self, cfg, A: np.ndarray, B: np.ndarray, c_stop: float):
