@@ -8,7 +8,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rollout_check(A, B, x0, jerks, j_max, limits, c_stop, stop_w, lower, upper):
     """Rollout of the clipped ``jerks`` from ``x0``, with its violations.
 
@@ -32,7 +32,7 @@ def rollout_check(A, B, x0, jerks, j_max, limits, c_stop, stop_w, lower, upper):
     return u, X, worst, bound_violations(X, stop_w, lower, upper)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def bound_violations(X, stop_w, lower, upper):
     """[m] per-step violation of ``lower_k <= p_k``, ``p_k (+ stop_w v_N at N) <= upper_k``."""
     n = X.shape[0] - 1

@@ -34,7 +34,9 @@ its jerks. Cost per iteration: O(N), about 20 us for N = 100 on the 2-core VM (R
 factorisation 2.7 us, each back-substitution 2.3 us, the rest elementwise passes over the 10 x N
 rows, bounded by their divisions); 8 iterations for a typical feasible problem.
 
-All functions are compiled by numba on first use and cached on disk (``cache=True``).
+All functions are compiled by numba on first use and cached on disk (``cache=True``), with
+numpy's error model: a division by zero gives inf or nan (caught as status 2) instead of
+raising, and no division carries a zero check.
 """
 
 import numpy as np
@@ -49,7 +51,7 @@ STATUS = {0: "solved", 1: "max_iter", 2: "numerical"}
 # contiguous memory and LLVM vectorises it (2x faster than step-first, measured).
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _bounds(n, v_max, a_min, a_max, j_max, lower, upper, soft):
     """Right-hand sides b (10, n) of the rows (table above) and their activity (1.0 or 0.0)."""
     b = np.zeros((N_ROWS, n))
@@ -69,7 +71,7 @@ def _bounds(n, v_max, a_min, a_max, j_max, lower, upper, soft):
     return b, on
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def _rows_times(y, c, alpha, sig, g):
     """g = C y for every step: the rows of the table (``alpha``: row 6's weight on v)."""
     for k in range(y.shape[1]):
@@ -81,7 +83,7 @@ def _rows_times(y, c, alpha, sig, g):
         g[7, k], g[8, k], g[9, k] = s, u, -u
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def _sub_rows_transpose(f, c, alpha, sig, out):
     """out -= C' f for every step: the rows' pull on y = [p, v, a, s, u]."""
     for k in range(f.shape[1]):
@@ -92,7 +94,7 @@ def _sub_rows_transpose(f, c, alpha, sig, out):
         out[4, k] -= f[8, k] - f[9, k]
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def _rollout(A, B, x0, u, y):
     """y[0:3, k] = x_{k+1} of the rollout of the jerks u from x0."""
     p, v, a = x0[0], x0[1], x0[2]
@@ -105,7 +107,7 @@ def _rollout(A, B, x0, u, y):
         y[0, k], y[1, k], y[2, k] = p, v, a
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def _factor(A, B, hx, hu, c, alpha, sig, w, Hk, Ru, mxs, mss):
     """Riccati factorisation of the Newton step's LQ problem (Hessian H + C'WC; see `_solve`).
 
@@ -157,7 +159,7 @@ def _factor(A, B, hx, hu, c, alpha, sig, w, Hk, Ru, mxs, mss):
                 P[i, j] -= hh[i] * hr[j]
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def _solve(A, B, Hk, Ru, mxs, mss, gl, sig, dy):
     """Newton directions ``dy`` (5, n) from the factorisation and the LQ gradient ``gl`` (5, n):
     min 1/2 d'(H + C'WC) d + gl'd subject to the linearised dynamics (dx_0 = 0)."""
@@ -191,7 +193,7 @@ def _solve(A, B, Hk, Ru, mxs, mss, gl, sig, dy):
             dy[3, k] = 0.0
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def _direction(d, rc, dy, dt, dz, gl, f):
     """One Newton direction for the complementarity target ``rc`` (10, n): dy, dt, dz from the
     iterate's data ``d`` (see `solve_ocp`); returns the largest step in (0, 1] that keeps t and
@@ -216,7 +218,7 @@ def _direction(d, rc, dy, dt, dz, gl, f):
     return 1.0 / ratio
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def solve_ocp(A, B, x0, hx, gx, hu, ws, c, alpha, b, on, u, s, soft, tol, max_iter, mu0):
     """Solve the QP from the initial jerks ``u`` (n,) and slacks ``s`` (n,), both updated in place.
 
@@ -266,8 +268,10 @@ def solve_ocp(A, B, x0, hx, gx, hu, ws, c, alpha, b, on, u, s, soft, tol, max_it
                 rp[r, k] = e
                 rp_max = max(rp_max, abs(e))
                 mu += t[r, k] * z[r, k]
-                inv_t[r, k] = 1.0 / t[r, k]
-                inv_z[r, k] = on[r, k] / (z[r, k] + 1.0 - on[r, k])  # 0 on inactive rows
+                # one division for both reciprocals; 0 on inactive rows (z = 0 there)
+                inv_tz = on[r, k] / (t[r, k] * z[r, k] + 1.0 - on[r, k])
+                inv_t[r, k] = z[r, k] * inv_tz
+                inv_z[r, k] = t[r, k] * inv_tz
                 w[r, k] = z[r, k] * inv_t[r, k]
         mu /= m
         for k in range(n):
