@@ -170,6 +170,18 @@ class _Plan:
     violations: np.ndarray  # [m] per step k = 1..N
 
 
+@dataclass
+class _Outcome:
+    """What the p_crash rule decided for one control step."""
+
+    plan: _Plan | None  # None: no acceptable plan (the fallback follows)
+    p_crash: bool
+    phase: str  # see MPCResult.phase
+    status: str  # solver of the plan, or why there is none
+    iterations: int
+    polished: bool = False  # the plan is OSQP's polished, certified soft answer
+
+
 class MPCController:
     """The MPC set up once; ``solve`` plans from a measured state under an action's bounds."""
 
@@ -226,46 +238,16 @@ class MPCController:
     def solve(self, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> MPCResult:
         """Plan from state ``x0 = [p, v, a]`` under position bounds for k = 0..N (k = 0 ignored)."""
         x0, lower, upper = self._checked(x0, lower, upper)
-        cfg, t0 = self.cfg, time.perf_counter()
-        iters, status, why, plan, p_crash, phase = 0, "", "", None, False, "soft"
-        polished = False
-        # after an infeasible step, infeasibility usually persists: skip step 1 (the answer
-        # is the same optimum either way, step 3 with zero widening; only the phase differs)
-        if cfg.p_crash_rule == "slack" or not self._last_infeasible:
-            ans = self._backend.solve("soft", x0, lower, upper)
-            iters, status, why, polished = ans.iterations, ans.status, ans.status, ans.polished
-            plan = self._accept(x0, ans.jerks, lower, upper)
-        if cfg.p_crash_rule == "slack":
-            if plan is None and ans.rough_jerks is not None:
-                plan = self._accept(x0, ans.rough_jerks, lower, upper, cfg.inaccurate_tol)
-                status = "osqp-inaccurate"
-            p_crash = plan is not None and plan.violations.max() > cfg.slack_tol_m
-        elif plan is None or plan.violations.max() > cfg.feasibility_tol_m:
-            # steps 2 and 3 of the module docstring
-            start = self._feasibility_start(plan, x0, lower, upper)
-            feas = self._backend.solve("feasibility", x0, lower, upper, start)
-            iters += feas.iterations
-            least = self._accept(x0, feas.jerks, lower, upper)
-            if least is None:
-                why += f"; feasibility {feas.status}"
-                plan = None
-            else:
-                p_crash = bool(least.violations.max() > cfg.feasibility_tol_m)
-                margin = cfg.relax_margin_m if p_crash else 0.0
-                widen = np.r_[0.0, least.violations + margin]
-                start = (least.jerks, np.zeros(self.n))
-                hard = self._backend.solve("hard", x0, lower - widen, upper + widen, start)
-                iters += hard.iterations
-                plan = self._accept(x0, hard.jerks, lower - widen, upper + widen, bounds=True)
-                if plan is not None:
-                    status, phase = hard.status, "relaxed" if p_crash else "hard"
-                    plan.violations = self._violations(plan, lower, upper)
-                else:  # numerically borderline: execute the least-violation plan
-                    status, phase, plan = feas.status, "feasibility", least
-        self._last_infeasible = bool(p_crash)
+        t0 = time.perf_counter()
+        if self.cfg.p_crash_rule == "slack":
+            out = self._solve_slack_rule(x0, lower, upper)
+        else:
+            out = self._solve_exact(x0, lower, upper)
         solve_time = time.perf_counter() - t0
+        self._last_infeasible = out.p_crash
+        plan = out.plan
         if plan is None:
-            return self._fallback(x0, lower, upper, why, solve_time, iters)
+            return self._fallback(x0, lower, upper, out.status, solve_time, out.iterations)
         self._plan_jerks = plan.jerks
         self._steps_since_plan = 0
         return MPCResult(
@@ -274,18 +256,58 @@ class MPCController:
             speeds_mps=plan.speeds,
             accels_mps2=plan.accels,
             jerks_mps3=plan.jerks,
-            p_crash=1.0 if p_crash else 0.0,
+            p_crash=1.0 if out.p_crash else 0.0,
             p_comf=self._p_comf(plan.accels, plan.jerks),
             max_slack_m=float(plan.violations.max()),
             violation_m=float(plan.violations.sum()),
-            phase=phase,
-            status=status,
+            phase=out.phase,
+            status=out.status,
             solve_time_s=solve_time,
             fallback=False,
             cost=self._plan_cost(plan),
-            iterations=iters,
-            polished=polished and phase == "soft" and status == "osqp",
+            iterations=out.iterations,
+            polished=out.polished,
         )
+
+    def _solve_exact(self, x0, lower, upper) -> _Outcome:
+        """Steps 1-3 of the module docstring."""
+        cfg, iters, why = self.cfg, 0, ""
+        soft = None
+        # after an infeasible step, infeasibility usually persists: skip step 1 (the answer
+        # is the same optimum either way, step 3 with zero widening; only the phase differs)
+        if not self._last_infeasible:
+            ans = self._backend.solve("soft", x0, lower, upper)
+            iters, why = ans.iterations, ans.status
+            soft = self._accept(x0, ans.jerks, lower, upper)
+            if soft is not None and soft.violations.max() <= cfg.feasibility_tol_m:
+                return _Outcome(soft, False, "soft", ans.status, iters, ans.polished)
+        start = self._feasibility_start(soft, x0, lower, upper)
+        feas = self._backend.solve("feasibility", x0, lower, upper, start)
+        iters += feas.iterations
+        least = self._accept(x0, feas.jerks, lower, upper)
+        if least is None:
+            return _Outcome(None, False, "", f"{why}; feasibility {feas.status}", iters)
+        p_crash = bool(least.violations.max() > cfg.feasibility_tol_m)
+        widen = np.r_[0.0, least.violations + (cfg.relax_margin_m if p_crash else 0.0)]
+        lo, up = lower - widen, upper + widen
+        hard = self._backend.solve("hard", x0, lo, up, (least.jerks, np.zeros(self.n)))
+        iters += hard.iterations
+        plan = self._accept(x0, hard.jerks, lo, up, bounds=True)
+        if plan is None:  # numerically borderline: execute the least-violation plan
+            return _Outcome(least, p_crash, "feasibility", feas.status, iters)
+        plan.violations = self._violations(plan, lower, upper)
+        return _Outcome(plan, p_crash, "relaxed" if p_crash else "hard", hard.status, iters)
+
+    def _solve_slack_rule(self, x0, lower, upper) -> _Outcome:
+        """The rule of configs before the exact one: the soft plan, p_crash from its slack."""
+        cfg = self.cfg
+        ans = self._backend.solve("soft", x0, lower, upper)
+        plan, status = self._accept(x0, ans.jerks, lower, upper), ans.status
+        if plan is None and ans.rough_jerks is not None:
+            plan = self._accept(x0, ans.rough_jerks, lower, upper, cfg.inaccurate_tol)
+            status = "osqp-inaccurate" if plan is not None else status
+        p_crash = plan is not None and bool(plan.violations.max() > cfg.slack_tol_m)
+        return _Outcome(plan, p_crash, "soft", status, ans.iterations, ans.polished)
 
     def _feasibility_start(self, plan, x0, lower, upper):
         """Where step 2 starts: the soft plan, or when step 1 was skipped the previous step's
