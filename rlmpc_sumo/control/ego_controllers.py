@@ -42,7 +42,7 @@ class ControlOutput:
     jerk_mps3: float  # [m/s^3] command for the ego model
     p_crash: float = 0.0  # 1 if the action's constraints could not be met (MPC only)
     p_comf: float = 0.0  # comfort cost of the plan in [0, 1] (MPC only)
-    solve_time_s: float = 0.0  # [s] OSQP solve time (MPC only)
+    solve_time_s: float = 0.0  # [s] MPC solve time, all solver calls (MPC only)
     fallback: bool = False  # the MPC used its safe fallback instead of a solution
     plan_positions_m: np.ndarray | None = None  # [m] MPC plan p_0..p_N (MPC only; for views)
     lower_m: np.ndarray | None = None  # [m] the action's lower position bounds k = 0..N (MPC)
