@@ -13,9 +13,10 @@ import numpy as np
 import pytest
 import torch
 
-from rlmpc_sumo.agent.dqn import DQNAgent, DQNConfig, epsilon_at
+from rlmpc_sumo.agent.dqn import DQNAgent, DQNConfig, epsilon_at, lr_at
 from rlmpc_sumo.agent.network import QNetConfig
 from rlmpc_sumo.agent.replay import EpisodeReplay
+from rlmpc_sumo.errors import ConfigError
 
 torch.set_num_threads(1)
 
@@ -415,3 +416,16 @@ def test_epsilon_schedule_and_updates_due():
     agent = DQNAgent(DQNConfig(learning_starts=10, updates_per_decision=0.25))
     assert agent.updates_due(7, replay_size=7) == 0
     assert [agent.updates_due(3, replay_size=20) for _ in range(4)] == [0, 1, 1, 1]
+
+
+def test_lr_schedule_is_linear_in_episodes_and_off_by_default():
+    cfg = DQNConfig(lr=1e-3, lr_end=1e-4, lr_decay_episodes=100)
+    assert [lr_at(e, cfg) for e in (0, 50, 100, 10_000)] == pytest.approx(
+        [1e-3, 5.5e-4, 1e-4, 1e-4]
+    )
+    assert lr_at(5_000, DQNConfig(lr=3e-4)) == 3e-4  # lr_decay_episodes = 0: constant
+    agent = DQNAgent(cfg)
+    agent.set_lr(lr_at(50, cfg))
+    assert agent.optimizer.param_groups[0]["lr"] == pytest.approx(5.5e-4)
+    with pytest.raises(ConfigError, match="lr_end"):
+        DQNConfig(lr_end=0.0)

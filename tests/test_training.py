@@ -228,3 +228,11 @@ def test_a_run_interrupted_before_its_first_checkpoint_starts_over(tmp_path, mon
         pd.read_csv(tmp_path / "broken" / "train_episodes.csv"),
         pd.read_csv(tmp_path / "straight" / "train_episodes.csv"),
     )
+
+
+def test_training_follows_the_lr_decay(tmp_path):
+    cfg = small_cfg()
+    cfg = replace(cfg, dqn=replace(cfg.dqn, lr=1e-3, lr_end=2e-4, lr_decay_episodes=10))
+    trainer = train(cfg, tmp_path / "run", show_progress=False)
+    # the last round starts at episode 10 (rounds of 2 episodes): the decay is complete
+    assert trainer.agent.optimizer.param_groups[0]["lr"] == pytest.approx(2e-4)

@@ -48,7 +48,13 @@ class DQNConfig:
     """Learner hyper-parameters (sources: "paper", "Tram 2018", "stand-in (DESIGN.md)")."""
 
     lr: float = 5e-4
-    """Adam learning rate (stand-in, DESIGN.md)."""
+    """Adam learning rate (stand-in, DESIGN.md); the start of the decay below."""
+    lr_end: float = 5e-5
+    """Adam learning rate after `lr_decay_episodes` (linear in episodes; beyond the paper)."""
+    lr_decay_episodes: int = 0
+    """Training episodes of the linear lr decay from `lr` to `lr_end`; 0 = a constant `lr`
+    (stand-in). A decaying rate lets the final policy settle instead of moving with the
+    latest batches."""
     gamma: float = 0.99
     """Discount factor per decision step (stand-in, DESIGN.md); ignored when
     `gamma_horizon_s` is set."""
@@ -116,6 +122,7 @@ class DQNConfig:
     # configs saved before these fields existed ran with these values (config.from_dict)
     LEGACY_VALUES: ClassVar[dict] = {
         "gamma_horizon_s": 0.0,
+        "lr_decay_episodes": 0,
         "loss": "huber",
         "replay": "uniform",
         "terminal_share": 0.0,
@@ -125,6 +132,8 @@ class DQNConfig:
     def __post_init__(self) -> None:
         checks = {
             "lr": self.lr > 0,
+            "lr_end": self.lr_end > 0,
+            "lr_decay_episodes": self.lr_decay_episodes >= 0,
             "gamma": 0.0 <= self.gamma <= 1.0,
             "batch_size": self.batch_size >= 1,
             "seq_len": self.seq_len >= 1,
@@ -173,6 +182,14 @@ def epsilon_at(episode: int, cfg: DQNConfig) -> float:
         return float(cfg.epsilon_end)
     frac = min(max(episode, 0) / cfg.epsilon_decay_episodes, 1.0)
     return float(cfg.epsilon_start + frac * (cfg.epsilon_end - cfg.epsilon_start))
+
+
+def lr_at(episode: int, cfg: DQNConfig) -> float:
+    """Linear decay: lr at episode 0 to lr_end at lr_decay_episodes (constant lr if 0)."""
+    if cfg.lr_decay_episodes <= 0:
+        return float(cfg.lr)
+    frac = min(max(episode, 0) / cfg.lr_decay_episodes, 1.0)
+    return float(cfg.lr + frac * (cfg.lr_end - cfg.lr))
 
 
 def n_step_targets(
@@ -370,6 +387,11 @@ class DQNAgent:
         return action
 
     # --------------------------------------------------------------- learning
+    def set_lr(self, lr: float) -> None:
+        """Set Adam's learning rate (the trainer follows `lr_at` once per rollout round)."""
+        for group in self.optimizer.param_groups:
+            group["lr"] = float(lr)
+
     def updates_due(self, new_transitions: int, replay_size: int) -> int:
         """Learner updates to run after storing ``new_transitions`` (``updates_per_decision``
         ratio with fractional carry-over; 0 until the replay holds ``learning_starts``)."""

@@ -29,7 +29,7 @@ import pandas as pd
 import torch
 from tqdm import tqdm
 
-from rlmpc_sumo.agent.dqn import DQNAgent, DQNConfig, epsilon_at
+from rlmpc_sumo.agent.dqn import DQNAgent, DQNConfig, epsilon_at, lr_at
 from rlmpc_sumo.agent.network import QNetConfig
 from rlmpc_sumo.agent.replay import EpisodeReplay
 from rlmpc_sumo.config import from_dict, to_dict
@@ -224,6 +224,7 @@ class Trainer:
                     Job(k, episode_seed(cfg.seed, k), epsilon_at(k, cfg.dqn), "dqn", cfg.seed)
                     for k in range(self.next_episode, end)
                 ]
+                self.agent.set_lr(lr_at(self.next_episode, cfg.dqn))
                 t0 = time.perf_counter()
                 results = pool.run(self.agent.get_weights(), jobs)
                 t1 = time.perf_counter()
