@@ -124,3 +124,29 @@ def test_bad_input(b):
         b.bounds(0, 0.0, [car, None, None])
     with pytest.raises(ControllerError):
         b.bounds(0, 0.0, [CarPrediction(30.0, 20.0, -1.0), None, None, None])
+
+
+def test_creep_prediction_holds_a_slowing_car_until_it_could_have_left():
+    creep = ConstraintConfig(margin_m=0.5, give_way_until_passed=True, creep_speed_mps=3.0)
+    held_cv = ConstraintBuilder(ConstraintConfig(margin_m=0.5, give_way_until_passed=True), N, DT)
+    robust = ConstraintBuilder(creep, N, DT)
+    fast = CarPrediction(80.0, 60.0, 25.0)  # at 25 m/s it leaves (d = -5.5) after 2.62 s
+    _, up_cv = held_cv.bounds(1, 0.0, [fast, None, None, None])
+    assert np.flatnonzero(np.isfinite(up_cv)).max() == int(np.floor(65.5 / 25.0 / DT))
+    # braking at 5 m/s^2 towards 3 m/s it covers 55.3 m in 3.3 s: not yet left at the horizon
+    _, up_robust = robust.bounds(1, 0.0, [fast, None, None, None])
+    assert np.all(up_robust[1:] == 80.0 - STOP)
+    d = robust.creep_dist(fast)
+    t = np.arange(N + 1) * DT
+    np.testing.assert_allclose(d, 60.0 - 25.0 * t + 2.5 * t**2)  # still braking at 3.3 s
+    assert np.all(np.diff(d) <= 0) and d[-1] > 60.0 - 25.0 * t[-1]  # never back, later than CV
+    slow = CarPrediction(80.0, 10.0, 8.0)  # reaches 3 m/s after 1 s, then creeps
+    np.testing.assert_allclose(robust.creep_dist(slow)[-1], 10.0 - (8.0 - 2.5 + 3.0 * (t[-1] - 1)))
+    crawling = CarPrediction(60.0, 2.0, 2.0)  # slower than the creep speed: constant velocity
+    np.testing.assert_allclose(robust.creep_dist(crawling), robust.predicted_dist(crawling))
+    # follow j waits for j the same way; take way does not change
+    assert np.all(np.isfinite(robust.bounds(2, 0.0, [fast, None, None, None])[1][1:]))
+    for action in (0,):
+        ours = robust.bounds(action, 0.0, [fast, None, None, None])
+        theirs = held_cv.bounds(action, 0.0, [fast, None, None, None])
+        assert np.array_equal(np.stack(ours), np.stack(theirs))

@@ -152,3 +152,19 @@ def test_mpc_fixture_script_stores_consistent_references(tmp_path, monkeypatch):
     np.testing.assert_array_equal(data["feasible"], data["least_violation"] <= tol)
     assert np.all(np.isfinite(data["cost"]))
     assert not np.any(data["soft_uses_slack"] & ~data["feasible"])
+
+
+def test_give_way_study_rates_and_the_variants_it_names():
+    study = _script("give_way_study")
+    base = EnvConfig(scenario="single", controller="mpc")
+    table = study.study(base, ["paper", "held_creep_braking"], episodes=3, seed=7)
+    assert table["variant"].tolist() == ["paper", "held_creep_braking"]
+    rates = table[["success", "collision", "timeout"]]
+    assert ((rates >= 0) & (rates <= 1)).all(axis=None)
+    assert (rates.sum(axis=1) - 1).abs().max() < 1e-12
+    assert (table["collision_lo"] <= table["collision"]).all()
+    assert (table["collision"] <= table["collision_hi"]).all()
+    assert "| held_creep_braking |" in study.markdown(table)
+    # every variant is a valid override of the env config
+    for name, overrides in study.VARIANTS.items():
+        study.with_overrides(base, overrides, name)

@@ -85,6 +85,10 @@ class ConstraintConfig:
     give_way_until_passed: bool = False  # give way holds the ego back over the whole horizon
     # while a moving car has not passed its crossing, not only in its predicted window (paper)
     moving_speed_mps: float = 0.5  # [m/s] slower cars (waiting give-way cars) hold nothing
+    creep_speed_mps: float = 0.0  # [m/s] > 0: "not yet passed" (held give way, follow j) is
+    # predicted for a car that brakes to this speed and creeps on (it may be cautious), not at
+    # constant velocity; 0 = constant velocity (paper). Beyond the paper.
+    creep_brake_mps2: float = 5.0  # [m/s^2] how hard that car may brake to creep_speed_mps
 
     @property
     def stop_padding_m(self) -> float:
@@ -119,8 +123,21 @@ class ConstraintBuilder:
         return (d >= -self.cfg.pass_padding_m) & (d <= self.cfg.stop_padding_m)
 
     def not_passed(self, car: CarPrediction) -> np.ndarray:
-        """Boolean mask over k = 0..N: the car has not yet left its crossing."""
-        return self.predicted_dist(car) >= -self.cfg.pass_padding_m
+        """Boolean mask over k = 0..N: the car has not yet left its crossing (at constant
+        velocity, or with ``creep_speed_mps`` at the latest it may: braking to a creep)."""
+        d = self.predicted_dist(car) if self.cfg.creep_speed_mps <= 0 else self.creep_dist(car)
+        return d >= -self.cfg.pass_padding_m
+
+    def creep_dist(self, car: CarPrediction) -> np.ndarray:
+        """[m] distance to the crossing point at k = 0..N of the car braking at
+        ``creep_brake_mps2`` to ``creep_speed_mps``, then creeping (never faster than now)."""
+        v0, b = car.speed_mps, self.cfg.creep_brake_mps2
+        v_creep = min(self.cfg.creep_speed_mps, v0)
+        t_brake = (v0 - v_creep) / b
+        t = self._t_s
+        tb = np.minimum(t, t_brake)
+        covered = v0 * tb - 0.5 * b * tb**2 + v_creep * (t - tb)
+        return car.dist_to_cross_m - covered
 
     def _entry_key(self, car: CarPrediction) -> tuple[float, float]:
         """Sort key: who enters the crossing first (earlier entry time, then deeper in)."""

@@ -70,6 +70,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from rlmpc_sumo.control.braking import braking_distance
 from rlmpc_sumo.control.plan_check import bound_violations, rollout_check
 from rlmpc_sumo.control.qp_osqp import OsqpBackend
 from rlmpc_sumo.errors import ControllerError
@@ -118,6 +119,10 @@ class MPCConfig:
     kkt_tol: float = 1e-7  # accept a polished OSQP plan if its dual residual / max|q| <= this
     active_tol: float = 1e-6  # [row units] a row counts as active this close to its bound
     terminal_stop_distance: bool = True  # upper bound at N on p_N + v_N / c (see docstring)
+    terminal_braking: bool = False  # the bound at N also charges the braking distance above
+    # the viability line (braking.py), linearised at the previous plan's end (beyond the paper)
+    braking_iters: int = 3  # terminal_braking: solves per step at most (re-linearised at the end)
+    braking_tol_m: float = 0.01  # [m] terminal_braking: re-solve while the charge moves more
     use_clarabel: bool = True  # "osqp" backend: clarabel when OSQP's answer is not certified
     clarabel_tol: float = 1e-8  # clarabel tol_gap_abs = tol_gap_rel = tol_feas
     clarabel_max_iter: int = 60  # clarabel interior-point iteration cap
@@ -126,9 +131,15 @@ class MPCConfig:
     # plan whose rollout breaks the hard limits by at most this (if clarabel fails too)
 
     # configs saved before these fields existed ran OSQP and the slack rule
-    LEGACY_VALUES: ClassVar[dict] = {"backend": "osqp", "p_crash_rule": "slack"}
+    LEGACY_VALUES: ClassVar[dict] = {
+        "backend": "osqp",
+        "p_crash_rule": "slack",
+        "terminal_braking": False,
+    }
 
     def __post_init__(self):
+        if self.braking_iters < 1 or self.braking_tol_m <= 0:
+            raise ValueError("mpc.braking_iters must be >= 1 and mpc.braking_tol_m > 0")
         if self.backend not in BACKENDS:
             raise ValueError(f"mpc.backend must be one of {BACKENDS}, got {self.backend!r}")
         if self.p_crash_rule not in P_CRASH_RULES:
@@ -216,6 +227,7 @@ class MPCController:
         self._plan_jerks: np.ndarray | None = None
         self._steps_since_plan = 0
         self._last_infeasible = False  # the previous solve had p_crash = 1 (skip step 1)
+        self._terminal_va: tuple[float, float] | None = None  # last plan's (v_N, a_N)
         a_hat = max(-cfg.a_min_mps2, cfg.a_max_mps2)
         self._comf_norm = (n + 1) * a_hat**2 + n * cfg.j_max_mps3**2  # sigma * N
 
@@ -233,16 +245,14 @@ class MPCController:
         self._plan_jerks = None
         self._steps_since_plan = 0
         self._last_infeasible = False
+        self._terminal_va = None
 
     # ------------------------------------------------------------------------------------
     def solve(self, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> MPCResult:
         """Plan from state ``x0 = [p, v, a]`` under position bounds for k = 0..N (k = 0 ignored)."""
         x0, lower, upper = self._checked(x0, lower, upper)
         t0 = time.perf_counter()
-        if self.cfg.p_crash_rule == "slack":
-            out = self._solve_slack_rule(x0, lower, upper)
-        else:
-            out = self._solve_exact(x0, lower, upper)
+        out, upper = self._solve_rule(x0, lower, upper)
         solve_time = time.perf_counter() - t0
         self._last_infeasible = out.p_crash
         plan = out.plan
@@ -250,6 +260,7 @@ class MPCController:
             return self._fallback(x0, lower, upper, out.status, solve_time, out.iterations)
         self._plan_jerks = plan.jerks
         self._steps_since_plan = 0
+        self._terminal_va = (float(plan.speeds[-1]), float(plan.accels[-1]))
         return MPCResult(
             jerk_mps3=float(plan.jerks[0]),
             positions_m=plan.positions,
@@ -268,6 +279,31 @@ class MPCController:
             iterations=out.iterations,
             polished=out.polished,
         )
+
+    def _solve_rule(self, x0, lower, upper) -> tuple[_Outcome, np.ndarray]:
+        """The p_crash rule's outcome and the upper bounds it met. With ``terminal_braking``
+        the bound at N is lowered by the braking distance the stop point does not charge,
+        evaluated at the previous plan's end and again at the new plan's end while that moves
+        it by more than ``braking_tol_m`` (at most ``braking_iters`` solves)."""
+        cfg = self.cfg
+        rule = self._solve_slack_rule if cfg.p_crash_rule == "slack" else self._solve_exact
+        if not (cfg.terminal_braking and np.isfinite(upper[-1])):
+            return rule(x0, lower, upper), upper
+        va = self._terminal_va if self._terminal_va is not None else (x0[1], x0[2])
+        shift = self._braking_beyond_stop_point(*va)
+        last_infeasible = self._last_infeasible
+        for _ in range(cfg.braking_iters):
+            up = upper.copy()
+            up[-1] -= shift
+            self._last_infeasible = last_infeasible
+            out = rule(x0, lower, up)
+            if out.plan is None:
+                break
+            new = self._braking_beyond_stop_point(out.plan.speeds[-1], out.plan.accels[-1])
+            if abs(new - shift) <= cfg.braking_tol_m:
+                break
+            shift = new
+        return out, up
 
     def _solve_exact(self, x0, lower, upper) -> _Outcome:
         """Steps 1-3 of the module docstring."""
@@ -308,6 +344,13 @@ class MPCController:
             status = "osqp-inaccurate" if plan is not None else status
         p_crash = plan is not None and bool(plan.violations.max() > cfg.slack_tol_m)
         return _Outcome(plan, p_crash, "soft", status, ans.iterations, ans.polished)
+
+    def _braking_beyond_stop_point(self, v: float, a: float) -> float:
+        """[m] braking distance from the end state ``(v, a)`` that the stop point
+        ``p_N + stop_w v_N`` does not charge (``terminal_braking``)."""
+        cfg = self.cfg
+        stop = braking_distance(v, a, cfg.j_max_mps3, cfg.a_min_mps2)
+        return max(stop - self._stop_w * v, 0.0)
 
     def _feasibility_start(self, plan, x0, lower, upper):
         """Where step 2 starts: the soft plan, or when step 1 was skipped the previous step's
@@ -400,6 +443,7 @@ class MPCController:
                 nxt = np.array([states[k, 0], 0.0, max(nxt[2], 0.0)])
             states[k + 1] = nxt
         p = states[:, 0]
+        self._terminal_va = (float(states[-1, 1]), float(states[-1, 2]))
         plan = _Plan(jerks, p.copy(), states[:, 1].copy(), states[:, 2].copy(), np.zeros(n))
         viol = self._violations(plan, lower, upper)
         return MPCResult(
