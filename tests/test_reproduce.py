@@ -266,7 +266,7 @@ def test_the_mpc_confirmation_config_uses_the_chosen_learner():
     assert replace(cfg.train.dqn, epsilon_decay_episodes=5000) == chosen_dqn()
     assert cfg.train.env == replace(
         chosen_env(), episode=cfg.train.env.episode, traffic=cfg.train.env.traffic,
-        mpc=cfg.train.env.mpc,
+        mpc=cfg.train.env.mpc, constraints=cfg.train.env.constraints,
     )  # fmt: skip
     # the MPC as it ran then (OSQP, the slack rule): the folder's runs resume with it
     assert (cfg.train.env.mpc.backend, cfg.train.env.mpc.p_crash_rule) == ("osqp", "slack")

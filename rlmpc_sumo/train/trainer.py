@@ -33,6 +33,8 @@ from rlmpc_sumo.agent.dqn import DQNAgent, DQNConfig, epsilon_at, lr_at
 from rlmpc_sumo.agent.network import QNetConfig
 from rlmpc_sumo.agent.replay import EpisodeReplay
 from rlmpc_sumo.config import from_dict, to_dict
+from rlmpc_sumo.control.constraints import ConstraintConfig
+from rlmpc_sumo.control.mpc import MPCConfig
 from rlmpc_sumo.env.intersection_env import ACTION_NAMES, EnvConfig
 from rlmpc_sumo.env.observation import ObservationConfig, n_features
 from rlmpc_sumo.errors import CheckpointError, ConfigError, announce
@@ -90,9 +92,16 @@ def chosen_net() -> QNetConfig:
 
 
 def chosen_env() -> EnvConfig:
-    """The paper's env plus the time-to-cross features on a 3 s scale (beyond the paper; the
-    ablation's "ttc3" variant: 0.871 over 3 seeds against 0.801 without them)."""
-    return EnvConfig(observation=ObservationConfig(time_to_cross=True, time_scale_s=3.0))
+    """The paper's env plus two measured choices beyond it: the time-to-cross features on a
+    3 s scale (the ablation's "ttc3" variant: 0.871 over 3 seeds against 0.801 without them)
+    and the safe MPC give way (held while a car may still be before its crossing, creep
+    prediction, braking terminal condition: always give way collides in 9.3 % of the single
+    crossing's test episodes instead of 22.7 %, results/give_way_study)."""
+    return EnvConfig(
+        observation=ObservationConfig(time_to_cross=True, time_scale_s=3.0),
+        constraints=ConstraintConfig(give_way_until_passed=True, creep_speed_mps=3.0),
+        mpc=MPCConfig(terminal_braking=True),
+    )
 
 
 @dataclass
