@@ -4,20 +4,31 @@
 
 Two action policies: uniformly random over the allowed actions (many infeasible MPC problems)
 and always take way. Reports the median over episodes of control steps per wall second, and
-the MPC's solve-time median/p99 and the share of steps it needed clarabel for.
+the MPC's solve-time median/p99. Three egos: SM, the MPC with the paper's give way (`mpc`), and
+the MPC of `train` / `reproduce` (`mpc-safe`: the safe give way, whose braking terminal
+condition may solve up to 3 times per step; docs/design.md, "MPC give way").
 """
 
 import argparse
 import statistics
 import time
+from dataclasses import replace
 
 import numpy as np
 
 from rlmpc_sumo.env import EnvConfig, IntersectionEnv
+from rlmpc_sumo.train.trainer import chosen_env
 
 
-def run(controller: str, scenario: str, episodes: int, policy: str) -> dict:
-    env = IntersectionEnv(EnvConfig(scenario=scenario, controller=controller))
+def env_config(ego: str, scenario: str) -> EnvConfig:
+    """sm, mpc: the paper's env; mpc-safe: the MPC with the train/reproduce defaults."""
+    if ego == "mpc-safe":
+        return replace(chosen_env(), scenario=scenario, controller="mpc")
+    return EnvConfig(scenario=scenario, controller=ego)
+
+
+def run(ego: str, scenario: str, episodes: int, policy: str) -> dict:
+    env = IntersectionEnv(env_config(ego, scenario))
     rng = np.random.default_rng(0)
     rates, solves = [], []
     try:
@@ -53,7 +64,7 @@ def main() -> None:
     )
     results = {}
     for policy in ("random", "take_way"):
-        for controller in ("sm", "mpc"):
+        for controller in ("sm", "mpc", "mpc-safe"):
             r = run(controller, args.scenario, args.episodes, policy)
             results[(controller, policy)] = r
             print(
@@ -62,8 +73,9 @@ def main() -> None:
                 f"{r.get('solve_p99_ms', float('nan')):13.2f}"
             )
     for policy in ("random", "take_way"):
-        ratio = results[("sm", policy)]["steps_per_s"] / results[("mpc", policy)]["steps_per_s"]
-        print(f"SM/MPC steps/s ratio ({policy}): {ratio:.1f}x")
+        for mpc in ("mpc", "mpc-safe"):
+            ratio = results[("sm", policy)]["steps_per_s"] / results[(mpc, policy)]["steps_per_s"]
+            print(f"SM/{mpc} steps/s ratio ({policy}): {ratio:.1f}x")
 
 
 if __name__ == "__main__":
