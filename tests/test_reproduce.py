@@ -247,11 +247,17 @@ def test_the_paper_literal_config_is_the_stand_in_learner_and_the_default_is_not
     path = Path(__file__).resolve().parents[1] / "results/configs/paper_literal.toml"
     cfg = with_overrides(ReproduceConfig(), load_toml(path), str(path))
     assert cfg.train.dqn == DQNConfig() and cfg.train.net == QNetConfig()  # stand-in values
-    assert not cfg.train.env.observation.time_to_cross
-    chosen = ReproduceConfig().train
-    assert chosen.dqn.replay == "uniform" and not chosen.net.dueling  # the "ttc3" variant
+    obs, env = cfg.train.env.observation, cfg.train.env
+    assert not obs.time_to_cross and not obs.conflict_gaps  # the paper's features
+    assert not env.constraints.give_way_until_passed and env.constraints.creep_speed_mps == 0
+    assert not env.mpc.terminal_braking  # the paper's give way and stop point
+    chosen = ReproduceConfig().train  # the "ttc3_gaps_lrdecay_e10000" variant
+    assert chosen.dqn.replay == "uniform" and not chosen.net.dueling
     assert chosen.dqn.n_step == 3 and chosen.dqn.target_update_every == 1000
+    assert chosen.dqn.lr_decay_episodes == 10000 and chosen.dqn.lr_end == 5e-5
     assert chosen.env.observation.time_to_cross and chosen.env.observation.time_scale_s == 3.0
+    assert chosen.env.observation.conflict_gaps
+    assert chosen.env.constraints.give_way_until_passed and chosen.env.mpc.terminal_braking
 
 
 def test_the_mpc_confirmation_config_uses_the_chosen_learner():
@@ -263,10 +269,13 @@ def test_the_mpc_confirmation_config_uses_the_chosen_learner():
     path = Path(__file__).resolve().parents[1] / "results/configs/confirm_mpc_single.toml"
     cfg = with_overrides(ReproduceConfig(), load_toml(path), str(path))
     assert cfg.controllers == ("mpc",) and cfg.scenarios == ("single",) and len(cfg.seeds) == 3
-    assert replace(cfg.train.dqn, epsilon_decay_episodes=5000) == chosen_dqn()
+    # the learner chosen when it ran ("ttc3"): today's default without the lr decay and margins
+    ttc3 = replace(chosen_dqn(), lr_decay_episodes=0)
+    assert replace(cfg.train.dqn, epsilon_decay_episodes=5000) == ttc3
+    observation = replace(chosen_env().observation, conflict_gaps=False)
     assert cfg.train.env == replace(
         chosen_env(), episode=cfg.train.env.episode, traffic=cfg.train.env.traffic,
-        mpc=cfg.train.env.mpc, constraints=cfg.train.env.constraints,
+        mpc=cfg.train.env.mpc, constraints=cfg.train.env.constraints, observation=observation,
     )  # fmt: skip
     # the MPC as it ran then (OSQP, the slack rule): the folder's runs resume with it
     assert (cfg.train.env.mpc.backend, cfg.train.env.mpc.p_crash_rule) == ("osqp", "slack")

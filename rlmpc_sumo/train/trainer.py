@@ -79,26 +79,28 @@ EVAL_COLUMNS = [
 
 
 def chosen_dqn() -> DQNConfig:
-    """The learner `train` and `reproduce` use by default: the "ttc3" variant of the SM
-    ablation (docs/learner.md, results/ablations/): the stand-in learner with target syncs
-    every 1,000 updates and 3-step targets. `DQNConfig()` itself keeps the stand-in values of
-    the paper-literal learner (results/configs/paper_literal.toml)."""
-    return DQNConfig(target_update_every=1000, n_step=3)
+    """The learner `train` and `reproduce` use by default: the "ttc3_gaps_lrdecay_e10000"
+    variant of the SM ablation (docs/learner.md, results/ablations/): the stand-in learner with
+    target syncs every 1,000 updates, 3-step targets and Adam's lr decayed 5e-4 -> 5e-5 over
+    10,000 episodes (0.940 over 3 seeds against 0.917 at a constant lr). `DQNConfig()` itself
+    keeps the stand-in values of the paper-literal learner (results/configs/paper_literal.toml)."""
+    return DQNConfig(target_update_every=1000, n_step=3, lr_decay_episodes=10000, lr_end=5e-5)
 
 
 def chosen_net() -> QNetConfig:
-    """The paper's network (the ablation's "ttc3" variant)."""
+    """The paper's network (every chosen variant of the ablation kept it)."""
     return QNetConfig()
 
 
 def chosen_env() -> EnvConfig:
-    """The paper's env plus two measured choices beyond it: the time-to-cross features on a
-    3 s scale (the ablation's "ttc3" variant: 0.871 over 3 seeds against 0.801 without them)
+    """The paper's env plus measured choices beyond it: the time-to-cross features on a 3 s
+    scale (the ablation's "ttc3" variant: 0.871 over 3 seeds against 0.801 without them) and
+    the conflict-order margins ("ttc3_gaps": 0.881 against 0.871; with the lr decay 0.940),
     and the safe MPC give way (held while a car may still be before its crossing, creep
     prediction, braking terminal condition: always give way collides in 9.3 % of the single
     crossing's test episodes instead of 22.7 %, results/give_way_study)."""
     return EnvConfig(
-        observation=ObservationConfig(time_to_cross=True, time_scale_s=3.0),
+        observation=ObservationConfig(time_to_cross=True, time_scale_s=3.0, conflict_gaps=True),
         constraints=ConstraintConfig(give_way_until_passed=True, creep_speed_mps=3.0),
         mpc=MPCConfig(terminal_braking=True),
     )
