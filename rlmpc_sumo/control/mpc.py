@@ -16,7 +16,10 @@ Tram et al., ITSC 2019. Problem (paper eq. 2): minimise
 * the action's position bounds ``lower_k <= p_k <= upper_k``; at ``k = N`` the upper bound holds
   the *stop point* ``p_N + v_N / c`` (``terminal_stop_distance``, not in the paper): along the
   viability line the car still covers ``v / c`` after the horizon. Without it a give-way plan ends
-  at the line still creeping and the receding horizon then crosses it by up to ~1 mm.
+  at the line still creeping and the receding horizon then crosses it by up to ~1 mm. ``v / c``
+  is the real remaining distance only below 2.5 m/s; ``terminal_braking`` (beyond the paper)
+  lowers the bound at N by the rest of the shortest stop (``braking.py``), evaluated at the
+  previous plan's end state and re-evaluated at the new plan's (``_solve_rule``).
 
 p_crash and the executed plan (``p_crash_rule = "exact"``)
 -------------------------------------------------------
