@@ -18,6 +18,7 @@ from tqdm import tqdm
 from rlmpc_sumo.config import load_toml, with_overrides
 from rlmpc_sumo.control.constraints import GIVE_WAY
 from rlmpc_sumo.env.intersection_env import EnvConfig, IntersectionEnv
+from rlmpc_sumo.errors import RlmpcError
 from rlmpc_sumo.train.episodes import episode_seed
 from rlmpc_sumo.train.metrics import wilson
 
@@ -101,7 +102,11 @@ def main() -> None:
         raise SystemExit(f"unknown variant(s) {unknown}; choose from {', '.join(VARIANTS)}")
     base = EnvConfig(scenario=args.scenario, controller="mpc")
     if args.config:
-        base = with_overrides(base, load_toml(args.config).get("train", {}).get("env", {}))
+        try:
+            overrides = load_toml(args.config).get("train", {}).get("env", {})
+            base = with_overrides(base, overrides, args.config)
+        except RlmpcError as err:  # a bad file: say what is wrong, no traceback
+            raise SystemExit(f"error: {err}") from None
     table = study(base, variants, args.episodes, args.seed)
     print(
         f"MPC ego, always give way, scenario {args.scenario}, {args.episodes} episodes, "
