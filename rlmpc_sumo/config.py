@@ -117,6 +117,12 @@ def with_overrides(cfg, overrides: dict, where: str = "config"):
     return from_dict(type(cfg), _merge(to_dict(cfg), overrides), where)
 
 
+def with_env_of(env_cfg, path):
+    """A copy of EnvConfig `env_cfg` with the ``[train.env]`` table of the reproduce TOML at
+    `path` (for scripts that run an env "as in" a reproduction config)."""
+    return with_overrides(env_cfg, load_toml(path).get("train", {}).get("env", {}), str(path))
+
+
 def _merge(base: dict, new: dict) -> dict:
     out = dict(base)
     for key, value in new.items():

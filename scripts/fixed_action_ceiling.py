@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from rlmpc_sumo.config import load_toml, with_overrides
+from rlmpc_sumo.config import with_env_of
 from rlmpc_sumo.env.intersection_env import ACTION_NAMES, EnvConfig
 from rlmpc_sumo.simulate import run_action_batch
 
@@ -36,8 +36,7 @@ def main() -> None:
         raise SystemExit(f"unknown action(s) {unknown}; choose from {', '.join(ACTION_NAMES)}")
     env = EnvConfig(scenario=args.scenario, controller=args.controller)
     if args.config:
-        overrides = load_toml(args.config).get("train", {}).get("env", {})
-        env = with_overrides(env, overrides, args.config)
+        env = with_env_of(env, args.config)
     outcomes = {}
     with tempfile.TemporaryDirectory() as tmp:
         for action in actions:

@@ -15,7 +15,7 @@ import argparse
 import pandas as pd
 from tqdm import tqdm
 
-from rlmpc_sumo.config import load_toml, with_overrides
+from rlmpc_sumo.config import with_env_of, with_overrides
 from rlmpc_sumo.control.constraints import GIVE_WAY
 from rlmpc_sumo.env.intersection_env import EnvConfig, IntersectionEnv
 from rlmpc_sumo.errors import RlmpcError
@@ -103,8 +103,7 @@ def main() -> None:
     base = EnvConfig(scenario=args.scenario, controller="mpc")
     if args.config:
         try:
-            overrides = load_toml(args.config).get("train", {}).get("env", {})
-            base = with_overrides(base, overrides, args.config)
+            base = with_env_of(base, args.config)
         except RlmpcError as err:  # a bad file: say what is wrong, no traceback
             raise SystemExit(f"error: {err}") from None
     table = study(base, variants, args.episodes, args.seed)

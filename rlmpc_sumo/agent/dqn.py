@@ -176,20 +176,24 @@ LOSSES = ("huber", "mse")
 REPLAYS = ("uniform", "prioritized")
 
 
+def _linear(episode: int, start: float, end: float, episodes: int) -> float:
+    """``start`` at episode 0, linearly to ``end`` at ``episodes``, then ``end``."""
+    frac = min(max(episode, 0) / episodes, 1.0)
+    return float(start + frac * (end - start))
+
+
 def epsilon_at(episode: int, cfg: DQNConfig) -> float:
     """Linear decay: epsilon_start at episode 0 to epsilon_end at epsilon_decay_episodes."""
     if cfg.epsilon_decay_episodes <= 0:
         return float(cfg.epsilon_end)
-    frac = min(max(episode, 0) / cfg.epsilon_decay_episodes, 1.0)
-    return float(cfg.epsilon_start + frac * (cfg.epsilon_end - cfg.epsilon_start))
+    return _linear(episode, cfg.epsilon_start, cfg.epsilon_end, cfg.epsilon_decay_episodes)
 
 
 def lr_at(episode: int, cfg: DQNConfig) -> float:
     """Linear decay: lr at episode 0 to lr_end at lr_decay_episodes (constant lr if 0)."""
     if cfg.lr_decay_episodes <= 0:
         return float(cfg.lr)
-    frac = min(max(episode, 0) / cfg.lr_decay_episodes, 1.0)
-    return float(cfg.lr + frac * (cfg.lr_end - cfg.lr))
+    return _linear(episode, cfg.lr, cfg.lr_end, cfg.lr_decay_episodes)
 
 
 def n_step_targets(
@@ -495,8 +499,7 @@ class DQNAgent:
         self.online.load_state_dict(state["online"])
         self.target.load_state_dict(state["target"])
         self.optimizer.load_state_dict(state["optimizer"])
-        for group in self.optimizer.param_groups:  # the current config's lr wins
-            group["lr"] = self.cfg.lr
+        self.set_lr(self.cfg.lr)  # the current config's lr wins (the trainer then follows lr_at)
         self.n_updates = int(state["n_updates"])
         self._update_credit = float(state["update_credit"])
         self.generator.set_state(state["generator"])
