@@ -7,6 +7,7 @@ from gymnasium.utils.env_checker import check_env
 
 from rlmpc_sumo.env import ENV_ID, EnvConfig, IntersectionEnv
 from rlmpc_sumo.env.observation import INTENTIONS, ObservationConfig, conflict_gaps
+from rlmpc_sumo.env.reward import RewardConfig
 from rlmpc_sumo.errors import ConfigError, ControllerError, SimulationError
 from rlmpc_sumo.sim.cosim import EpisodeConfig
 from rlmpc_sumo.sim.traffic import TrafficConfig
@@ -124,6 +125,33 @@ def test_revealed_intentions_are_one_hot_after_the_other_features(env_factory):
             hot = [i is car.intention for i in INTENTIONS]
             assert obs[j, 10:13].tolist() == [float(h) for h in hot], (seed, j)
         assert np.all(obs[len(env.sim.cars) :, 10:13] == -1.0)  # empty slots
+
+
+def test_previous_action_is_one_hot_and_a_switch_costs_exactly_the_switch_cost(env_factory):
+    obs_cfg = ObservationConfig(previous_action=True)
+    plain = env_factory(scenario="single", controller="sm", observation=obs_cfg)
+    costly = env_factory(
+        scenario="single",
+        controller="sm",
+        observation=obs_cfg,
+        reward=RewardConfig(switch_cost=0.05),
+    )
+    assert plain.observation_space.shape == (4, 14)
+    actions = [1, 1, 0, 0, 1, 0]  # give way, give way, take way, ...: 3 switches
+    for env in (plain, costly):
+        obs, _ = env.reset(seed=4)
+        assert np.all(obs[:, 8:14] == 0.0)  # nothing executed yet
+    rewards = {id(plain): [], id(costly): []}
+    for a in actions:
+        for env in (plain, costly):
+            obs, r, terminated, truncated, _ = env.step(a)
+            assert not (terminated or truncated)
+            rewards[id(env)].append(r)
+            assert np.all(obs[:, 8 + a] == 1.0) and obs[:, 8:14].sum() == 4.0  # one-hot per slot
+    diff = np.subtract(rewards[id(plain)], rewards[id(costly)])
+    assert diff == pytest.approx([0.0, 0.0, 0.05, 0.0, 0.05, 0.05])
+    with pytest.raises(ConfigError, match="switch_cost"):
+        RewardConfig(switch_cost=-0.1)
 
 
 def test_reward_total_stays_in_bounds_and_terminal_flags(env_factory):

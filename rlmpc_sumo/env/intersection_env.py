@@ -184,6 +184,7 @@ class IntersectionEnv(gym.Env):
         if self.sim.outcome is not Outcome.RUNNING:
             raise SimulationError(f"the episode has ended ({self.sim.outcome}); call reset()")
         action, invalid = self._executed_action(action)
+        switched = self.last_action is not None and action != self.last_action
         self.stats.actions.append(action)
         self.last_action = action
         # The slots seen at decision time stay the controller's view for the whole decision: a
@@ -211,6 +212,7 @@ class IntersectionEnv(gym.Env):
         outcome = self.sim.outcome
         reward += terminal_reward(self.cfg.reward, outcome)
         reward += self.cfg.reward.invalid_action if invalid else 0.0
+        reward -= self.cfg.reward.switch_cost if switched else 0.0
         timeout = outcome is Outcome.TIMEOUT
         terminated = outcome in (Outcome.SUCCESS, Outcome.COLLISION) or (
             timeout and self.cfg.timeout_terminal
@@ -278,7 +280,7 @@ class IntersectionEnv(gym.Env):
         return self._controllers[v_ref]
 
     def _observe(self) -> np.ndarray:
-        return observe(self.sim, self.cfg.observation, self.slots)
+        return observe(self.sim, self.cfg.observation, self.slots, self.last_action)
 
     def _info(
         self, p_crash: float, p_comf: float, solve_times: list[float], invalid: bool = False

@@ -23,6 +23,11 @@ Both negative: at constant speeds the two cars meet. The area is where the bodie
 a front within [-W/2, W/2 + L] of the crossing point (W = 2 m car width, L = 4 m length). An
 empty slot reads +1 (no conflict), a car that has cleared the area reads +1 in both.
 
+Beyond the paper (`ObservationConfig.previous_action`, off by default): six more per slot, the
+action the ego executed at the previous decision, one-hot (all 0 before the first decision).
+With `RewardConfig.switch_cost` the reward depends on that action; the feature keeps the state
+Markov (an LSTM over the other features cannot tell give way from follow j).
+
 Diagnostic only (`ObservationConfig.reveal_intentions`, off by default): three more features per
 slot, car n's true intention one-hot (take way, give way, cautious; -1 for an empty slot). An
 agent trained with them is an upper-bound experiment (how well could the learner do if the
@@ -55,12 +60,14 @@ class ObservationConfig:
     time_scale_s: float = 10.0  # [s] the times to cross are divided by this
     conflict_gaps: bool = False  # beyond the paper: add the two order margins per car
     reveal_intentions: bool = False  # diagnostic: add car n's true intention (one-hot)
+    previous_action: bool = False  # beyond the paper: add the previous executed action (one-hot)
 
     # configs saved before these fields existed ran with these values (config.from_dict)
     LEGACY_VALUES: ClassVar[dict] = {
         "time_to_cross": False,
         "conflict_gaps": False,
         "reveal_intentions": False,
+        "previous_action": False,
     }
 
 
@@ -73,6 +80,7 @@ def _offsets(cfg: ObservationConfig) -> dict[str, int]:
         "time_to_cross": 2 * cfg.time_to_cross,
         "conflict_gaps": 2 * cfg.conflict_gaps,
         "reveal_intentions": len(INTENTIONS) * cfg.reveal_intentions,
+        "previous_action": N_ACTIONS * cfg.previous_action,
     }
     out, at = {}, N_FEATURES
     for name, size in sizes.items():
@@ -84,7 +92,7 @@ def _offsets(cfg: ObservationConfig) -> dict[str, int]:
 
 def n_features(cfg: ObservationConfig) -> int:
     """Features per slot: the paper's 8, plus 2 with `time_to_cross`, 2 with
-    `conflict_gaps` and 3 with `reveal_intentions`."""
+    `conflict_gaps`, 3 with `reveal_intentions` and 6 with `previous_action`."""
     return _offsets(cfg)["end"]
 
 
@@ -124,11 +132,20 @@ def _time_to(distance_m: float, speed_mps: float, cfg: ObservationConfig) -> flo
 
 
 def observe(
-    sim: CoSimulation, cfg: ObservationConfig, slots: list[BackgroundCar | None]
+    sim: CoSimulation,
+    cfg: ObservationConfig,
+    slots: list[BackgroundCar | None],
+    previous_action: int | None = None,
 ) -> np.ndarray:
-    """float32 (4, n_features(cfg)) in [-1, 1]."""
+    """float32 (4, n_features(cfg)) in [-1, 1]; `previous_action`: the action executed at the
+    last decision (None before the first), read only with `cfg.previous_action`."""
     offsets = _offsets(cfg)
     obs = np.full((N_SLOTS, offsets["end"]), -1.0, dtype=np.float32)
+    if cfg.previous_action:
+        at = offsets["previous_action"]
+        obs[:, at : at + N_ACTIONS] = 0.0
+        if previous_action is not None:
+            obs[:, at + previous_action] = 1.0
     ego = sim.ego.state
     free = _next_crossing(sim)  # the ego part of empty slots refers to this crossing
     for j, car in enumerate(slots):

@@ -11,6 +11,12 @@ keep its intent: a penalty, scaled by the episode timeout, whose sum over a whol
 most alpha + beta = 1 in magnitude (the shaped time never exceeds tau_m). With the terminal
 reward in [-1, 1], the episode total lies in [-2, 1] (tested). p_crash and p_comf of a decision
 are the maximum and the mean over its control steps. The SM agent has no plan: its shaping is 0.
+
+Beyond the paper (`switch_cost`, 0 by default): a decision whose executed action differs from
+the previous decision's costs this much (the env applies it). It asks the learner to commit:
+greedy policies otherwise switch 6-9 times per episode on Q gaps of a few hundredths
+(docs/learner.md). Pair it with `ObservationConfig.previous_action`, so the cost is a function
+of the observed state.
 """
 
 from dataclasses import dataclass
@@ -30,6 +36,8 @@ class RewardConfig:
     beta_comfort: float = 0.5  # weight of p_comf
     invalid_action: float = -0.1  # added when a masked action is replaced by take way (Tram
     # 2018 penalise it; the value is a stand-in)
+    switch_cost: float = 0.0  # subtracted when the executed action changes between decisions
+    # (beyond the paper; 0: the paper's reward)
 
     def __post_init__(self):
         if (
@@ -40,6 +48,8 @@ class RewardConfig:
                 "reward weights need alpha, beta >= 0 and alpha + beta = 1, got "
                 f"{self.alpha_crash} + {self.beta_comfort}"
             )
+        if not 0.0 <= self.switch_cost <= 1.0:
+            raise ConfigError(f"reward.switch_cost must be in [0, 1], got {self.switch_cost}")
 
 
 def terminal_reward(cfg: RewardConfig, outcome: Outcome) -> float:
