@@ -168,3 +168,42 @@ def test_give_way_study_rates_and_the_variants_it_names():
     # every variant is a valid override of the env config
     for name, overrides in study.VARIANTS.items():
         study.with_overrides(base, overrides, name)
+
+
+def test_hysteresis_study_pools_runs_per_margin_and_resumes(tmp_path):
+    from dataclasses import replace
+
+    from rlmpc_sumo.train.trainer import TrainConfig, chosen_dqn, chosen_env, train
+
+    study = _script("hysteresis_study")
+    frame = pd.DataFrame(
+        {
+            "margin": [0.0] * 4 + [0.05] * 4,
+            "run": ["a", "a", "b", "b"] * 2,
+            "outcome": ["success", "collision", "success", "success"]
+            + ["success"] * 3
+            + ["timeout"],
+            "switches": [6, 8, 4, 2, 1, 0, 2, 1],
+        }
+    )
+    tab = study.table(frame)
+    assert tab["margin"].tolist() == [0.0, 0.05]
+    assert tab["success"].tolist() == [0.75, 0.75] and tab["timeout"].tolist() == [0.0, 0.25]
+    assert tab["switches_median"].tolist() == [5.0, 1.0]
+    assert tab["success_per_run"].tolist() == ["0.500 / 1.000", "1.000 / 0.500"]
+    assert "| 0.05 | 2 x 2 | 0.750 [" in study.markdown(tab)
+    with pytest.raises(RlmpcError, match="margins"):
+        study.parse_margins("0,-1")
+
+    # real evaluations: a margin larger than any Q difference never switches by choice
+    env = replace(chosen_env(), scenario="single", controller="sm")
+    dqn = replace(chosen_dqn(), learning_starts=20, epsilon_decay_episodes=4)
+    cfg = TrainConfig(episodes=6, workers=1, eval_every=6, eval_episodes=2, env=env, dqn=dqn)
+    train(cfg, tmp_path / "r", show_progress=False)
+    ckpt = tmp_path / "r" / "checkpoints" / "latest.pt"
+    eps = study.evaluations([ckpt], [0.0, 10.0], tmp_path / "h", episodes=3, seed=7, workers=1)
+    assert len(eps) == 6 and set(eps["run"]) == {"r_latest"}
+    summary = tmp_path / "h" / "r_latest_m10" / "summary.json"
+    before = summary.stat().st_mtime_ns
+    again = study.evaluations([ckpt], [0.0, 10.0], tmp_path / "h", episodes=3, seed=7, workers=1)
+    assert summary.stat().st_mtime_ns == before and again.equals(eps)  # read, not re-run
