@@ -62,3 +62,48 @@ def test_terminal_braking_reports_a_line_closer_than_the_shortest_stop_at_once()
     assert crashes == 1
     _, _, crashes = closed_loop_stop(terminal_braking=False, gap_m=-0.5, steps=1)
     assert crashes == 0  # the stop point alone does not see it yet
+
+
+def _stops_beyond_the_line(braking_rule: str) -> tuple[int, int]:
+    """(feasible steps, feasible steps whose plan cannot stop before the bound at N): the MPC
+    ego under random actions, double crossing, episode seed 3 (it has such steps)."""
+    from dataclasses import replace
+
+    from rlmpc_sumo.env import IntersectionEnv
+    from rlmpc_sumo.train.trainer import chosen_env
+
+    cfg = chosen_env()
+    mpc_cfg = replace(cfg.mpc, braking_rule=braking_rule)
+    env = IntersectionEnv(replace(cfg, scenario="double", controller="mpc", mpc=mpc_cfg))
+    ctrl_solve, seen = MPCController.solve, []
+
+    def solve(self, x0, lower, upper):
+        r = ctrl_solve(self, x0, lower, upper)
+        if np.isfinite(upper[-1]) and not r.p_crash:
+            v, a = r.speeds_mps[-1], r.accels_mps2[-1]
+            reach = r.positions_m[-1] + max(braking_distance(v, a, J, A_MIN), v / 2.0)
+            seen.append(reach - upper[-1])
+        return r
+
+    rng = np.random.default_rng(0)
+    MPCController.solve = solve
+    try:
+        _, info = env.reset(seed=3)
+        done = False
+        while not done:
+            action = int(rng.choice(np.flatnonzero(info["action_mask"])))
+            _, _, terminated, truncated, info = env.step(action)
+            done = terminated or truncated
+    finally:
+        MPCController.solve = ctrl_solve
+        env.close()
+    over = np.asarray(seen) > MPCConfig().braking_tol_m + 1e-3
+    return len(seen), int(over.sum())
+
+
+def test_grown_braking_charge_never_leaves_a_feasible_plan_unable_to_stop():
+    feasible, unable = _stops_beyond_the_line("grow")
+    assert feasible >= 10 and unable == 0
+    # the rule before it alternates on some steps and may end on the plan that cannot stop
+    feasible, unable = _stops_beyond_the_line("fixed_point")
+    assert feasible >= 10 and unable >= 1

@@ -281,3 +281,18 @@ def test_the_mpc_confirmation_config_uses_the_chosen_learner():
     assert (cfg.train.env.mpc.backend, cfg.train.env.mpc.p_crash_rule) == ("osqp", "slack")
     _check_same_config(cfg, path.parents[1] / "confirm_mpc_single")
     assert cfg.train.net == chosen_net()
+
+
+@pytest.mark.parametrize(
+    "config, folder", [("mpc_exact_e10000", "mpc_exact_e10000"), ("protocol_v2", "protocol_v2")]
+)
+def test_committed_run_configs_still_describe_their_results(config, folder):
+    """A later default (e.g. mpc.braking_rule) must not make a committed run unresumable."""
+    from pathlib import Path
+
+    from rlmpc_sumo.config import load_toml, with_overrides
+
+    results = Path(__file__).resolve().parents[1] / "results"
+    path = results / "configs" / f"{config}.toml"
+    cfg = with_overrides(ReproduceConfig(), load_toml(path), str(path))
+    _check_same_config(cfg, results / folder)

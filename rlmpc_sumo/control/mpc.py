@@ -18,8 +18,8 @@ Tram et al., ITSC 2019. Problem (paper eq. 2): minimise
   viability line the car still covers ``v / c`` after the horizon. Without it a give-way plan ends
   at the line still creeping and the receding horizon then crosses it by up to ~1 mm. ``v / c``
   is the real remaining distance only below 2.5 m/s; ``terminal_braking`` (beyond the paper)
-  lowers the bound at N by the rest of the shortest stop (``braking.py``), evaluated at the
-  previous plan's end state and re-evaluated at the new plan's (``_solve_rule``).
+  lowers the bound at N by the rest of the shortest stop (``braking.py``), evaluated where the
+  previous plan predicts this horizon's end and re-evaluated at the new plan's (``_solve_rule``).
 
 p_crash and the executed plan (``p_crash_rule = "exact"``)
 -------------------------------------------------------
@@ -80,6 +80,7 @@ from rlmpc_sumo.errors import ControllerError
 from rlmpc_sumo.sim.ego import triple_integrator
 
 BACKENDS = ("ipm", "osqp")
+BRAKING_RULES = ("grow", "fixed_point")
 P_CRASH_RULES = ("exact", "slack")
 
 
@@ -126,6 +127,8 @@ class MPCConfig:
     # the viability line (braking.py), linearised at the previous plan's end (beyond the paper)
     braking_iters: int = 3  # terminal_braking: solves per step at most (re-linearised at the end)
     braking_tol_m: float = 0.01  # [m] terminal_braking: re-solve while the charge moves more
+    braking_rule: str = "grow"  # terminal_braking: "grow" (re-solve only while the plan needs a
+    # larger charge) or "fixed_point" (while the charge moves either way; the rule before it)
     use_clarabel: bool = True  # "osqp" backend: clarabel when OSQP's answer is not certified
     clarabel_tol: float = 1e-8  # clarabel tol_gap_abs = tol_gap_rel = tol_feas
     clarabel_max_iter: int = 60  # clarabel interior-point iteration cap
@@ -138,11 +141,16 @@ class MPCConfig:
         "backend": "osqp",
         "p_crash_rule": "slack",
         "terminal_braking": False,
+        "braking_rule": "fixed_point",
     }
 
     def __post_init__(self):
         if self.braking_iters < 1 or self.braking_tol_m <= 0:
             raise ValueError("mpc.braking_iters must be >= 1 and mpc.braking_tol_m > 0")
+        if self.braking_rule not in BRAKING_RULES:
+            raise ValueError(
+                f"mpc.braking_rule must be one of {BRAKING_RULES}, got {self.braking_rule!r}"
+            )
         if self.backend not in BACKENDS:
             raise ValueError(f"mpc.backend must be one of {BACKENDS}, got {self.backend!r}")
         if self.p_crash_rule not in P_CRASH_RULES:
@@ -263,7 +271,7 @@ class MPCController:
             return self._fallback(x0, lower, upper, out.status, solve_time, out.iterations)
         self._plan_jerks = plan.jerks
         self._steps_since_plan = 0
-        self._terminal_va = (float(plan.speeds[-1]), float(plan.accels[-1]))
+        self._terminal_va = self._end_guess(plan)
         return MPCResult(
             jerk_mps3=float(plan.jerks[0]),
             positions_m=plan.positions,
@@ -285,9 +293,20 @@ class MPCController:
 
     def _solve_rule(self, x0, lower, upper) -> tuple[_Outcome, np.ndarray]:
         """The p_crash rule's outcome and the upper bounds it met. With ``terminal_braking``
-        the bound at N is lowered by the braking distance the stop point does not charge,
-        evaluated at the previous plan's end and again at the new plan's end while that moves
-        it by more than ``braking_tol_m`` (at most ``braking_iters`` solves)."""
+        the bound at N is lowered by the braking distance the stop point does not charge
+        (the *charge*), evaluated where the previous plan predicts this horizon's end
+        (`_end_guess`), then at the new plan's end (at most ``braking_iters`` solves):
+
+        * ``"grow"``: again with the plan's own charge while it needs more than it was charged
+          (by more than ``braking_tol_m``), or while it is infeasible and was charged more than
+          it needs (the smaller charge may be feasible). If the solves run out, the last plan
+          that can stop in time is executed. So every executed plan with p_crash = 0 can stop
+          before the bound at N, and a feasible step is not reported infeasible because its
+          guess over-charged it.
+        * ``"fixed_point"`` (the rule before it): again while the charge moves either way.
+          On some steps it alternates between a plan that stops (charge 0) and one that does
+          not (charge ~40 m) and may end on the one that does not, even with p_crash = 0
+          (tests/test_braking.py)."""
         cfg = self.cfg
         rule = self._solve_slack_rule if cfg.p_crash_rule == "slack" else self._solve_exact
         if not (cfg.terminal_braking and np.isfinite(upper[-1])):
@@ -295,18 +314,24 @@ class MPCController:
         va = self._terminal_va if self._terminal_va is not None else (x0[1], x0[2])
         shift = self._braking_beyond_stop_point(*va)
         last_infeasible = self._last_infeasible
+        tol, grow = cfg.braking_tol_m, cfg.braking_rule == "grow"
+        safe = None  # "grow": the last outcome whose plan can stop in time
         for _ in range(cfg.braking_iters):
             up = upper.copy()
             up[-1] -= shift
             self._last_infeasible = last_infeasible
             out = rule(x0, lower, up)
             if out.plan is None:
-                break
-            new = self._braking_beyond_stop_point(out.plan.speeds[-1], out.plan.accels[-1])
-            if abs(new - shift) <= cfg.braking_tol_m:
-                break
-            shift = new
-        return out, up
+                return out, up
+            need = self._braking_beyond_stop_point(out.plan.speeds[-1], out.plan.accels[-1])
+            if not grow and abs(need - shift) <= tol:
+                return out, up
+            if grow and need <= shift + tol:
+                safe = (out, up)
+                if not (out.p_crash and need < shift - tol):
+                    return out, up
+            shift = need
+        return safe if safe is not None else (out, up)
 
     def _solve_exact(self, x0, lower, upper) -> _Outcome:
         """Steps 1-3 of the module docstring."""
@@ -347,6 +372,16 @@ class MPCController:
             status = "osqp-inaccurate" if plan is not None else status
         p_crash = plan is not None and bool(plan.violations.max() > cfg.slack_tol_m)
         return _Outcome(plan, p_crash, "soft", status, ans.iterations, ans.polished)
+
+    def _end_guess(self, plan: _Plan) -> tuple[float, float]:
+        """(v, a) where the next step's horizon ends if this plan is kept: one step past its end
+        with its last jerk held ("grow"), or its end itself ("fixed_point"). While braking the
+        charge drops ~1 m per step, so the end itself over-charges the next step."""
+        if self.cfg.braking_rule != "grow":
+            return float(plan.speeds[-1]), float(plan.accels[-1])
+        end = np.array([plan.positions[-1], plan.speeds[-1], plan.accels[-1]])
+        x = self._A @ end + self._B * plan.jerks[-1]
+        return max(float(x[1]), 0.0), float(x[2])
 
     def _braking_beyond_stop_point(self, v: float, a: float) -> float:
         """[m] braking distance from the end state ``(v, a)`` that the stop point
