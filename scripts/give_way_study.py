@@ -24,12 +24,18 @@ from rlmpc_sumo.train.metrics import wilson
 
 HELD = {"give_way_until_passed": True}
 CREEP = {"creep_speed_mps": 3.0, "creep_brake_mps2": 5.0}
+BRAKING = {"terminal_braking": True, "braking_rule": "grow"}
 VARIANTS = {
     "paper": {},
     "held": {"constraints": HELD},
     "held_creep": {"constraints": {**HELD, **CREEP}},
-    "held_braking": {"constraints": HELD, "mpc": {"terminal_braking": True}},
-    "held_creep_braking": {"constraints": {**HELD, **CREEP}, "mpc": {"terminal_braking": True}},
+    "held_braking": {"constraints": HELD, "mpc": BRAKING},
+    "held_creep_braking": {"constraints": {**HELD, **CREEP}, "mpc": BRAKING},
+    # the braking charge's rule before "grow" (mpc.py, `_solve_rule`)
+    "held_creep_braking_fixed_point": {
+        "constraints": {**HELD, **CREEP},
+        "mpc": {**BRAKING, "braking_rule": "fixed_point"},
+    },
 }
 
 
