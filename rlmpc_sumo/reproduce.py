@@ -426,6 +426,42 @@ def _markdown(tab: pd.DataFrame) -> str:
     return "\n".join(lines) + "\n"
 
 
+def table1_markdown(tab: pd.DataFrame, conv: pd.DataFrame) -> str:
+    """The paper's Table I (success rate and CTR per agent and scenario) beside ours: final
+    checkpoints pooled over the seeds, every rate with its 95% interval, the hindsight
+    ceiling, and the episodes to convergence (median of the seeds, their range; the paper
+    reports them for the single crossing)."""
+    head = (
+        "| agent | scenario | success [95% CI] | paper | collision [95% CI] | "
+        "timeout [95% CI] | CTR [95% CI] | paper CTR | ceiling | episodes to convergence "
+        "(median [range]) | paper | seeds x test episodes |\n" + "|---" * 12 + "|\n"
+    )
+    rows = []
+    for r in tab[tab["checkpoint"] == "final"].itertuples(index=False):
+        mine = conv[(conv["controller"] == r.controller) & (conv["scenario"] == r.scenario)]
+        steps = mine["episodes_to_convergence"]
+        conv_text = (
+            f"{steps.median():,.0f} [{steps.min():,}-{steps.max():,}]" if len(steps) else "-"
+        )
+        paper_conv = PAPER_CONVERGENCE[r.controller] if r.scenario == "single" else np.nan
+        rows.append(
+            f"| {r.controller.upper()} | {r.scenario} | {_ci(r, 'success_rate')} | "
+            f"{_num(r.paper_success_rate)} | {_ci(r, 'collision_rate')} | "
+            f"{_ci(r, 'timeout_rate')} | {_ci(r, 'ctr')} | {_num(r.paper_ctr, 2)} | "
+            f"{_num(r.ceiling)} | {conv_text} | "
+            f"{'-' if pd.isna(paper_conv) else f'{paper_conv:,.0f}'} | "
+            f"{r.seeds} x {r.episodes // max(r.seeds, 1)} |"
+        )
+    return head + "\n".join(rows) + "\n" if rows else "no final evaluations yet\n"
+
+
+def _ci(row, name: str) -> str:
+    value = getattr(row, name, np.nan)
+    if pd.isna(value):
+        return "-"
+    return f"{value:.3f} [{getattr(row, name + '_lo'):.3f}, {getattr(row, name + '_hi'):.3f}]"
+
+
 def _num(value: float, digits: int = 3) -> str:
     return "-" if pd.isna(value) else f"{value:.{digits}f}"
 
@@ -435,7 +471,11 @@ def summarise(cfg: ReproduceConfig, out: Path) -> dict:
     tab = table(cfg, out)
     tab.to_csv(out / "table.csv", index=False, float_format="%.4f")
     (out / "table.md").write_text(_markdown(tab) if len(tab) else "no evaluations yet\n")
-    convergence(cfg, out).to_csv(out / "convergence.csv", index=False)
+    conv = convergence(cfg, out)
+    conv.to_csv(out / "convergence.csv", index=False)
+    (out / "table1.md").write_text(
+        table1_markdown(tab, conv) if len(tab) else "no evaluations yet\n"
+    )
     dcross(cfg, out).to_csv(out / "dcross.csv", index=False, float_format="%.4f")
     curves(cfg, out)
     result = {"rows": len(tab)}

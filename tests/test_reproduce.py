@@ -296,3 +296,33 @@ def test_committed_run_configs_still_describe_their_results(config, folder):
     path = results / "configs" / f"{config}.toml"
     cfg = with_overrides(ReproduceConfig(), load_toml(path), str(path))
     _check_same_config(cfg, results / folder)
+
+
+def test_table1_puts_each_rate_with_its_interval_beside_the_paper():
+    from rlmpc_sumo.reproduce import table1_markdown
+
+    row = {"controller": "mpc", "scenario": "single", "checkpoint": "final", "seeds": 3}
+    row |= {"episodes": 900, "ceiling": 0.99, "paper_success_rate": 0.973, "paper_ctr": 0.45}
+    for name, (v, lo, hi) in {
+        "success_rate": (0.95, 0.93, 0.97),
+        "collision_rate": (0.04, 0.02, 0.06),
+        "timeout_rate": (0.01, 0.0, 0.02),
+        "ctr": (0.8, 0.6, 1.0),
+    }.items():
+        row |= {name: v, f"{name}_lo": lo, f"{name}_hi": hi}
+    best = row | {"checkpoint": "best", "success_rate": 0.5}
+    conv = pd.DataFrame(
+        {
+            "controller": ["mpc"] * 3,
+            "scenario": ["single"] * 3,
+            "episodes_to_convergence": [6000, 7500, 9000],
+        }
+    )
+    text = table1_markdown(pd.DataFrame([row, best]), conv)
+    lines = text.strip().splitlines()
+    assert len(lines) == 3  # header, rule, the final checkpoint only
+    assert lines[2] == (
+        "| MPC | single | 0.950 [0.930, 0.970] | 0.973 | 0.040 [0.020, 0.060] | "
+        "0.010 [0.000, 0.020] | 0.800 [0.600, 1.000] | 0.45 | 0.990 | 7,500 [6,000-9,000] | "
+        "10,000 | 3 x 300 |"
+    )
