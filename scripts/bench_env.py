@@ -4,7 +4,8 @@
 
 Two action policies: uniformly random over the allowed actions (many infeasible MPC problems)
 and always take way. Reports the median over episodes of control steps per wall second, and
-the MPC's solve-time median/p99. Three egos: SM, the MPC with the paper's give way (`mpc`), and
+the MPC's solve-time median/p99 and the share of its control steps solved more than once.
+Three egos: SM, the MPC with the paper's give way (`mpc`), and
 the MPC of `train` / `reproduce` (`mpc-safe`: the safe give way, whose braking terminal
 condition may solve up to 3 times per step; docs/design.md, "MPC give way").
 """
@@ -30,7 +31,7 @@ def env_config(ego: str, scenario: str) -> EnvConfig:
 def run(ego: str, scenario: str, episodes: int, policy: str) -> dict:
     env = IntersectionEnv(env_config(ego, scenario))
     rng = np.random.default_rng(0)
-    rates, solves = [], []
+    rates, solves, counts = [], [], []
     try:
         for ep in range(episodes):
             _, info = env.reset(seed=ep)
@@ -43,12 +44,14 @@ def run(ego: str, scenario: str, episodes: int, policy: str) -> dict:
                     break
             rates.append(env.sim.step_count / (time.perf_counter() - t0))
             solves.extend(env.stats.solve_times_s)
+            counts.extend(env.stats.solves)
     finally:
         env.close()
     out = {"steps_per_s": statistics.median(rates)}
     if solves:
         ms = np.asarray(solves) * 1e3
         out.update(solve_median_ms=float(np.median(ms)), solve_p99_ms=float(np.percentile(ms, 99)))
+        out["resolved_share"] = float(np.mean(np.asarray(counts) > 1))  # steps solved > once
     return out
 
 
@@ -60,7 +63,7 @@ def main() -> None:
     print(f"scenario {args.scenario}, {args.episodes} episodes per row, 1 process")
     print(
         f"{'controller':>10} {'policy':>9} {'ctrl steps/s':>13} {'solve med ms':>13} "
-        f"{'solve p99 ms':>13}"
+        f"{'solve p99 ms':>13} {'re-solved':>10}"
     )
     results = {}
     for policy in ("random", "take_way"):
@@ -70,7 +73,8 @@ def main() -> None:
             print(
                 f"{controller:>10} {policy:>9} {r['steps_per_s']:13,.0f} "
                 f"{r.get('solve_median_ms', float('nan')):13.3f} "
-                f"{r.get('solve_p99_ms', float('nan')):13.2f}"
+                f"{r.get('solve_p99_ms', float('nan')):13.2f} "
+                f"{r.get('resolved_share', float('nan')):10.1%}"
             )
     for policy in ("random", "take_way"):
         for mpc in ("mpc", "mpc-safe"):

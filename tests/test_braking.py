@@ -64,9 +64,10 @@ def test_terminal_braking_reports_a_line_closer_than_the_shortest_stop_at_once()
     assert crashes == 0  # the stop point alone does not see it yet
 
 
-def _stops_beyond_the_line(braking_rule: str) -> tuple[int, int]:
-    """(feasible steps, feasible steps whose plan cannot stop before the bound at N): the MPC
-    ego under random actions, double crossing, episode seed 3 (it has such steps)."""
+def _stops_beyond_the_line(braking_rule: str) -> tuple[int, int, float]:
+    """(feasible steps, feasible steps whose plan cannot stop before the bound at N, share of
+    the steps with a finite bound at N solved more than once): the MPC ego under random
+    actions, double crossing, episode seed 3 (it has such steps)."""
     from dataclasses import replace
 
     from rlmpc_sumo.env import IntersectionEnv
@@ -75,10 +76,12 @@ def _stops_beyond_the_line(braking_rule: str) -> tuple[int, int]:
     cfg = chosen_env()
     mpc_cfg = replace(cfg.mpc, braking_rule=braking_rule)
     env = IntersectionEnv(replace(cfg, scenario="double", controller="mpc", mpc=mpc_cfg))
-    ctrl_solve, seen = MPCController.solve, []
+    ctrl_solve, seen, solves = MPCController.solve, [], []
 
     def solve(self, x0, lower, upper):
         r = ctrl_solve(self, x0, lower, upper)
+        if np.isfinite(upper[-1]):
+            solves.append(r.solves)
         if np.isfinite(upper[-1]) and not r.p_crash:
             v, a = r.speeds_mps[-1], r.accels_mps2[-1]
             reach = r.positions_m[-1] + max(braking_distance(v, a, J, A_MIN), v / 2.0)
@@ -98,12 +101,15 @@ def _stops_beyond_the_line(braking_rule: str) -> tuple[int, int]:
         MPCController.solve = ctrl_solve
         env.close()
     over = np.asarray(seen) > MPCConfig().braking_tol_m + 1e-3
-    return len(seen), int(over.sum())
+    assert 1 <= min(solves) and max(solves) <= MPCConfig().braking_iters
+    return len(seen), int(over.sum()), float(np.mean(np.asarray(solves) > 1))
 
 
 def test_grown_braking_charge_never_leaves_a_feasible_plan_unable_to_stop():
-    feasible, unable = _stops_beyond_the_line("grow")
+    feasible, unable, resolved = _stops_beyond_the_line("grow")
     assert feasible >= 10 and unable == 0
-    # the rule before it alternates on some steps and may end on the plan that cannot stop
-    feasible, unable = _stops_beyond_the_line("fixed_point")
+    # the rule before it alternates on some steps and may end on the plan that cannot stop;
+    # guessing at its end (not one step past it) also re-solves more often
+    feasible, unable, resolved_before = _stops_beyond_the_line("fixed_point")
     assert feasible >= 10 and unable >= 1
+    assert resolved < resolved_before

@@ -179,6 +179,7 @@ class MPCResult:
     cost: float  # paper eq. 2 of the plan, without the slack penalty (nan for the fallback)
     iterations: int  # solver iterations, all phases
     polished: bool  # True if the plan is OSQP's polished, certified answer
+    solves: int = 1  # p_crash-rule solves this step (terminal_braking: up to braking_iters)
 
 
 @dataclass
@@ -263,12 +264,14 @@ class MPCController:
         """Plan from state ``x0 = [p, v, a]`` under position bounds for k = 0..N (k = 0 ignored)."""
         x0, lower, upper = self._checked(x0, lower, upper)
         t0 = time.perf_counter()
-        out, upper = self._solve_rule(x0, lower, upper)
+        out, upper, solves = self._solve_rule(x0, lower, upper)
         solve_time = time.perf_counter() - t0
         self._last_infeasible = out.p_crash
         plan = out.plan
         if plan is None:
-            return self._fallback(x0, lower, upper, out.status, solve_time, out.iterations)
+            result = self._fallback(x0, lower, upper, out.status, solve_time, out.iterations)
+            result.solves = solves
+            return result
         self._plan_jerks = plan.jerks
         self._steps_since_plan = 0
         self._terminal_va = self._end_guess(plan)
@@ -289,13 +292,15 @@ class MPCController:
             cost=self._plan_cost(plan),
             iterations=out.iterations,
             polished=out.polished,
+            solves=solves,
         )
 
-    def _solve_rule(self, x0, lower, upper) -> tuple[_Outcome, np.ndarray]:
-        """The p_crash rule's outcome and the upper bounds it met. With ``terminal_braking``
-        the bound at N is lowered by the braking distance the stop point does not charge
-        (the *charge*), evaluated where the previous plan predicts this horizon's end
-        (`_end_guess`), then at the new plan's end (at most ``braking_iters`` solves):
+    def _solve_rule(self, x0, lower, upper) -> tuple[_Outcome, np.ndarray, int]:
+        """The p_crash rule's outcome, the upper bounds it met and the solves it took. With
+        ``terminal_braking`` the bound at N is lowered by the braking distance the stop point
+        does not charge (the *charge*), evaluated where the previous plan predicts this
+        horizon's end (`_end_guess`), then at the new plan's end (at most ``braking_iters``
+        solves):
 
         * ``"grow"``: again with the plan's own charge while it needs more than it was charged
           (by more than ``braking_tol_m``), or while it is infeasible and was charged more than
@@ -310,28 +315,28 @@ class MPCController:
         cfg = self.cfg
         rule = self._solve_slack_rule if cfg.p_crash_rule == "slack" else self._solve_exact
         if not (cfg.terminal_braking and np.isfinite(upper[-1])):
-            return rule(x0, lower, upper), upper
+            return rule(x0, lower, upper), upper, 1
         va = self._terminal_va if self._terminal_va is not None else (x0[1], x0[2])
         shift = self._braking_beyond_stop_point(*va)
         last_infeasible = self._last_infeasible
         tol, grow = cfg.braking_tol_m, cfg.braking_rule == "grow"
         safe = None  # "grow": the last outcome whose plan can stop in time
-        for _ in range(cfg.braking_iters):
+        for solves in range(1, cfg.braking_iters + 1):
             up = upper.copy()
             up[-1] -= shift
             self._last_infeasible = last_infeasible
             out = rule(x0, lower, up)
             if out.plan is None:
-                return out, up
+                return out, up, solves
             need = self._braking_beyond_stop_point(out.plan.speeds[-1], out.plan.accels[-1])
             if not grow and abs(need - shift) <= tol:
-                return out, up
+                return out, up, solves
             if grow and need <= shift + tol:
                 safe = (out, up)
                 if not (out.p_crash and need < shift - tol):
-                    return out, up
+                    return out, up, solves
             shift = need
-        return safe if safe is not None else (out, up)
+        return (*(safe or (out, up)), solves)
 
     def _solve_exact(self, x0, lower, upper) -> _Outcome:
         """Steps 1-3 of the module docstring."""

@@ -319,8 +319,10 @@ class EpisodeStats:
     p_crash_steps: int = 0  # control steps with p_crash = 1
     fallbacks: int = 0  # control steps on the MPC's safe fallback
     solve_times_s: list[float] = field(default_factory=list)
+    solves: list[int] = field(default_factory=list)  # p_crash-rule solves per control step
 
     def record_solve(self, out) -> None:
         self.p_crash_steps += int(out.p_crash > 0)
         self.fallbacks += int(out.fallback)
         self.solve_times_s.append(out.solve_time_s)
+        self.solves.append(out.solves)
