@@ -5,9 +5,10 @@
 Two action policies: uniformly random over the allowed actions (many infeasible MPC problems)
 and always take way. Reports the median over episodes of control steps per wall second, and
 the MPC's solve-time median/p99 and the share of its control steps solved more than once.
-Three egos: SM, the MPC with the paper's give way (`mpc`), and
-the MPC of `train` / `reproduce` (`mpc-safe`: the safe give way, whose braking terminal
-condition may solve up to 3 times per step; docs/design.md, "MPC give way").
+Four egos: SM; the MPC with the paper's give way (`mpc`); the MPC of `train` / `reproduce`
+(`mpc-safe`: the safe give way, whose braking terminal condition may solve up to 3 times per
+step; docs/design.md, "MPC give way"); and the same with the braking rule before "grow"
+(`mpc-safe-fp`).
 """
 
 import argparse
@@ -20,11 +21,17 @@ import numpy as np
 from rlmpc_sumo.env import EnvConfig, IntersectionEnv
 from rlmpc_sumo.train.trainer import chosen_env
 
+EGOS = ("sm", "mpc", "mpc-safe", "mpc-safe-fp")
+
 
 def env_config(ego: str, scenario: str) -> EnvConfig:
-    """sm, mpc: the paper's env; mpc-safe: the MPC with the train/reproduce defaults."""
-    if ego == "mpc-safe":
-        return replace(chosen_env(), scenario=scenario, controller="mpc")
+    """sm, mpc: the paper's env; mpc-safe: the MPC with the train/reproduce defaults;
+    mpc-safe-fp: the same with the braking rule before "grow" (`mpc.braking_rule`)."""
+    if ego.startswith("mpc-safe"):
+        cfg = replace(chosen_env(), scenario=scenario, controller="mpc")
+        if ego == "mpc-safe-fp":
+            cfg = replace(cfg, mpc=replace(cfg.mpc, braking_rule="fixed_point"))
+        return cfg
     return EnvConfig(scenario=scenario, controller=ego)
 
 
@@ -67,7 +74,7 @@ def main() -> None:
     )
     results = {}
     for policy in ("random", "take_way"):
-        for controller in ("sm", "mpc", "mpc-safe"):
+        for controller in EGOS:
             r = run(controller, args.scenario, args.episodes, policy)
             results[(controller, policy)] = r
             print(
@@ -77,7 +84,7 @@ def main() -> None:
                 f"{r.get('resolved_share', float('nan')):10.1%}"
             )
     for policy in ("random", "take_way"):
-        for mpc in ("mpc", "mpc-safe"):
+        for mpc in EGOS[1:]:
             ratio = results[("sm", policy)]["steps_per_s"] / results[(mpc, policy)]["steps_per_s"]
             print(f"SM/{mpc} steps/s ratio ({policy}): {ratio:.1f}x")
 
