@@ -326,3 +326,16 @@ def test_table1_puts_each_rate_with_its_interval_beside_the_paper():
         "0.010 [0.000, 0.020] | 0.800 [0.600, 1.000] | 0.45 | 0.990 | 7,500 [6,000-9,000] | "
         "10,000 | 3 x 300 |"
     )
+
+
+def test_the_switch_cost_mpc_confirmation_config_resolves():
+    from pathlib import Path
+
+    from rlmpc_sumo.config import load_toml, with_overrides
+
+    path = Path(__file__).resolve().parents[1] / "results/configs/confirm_mpc_switch.toml"
+    cfg = with_overrides(ReproduceConfig(), load_toml(path), str(path))
+    env = cfg.train.env
+    assert (cfg.controllers, cfg.scenarios, cfg.episodes) == (("mpc",), ("single",), 10_000)
+    assert env.reward.switch_cost == 0.02 and env.observation.previous_action
+    assert env.mpc.terminal_braking and env.mpc.braking_rule == "grow"  # the safe give way
