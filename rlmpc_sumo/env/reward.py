@@ -9,8 +9,8 @@ are scaled with tau_m to keep the episode total in [-2, 1]. Read literally f is 
 predicted crash and unbounded as tau -> t_pred or tau -> 0, so it cannot keep that bound. We
 keep its intent: a penalty, scaled by the episode timeout, whose sum over a whole episode is at
 most alpha + beta = 1 in magnitude (the shaped time never exceeds tau_m). With the terminal
-reward in [-1, 1], the episode total lies in [-2, 1] (tested; a switch cost, below, adds
-at most its value per decision to the lower bound). p_crash and p_comf of a decision
+reward in [-1, 1], the episode total lies in [-2, 1] (tested; a switch cost, below, lowers the
+lower bound by its value per switch). p_crash and p_comf of a decision
 are the maximum and the mean over its control steps. The SM agent has no plan: its shaping is 0.
 
 Beyond the paper (`switch_cost`, 0 by default): a decision whose executed action differs from
