@@ -409,17 +409,12 @@ def _markdown(tab: pd.DataFrame) -> str:
         "|---" * (13 + len(lead)) + "|",
     ]
     for _, r in tab.iterrows():
-        ctr = (
-            f"{r['ctr']:.3f} [{r['ctr_lo']:.3f}, {r['ctr_hi']:.3f}]"
-            if "ctr" in r and pd.notna(r.get("ctr"))
-            else "-"
-        )
         lines.append(
             "| "
             + "".join(f"{r[k]} | " for k in lead)
-            + f"{r.controller} | {r.scenario} | {r.checkpoint} | {r.success_rate:.3f} "
-            f"[{r.success_rate_lo:.3f}, {r.success_rate_hi:.3f}] | {r.paper_success_rate:.3f} | "
-            f"{r.collision_rate:.3f} | {r.timeout_rate:.3f} | {ctr} | {r.paper_ctr:.2f} | "
+            + f"{r.controller} | {r.scenario} | {r.checkpoint} | {_ci(r, 'success_rate')} | "
+            f"{r.paper_success_rate:.3f} | {r.collision_rate:.3f} | {r.timeout_rate:.3f} | "
+            f"{_ci(r, 'ctr')} | {r.paper_ctr:.2f} | "
             f"{_num(r.ceiling)} | {_num(r.success_of_ceiling)} | {_num(r.switches_median, 1)} | "
             f"{r.seeds if r.seeds else 'fixed'} x {r.episodes // max(r.seeds, 1)} |"
         )
@@ -456,6 +451,7 @@ def table1_markdown(tab: pd.DataFrame, conv: pd.DataFrame) -> str:
 
 
 def _ci(row, name: str) -> str:
+    """``value [lo, hi]`` of a table row's rate (a named tuple or a Series); "-" if absent."""
     value = getattr(row, name, np.nan)
     if pd.isna(value):
         return "-"

@@ -124,9 +124,9 @@ class MPCConfig:
     active_tol: float = 1e-6  # [row units] a row counts as active this close to its bound
     terminal_stop_distance: bool = True  # upper bound at N on p_N + v_N / c (see docstring)
     terminal_braking: bool = False  # the bound at N also charges the braking distance above
-    # the viability line (braking.py), linearised at the previous plan's end (beyond the paper)
+    # the viability line (braking.py), guessed from the previous plan (beyond the paper)
     braking_iters: int = 3  # terminal_braking: solves per step at most (re-linearised at the end)
-    braking_tol_m: float = 0.01  # [m] terminal_braking: re-solve while the charge moves more
+    braking_tol_m: float = 0.01  # [m] terminal_braking: re-solve when the charge is off by more
     braking_rule: str = "grow"  # terminal_braking: "grow" (re-solve only while the plan needs a
     # larger charge) or "fixed_point" (while the charge moves either way; the rule before it)
     use_clarabel: bool = True  # "osqp" backend: clarabel when OSQP's answer is not certified
