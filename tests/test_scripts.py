@@ -3,6 +3,7 @@
 import importlib.util
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -207,3 +208,62 @@ def test_hysteresis_study_pools_runs_per_margin_and_resumes(tmp_path):
     before = summary.stat().st_mtime_ns
     again = study.evaluations([ckpt], [0.0, 10.0], tmp_path / "h", episodes=3, seed=7, workers=1)
     assert summary.stat().st_mtime_ns == before and again.equals(eps)  # read, not re-run
+
+
+def test_ensemble_of_one_checkpoint_is_its_own_greedy_evaluation(tmp_path):
+    from dataclasses import replace
+
+    from rlmpc_sumo.train.evaluate import evaluate
+    from rlmpc_sumo.train.trainer import TrainConfig, chosen_dqn, chosen_env, train
+
+    study = _script("ensemble_study")
+    env = replace(chosen_env(), scenario="single", controller="sm")
+    dqn = replace(chosen_dqn(), learning_starts=20, epsilon_decay_episodes=4)
+    for seed in (1, 2):
+        cfg = TrainConfig(
+            episodes=6, workers=1, eval_every=6, eval_episodes=2, env=env, dqn=dqn, seed=seed
+        )
+        train(cfg, tmp_path / f"r{seed}", show_progress=False)
+    ckpts = [tmp_path / f"r{s}" / "checkpoints" / "latest.pt" for s in (1, 2)]
+    evaluate(ckpts[0], tmp_path / "greedy", None, 4, 7, 1, show_progress=False)
+    study.run(ckpts[:1], tmp_path / "one", episodes=4, seed=7)
+    greedy, one = (pd.read_csv(tmp_path / d / "episodes.csv") for d in ("greedy", "one"))
+    same = ["outcome", "action_sequence", "episode_time_s", "min_gap_m"]
+    assert greedy[same].equals(one[same])
+
+    two = study.run(ckpts, tmp_path / "two", episodes=4, seed=7)
+    assert two["n_episodes"] == 4 and 0.0 <= two["success_rate"] <= 1.0
+    with pytest.raises(RlmpcError, match="another env"):
+        other = replace(env, controller="mpc")
+        cfg = TrainConfig(episodes=2, workers=1, eval_every=2, eval_episodes=1, env=other, dqn=dqn)
+        train(cfg, tmp_path / "mpc", show_progress=False)
+        study.load_ensemble([ckpts[0], tmp_path / "mpc" / "checkpoints" / "latest.pt"])
+
+
+def test_compare_agents_pairs_the_same_test_episodes(tmp_path):
+    study = _script("compare_agents")
+    outcomes = {  # 4 test episodes; episode 3 is failed by every seed of both agents
+        "mpc_single_s1": ["success", "success", "collision", "collision"],
+        "mpc_single_s2": ["success", "success", "success", "timeout"],
+        "sm_single_s1": ["success", "collision", "success", "collision"],
+        "sm_single_s2": ["success", "collision", "collision", "collision"],
+    }
+    for run, rows in outcomes.items():
+        folder = tmp_path / "evals" / f"{run}_final"
+        folder.mkdir(parents=True)
+        frame = pd.DataFrame({"episode": range(4), "n_cars": 1, "intentions": "take_way"})
+        frame.assign(outcome=rows).to_csv(folder / "episodes.csv", index=False)
+    row = study.compare(tmp_path, "single", "final", n=200)
+    assert row["success mpc - sm"].startswith("+0.250 [")  # 5/8 - 3/8
+    assert row["collision mpc - sm"].startswith("-0.375 [")  # 2/8 - 5/8
+    assert (row["failed by every seed: both"], row["only mpc"], row["only sm"]) == (1, 0, 1)
+    assert study.compare(tmp_path, "double", "final") is None  # no evaluation: no row
+    lo, hi = study.paired_difference(
+        np.ones((5, 2)), np.zeros((5, 3)), 50, np.random.default_rng(0)
+    )[1:]
+    assert lo == hi == 1.0
+
+    moved = tmp_path / "evals" / "sm_single_s2_final" / "episodes.csv"
+    pd.read_csv(moved).assign(episode=[4, 5, 6, 7]).to_csv(moved, index=False)
+    with pytest.raises(RlmpcError, match="not the same"):
+        study.compare(tmp_path, "single", "final")
