@@ -10,7 +10,10 @@ own greedy evaluation, episode for episode (tested).
         --checkpoints results/protocol_v2/runs/sm_single_s*/checkpoints/final.pt
 
 Writes episodes.csv (the columns of `rlmpc-sumo evaluate`), summary.json and run.json into
-`--out`; test episodes: seed set 7, as `reproduce` scores its checkpoints.
+`--out`; test episodes: seed set 7, as `reproduce` scores its checkpoints. Several ensembles
+(e.g. one per seed) pooled, with the reproduce tables' two-level bootstrap interval:
+
+    python scripts/ensemble_study.py --pool results/protocol_v2/ensemble/sm_single_s*_best_final
 """
 
 import argparse
@@ -25,6 +28,7 @@ from rlmpc_sumo.config import to_dict
 from rlmpc_sumo.env import IntersectionEnv
 from rlmpc_sumo.errors import ConfigError, RlmpcError
 from rlmpc_sumo.record.records import EPISODE_COLUMNS, CsvAppender
+from rlmpc_sumo.reproduce import bootstrap_rate
 from rlmpc_sumo.rundir import prepare_run_dir, write_run_info
 from rlmpc_sumo.train.episodes import DECISION_COLUMNS, episode_seed, run_episode
 from rlmpc_sumo.train.evaluate import load_policy
@@ -86,13 +90,31 @@ def run(checkpoints: list[Path], out: Path, episodes: int, seed: int) -> dict:
     return summary
 
 
+def pooled(folders: list[Path]) -> str:
+    """Success and collision of several ensembles' episodes.csv, pooled (runs, then episodes)."""
+    frames = [pd.read_csv(Path(f) / "episodes.csv") for f in folders]
+    parts = [f"{len(frames)} x {len(frames[0])} episodes:"]
+    for name in ("success", "collision"):
+        per_run = [(f.outcome == name).to_numpy(float) for f in frames]
+        rate, lo, hi = bootstrap_rate(per_run, 2000, np.random.default_rng(0))
+        parts.append(f"{name} {rate:.3f} [{lo:.3f}, {hi:.3f}]")
+    per_run = " / ".join(f"{(f.outcome == 'success').mean():.3f}" for f in frames)
+    return " ".join(parts) + f" (success per run {per_run})"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--checkpoints", type=Path, nargs="+", required=True)
-    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--checkpoints", type=Path, nargs="+")
+    ap.add_argument("--out", type=Path)
+    ap.add_argument("--pool", type=Path, nargs="+", help="ensemble folders to pool instead")
     ap.add_argument("--episodes", type=int, default=300)
     ap.add_argument("--seed", type=int, default=7, help="test seed set (reproduce's: 7)")
     args = ap.parse_args()
+    if args.pool:
+        print(pooled(args.pool))
+        return
+    if not (args.checkpoints and args.out):
+        ap.error("give --checkpoints and --out (or --pool)")
     try:
         s = run(args.checkpoints, args.out, args.episodes, args.seed)
     except RlmpcError as err:

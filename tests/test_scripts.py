@@ -233,6 +233,8 @@ def test_ensemble_of_one_checkpoint_is_its_own_greedy_evaluation(tmp_path):
 
     two = study.run(ckpts, tmp_path / "two", episodes=4, seed=7)
     assert two["n_episodes"] == 4 and 0.0 <= two["success_rate"] <= 1.0
+    rate = (greedy.outcome == "success").mean()
+    assert study.pooled([tmp_path / "one"] * 2).startswith(f"2 x 4 episodes: success {rate:.3f} [")
     with pytest.raises(RlmpcError, match="another env"):
         other = replace(env, controller="mpc")
         cfg = TrainConfig(episodes=2, workers=1, eval_every=2, eval_episodes=1, env=other, dqn=dqn)
