@@ -16,7 +16,8 @@ are the DESIGN.md stand-ins unless marked "paper". The learner update is:
 Options beyond the 2018 learner, each a field below with its source: the loss, a discount
 given as a time constant (`gamma_horizon_s`, so that another decision period keeps the same
 horizon), prioritized and outcome-balanced sequence replay (replay.py), a dueling head
-(network.py). Defaults: see each field.
+(network.py), an ensemble of Q-networks acting on their mean Q (network.py `QEnsemble`;
+the learner trains each member on its own TD targets). Defaults: see each field.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from rlmpc_sumo.agent.network import LSTMState, QNetConfig, QNetwork, masked_q
+from rlmpc_sumo.agent.network import LSTMState, QNetConfig, build_q_network, masked_q
 from rlmpc_sumo.agent.replay import SequenceBatch
 from rlmpc_sumo.config import from_dict
 from rlmpc_sumo.errors import CheckpointError, ConfigError
@@ -346,7 +347,7 @@ class DQNAgent:
         self.last_q: np.ndarray | None = None  # raw Q of the last `act` call (diagnostics)
         self.seed = int(seed)
         self.generator = torch.Generator().manual_seed(self.seed)
-        self.online = QNetwork(self.net_cfg, generator=self.generator)
+        self.online = build_q_network(self.net_cfg, generator=self.generator)
         self.target = copy.deepcopy(self.online)
         self.target.requires_grad_(False)
         self.optimizer = torch.optim.Adam(self.online.parameters(), lr=self.cfg.lr)
@@ -409,30 +410,33 @@ class DQNAgent:
     def compute_td(self, batch: SequenceBatch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Q(s, a) of the learning steps (with grad), their TD targets and the valid mask.
 
-        All three have shape ``(B, seq_len)``. Burn-in steps run under ``no_grad`` and only
-        provide the LSTM state; the target net runs over the whole window.
+        ``q_sa`` and the targets have shape ``(B, seq_len, K)``, one column per ensemble
+        member (K = ``ensemble_size``, 1 for the paper's network): each member's target
+        comes from its own online (Double DQN argmax) and target members. The valid mask is
+        ``(B, seq_len)``. Burn-in steps run under ``no_grad`` and only provide the LSTM
+        state; the target net runs over the whole window.
         """
         bi, n, length = batch.burn_in, batch.lookahead + 1, batch.seq_len
         obs, resets = batch.obs, batch.resets
         with torch.no_grad():
-            q_tgt, _ = self.target(obs, resets=resets)  # (B, W+1, A)
+            q_tgt, _ = self.target.member_q(obs, resets=resets)  # (B, W+1, K, A)
             state = None
             if bi > 0:
-                _, state = self.online(obs[:, :bi], resets=resets[:, :bi])
-        q_on, _ = self.online(obs[:, bi:], state, resets=resets[:, bi:])  # (B, L+n, A)
-        actions = batch.actions[:, bi : bi + length]
-        q_sa = q_on[:, :length].gather(-1, actions.unsqueeze(-1)).squeeze(-1)  # (B, L)
+                _, state = self.online.member_q(obs[:, :bi], resets=resets[:, :bi])
+        q_on, _ = self.online.member_q(obs[:, bi:], state, resets=resets[:, bi:])  # (B,L+n,K,A)
+        actions = batch.actions[:, bi : bi + length, None, None].expand(-1, -1, q_on.shape[2], 1)
+        q_sa = q_on[:, :length].gather(-1, actions).squeeze(-1)  # (B, L, K)
         with torch.no_grad():
             v_next = bootstrap_values(
                 q_on[:, 1:].detach(),
                 q_tgt[:, bi + 1 :],
-                batch.masks[:, bi + 1 :],
+                batch.masks[:, bi + 1 :, None],  # the same mask for every member
                 self.cfg.double_dqn,
-            )
-            targets = n_step_targets(
-                batch.rewards[:, bi:],
-                batch.dones[:, bi:],
-                batch.ends[:, bi:],
+            )  # (B, L+n-1, K)
+            targets = n_step_targets(  # per-transition terms broadcast over the members
+                batch.rewards[:, bi:, None],
+                batch.dones[:, bi:, None],
+                batch.ends[:, bi:, None],
                 v_next,
                 self.gamma,
                 n,
@@ -440,8 +444,14 @@ class DQNAgent:
         return q_sa, targets, batch.valid[:, bi : bi + length]
 
     def update(self, batch: SequenceBatch) -> dict[str, Any]:
-        """One Double-DQN step on a batch of windows; returns ``loss``, ``q_mean`` and the
-        windows' new ``priorities`` (numpy, for a prioritized replay)."""
+        """One Double-DQN step on a batch of windows; returns ``loss`` and ``q_mean`` (means
+        over the ensemble members) and the windows' new ``priorities`` (numpy, for a
+        prioritized replay; from the members' mean |TD|).
+
+        An ensemble's loss is the sum of its members' losses: a member's gradient comes from
+        its own loss only, and is clipped on its own, so members train as separate runs on
+        the same batches would.
+        """
         q_sa, targets, valid = self.compute_td(batch)
         n_valid = valid.sum().clamp(min=1.0)
         if self.cfg.loss == "mse":
@@ -449,19 +459,20 @@ class DQNAgent:
         else:
             per_step = F.huber_loss(q_sa, targets, reduction="none", delta=self.cfg.huber_delta)
         weights = valid if batch.weights is None else valid * batch.weights.unsqueeze(-1)
-        loss = (per_step * weights).sum() / n_valid
+        member_loss = (per_step * weights.unsqueeze(-1)).sum(dim=(0, 1)) / n_valid  # (K,)
         self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
+        member_loss.sum().backward()
         if self.cfg.grad_clip_norm > 0:
-            torch.nn.utils.clip_grad_norm_(self.online.parameters(), self.cfg.grad_clip_norm)
+            for params in self.online.member_parameters():
+                torch.nn.utils.clip_grad_norm_(params, self.cfg.grad_clip_norm)
         self.optimizer.step()
         self.n_updates += 1
         if self.n_updates % self.cfg.target_update_every == 0:
             self.sync_target()
-        td = (q_sa.detach() - targets).abs()
+        td = (q_sa.detach() - targets).abs().mean(dim=-1)
         return {
-            "loss": float(loss.detach()),
-            "q_mean": float((q_sa.detach() * valid).sum() / n_valid),
+            "loss": float(member_loss.detach().mean()),
+            "q_mean": float((q_sa.detach().mean(dim=-1) * valid).sum() / n_valid),
             "priorities": window_priorities(td, valid, self.cfg.priority_eta),
         }
 

@@ -62,16 +62,19 @@ class QNetConfig:
     """Activation of h1, h2, h3: "tanh" (paper) or "relu"."""
     dueling: bool = False
     """Dueling head Q = V + A - mean(A) (beyond the paper, Wang et al. 2016); False = WQ h4."""
+    ensemble_size: int = 1
+    """Independent Q-networks trained on the same replay, acting on their mean Q (beyond the
+    paper, `QEnsemble`); 1 = the paper's single network."""
 
-    # configs saved before this field existed ran with this value (config.from_dict)
-    LEGACY_VALUES: ClassVar[dict] = {"dueling": False}
+    # configs saved before these fields existed ran with these values (config.from_dict)
+    LEGACY_VALUES: ClassVar[dict] = {"dueling": False, "ensemble_size": 1}
 
     def __post_init__(self) -> None:
         for name in ("n_slots", "n_features", "hidden_1", "hidden_2", "hidden_3"):
             if int(getattr(self, name)) < 1:
                 raise ConfigError(f"QNetConfig.{name} must be >= 1, got {getattr(self, name)}")
-        if self.lstm_size < 1 or self.n_actions < 1:
-            raise ConfigError("QNetConfig.lstm_size and n_actions must be >= 1")
+        if self.lstm_size < 1 or self.n_actions < 1 or self.ensemble_size < 1:
+            raise ConfigError("QNetConfig.lstm_size, n_actions and ensemble_size must be >= 1")
         if self.activation not in _ACTIVATIONS:
             raise ConfigError(
                 f"QNetConfig.activation must be one of {sorted(_ACTIVATIONS)}, "
@@ -183,9 +186,77 @@ class QNetwork(nn.Module):
             outs.append(out)
         return self.q_head(torch.cat(outs, dim=1)), (h, c)
 
+    def member_q(
+        self,
+        obs: torch.Tensor,
+        state: LSTMState | None = None,
+        resets: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, LSTMState]:
+        """`forward` with a member axis of size 1: ``(B, T, 1, n_actions)`` (see `QEnsemble`)."""
+        q, state = self(obs, state, resets)
+        return q.unsqueeze(-2), state
+
+    def member_parameters(self) -> list[list[nn.Parameter]]:
+        """All parameters as one member (see `QEnsemble.member_parameters`)."""
+        return [list(self.parameters())]
+
     def q_head(self, h4: torch.Tensor) -> torch.Tensor:
         """Q from the LSTM output: WQ h4 + b4, or V + A - mean(A) with the dueling head."""
         q = self.head(h4)
         if self.value is None:
             return q
         return self.value(h4) + q - q.mean(dim=-1, keepdim=True)
+
+
+class QEnsemble(nn.Module):
+    """``ensemble_size`` independent `QNetwork` members; Q is their mean (beyond the paper).
+
+    Members share nothing but the data: each has its own initial weights (drawn one after
+    the other from the same generator) and, in the learner, its own TD targets from its own
+    target member (dqn.py). Acting on the mean Q of independently trained networks removed
+    most of the seed-to-seed failures in results/protocol_v2/ensemble; this trains the
+    members inside one run, on one replay (Osband et al. 2016, Bootstrapped DQN, found random
+    initialisation alone diverse enough; Anschel et al. 2017 average Q-networks likewise).
+
+    The LSTM state stacks the members' states: ``(h, c)`` each ``(ensemble_size, B, lstm)``.
+    """
+
+    def __init__(self, cfg: QNetConfig, generator: torch.Generator | None = None):
+        super().__init__()
+        self.cfg = cfg
+        self.members = nn.ModuleList(QNetwork(cfg, generator) for _ in range(cfg.ensemble_size))
+
+    def member_q(
+        self,
+        obs: torch.Tensor,
+        state: LSTMState | None = None,
+        resets: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, LSTMState]:
+        """Every member's Q: ``(B, T, ensemble_size, n_actions)`` and the stacked state."""
+        qs, hs, cs = [], [], []
+        for k, member in enumerate(self.members):
+            sub = None if state is None else (state[0][k : k + 1], state[1][k : k + 1])
+            q, (h, c) = member(obs, sub, resets)
+            qs.append(q)
+            hs.append(h)
+            cs.append(c)
+        return torch.stack(qs, dim=-2), (torch.cat(hs), torch.cat(cs))
+
+    def forward(
+        self,
+        obs: torch.Tensor,
+        state: LSTMState | None = None,
+        resets: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, LSTMState]:
+        """The members' mean Q ``(B, T, n_actions)`` (what the agent acts on) and the state."""
+        q, state = self.member_q(obs, state, resets)
+        return q.mean(dim=-2), state
+
+    def member_parameters(self) -> list[list[nn.Parameter]]:
+        """Each member's parameters (the learner clips each member's gradient on its own)."""
+        return [list(m.parameters()) for m in self.members]
+
+
+def build_q_network(cfg: QNetConfig, generator: torch.Generator | None = None) -> nn.Module:
+    """A `QNetwork`, or a `QEnsemble` when ``cfg.ensemble_size > 1``; both offer `member_q`."""
+    return QEnsemble(cfg, generator) if cfg.ensemble_size > 1 else QNetwork(cfg, generator)
