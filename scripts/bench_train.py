@@ -3,6 +3,7 @@ workers, and the wall time of an N-episode run extrapolated to 10,000 episodes.
 
     python scripts/bench_train.py --controller mpc --episodes 200 --workers 1 2
     python scripts/bench_train.py --controller mpc --episodes 1000 --workers 2   # the 1k run
+    python scripts/bench_train.py --controller sm --episodes 300 --workers 1 --ensemble-size 1 3
 
 Evaluation is switched off (eval_every > episodes) so only training is timed. Numbers come
 from timing.json, which the trainer writes: rollout time (workers busy, learner waiting) and
@@ -10,6 +11,7 @@ learn time (replay sampling + updates) are measured separately.
 """
 
 import argparse
+import itertools
 import json
 import tempfile
 import time
@@ -21,7 +23,9 @@ from rlmpc_sumo.env.intersection_env import EnvConfig
 from rlmpc_sumo.train.trainer import TrainConfig, train
 
 
-def bench(controller: str, scenario: str, episodes: int, workers: int, seed: int) -> dict:
+def bench(
+    controller: str, scenario: str, episodes: int, workers: int, seed: int, ensemble: int = 1
+) -> dict:
     cfg = TrainConfig(
         episodes=episodes,
         seed=seed,
@@ -33,7 +37,7 @@ def bench(controller: str, scenario: str, episodes: int, workers: int, seed: int
         # the paper-literal learner (0.25 updates per decision, uniform replay), as measured
         # in docs/results.md; the `train` default makes 0.5 updates per decision
         dqn=DQNConfig(learning_starts=2000),  # learning from the start, as in a steady state
-        net=QNetConfig(),
+        net=QNetConfig(ensemble_size=ensemble),
         eval_fixed_actions=(),
     )
     with tempfile.TemporaryDirectory() as tmp:
@@ -42,7 +46,7 @@ def bench(controller: str, scenario: str, episodes: int, workers: int, seed: int
         wall = time.perf_counter() - t0
         timing = json.loads((Path(tmp) / "run" / "timing.json").read_text())
     # timing.json includes the final evaluation's episode in eval_s; it is not counted here
-    return {"workers": workers, "wall_s": wall, **timing}
+    return {"workers": workers, "ensemble": ensemble, "wall_s": wall, **timing}
 
 
 def main() -> None:
@@ -52,17 +56,20 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=200)
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument(
+        "--ensemble-size", type=int, nargs="+", default=[1], help="Q-networks (QNetConfig)"
+    )
     args = ap.parse_args()
     print(f"{args.controller} agent, scenario {args.scenario}, {args.episodes} episodes")
     print(
-        f"{'workers':>7} {'wall s':>8} {'ep/s':>6} {'ctrl steps/s':>13} {'updates':>8} "
-        f"{'updates/s':>10} {'rollout %':>9} {'learn %':>8} {'10k eps [h]':>11}"
+        f"{'workers':>7} {'Q-nets':>6} {'wall s':>8} {'ep/s':>6} {'ctrl steps/s':>13} "
+        f"{'updates':>8} {'updates/s':>10} {'rollout %':>9} {'learn %':>8} {'10k eps [h]':>11}"
     )
-    for w in args.workers:
-        r = bench(args.controller, args.scenario, args.episodes, w, args.seed)
+    for w, k in itertools.product(args.workers, args.ensemble_size):
+        r = bench(args.controller, args.scenario, args.episodes, w, args.seed, k)
         busy = r["rollout_s"] + r["learn_s"]
         print(
-            f"{w:>7} {r['wall_s']:8.1f} {r['episodes'] / r['wall_s']:6.2f} "
+            f"{w:>7} {k:>6} {r['wall_s']:8.1f} {r['episodes'] / r['wall_s']:6.2f} "
             f"{r['control_steps'] / r['rollout_s']:13,.0f} {r['updates']:8d} "
             f"{r['updates'] / max(r['learn_s'], 1e-9):10.1f} "
             f"{100 * r['rollout_s'] / busy:9.0f} {100 * r['learn_s'] / busy:8.0f} "

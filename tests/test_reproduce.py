@@ -339,3 +339,17 @@ def test_the_switch_cost_mpc_confirmation_config_resolves():
     assert (cfg.controllers, cfg.scenarios, cfg.episodes) == (("mpc",), ("single",), 10_000)
     assert env.reward.switch_cost == 0.02 and env.observation.previous_action
     assert env.mpc.terminal_braking and env.mpc.braking_rule == "grow"  # the safe give way
+
+
+def test_the_ensemble_mpc_confirmation_config_resolves():
+    from pathlib import Path
+
+    from rlmpc_sumo.config import load_toml, with_overrides
+
+    path = Path(__file__).resolve().parents[1] / "results/configs/confirm_mpc_ensemble.toml"
+    cfg = with_overrides(ReproduceConfig(), load_toml(path), str(path))
+    env = cfg.train.env
+    assert (cfg.controllers, cfg.scenarios, cfg.episodes) == (("mpc",), ("single",), 10_000)
+    assert cfg.train.net.ensemble_size == 3 and env.reward.switch_cost == 0.0
+    assert env.observation.time_to_cross and env.observation.conflict_gaps  # the default learner
+    assert env.mpc.terminal_braking and env.mpc.braking_rule == "grow"  # the safe give way
