@@ -253,6 +253,7 @@ def test_the_paper_literal_config_is_the_stand_in_learner_and_the_default_is_not
     assert not env.mpc.terminal_braking  # the paper's give way and stop point
     chosen = ReproduceConfig().train  # the "ttc3_gaps_lrdecay_e10000" variant
     assert chosen.dqn.replay == "uniform" and not chosen.net.dueling
+    assert chosen.net.ensemble_size == 3 and cfg.train.net.ensemble_size == 1
     assert chosen.dqn.n_step == 3 and chosen.dqn.target_update_every == 1000
     assert chosen.dqn.lr_decay_episodes == 10000 and chosen.dqn.lr_end == 5e-5
     assert chosen.env.observation.time_to_cross and chosen.env.observation.time_scale_s == 3.0
@@ -280,7 +281,7 @@ def test_the_mpc_confirmation_config_uses_the_chosen_learner():
     # the MPC as it ran then (OSQP, the slack rule): the folder's runs resume with it
     assert (cfg.train.env.mpc.backend, cfg.train.env.mpc.p_crash_rule) == ("osqp", "slack")
     _check_same_config(cfg, path.parents[1] / "confirm_mpc_single")
-    assert cfg.train.net == chosen_net()
+    assert cfg.train.net == replace(chosen_net(), ensemble_size=1)  # one network, as run
 
 
 @pytest.mark.parametrize(

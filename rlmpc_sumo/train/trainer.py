@@ -88,8 +88,12 @@ def chosen_dqn() -> DQNConfig:
 
 
 def chosen_net() -> QNetConfig:
-    """The paper's network (every chosen variant of the ablation kept it)."""
-    return QNetConfig()
+    """The paper's network, three of them: the ablation's "ttc3_gaps_lrdecay_ensemble3_e10000"
+    variant trains three Q-networks on one replay and acts on their mean Q (SM single crossing,
+    3 seeds x 10,000 episodes: 0.968 against 0.940 for one network; the MPC confirmation:
+    results/confirm_mpc_ensemble; docs/learner.md, seventh round). `QNetConfig()` itself
+    keeps the paper's single network."""
+    return QNetConfig(ensemble_size=3)
 
 
 def chosen_env() -> EnvConfig:
