@@ -138,6 +138,7 @@ def test_memory_stays_flat_once_the_replay_is_full(tmp_path):
         episodes_per_worker=10,
     )
     cfg = replace(cfg, dqn=replace(cfg.dqn, learning_starts=500, replay_capacity_episodes=100))
+    cfg = replace(cfg, net=replace(cfg.net, ensemble_size=1))  # the replay grows, not the nets
     train(cfg, tmp_path / "r", show_progress=False)
     memory = pd.read_csv(tmp_path / "r" / "memory.csv")
     assert list(memory.columns) == MEMORY_COLUMNS
