@@ -7,8 +7,10 @@ and always take way. Reports the median over episodes of control steps per wall 
 the MPC's solve-time median/p99 and the share of its control steps solved more than once.
 Four egos: SM; the MPC with the paper's give way (`mpc`); the MPC of `train` / `reproduce`
 (`mpc-safe`: the safe give way, whose braking terminal condition may solve up to 3 times per
-step; docs/design.md, "MPC give way"); and the same with the braking rule before "grow"
-(`mpc-safe-fp`).
+step; docs/design.md, "MPC give way"); the same with the braking rule before "grow"
+(`mpc-safe-fp`) and with the tangent rule (`mpc-safe-tan`: the bound at N on a tangent plane
+of the shortest stop, re-solved only when the plan's end moves far from it). `--egos` picks
+a subset (the SM ego always runs: the ratio needs it).
 """
 
 import argparse
@@ -21,16 +23,17 @@ import numpy as np
 from rlmpc_sumo.env import EnvConfig, IntersectionEnv
 from rlmpc_sumo.train.trainer import chosen_env
 
-EGOS = ("sm", "mpc", "mpc-safe", "mpc-safe-fp")
+EGOS = ("sm", "mpc", "mpc-safe", "mpc-safe-fp", "mpc-safe-tan")
+RULES = {"mpc-safe-fp": "fixed_point", "mpc-safe-tan": "tangent"}
 
 
 def env_config(ego: str, scenario: str) -> EnvConfig:
     """sm, mpc: the paper's env; mpc-safe: the MPC with the train/reproduce defaults;
-    mpc-safe-fp: the same with the braking rule before "grow" (`mpc.braking_rule`)."""
+    mpc-safe-fp / mpc-safe-tan: the same with another braking rule (`mpc.braking_rule`)."""
     if ego.startswith("mpc-safe"):
         cfg = replace(chosen_env(), scenario=scenario, controller="mpc")
-        if ego == "mpc-safe-fp":
-            cfg = replace(cfg, mpc=replace(cfg.mpc, braking_rule="fixed_point"))
+        if ego in RULES:
+            cfg = replace(cfg, mpc=replace(cfg.mpc, braking_rule=RULES[ego]))
         return cfg
     return EnvConfig(scenario=scenario, controller=ego)
 
@@ -66,25 +69,30 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--episodes", type=int, default=40)
     ap.add_argument("--scenario", default="double")
+    ap.add_argument("--egos", default=",".join(EGOS), help=f"comma-separated subset of {EGOS}")
     args = ap.parse_args()
+    egos = ["sm"] + [e for e in EGOS[1:] if e in args.egos.split(",")]
+    unknown = set(args.egos.split(",")) - set(EGOS)
+    if unknown:
+        ap.error(f"unknown ego(s) {sorted(unknown)}; choose from {EGOS}")
     print(f"scenario {args.scenario}, {args.episodes} episodes per row, 1 process")
     print(
-        f"{'controller':>10} {'policy':>9} {'ctrl steps/s':>13} {'solve med ms':>13} "
+        f"{'controller':>12} {'policy':>9} {'ctrl steps/s':>13} {'solve med ms':>13} "
         f"{'solve p99 ms':>13} {'re-solved':>10}"
     )
     results = {}
     for policy in ("random", "take_way"):
-        for controller in EGOS:
+        for controller in egos:
             r = run(controller, args.scenario, args.episodes, policy)
             results[(controller, policy)] = r
             print(
-                f"{controller:>10} {policy:>9} {r['steps_per_s']:13,.0f} "
+                f"{controller:>12} {policy:>9} {r['steps_per_s']:13,.0f} "
                 f"{r.get('solve_median_ms', float('nan')):13.3f} "
                 f"{r.get('solve_p99_ms', float('nan')):13.2f} "
                 f"{r.get('resolved_share', float('nan')):10.1%}"
             )
     for policy in ("random", "take_way"):
-        for mpc in EGOS[1:]:
+        for mpc in egos[1:]:
             ratio = results[("sm", policy)]["steps_per_s"] / results[(mpc, policy)]["steps_per_s"]
             print(f"SM/{mpc} steps/s ratio ({policy}): {ratio:.1f}x")
 

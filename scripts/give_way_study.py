@@ -36,6 +36,11 @@ VARIANTS = {
         "constraints": {**HELD, **CREEP},
         "mpc": {**BRAKING, "braking_rule": "fixed_point"},
     },
+    # the bound at N on a tangent plane of the shortest stop (`_solve_tangent`)
+    "held_creep_braking_tangent": {
+        "constraints": {**HELD, **CREEP},
+        "mpc": {**BRAKING, "braking_rule": "tangent"},
+    },
 }
 
 

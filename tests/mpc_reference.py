@@ -12,12 +12,14 @@ from rlmpc_sumo.control.mpc import MPCConfig
 from rlmpc_sumo.sim.ego import triple_integrator
 
 
-def clarabel_solve(x0, lo, up, v_ref=25.0, kind="soft", cfg=None):
+def clarabel_solve(x0, lo, up, v_ref=25.0, kind="soft", cfg=None, terminal=None):
     """The MPC's QP built from scratch (not from the controller's matrices) and solved by clarabel.
 
     Variables [x_1..x_N (p, v, a each), u_0..u_{N-1}, s_1..s_N]; objective of paper eq. 2 plus the
     L1 slack penalty ("soft"), eq. 2 with every slack 0 ("hard"), or the total slack alone
-    ("feasibility": the least violation); only the finite position bounds become rows.
+    ("feasibility": the least violation); only the finite position bounds become rows. The upper
+    bound at N holds ``p_N + w_v v_N + w_a a_N`` with ``terminal = (w_v, w_a)`` (default: the
+    stop point ``1 / c, 0``).
     Returns (objective, slacks s_1..s_N), (nan, None) if the problem is infeasible.
     """
     c = MPCConfig() if cfg is None else cfg
@@ -54,14 +56,15 @@ def clarabel_solve(x0, lo, up, v_ref=25.0, kind="soft", cfg=None):
     if kind == "hard":
         eq += [({isl(k): 1.0}, 0.0) for k in range(1, N + 1)]
     cs = c.j_max_mps3 / -c.a_min_mps2
+    w_v, w_a = (1.0 / cs, 0.0) if terminal is None else terminal
     for k in range(1, N + 1):
         v, a, p, s, u = ix(k, 1), ix(k, 2), ix(k, 0), isl(k), iu(k - 1)
         ineq += [({v: 1.0}, c.v_max_mps), ({v: -1.0}, 0.0)]
         ineq += [({a: 1.0}, c.a_max_mps2), ({a: -1.0}, -c.a_min_mps2)]
         ineq += [({u: 1.0}, c.j_max_mps3), ({u: -1.0}, c.j_max_mps3)]
         ineq += [({a: -1.0, v: -cs}, 0.0), ({s: -1.0}, 0.0)]
-        if np.isfinite(up[k]):  # at k = N on the stop point p_N + v_N / c (module docstring)
-            ineq.append(({p: 1.0, s: -1.0} | ({v: 1.0 / cs} if k == N else {}), up[k]))
+        if np.isfinite(up[k]):  # at k = N on the terminal row (default: p_N + v_N / c)
+            ineq.append(({p: 1.0, s: -1.0} | ({v: w_v, a: w_a} if k == N else {}), up[k]))
         if np.isfinite(lo[k]):
             ineq.append(({p: -1.0, s: -1.0}, -lo[k]))
     r_, c_, v_, b_ = [], [], [], []
@@ -85,6 +88,6 @@ def clarabel_solve(x0, lo, up, v_ref=25.0, kind="soft", cfg=None):
     return sol.obj_val + (0.0 if kind == "feasibility" else const), slacks
 
 
-def clarabel_cost(x0, lo, up, v_ref=25.0, kind="soft", cfg=None) -> float:
+def clarabel_cost(x0, lo, up, v_ref=25.0, kind="soft", cfg=None, terminal=None) -> float:
     """The objective of `clarabel_solve` (nan if infeasible)."""
-    return clarabel_solve(x0, lo, up, v_ref, kind, cfg)[0]
+    return clarabel_solve(x0, lo, up, v_ref, kind, cfg, terminal)[0]

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from rlmpc_sumo.control.braking import braking_distance
+from rlmpc_sumo.control.braking import braking_distance, shortest_stop
 from rlmpc_sumo.control.mpc import MPCConfig, MPCController
 from rlmpc_sumo.sim.ego import EgoModel, EgoState
 
@@ -33,34 +33,76 @@ def test_braking_distance_reduces_to_the_stop_point_below_the_viability_speed():
     assert braking_distance(27.2, 0.0, J, A_MIN) == pytest.approx(81.4, abs=0.1)
 
 
-def closed_loop_stop(terminal_braking: bool, gap_m: float, steps: int = 240):
-    """Ego at 27 m/s, a line it may not pass held over the whole horizon, 8 s closed loop."""
-    cfg = MPCConfig(terminal_braking=terminal_braking)
+STATES = [(27.2, 0.0), (30.0, 5.0), (12.0, -3.0), (4.0, -5.0), (3.0, 2.0), (2.0, 3.0), (1.0, 0.0)]
+
+
+@pytest.mark.parametrize("v, a", STATES)
+def test_shortest_stop_matches_a_simulated_stop(v, a):
+    # unlike braking_distance it also ramps down below 2.5 m/s: (2, 3) takes 2.40 m, not 1
+    expected = pytest.approx(simulated_stop(v, a), rel=5e-5, abs=1e-3)
+    assert shortest_stop(v, a, J, A_MIN)[0] == expected
+
+
+def test_shortest_stop_is_convex_with_the_gradient_it_reports():
+    """Every tangent plane lies below the function on the viable set (what makes the braking
+    rule "tangent" a relaxation), and the gradient is the finite-difference one."""
+    grid = [(v, a) for v in np.linspace(0.0, 33.0, 67) for a in np.linspace(-5, 5, 21)]
+    pts = np.array([(v, a) for v, a in grid if a >= -2.0 * v])  # viable: a >= -c v, c = 2
+    vals = np.array([shortest_stop(v, a, J, A_MIN) for v, a in pts])
+    h = 1e-6
+    for (v, a), (d, d_v, d_a) in zip(pts[::7], vals[::7], strict=True):
+        tangent = d + d_v * (pts[:, 0] - v) + d_a * (pts[:, 1] - a)
+        assert np.max(tangent - vals[:, 0]) <= 1e-7
+        if v > h and a - h >= -2.0 * v:
+            fd_v = shortest_stop(v + h, a, J, A_MIN)[0] - shortest_stop(v - h, a, J, A_MIN)[0]
+            fd_a = shortest_stop(v, a + h, J, A_MIN)[0] - shortest_stop(v, a - h, J, A_MIN)[0]
+            assert (fd_v / (2 * h), fd_a / (2 * h)) == pytest.approx((d_v, d_a), abs=1e-6)
+    # continuous at 2.5 m/s, where braking_distance jumps
+    assert shortest_stop(2.5 - 1e-9, 5.0, J, A_MIN)[0] == pytest.approx(
+        shortest_stop(2.5 + 1e-9, 5.0, J, A_MIN)[0], abs=1e-6
+    )
+
+
+def closed_loop_stop(terminal_braking: bool, gap_m: float, steps: int = 240, rule: str = "grow"):
+    """Ego at 27 m/s, a line it may not pass held over the whole horizon, 8 s closed loop.
+    Returns (final state, line, p_crash steps, solves)."""
+    cfg = MPCConfig(terminal_braking=terminal_braking, braking_rule=rule)
     mpc = MPCController(cfg, 30.0)
     line = braking_distance(27.0, 0.0, J, A_MIN) + gap_m
     ego = EgoModel(cfg.dt_s, EgoState(0.0, 27.0, 0.0))
     lower = np.full(cfg.horizon + 1, -np.inf)
     upper = np.r_[np.inf, np.full(cfg.horizon, line)]
-    crashes = 0
+    crashes = solves = 0
     for _ in range(steps):
         r = mpc.solve(ego.state.as_array(), lower, upper)
         crashes += r.p_crash
+        solves += r.solves
         ego.step(r.jerk_mps3)
-    return ego.state, line, crashes
+    return ego.state, line, crashes, solves
 
 
-def test_terminal_braking_stops_before_a_line_the_stop_point_runs_over():
-    state, line, crashes = closed_loop_stop(terminal_braking=True, gap_m=1.0)
+@pytest.mark.parametrize("rule", ["grow", "tangent"])
+def test_terminal_braking_stops_before_a_line_the_stop_point_runs_over(rule):
+    state, line, crashes, _ = closed_loop_stop(terminal_braking=True, gap_m=1.0, rule=rule)
     assert crashes == 0 and state.position_m <= line + 1e-3 and state.speed_mps < 0.1
     # the paper's terminal condition keeps speed too long: infeasible later, over the line
-    state, line, crashes = closed_loop_stop(terminal_braking=False, gap_m=1.0)
+    state, line, crashes, _ = closed_loop_stop(terminal_braking=False, gap_m=1.0)
     assert crashes > 0 and state.position_m > line + 1.0
 
 
+def test_tangent_rule_keeps_its_margin_and_solves_once_per_step():
+    # the bound at N is charged braking_tol_m (1 cm) more than the continuous-time stop: the
+    # 33 ms plans lose ~3 mm of it where the braking meets the viability line
+    state, line, crashes, solves = closed_loop_stop(True, gap_m=1.0, rule="tangent")
+    assert line - 0.015 <= state.position_m <= line - 0.005 and crashes == 0
+    assert solves <= 240 + 3  # re-solves only while the first guess is the measured state
+
+
 def test_terminal_braking_reports_a_line_closer_than_the_shortest_stop_at_once():
-    _, _, crashes = closed_loop_stop(terminal_braking=True, gap_m=-0.5, steps=1)
-    assert crashes == 1
-    _, _, crashes = closed_loop_stop(terminal_braking=False, gap_m=-0.5, steps=1)
+    for rule in ("grow", "tangent"):
+        _, _, crashes, _ = closed_loop_stop(terminal_braking=True, gap_m=-0.5, steps=1, rule=rule)
+        assert crashes == 1
+    _, _, crashes, _ = closed_loop_stop(terminal_braking=False, gap_m=-0.5, steps=1)
     assert crashes == 0  # the stop point alone does not see it yet
 
 
@@ -84,7 +126,8 @@ def _stops_beyond_the_line(braking_rule: str) -> tuple[int, int, float]:
             solves.append(r.solves)
         if np.isfinite(upper[-1]) and not r.p_crash:
             v, a = r.speeds_mps[-1], r.accels_mps2[-1]
-            reach = r.positions_m[-1] + max(braking_distance(v, a, J, A_MIN), v / 2.0)
+            stop = shortest_stop if braking_rule == "tangent" else braking_distance
+            reach = r.positions_m[-1] + max(np.ravel(stop(v, a, J, A_MIN))[0], v / 2.0)
             seen.append(reach - upper[-1])
         return r
 
@@ -101,7 +144,8 @@ def _stops_beyond_the_line(braking_rule: str) -> tuple[int, int, float]:
         MPCController.solve = ctrl_solve
         env.close()
     over = np.asarray(seen) > MPCConfig().braking_tol_m + 1e-3
-    assert 1 <= min(solves) and max(solves) <= MPCConfig().braking_iters
+    cap = MPCConfig().tangent_iters if braking_rule == "tangent" else MPCConfig().braking_iters
+    assert 1 <= min(solves) and max(solves) <= cap
     return len(seen), int(over.sum()), float(np.mean(np.asarray(solves) > 1))
 
 
@@ -113,3 +157,10 @@ def test_grown_braking_charge_never_leaves_a_feasible_plan_unable_to_stop():
     feasible, unable, resolved_before = _stops_beyond_the_line("fixed_point")
     assert feasible >= 10 and unable >= 1
     assert resolved < resolved_before
+
+
+def test_tangent_rule_never_leaves_a_feasible_plan_unable_to_stop_and_re_solves_less():
+    feasible, unable, resolved = _stops_beyond_the_line("tangent")
+    assert feasible >= 10 and unable == 0
+    _, _, resolved_grow = _stops_beyond_the_line("grow")
+    assert resolved < resolved_grow

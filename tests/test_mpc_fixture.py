@@ -66,3 +66,41 @@ def test_backend_agrees_with_the_reference(backend):
     # widened problems have a thin interior and bound multipliers up to ~2e5 per metre:
     # clarabel's plans there break the widened bounds by ~1e-6 m and gain ~1e-5 in cost
     assert max(cost_err[False]) <= WIDENED_COST_TOL[backend]
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_backend_agrees_with_the_reference_on_a_tangent_terminal_row(backend):
+    """Braking rule "tangent": the bound at N on ``p_N + w_v v_N + w_a a_N`` (a tangent plane of
+    the shortest stop). The recorded problems with a finite bound at N, the tangent at the
+    measured state, each as recorded (all infeasible) and with its upper bounds moved 10 m and
+    25 m on: the same p_crash as the reference's least violation, and the same optimum where
+    feasible."""
+    from mpc_reference import clarabel_solve
+
+    from rlmpc_sumo.control.braking import shortest_stop
+
+    cfg = MPCConfig(backend=backend, terminal_braking=True, braking_rule="tangent")
+    ctrls = {v: MPCController(cfg, float(v)) for v in np.unique(FIXTURE["v_ref"])}
+    tol = cfg.feasibility_tol_m
+    finite = [i for i in range(len(FIXTURE["x0"])) if np.isfinite(FIXTURE["upper"][i][-1])]
+    picked = [(i, move) for i in finite for move in (0.0, 10.0, 25.0)]
+    decisions, cost_err = [], []
+    for i, move in picked:
+        v_ref, x0 = float(FIXTURE["v_ref"][i]), FIXTURE["x0"][i]
+        lo, up = FIXTURE["lower"][i], FIXTURE["upper"][i] + move
+        v, a = x0[1], x0[2]
+        d, d_v, d_a = shortest_stop(v, a, cfg.j_max_mps3, cfg.a_min_mps2)
+        up[-1] -= d - d_v * v - d_a * a
+        ctrl = ctrls[v_ref]
+        ctrl.reset()
+        ctrl._set_terminal_row(d_v, d_a, tol)
+        out = ctrl._solve_exact(x0, lo, up)
+        least, slacks = clarabel_solve(x0, lo, up, v_ref, "feasibility", terminal=(d_v, d_a))
+        feasible = bool(slacks.max() <= tol)
+        decisions.append(out.p_crash == (not feasible))
+        if feasible:
+            ref = clarabel_solve(x0, lo, up, v_ref, "hard", terminal=(d_v, d_a))[0]
+            cost_err.append(abs(ctrl._plan_cost(out.plan) - ref) / abs(ref))
+    assert len(picked) >= 60 and 10 <= len(cost_err) <= len(picked) - 10  # both kinds
+    assert all(decisions)
+    assert max(cost_err) <= 1e-6

@@ -354,3 +354,24 @@ def test_the_ensemble_mpc_confirmation_config_resolves():
     assert cfg.train.net.ensemble_size == 3 and env.reward.switch_cost == 0.0
     assert env.observation.time_to_cross and env.observation.conflict_gaps  # the default learner
     assert env.mpc.terminal_braking and env.mpc.braking_rule == "grow"  # the safe give way
+
+
+def test_the_protocol_v3_config_pins_the_ensemble_learner_and_the_safe_give_way():
+    from pathlib import Path
+
+    from rlmpc_sumo.config import load_toml, with_overrides
+
+    path = Path(__file__).resolve().parents[1] / "results/configs/protocol_v3.toml"
+    cfg = with_overrides(ReproduceConfig(), load_toml(path), str(path))
+    train, env = cfg.train, cfg.train.env
+    assert set(cfg.controllers) == {"sm", "mpc"} and set(cfg.scenarios) == {"single", "double"}
+    assert (cfg.seeds, cfg.episodes, train.eval_every, train.eval_episodes) == (
+        (1, 2, 3),
+        10_000,
+        500,
+        300,
+    )
+    assert train.net.ensemble_size == 3 and env.reward.switch_cost == 0.0
+    assert env.observation.time_to_cross and env.observation.conflict_gaps
+    assert env.mpc.terminal_braking and env.mpc.braking_rule == "grow"
+    assert train.dqn.lr_end == 5e-5 and train.dqn.epsilon_decay_episodes == 5000

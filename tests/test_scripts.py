@@ -269,3 +269,13 @@ def test_compare_agents_pairs_the_same_test_episodes(tmp_path):
     pd.read_csv(moved).assign(episode=[4, 5, 6, 7]).to_csv(moved, index=False)
     with pytest.raises(RlmpcError, match="not the same"):
         study.compare(tmp_path, "single", "final")
+
+
+def test_env_benchmark_runs_each_braking_rule_and_counts_its_re_solves():
+    bench = _script("bench_env")
+    assert bench.env_config("mpc-safe-tan", "single").mpc.braking_rule == "tangent"
+    assert bench.env_config("mpc-safe-fp", "single").mpc.braking_rule == "fixed_point"
+    assert bench.env_config("mpc-safe", "single").mpc.braking_rule == "grow"
+    r = bench.run("mpc-safe-tan", "single", 1, "random")
+    assert r["steps_per_s"] > 0 and 0.0 <= r["resolved_share"] <= 1.0
+    assert 0 < r["solve_median_ms"] <= r["solve_p99_ms"]

@@ -19,7 +19,9 @@ Tram et al., ITSC 2019. Problem (paper eq. 2): minimise
   at the line still creeping and the receding horizon then crosses it by up to ~1 mm. ``v / c``
   is the real remaining distance only below 2.5 m/s; ``terminal_braking`` (beyond the paper)
   lowers the bound at N by the rest of the shortest stop (``braking.py``), evaluated where the
-  previous plan predicts this horizon's end and re-evaluated at the new plan's (``_solve_rule``).
+  previous plan predicts this horizon's end and re-evaluated at the new plan's (``_solve_rule``),
+  or (``braking_rule = "tangent"``) puts ``p_N`` plus a tangent plane of the shortest stop under
+  the bound at N, which moves with the plan's end state (``_solve_tangent``).
 
 p_crash and the executed plan (``p_crash_rule = "exact"``)
 -------------------------------------------------------
@@ -73,14 +75,14 @@ from typing import ClassVar
 
 import numpy as np
 
-from rlmpc_sumo.control.braking import braking_distance
+from rlmpc_sumo.control.braking import braking_distance, shortest_stop
 from rlmpc_sumo.control.plan_check import bound_violations, rollout_check
 from rlmpc_sumo.control.qp_osqp import OsqpBackend
 from rlmpc_sumo.errors import ControllerError
 from rlmpc_sumo.sim.ego import triple_integrator
 
 BACKENDS = ("ipm", "osqp")
-BRAKING_RULES = ("grow", "fixed_point")
+BRAKING_RULES = ("grow", "fixed_point", "tangent")
 P_CRASH_RULES = ("exact", "slack")
 
 
@@ -125,10 +127,14 @@ class MPCConfig:
     terminal_stop_distance: bool = True  # upper bound at N on p_N + v_N / c (see docstring)
     terminal_braking: bool = False  # the bound at N also charges the braking distance above
     # the viability line (braking.py), guessed from the previous plan (beyond the paper)
-    braking_iters: int = 3  # terminal_braking: solves per step at most (re-linearised at the end)
+    braking_iters: int = 3  # terminal_braking, "grow" / "fixed_point": solves per step at most
     braking_tol_m: float = 0.01  # [m] terminal_braking: re-solve when the charge is off by more
+    # ("tangent": also the bound at N's extra charge and the tolerance it counts as met within)
     braking_rule: str = "grow"  # terminal_braking: "grow" (re-solve only while the plan needs a
-    # larger charge) or "fixed_point" (while the charge moves either way; the rule before it)
+    # larger charge), "fixed_point" (while the charge moves either way; the rule before it) or
+    # "tangent" (the bound at N on a tangent plane of the shortest stop, `_solve_tangent`)
+    tangent_iters: int = 6  # braking rule "tangent": solves per step at most (1 on 99.5 % of
+    # the steps of random-action double-crossing episodes, at most 4 measured)
     use_clarabel: bool = True  # "osqp" backend: clarabel when OSQP's answer is not certified
     clarabel_tol: float = 1e-8  # clarabel tol_gap_abs = tol_gap_rel = tol_feas
     clarabel_max_iter: int = 60  # clarabel interior-point iteration cap
@@ -145,8 +151,10 @@ class MPCConfig:
     }
 
     def __post_init__(self):
-        if self.braking_iters < 1 or self.braking_tol_m <= 0:
-            raise ValueError("mpc.braking_iters must be >= 1 and mpc.braking_tol_m > 0")
+        if self.braking_iters < 1 or self.tangent_iters < 1 or self.braking_tol_m <= 0:
+            raise ValueError(
+                "mpc.braking_iters and mpc.tangent_iters must be >= 1 and mpc.braking_tol_m > 0"
+            )
         if self.braking_rule not in BRAKING_RULES:
             raise ValueError(
                 f"mpc.braking_rule must be one of {BRAKING_RULES}, got {self.braking_rule!r}"
@@ -180,6 +188,8 @@ class MPCResult:
     iterations: int  # solver iterations, all phases
     polished: bool  # True if the plan is OSQP's polished, certified answer
     solves: int = 1  # p_crash-rule solves this step (terminal_braking: up to braking_iters)
+    terminal_gap_m: float = 0.0  # [m] braking rule "tangent": how far the plan's shortest stop
+    # ends beyond the bound at N when its solves ran out (0: it can stop in time)
 
 
 @dataclass
@@ -203,6 +213,7 @@ class _Outcome:
     status: str  # solver of the plan, or why there is none
     iterations: int
     polished: bool = False  # the plan is OSQP's polished, certified soft answer
+    terminal_gap_m: float = 0.0  # see MPCResult.terminal_gap_m
 
 
 class MPCController:
@@ -234,6 +245,8 @@ class MPCController:
         # (the "slack" rule ignored it, as configs before the exact rule did)
         exact = cfg.terminal_stop_distance and cfg.p_crash_rule == "exact"
         self._stop_w = 1.0 / self._c_stop if exact else 0.0
+        self._terminal = (self._stop_w, 0.0)  # (w_v, w_a): the bound at N on p + w_v v + w_a a
+        self._met_tol = np.full(n, cfg.feasibility_tol_m)  # [m] a bound k = 1..N is met within
         self._limits = (cfg.v_max_mps, cfg.a_min_mps2, cfg.a_max_mps2)
         # fallback memory: last accepted plan's jerks and how many steps ago it was made
         self._plan_jerks: np.ndarray | None = None
@@ -293,6 +306,7 @@ class MPCController:
             iterations=out.iterations,
             polished=out.polished,
             solves=solves,
+            terminal_gap_m=out.terminal_gap_m,
         )
 
     def _solve_rule(self, x0, lower, upper) -> tuple[_Outcome, np.ndarray, int]:
@@ -315,7 +329,10 @@ class MPCController:
         cfg = self.cfg
         rule = self._solve_slack_rule if cfg.p_crash_rule == "slack" else self._solve_exact
         if not (cfg.terminal_braking and np.isfinite(upper[-1])):
+            self._set_terminal_row(self._stop_w, 0.0, cfg.feasibility_tol_m)
             return rule(x0, lower, upper), upper, 1
+        if cfg.braking_rule == "tangent":
+            return self._solve_tangent(rule, x0, lower, upper)
         va = self._terminal_va if self._terminal_va is not None else (x0[1], x0[2])
         shift = self._braking_beyond_stop_point(*va)
         last_infeasible = self._last_infeasible
@@ -338,6 +355,55 @@ class MPCController:
             shift = need
         return (*(safe or (out, up)), solves)
 
+    def _solve_tangent(self, rule, x0, lower, upper) -> tuple[_Outcome, np.ndarray, int]:
+        """Braking rule "tangent": the bound at N holds ``p_N + d(v_N, a_N)``, the shortest stop
+        (`braking.shortest_stop`; it includes the stop point ``v / c``), replaced by its tangent
+        plane at a point ``(v, a)``: ``p_N + d + d_v (v_N - v) + d_a (a_N - a) <= upper_N``.
+
+        ``d`` is convex, so every tangent plane lies below it and the tangent problem is a
+        relaxation of the problem with ``d``: if it is infeasible, so is that problem (p_crash
+        = 1, no re-solve), and if the plan's own ``d`` is within ``braking_tol_m`` of the
+        tangent at the plan's end, the plan stops within that of the bound. Otherwise the
+        tangent moves to the plan's end, at most ``tangent_iters`` solves. If they run out, the
+        last plan is executed with p_crash = 1 (no plan was shown to stop in time) and
+        `MPCResult.terminal_gap_m` says by how much it cannot stop. The first tangent is at
+        `_end_guess` (the previous plan one step past its end).
+
+        ``d`` is continuous-time: a plan of 33 ms steps cannot follow the switch from ``a_min``
+        to the viability line exactly and ends a few millimetres beyond its tangent (3 mm in
+        tests/test_braking.py) while the car still stops before the bound. The bound at N
+        therefore counts as met within ``braking_tol_m`` (as "grow" accepts a charge that
+        short), the other bounds within ``feasibility_tol_m``."""
+        cfg = self.cfg
+        v, a = self._terminal_va if self._terminal_va is not None else (x0[1], x0[2])
+        last_infeasible = self._last_infeasible
+        for solves in range(1, cfg.tangent_iters + 1):
+            d, d_v, d_a = shortest_stop(v, a, cfg.j_max_mps3, cfg.a_min_mps2)
+            up = upper.copy()
+            up[-1] -= d - d_v * v - d_a * a + cfg.braking_tol_m
+            self._set_terminal_row(d_v, d_a, cfg.braking_tol_m)
+            self._last_infeasible = last_infeasible
+            out = rule(x0, lower, up)
+            if out.plan is None or out.p_crash:
+                return out, up, solves
+            v_n, a_n = float(out.plan.speeds[-1]), float(out.plan.accels[-1])
+            stop = shortest_stop(v_n, a_n, cfg.j_max_mps3, cfg.a_min_mps2)[0]
+            gap = stop - (d + d_v * (v_n - v) + d_a * (a_n - a))
+            out.terminal_gap_m = max(gap, 0.0)
+            if gap <= cfg.braking_tol_m:
+                return out, up, solves
+            v, a = v_n, a_n
+        out.p_crash = True
+        return out, up, solves
+
+    def _set_terminal_row(self, w_v: float, w_a: float, tol_m: float) -> None:
+        """The bound at N holds ``p_N + w_v v_N + w_a a_N`` (plan checks and the backend) and
+        counts as met within ``tol_m``."""
+        self._met_tol[-1] = tol_m
+        if self._terminal != (w_v, w_a):
+            self._terminal = (w_v, w_a)
+            self._backend.set_terminal_row(w_v, w_a)
+
     def _solve_exact(self, x0, lower, upper) -> _Outcome:
         """Steps 1-3 of the module docstring."""
         cfg, iters, why = self.cfg, 0, ""
@@ -348,7 +414,7 @@ class MPCController:
             ans = self._backend.solve("soft", x0, lower, upper)
             iters, why = ans.iterations, ans.status
             soft = self._accept(x0, ans.jerks, lower, upper)
-            if soft is not None and soft.violations.max() <= cfg.feasibility_tol_m:
+            if soft is not None and np.all(soft.violations <= self._met_tol):
                 return _Outcome(soft, False, "soft", ans.status, iters, ans.polished)
         start = self._feasibility_start(soft, x0, lower, upper)
         feas = self._backend.solve("feasibility", x0, lower, upper, start)
@@ -356,7 +422,7 @@ class MPCController:
         least = self._accept(x0, feas.jerks, lower, upper)
         if least is None:
             return _Outcome(None, False, "", f"{why}; feasibility {feas.status}", iters)
-        p_crash = bool(least.violations.max() > cfg.feasibility_tol_m)
+        p_crash = bool(np.any(least.violations > self._met_tol))
         widen = np.r_[0.0, least.violations + (cfg.relax_margin_m if p_crash else 0.0)]
         lo, up = lower - widen, upper + widen
         hard = self._backend.solve("hard", x0, lo, up, (least.jerks, np.zeros(self.n)))
@@ -425,7 +491,7 @@ class MPCController:
         tol = self.cfg.accept_tol if tol is None else tol
         u, X, worst, viol = rollout_check(
             self._A, self._B, x0, jerks, self.cfg.j_max_mps3, self._limits, self._c_stop,
-            self._stop_w, lower, upper,
+            *self._terminal, lower, upper,
         )  # fmt: skip
         if worst > tol or (bounds and viol.max() > tol):
             return None
@@ -434,7 +500,7 @@ class MPCController:
     def _violations(self, plan: _Plan, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
         """[m] per-step bound violation k = 1..N (the slack the plan needs)."""
         X = np.column_stack([plan.positions, plan.speeds, plan.accels])
-        return bound_violations(X, self._stop_w, lower, upper)
+        return bound_violations(X, *self._terminal, lower, upper)
 
     def _plan_cost(self, plan: _Plan) -> float:
         """Paper eq. 2 of the plan (k = 0 stage included)."""

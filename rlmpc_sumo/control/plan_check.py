@@ -9,13 +9,13 @@ from numba import njit
 
 
 @njit(cache=True, error_model="numpy")
-def rollout_check(A, B, x0, jerks, j_max, limits, c_stop, stop_w, lower, upper):
+def rollout_check(A, B, x0, jerks, j_max, limits, c_stop, w_v, w_a, lower, upper):
     """Rollout of the clipped ``jerks`` from ``x0``, with its violations.
 
-    ``limits = (v_max, a_min, a_max)``; ``stop_w``: the weight of v_N in the upper bound at N
-    (the stop point; 0 for none). Returns (clipped jerks (N,), states (N + 1, 3), largest
-    hard-limit violation over k = 1..N (speed, acceleration, viability a + c v >= 0), per-step
-    bound violations (N,), k = 1..N).
+    ``limits = (v_max, a_min, a_max)``; ``w_v``, ``w_a``: the weights of v_N and a_N in the
+    upper bound at N (the terminal row: the stop point ``1 / c_stop, 0``; 0, 0 for none).
+    Returns (clipped jerks (N,), states (N + 1, 3), largest hard-limit violation over k = 1..N
+    (speed, acceleration, viability a + c v >= 0), per-step bound violations (N,), k = 1..N).
     """
     n = jerks.shape[0]
     v_max, a_min, a_max = limits
@@ -29,15 +29,16 @@ def rollout_check(A, B, x0, jerks, j_max, limits, c_stop, stop_w, lower, upper):
             X[k + 1, i] = A[i, 0] * X[k, 0] + A[i, 1] * X[k, 1] + A[i, 2] * X[k, 2] + B[i] * u[k]
         v, a = X[k + 1, 1], X[k + 1, 2]
         worst = max(worst, -v, v - v_max, a_min - a, a - a_max, -(a + c_stop * v))
-    return u, X, worst, bound_violations(X, stop_w, lower, upper)
+    return u, X, worst, bound_violations(X, w_v, w_a, lower, upper)
 
 
 @njit(cache=True, error_model="numpy")
-def bound_violations(X, stop_w, lower, upper):
-    """[m] per-step violation of ``lower_k <= p_k``, ``p_k (+ stop_w v_N at N) <= upper_k``."""
+def bound_violations(X, w_v, w_a, lower, upper):
+    """[m] per-step violation of ``lower_k <= p_k``, ``p_k (+ w_v v_N + w_a a_N at N) <=
+    upper_k``."""
     n = X.shape[0] - 1
     out = np.empty(n)
     for k in range(n):
-        top = X[k + 1, 0] + (stop_w * X[k + 1, 1] if k == n - 1 else 0.0)
+        top = X[k + 1, 0] + (w_v * X[k + 1, 1] + w_a * X[k + 1, 2] if k == n - 1 else 0.0)
         out[k] = max(lower[k + 1] - X[k + 1, 0], top - upper[k + 1], 0.0)
     return out

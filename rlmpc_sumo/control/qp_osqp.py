@@ -80,6 +80,12 @@ class _ClarabelQP:
         self._solver = clarabel.DefaultSolver(sp.triu(P).tocsc(), q, Ac, self._b, cones, st)
         self.m = A.shape[0]
 
+    def set_matrix(self, A) -> None:
+        """New values of the constraint matrix (the same sparsity as at setup)."""
+        A = sp.csr_matrix(A)
+        Ac = sp.vstack([A[self._eq], A[self._up], -A[self._lo]]).tocsc()
+        self._solver.update(A=Ac)
+
     def solve(self, lo: np.ndarray, up: np.ndarray, big: float):
         """(z, OSQP-convention duals y, status, iterations); z is None on failure."""
         ne, nu = len(self._eq), len(self._up)
@@ -118,6 +124,9 @@ class OsqpBackend:
         self._q[self._is :] = cfg.slack_weight
 
         rows, cols, vals = [], [], []
+        # braking rule "tangent" moves the terminal row (`set_terminal_row`); other rules keep
+        # the matrix of the stop point (an extra stored zero changes clarabel's rounding)
+        tangent = cfg.terminal_braking and cfg.braking_rule == "tangent"
 
         def add(r, c, v):
             rows.append(r)
@@ -148,14 +157,20 @@ class OsqpBackend:
             add(self._rPL + k, 3 * k, 1.0)
             add(self._rPL + k, self._is + k, 1.0)
             add(self._rPU + k, 3 * k, 1.0)
-            if k == n - 1 and cfg.terminal_stop_distance:  # p_N + v_N / c: stop point after N
-                add(self._rPU + k, 3 * k + 1, 1.0 / c_stop)
+            if k == n - 1 and (cfg.terminal_stop_distance or tangent):  # p_N + v_N / c
+                add(self._rPU + k, 3 * k + 1, 1.0 / c_stop if cfg.terminal_stop_distance else 0.0)
+            if k == n - 1 and tangent:  # the terminal row p_N + w_v v_N + w_a a_N
+                add(self._rPU + k, 3 * k + 2, 0.0)  # stored even when 0: the sparsity is fixed
             add(self._rPU + k, self._is + k, -1.0)
             add(self._rS + k, self._is + k, 1.0)
             add(self._rW + k, 3 * k + 2, 1.0)
             add(self._rW + k, 3 * k + 1, c_stop)
         self._Acon = sp.csc_matrix((vals, (rows, cols)), shape=(self.m, self.nz))
         self._AconT = self._Acon.T.tocsr()
+        end = self._rPU + n - 1
+        self._terminal_idx = (
+            [self._entry(end, 3 * n - 2), self._entry(end, 3 * n - 1)] if tangent else None
+        )
 
         self._l, self._u = np.zeros(self.m), np.zeros(self.m)
         self._u[self._rV : self._rG] = cfg.v_max_mps
@@ -201,6 +216,25 @@ class OsqpBackend:
         self._cl_hard = _ClarabelQP(
             cfg, self._P, q_hard, self._Acon, self._l, self._u, eq_hard, both, True
         )
+
+    def _entry(self, row: int, col: int) -> int:
+        """Index of the stored entry (row, col) in the CSC data of the constraint matrix."""
+        A = self._Acon
+        start, stop = A.indptr[col], A.indptr[col + 1]
+        return int(start + np.flatnonzero(A.indices[start:stop] == row)[0])
+
+    def set_terminal_row(self, w_v: float, w_a: float) -> None:
+        """The upper bound at N holds ``p_N + w_v v_N + w_a a_N`` (OSQP and clarabel updated);
+        only with the braking rule "tangent", which sets up the entries."""
+        if self._terminal_idx is None:
+            raise ValueError('the terminal row moves only with mpc.braking_rule = "tangent"')
+        data = self._Acon.data
+        data[self._terminal_idx] = (w_v, w_a)
+        self._AconT = self._Acon.T.tocsr()
+        self._osqp.update(Ax=data)
+        for cl in (self._cl_feas, self._cl_soft, self._cl_hard):
+            if cl is not None:
+                cl.set_matrix(self._Acon)
 
     def reset(self) -> None:
         self._have_prev = False
