@@ -6,11 +6,11 @@ Two action policies: uniformly random over the allowed actions (many infeasible 
 and always take way. Reports the median over episodes of control steps per wall second, and
 the MPC's solve-time median/p99 and the share of its control steps solved more than once.
 Four egos: SM; the MPC with the paper's give way (`mpc`); the MPC of `train` / `reproduce`
-(`mpc-safe`: the safe give way, whose braking terminal condition may solve up to 3 times per
-step; docs/design.md, "MPC give way"); the same with the braking rule before "grow"
-(`mpc-safe-fp`) and with the tangent rule (`mpc-safe-tan`: the bound at N on a tangent plane
-of the shortest stop, re-solved only when the plan's end moves far from it). `--egos` picks
-a subset (the SM ego always runs: the ratio needs it).
+(`mpc-safe`: the safe give way, whose braking terminal condition puts the bound at N on a
+tangent plane of the shortest stop, braking rule "tangent"; docs/design.md, "MPC give way");
+the same with the braking rules before it (`mpc-safe-grow`: "grow", up to 3 solves per step
+while the plan needs more than its guessed charge; `mpc-safe-fp`: "fixed_point"). `--egos`
+picks a subset (the SM ego always runs: the ratio needs it).
 """
 
 import argparse
@@ -23,13 +23,13 @@ import numpy as np
 from rlmpc_sumo.env import EnvConfig, IntersectionEnv
 from rlmpc_sumo.train.trainer import chosen_env
 
-EGOS = ("sm", "mpc", "mpc-safe", "mpc-safe-fp", "mpc-safe-tan")
-RULES = {"mpc-safe-fp": "fixed_point", "mpc-safe-tan": "tangent"}
+EGOS = ("sm", "mpc", "mpc-safe", "mpc-safe-grow", "mpc-safe-fp")
+RULES = {"mpc-safe-grow": "grow", "mpc-safe-fp": "fixed_point"}
 
 
 def env_config(ego: str, scenario: str) -> EnvConfig:
     """sm, mpc: the paper's env; mpc-safe: the MPC with the train/reproduce defaults;
-    mpc-safe-fp / mpc-safe-tan: the same with another braking rule (`mpc.braking_rule`)."""
+    mpc-safe-grow / mpc-safe-fp: the same with an earlier braking rule (`mpc.braking_rule`)."""
     if ego.startswith("mpc-safe"):
         cfg = replace(chosen_env(), scenario=scenario, controller="mpc")
         if ego in RULES:

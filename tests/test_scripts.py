@@ -273,9 +273,9 @@ def test_compare_agents_pairs_the_same_test_episodes(tmp_path):
 
 def test_env_benchmark_runs_each_braking_rule_and_counts_its_re_solves():
     bench = _script("bench_env")
-    assert bench.env_config("mpc-safe-tan", "single").mpc.braking_rule == "tangent"
+    assert bench.env_config("mpc-safe", "single").mpc.braking_rule == "tangent"  # the default
+    assert bench.env_config("mpc-safe-grow", "single").mpc.braking_rule == "grow"
     assert bench.env_config("mpc-safe-fp", "single").mpc.braking_rule == "fixed_point"
-    assert bench.env_config("mpc-safe", "single").mpc.braking_rule == "grow"
-    r = bench.run("mpc-safe-tan", "single", 1, "random")
+    r = bench.run("mpc-safe", "single", 1, "random")
     assert r["steps_per_s"] > 0 and 0.0 <= r["resolved_share"] <= 1.0
     assert 0 < r["solve_median_ms"] <= r["solve_p99_ms"]

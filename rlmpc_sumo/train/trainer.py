@@ -102,11 +102,13 @@ def chosen_env() -> EnvConfig:
     the conflict-order margins ("ttc3_gaps": 0.881 against 0.871; with the lr decay 0.940),
     and the safe MPC give way (held while a car may still be before its crossing, creep
     prediction, braking terminal condition: always give way collides in 9.3 % of the single
-    crossing's test episodes instead of 22.7 %, results/give_way_study)."""
+    crossing's test episodes instead of 22.7 %, results/give_way_study) with the braking rule
+    "tangent" (the same outcomes as "grow", 0.5 % of the steps re-solved instead of 4.8 %:
+    solve median 0.28 ms, p99 0.93 ms with random actions, scripts/bench_env.py)."""
     return EnvConfig(
         observation=ObservationConfig(time_to_cross=True, time_scale_s=3.0, conflict_gaps=True),
         constraints=ConstraintConfig(give_way_until_passed=True, creep_speed_mps=3.0),
-        mpc=MPCConfig(terminal_braking=True),
+        mpc=MPCConfig(terminal_braking=True, braking_rule="tangent"),
     )
 
 
