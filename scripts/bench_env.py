@@ -77,7 +77,7 @@ def main() -> None:
         ap.error(f"unknown ego(s) {sorted(unknown)}; choose from {EGOS}")
     print(f"scenario {args.scenario}, {args.episodes} episodes per row, 1 process")
     print(
-        f"{'controller':>12} {'policy':>9} {'ctrl steps/s':>13} {'solve med ms':>13} "
+        f"{'controller':>13} {'policy':>9} {'ctrl steps/s':>13} {'solve med ms':>13} "
         f"{'solve p99 ms':>13} {'re-solved':>10}"
     )
     results = {}
@@ -86,7 +86,7 @@ def main() -> None:
             r = run(controller, args.scenario, args.episodes, policy)
             results[(controller, policy)] = r
             print(
-                f"{controller:>12} {policy:>9} {r['steps_per_s']:13,.0f} "
+                f"{controller:>13} {policy:>9} {r['steps_per_s']:13,.0f} "
                 f"{r.get('solve_median_ms', float('nan')):13.3f} "
                 f"{r.get('solve_p99_ms', float('nan')):13.2f} "
                 f"{r.get('resolved_share', float('nan')):10.1%}"

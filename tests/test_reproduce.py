@@ -373,5 +373,5 @@ def test_the_protocol_v3_config_pins_the_ensemble_learner_and_the_safe_give_way(
     )
     assert train.net.ensemble_size == 3 and env.reward.switch_cost == 0.0
     assert env.observation.time_to_cross and env.observation.conflict_gaps
-    assert env.mpc.terminal_braking and env.mpc.braking_rule == "grow"
+    assert env.mpc.terminal_braking and env.mpc.braking_rule == "tangent"
     assert train.dqn.lr_end == 5e-5 and train.dqn.epsilon_decay_episodes == 5000
