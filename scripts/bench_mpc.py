@@ -8,21 +8,36 @@ p99 and max of ``MPCResult.solve_time_s`` (every solver call of the step, the pl
 included), the share of each phase, the fallbacks, and the per-problem time ratio to the
 default backend measured in the same run.
 
-    python scripts/bench_mpc.py --episodes 8
+    python scripts/bench_mpc.py --episodes 8 [--env default]
+
+``--env paper`` (the default of this script) is the paper's MPC (its give way, the stop point);
+``--env default`` the MPC of `train` / `reproduce` (the safe give way, the braking terminal
+condition with the rule "tangent"), recorded and solved with its own settings.
 """
 
 import argparse
+from dataclasses import replace
 
 import numpy as np
 
 from rlmpc_sumo.control import mpc as mpc_module
 from rlmpc_sumo.control.mpc import BACKENDS, MPCConfig, MPCController
 from rlmpc_sumo.env import EnvConfig, IntersectionEnv
+from rlmpc_sumo.train.trainer import chosen_env
 
 PHASES = ("soft", "hard", "relaxed", "feasibility", "fallback")
 
 
-def record_env_problems(episodes: int, seed: int, scenario: str = "double") -> list[tuple]:
+def env_config(env: str, scenario: str) -> EnvConfig:
+    """ "paper": the paper's MPC ego; "default": the `train` / `reproduce` one."""
+    if env == "default":
+        return replace(chosen_env(), scenario=scenario, controller="mpc")
+    return EnvConfig(scenario=scenario, controller="mpc")
+
+
+def record_env_problems(
+    episodes: int, seed: int, scenario: str = "double", env: str = "paper"
+) -> list[tuple]:
     """(x0, lower, upper, v_ref) of every MPC solve in ``episodes`` env episodes per policy."""
     problems = []
     solve = mpc_module.MPCController.solve
@@ -34,7 +49,7 @@ def record_env_problems(episodes: int, seed: int, scenario: str = "double") -> l
     mpc_module.MPCController.solve = recording_solve
     try:
         for policy in ("random", "take_way"):
-            env = IntersectionEnv(EnvConfig(scenario=scenario, controller="mpc"))
+            env = IntersectionEnv(env_config(env, scenario))
             rng = np.random.default_rng(seed)
             for ep in range(episodes):
                 _, info = env.reset(seed=seed + ep)
@@ -50,12 +65,13 @@ def record_env_problems(episodes: int, seed: int, scenario: str = "double") -> l
     return problems
 
 
-def solve_all(backend: str, problems: list[tuple]) -> list:
+def solve_all(backend: str, problems: list[tuple], mpc: MPCConfig | None = None) -> list:
     """The problems in order through one controller per speed reference (as in the env)."""
+    cfg = replace(mpc or MPCConfig(), backend=backend)
     ctrls: dict[float, MPCController] = {}
     out = []
     for x0, lo, up, v_ref in problems:
-        ctrl = ctrls.setdefault(v_ref, MPCController(MPCConfig(backend=backend), v_ref))
+        ctrl = ctrls.setdefault(v_ref, MPCController(cfg, v_ref))
         out.append(ctrl.solve(x0, lo, up))
     return out
 
@@ -69,11 +85,16 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=8, help="env episodes per action policy")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--scenario", default="double")
+    ap.add_argument("--env", choices=("paper", "default"), default="paper")
     opt = ap.parse_args()
-    problems = record_env_problems(opt.episodes, opt.seed, opt.scenario)
-    solve_all(BACKENDS[0], problems[:50])  # load the compiled kernels before timing
-    results = {b: solve_all(b, problems) for b in BACKENDS}
-    print(f"{len(problems)} problems from {opt.scenario}, {opt.episodes} episodes x 2 policies")
+    problems = record_env_problems(opt.episodes, opt.seed, opt.scenario, opt.env)
+    mpc = env_config(opt.env, opt.scenario).mpc
+    solve_all(BACKENDS[0], problems[:50], mpc)  # load the compiled kernels before timing
+    results = {b: solve_all(b, problems, mpc) for b in BACKENDS}
+    print(
+        f"{len(problems)} problems from {opt.scenario} ({opt.env} MPC), "
+        f"{opt.episodes} episodes x 2 policies"
+    )
     head = f"{'backend':<8}{'problems':<14}{'count':>6}{'median ms':>11}{'p99 ms':>9}{'max ms':>9}"
     print(head + "".join(f"{p:>9}" for p in PHASES[:4]))
     for backend, res in results.items():

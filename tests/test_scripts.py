@@ -279,3 +279,14 @@ def test_env_benchmark_runs_each_braking_rule_and_counts_its_re_solves():
     r = bench.run("mpc-safe", "single", 1, "random")
     assert r["steps_per_s"] > 0 and 0.0 <= r["resolved_share"] <= 1.0
     assert 0 < r["solve_median_ms"] <= r["solve_p99_ms"]
+
+
+def test_solver_benchmark_records_the_default_mpc_and_both_backends_agree():
+    bench = _script("bench_mpc")
+    assert bench.env_config("default", "single").mpc.braking_rule == "tangent"
+    assert not bench.env_config("paper", "single").mpc.terminal_braking
+    problems = bench.record_env_problems(1, 0, "single", "default")
+    mpc = bench.env_config("default", "single").mpc
+    ipm, osqp = (bench.solve_all(b, problems, mpc) for b in ("ipm", "osqp"))
+    assert len(problems) > 50 and len(ipm) == len(osqp) == len(problems)
+    assert [r.p_crash for r in ipm] == [r.p_crash for r in osqp]
