@@ -90,8 +90,9 @@ def chosen_dqn() -> DQNConfig:
 def chosen_net() -> QNetConfig:
     """The paper's network, three of them: the ablation's "ttc3_gaps_lrdecay_ensemble3_e10000"
     variant trains three Q-networks on one replay and acts on their mean Q (SM single crossing,
-    3 seeds x 10,000 episodes: 0.968 against 0.940 for one network; the MPC confirmation:
-    results/confirm_mpc_ensemble; docs/learner.md, seventh round). `QNetConfig()` itself
+    3 seeds x 10,000 episodes: 0.968 against 0.940 for one network; the MPC confirmation,
+    results/confirm_mpc_ensemble: 0.961 against 0.937; docs/learner.md, seventh round).
+    `QNetConfig()` itself
     keeps the paper's single network."""
     return QNetConfig(ensemble_size=3)
 
