@@ -10,3 +10,6 @@ fi
 # torch pinned first: the CPU wheel of 2.13.0 is local; an unpinned torch pulls a CUDA build.
 .venv/bin/python -m pip install -q --disable-pip-version-check "torch==2.13.0"
 .venv/bin/python -m pip install -q --disable-pip-version-check -e ".[dev]"
+# compile the MPC's numba kernels into their on-disk cache now: every later process loads the
+# same code, so runs repeat bit for bit (rlmpc_sumo/control/mpc.py, `warm_up`)
+.venv/bin/python -c "from rlmpc_sumo.control.mpc import warm_up; warm_up()"

@@ -265,12 +265,12 @@ def test_riccati_newton_step_equals_the_dense_kkt_solution():
     n, c, dt = 7, 2.0, 0.1
     A, B = triple_integrator(dt)
     rng = np.random.default_rng(3)
-    alpha, beta = np.r_[np.zeros(n - 1), 0.9], np.r_[np.zeros(n - 1), 0.3]
+    alpha, beta_n = np.r_[np.zeros(n - 1), 0.9], 0.3
     w = rng.uniform(0.1, 2.0, (R.N_ROWS, n))
     hx, hu = rng.uniform(0.0, 1.0, (3, n)), 0.7
     gl = rng.normal(size=(R.N_Y, n))
     Hk, Ru, mxs, mss = np.zeros((3, n)), np.zeros(n), np.zeros((3, n)), np.ones(n)
-    R._factor(A, B, hx, hu, c, alpha, beta, 1.0, w, Hk, Ru, mxs, mss)
+    R._factor(A, B, hx, hu, c, alpha, beta_n, 1.0, w, Hk, Ru, mxs, mss)
     dy = np.zeros((R.N_Y, n))
     R._solve(A, B, Hk, Ru, mxs, mss, gl, 1.0, dy)
     # dense: y_k = T_k [du; ds]; rows c_r' y over (p, v, a, s, u) as in the module's table
@@ -284,7 +284,7 @@ def test_riccati_newton_step_equals_the_dense_kkt_solution():
         rows[[0, 1, 2, 3], [1, 1, 2, 2]] = [1, -1, 1, -1]
         rows[4, [1, 2]] = [c, 1]
         rows[5, [0, 3]] = [1, 1]
-        rows[6, [0, 1, 2, 3]] = [-1, -alpha[k], -beta[k], 1]
+        rows[6, [0, 1, 2, 3]] = [-1, -alpha[k], -(beta_n if k == n - 1 else 0.0), 1]
         rows[7, 3], rows[8, 4], rows[9, 4] = 1, 1, -1
         M = rows.T @ np.diag(w[:, k]) @ rows + np.diag(np.r_[hx[:, k], 0.0, hu])
         T = np.zeros((R.N_Y, 2 * n))

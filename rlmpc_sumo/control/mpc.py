@@ -573,3 +573,18 @@ class MPCController:
             iterations=iters,
             polished=False,
         )
+
+
+def warm_up() -> None:
+    """Compile the numba kernels of both backends' checks and the interior point once and cache
+    them on disk (``scripts/setup.sh`` calls it). A process that compiles them computes plans
+    that differ by ~1e-9 m from those of a process that loads them from the cache (numba sets
+    the fast-math flags of inlined callees by compile order); closed loops carry that on. With
+    a warm cache every run loads the same code, so a rerun repeats bit for bit."""
+    for rule in ("grow", "tangent"):
+        ctrl = MPCController(MPCConfig(terminal_braking=True, braking_rule=rule), 20.0)
+        lower = np.full(ctrl.n + 1, -np.inf)
+        for line_m in (100.0, 30.0):  # feasible, then infeasible (least violation, widened)
+            ctrl.reset()
+            upper = np.r_[np.inf, np.full(ctrl.n, line_m)]
+            ctrl.solve(np.array([0.0, 20.0, 0.0]), lower, upper)

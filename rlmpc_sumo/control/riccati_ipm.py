@@ -13,9 +13,9 @@ row   ``c' y >= b``              meaning
 3     ``-a >= -a_max``           acceleration limit
 4     ``a + c_stop v >= 0``      viability (``mpc.py``)
 5     ``p + s >= lower``         position lower bound (``s`` only in the soft form)
-6     ``-p - alpha v - beta a + s``  position upper bound ``>= -upper``; at step N ``alpha =
-                               1 / c_stop``, ``beta = 0`` (the stop point) or a tangent of the
-                               shortest stop (``mpc.py``, braking rule ``"tangent"``)
+6     ``-p - alpha v + s >= -upper``  position upper bound; ``alpha = 1 / c_stop`` at step N
+                               (the stop point), and there also ``- beta_n a`` (a tangent of
+                               the shortest stop, braking rule ``"tangent"``, ``mpc.py``)
 7     ``s >= 0``                 slack sign (soft form only)
 8     ``u >= -j_max``            jerk limit (the step's input)
 9     ``-u >= -j_max``           jerk limit
@@ -74,27 +74,43 @@ def _bounds(n, v_max, a_min, a_max, j_max, lower, upper, soft):
 
 
 @njit(cache=True, fastmath=True, error_model="numpy")
-def _rows_times(y, c, alpha, beta, sig, g):
-    """g = C y for every step: the rows of the table (``alpha``, ``beta``: row 6's weights on
-    v and a)."""
+def _rows_times(y, c, alpha, beta_n, sig, g):
+    """g = C y for every step: the rows of the table (``alpha``: row 6's weight on v; ``beta_n``:
+    its weight on a at step N, added apart so that with 0 the arithmetic is unchanged)."""
     for k in range(y.shape[1]):
         p, v, a, s, u = y[0, k], y[1, k], y[2, k], y[3, k], y[4, k]
         g[0, k], g[1, k], g[2, k], g[3, k] = v, -v, a, -a
         g[4, k] = c * v + a
         g[5, k] = p + sig * s
-        g[6, k] = -p - alpha[k] * v - beta[k] * a + sig * s
+        g[6, k] = -p - alpha[k] * v + sig * s
         g[7, k], g[8, k], g[9, k] = s, u, -u
+    if beta_n != 0.0:
+        _terminal_rows_times(y, beta_n, g)
+
+
+@njit(cache=True, error_model="numpy")
+def _terminal_rows_times(y, beta_n, g):
+    """Row 6's weight on a at step N (braking rule "tangent")."""
+    g[6, -1] -= beta_n * y[2, -1]
 
 
 @njit(cache=True, fastmath=True, error_model="numpy")
-def _sub_rows_transpose(f, c, alpha, beta, sig, out):
+def _sub_rows_transpose(f, c, alpha, beta_n, sig, out):
     """out -= C' f for every step: the rows' pull on y = [p, v, a, s, u]."""
     for k in range(f.shape[1]):
         out[0, k] -= f[5, k] - f[6, k]
         out[1, k] -= f[0, k] - f[1, k] + c * f[4, k] - alpha[k] * f[6, k]
-        out[2, k] -= f[2, k] - f[3, k] + f[4, k] - beta[k] * f[6, k]
+        out[2, k] -= f[2, k] - f[3, k] + f[4, k]
         out[3, k] -= sig * (f[5, k] + f[6, k]) + f[7, k]
         out[4, k] -= f[8, k] - f[9, k]
+    if beta_n != 0.0:
+        _terminal_sub_rows_transpose(f, beta_n, out)
+
+
+@njit(cache=True, error_model="numpy")
+def _terminal_sub_rows_transpose(f, beta_n, out):
+    """Row 6's weight on a at step N: its pull on a_N."""
+    out[2, -1] += beta_n * f[6, -1]
 
 
 @njit(cache=True, fastmath=True, error_model="numpy")
@@ -111,7 +127,7 @@ def _rollout(A, B, x0, u, y):
 
 
 @njit(cache=True, fastmath=True, error_model="numpy")
-def _factor(A, B, hx, hu, c, alpha, beta, sig, w, Hk, Ru, mxs, mss):
+def _factor(A, B, hx, hu, c, alpha, beta_n, sig, w, Hk, Ru, mxs, mss):
     """Riccati factorisation of the Newton step's LQ problem (Hessian H + C'WC; see `_solve`).
 
     Per step: C'WC from the row weights ``w`` (table above), the slack's coupling ``mxs``
@@ -121,8 +137,10 @@ def _factor(A, B, hx, hu, c, alpha, beta, sig, w, Hk, Ru, mxs, mss):
     n = Ru.shape[0]
     P = np.zeros((3, 3))
     PA = np.zeros((3, 3))
+    if beta_n != 0.0:  # the loop's first step is N: its terms in a start P (`_terminal_factor`)
+        _terminal_factor(alpha[n - 1], beta_n, sig, w[:, n - 1], P, mxs)
     for k in range(n - 1, -1, -1):
-        al, be = alpha[k], beta[k]
+        al = alpha[k]
         w0, w1, w2, w3, w4 = w[0, k], w[1, k], w[2, k], w[3, k], w[4, k]
         w5, w6, w7 = w[5, k], w[6, k], w[7, k]
         # step k + 1's Hessian in x: diag(hx) + C'WC, then the slack eliminated
@@ -130,24 +148,17 @@ def _factor(A, B, hx, hu, c, alpha, beta, sig, w, Hk, Ru, mxs, mss):
         P[0, 1] += al * w6
         P[1, 0] += al * w6
         P[1, 1] += hx[1, k] + w0 + w1 + c * c * w4 + al * al * w6
-        P[0, 2] += be * w6
-        P[2, 0] += be * w6
-        P[1, 2] += c * w4 + al * be * w6
-        P[2, 1] += c * w4 + al * be * w6
-        P[2, 2] += hx[2, k] + w2 + w3 + w4 + be * be * w6
+        P[1, 2] += c * w4
+        P[2, 1] += c * w4
+        P[2, 2] += hx[2, k] + w2 + w3 + w4
         if sig > 0.0:
-            m_p, m_v, m_a = sig * (w5 - w6), -al * sig * w6, -be * sig * w6
+            m_p, m_v = sig * (w5 - w6), -al * sig * w6
             m_s = sig * sig * (w5 + w6) + w7
             P[0, 0] -= m_p * m_p / m_s
             P[0, 1] -= m_p * m_v / m_s
             P[1, 0] -= m_p * m_v / m_s
             P[1, 1] -= m_v * m_v / m_s
-            P[0, 2] -= m_p * m_a / m_s
-            P[2, 0] -= m_p * m_a / m_s
-            P[1, 2] -= m_v * m_a / m_s
-            P[2, 1] -= m_v * m_a / m_s
-            P[2, 2] -= m_a * m_a / m_s
-            mxs[0, k], mxs[1, k], mxs[2, k], mss[k] = m_p, m_v, m_a, m_s
+            mxs[0, k], mxs[1, k], mss[k] = m_p, m_v, m_s
         # input k: u_k = -(Hk x_k + B'p + rho) / Ru
         pb0 = P[0, 0] * B[0] + P[0, 1] * B[1] + P[0, 2] * B[2]
         pb1 = P[1, 0] * B[0] + P[1, 1] * B[1] + P[1, 2] * B[2]
@@ -169,6 +180,26 @@ def _factor(A, B, hx, hu, c, alpha, beta, sig, w, Hk, Ru, mxs, mss):
                 P[i, j] -= hh[i] * hr[j]
 
 
+@njit(cache=True, error_model="numpy")
+def _terminal_factor(al, be, sig, w, P, mxs):
+    """The terms of row 6's weight ``be`` on a at step N in that step's Hessian (C'WC, then the
+    slack eliminated), written into the zero P the recursion starts from, and the slack's
+    coupling to a_N (``mxs[2, N]``)."""
+    w5, w6, w7 = w[5], w[6], w[7]
+    P[0, 2] = P[2, 0] = be * w6
+    P[1, 2] = P[2, 1] = al * be * w6
+    P[2, 2] = be * be * w6
+    if sig > 0.0:
+        m_p, m_v, m_a = sig * (w5 - w6), -al * sig * w6, -be * sig * w6
+        m_s = sig * sig * (w5 + w6) + w7
+        P[0, 2] -= m_p * m_a / m_s
+        P[2, 0] -= m_p * m_a / m_s
+        P[1, 2] -= m_v * m_a / m_s
+        P[2, 1] -= m_v * m_a / m_s
+        P[2, 2] -= m_a * m_a / m_s
+        mxs[2, -1] = m_a
+
+
 @njit(cache=True, fastmath=True, error_model="numpy")
 def _solve(A, B, Hk, Ru, mxs, mss, gl, sig, dy):
     """Newton directions ``dy`` (5, n) from the factorisation and the LQ gradient ``gl`` (5, n):
@@ -176,11 +207,14 @@ def _solve(A, B, Hk, Ru, mxs, mss, gl, sig, dy):
     n = Ru.shape[0]
     kf = np.empty(n)
     p0, p1, p2 = 0.0, 0.0, 0.0  # linear term of the cost-to-go
+    m_a = mxs[2, n - 1]  # the slack's coupling to a_N (row 6's weight on a; 0 but "tangent")
+    if m_a != 0.0 and sig > 0.0:
+        p2 = -m_a * (gl[3, n - 1] / mss[n - 1])
     for k in range(n - 1, -1, -1):
         gs = gl[3, k] / mss[k] if sig > 0.0 else 0.0
         p0 += gl[0, k] - mxs[0, k] * gs
         p1 += gl[1, k] - mxs[1, k] * gs
-        p2 += gl[2, k] - mxs[2, k] * gs
+        p2 += gl[2, k]
         f = -(gl[4, k] + B[0] * p0 + B[1] * p1 + B[2] * p2) / Ru[k]
         kf[k] = f
         p0, p1, p2 = (
@@ -198,9 +232,11 @@ def _solve(A, B, Hk, Ru, mxs, mss, gl, sig, dy):
         )
         dy[0, k], dy[1, k], dy[2, k], dy[4, k] = x0, x1, x2, du
         if sig > 0.0:
-            dy[3, k] = -(mxs[0, k] * x0 + mxs[1, k] * x1 + mxs[2, k] * x2 + gl[3, k]) / mss[k]
+            dy[3, k] = -(mxs[0, k] * x0 + mxs[1, k] * x1 + gl[3, k]) / mss[k]
         else:
             dy[3, k] = 0.0
+    if m_a != 0.0 and sig > 0.0:
+        dy[3, n - 1] -= m_a * dy[2, n - 1] / mss[n - 1]
 
 
 @njit(cache=True, fastmath=True, error_model="numpy")
@@ -209,15 +245,15 @@ def _direction(d, rc, dy, dt, dz, gl, f):
     iterate's data ``d`` (see `solve_ocp`); returns the largest step in (0, 1] that keeps t and
     z non-negative (from reciprocals and branch-free maxima: divisions and mispredicted branches
     were the cost)."""
-    (A, B, hx, hu, c, alpha, beta, sig, on, z, inv_t, inv_z, w, rp, gy, Hk, Ru, mxs, mss) = d
+    (A, B, hx, hu, c, alpha, beta_n, sig, on, z, inv_t, inv_z, w, rp, gy, Hk, Ru, mxs, mss) = d
     n = Ru.shape[0]
     for r in range(N_ROWS):  # LQ gradient: gy - C'(rc / t - w rp)
         for k in range(n):
             f[r, k] = rc[r, k] * inv_t[r, k] - w[r, k] * rp[r, k]
     gl[:] = gy
-    _sub_rows_transpose(f, c, alpha, beta, sig, gl)
+    _sub_rows_transpose(f, c, alpha, beta_n, sig, gl)
     _solve(A, B, Hk, Ru, mxs, mss, gl, sig, dy)
-    _rows_times(dy, c, alpha, beta, sig, dt)
+    _rows_times(dy, c, alpha, beta_n, sig, dt)
     ratio = 1.0  # max over rows of -dt / t and -dz / z: the step is 1 / ratio
     for r in range(N_ROWS):
         for k in range(n):
@@ -229,12 +265,12 @@ def _direction(d, rc, dy, dt, dz, gl, f):
 
 
 @njit(cache=True, fastmath=True, error_model="numpy")
-def solve_ocp(A, B, x0, hx, gx, hu, ws, c, alpha, beta, b, on, u, s, soft, tol, max_iter, mu0):
+def solve_ocp(A, B, x0, hx, gx, hu, ws, c, alpha, beta_n, b, on, u, s, soft, tol, max_iter, mu0):
     """Solve the QP from the initial jerks ``u`` (n,) and slacks ``s`` (n,), both updated in place.
 
     ``hx``, ``gx`` (3, n): the diagonal Hessian and gradient of the state cost; ``c``: the
-    viability slope; ``alpha``, ``beta`` (n,): row 6's weights on v and a per step (the
-    terminal row at N); ``b``,
+    viability slope; ``alpha`` (n,): row 6's weight on v per step (the stop point at N);
+    ``beta_n``: its weight on a at N (braking rule "tangent"; 0 otherwise); ``b``,
     ``on``: from `_bounds`. Returns (status, iterations): 0 solved (complementarity, primal and
     dual residuals <= tol, relative to the data's scale), 1 iteration cap, 2 numerical. The
     start is the rollout of ``u`` with ``t = max(row value, 1)`` and ``z = mu0 / t`` on active
@@ -257,13 +293,13 @@ def solve_ocp(A, B, x0, hx, gx, hu, ws, c, alpha, beta, b, on, u, s, soft, tol, 
     gy, gl, dy = np.zeros((N_Y, n)), np.zeros((N_Y, n)), np.zeros((N_Y, n))
     Hk, Ru = np.zeros((3, n)), np.zeros(n)
     mxs, mss = np.zeros((3, n)), np.ones(n)
-    data = (A, B, hx, hu, c, alpha, beta, sig, on, z, inv_t, inv_z, w, rp, gy, Hk, Ru, mxs, mss)
+    data = (A, B, hx, hu, c, alpha, beta_n, sig, on, z, inv_t, inv_z, w, rp, gy, Hk, Ru, mxs, mss)
     m = on.sum()
     scale = 1.0 + max(np.abs(gx).max(), ws, hu * np.abs(b[8]).max())
     b_scale = 1.0 + np.abs(b).max()
     _rollout(A, B, x0, u, y)
     y[3], y[4] = s, u
-    _rows_times(y, c, alpha, beta, sig, g)
+    _rows_times(y, c, alpha, beta_n, sig, g)
     for r in range(N_ROWS):
         for k in range(n):
             if on[r, k] > 0.0:
@@ -271,7 +307,7 @@ def solve_ocp(A, B, x0, hx, gx, hu, ws, c, alpha, beta, b, on, u, s, soft, tol, 
                 z[r, k] = mu0 / t[r, k]
     for it in range(max_iter + 1):
         # ---- residuals, complementarity, barrier weights, Lagrangian gradient
-        _rows_times(y, c, alpha, beta, sig, g)
+        _rows_times(y, c, alpha, beta_n, sig, g)
         mu, rp_max = 0.0, 0.0
         for r in range(N_ROWS):
             for k in range(n):
@@ -290,7 +326,7 @@ def solve_ocp(A, B, x0, hx, gx, hu, ws, c, alpha, beta, b, on, u, s, soft, tol, 
                 gy[i, k] = hx[i, k] * y[i, k] + gx[i, k]
             gy[3, k] = ws * sig
             gy[4, k] = hu * y[4, k]
-        _sub_rows_transpose(z, c, alpha, beta, sig, gy)
+        _sub_rows_transpose(z, c, alpha, beta_n, sig, gy)
         # dual residual along the dynamics: adjoint lam_{k+1} of x_{k+1}, reduced input gradient
         rd_max, l0, l1, l2 = 0.0, 0.0, 0.0, 0.0
         for k in range(n - 1, -1, -1):
@@ -305,7 +341,7 @@ def solve_ocp(A, B, x0, hx, gx, hu, ws, c, alpha, beta, b, on, u, s, soft, tol, 
             return 0, it
         if it == max_iter:
             return 1, it
-        _factor(A, B, hx, hu, c, alpha, beta, sig, w, Hk, Ru, mxs, mss)
+        _factor(A, B, hx, hu, c, alpha, beta_n, sig, w, Hk, Ru, mxs, mss)
         # ---- predictor (affine scaling): complementarity target 0
         for r in range(N_ROWS):
             for k in range(n):
@@ -357,8 +393,8 @@ class RiccatiBackend:
         self._hx = np.ascontiguousarray(2.0 * w.T)  # (3, n): row-first, as the kernel stores
         self._gx = np.zeros((3, n))
         self._zero = np.zeros((3, n))
-        self._alpha = np.zeros(n)  # row 6's weights on v and a: the terminal row at N
-        self._beta = np.zeros(n)
+        self._alpha = np.zeros(n)  # row 6's weight on v: the terminal row at N ...
+        self._beta_n = 0.0  # ... and its weight on a there
         self.set_terminal_row(1.0 / c_stop if cfg.terminal_stop_distance else 0.0, 0.0)
 
     def set_reference(self, v_ref_mps: float) -> None:
@@ -366,7 +402,7 @@ class RiccatiBackend:
 
     def set_terminal_row(self, w_v: float, w_a: float) -> None:
         """The upper bound at N holds ``p_N + w_v v_N + w_a a_N`` (default: the stop point)."""
-        self._alpha[-1], self._beta[-1] = w_v, w_a
+        self._alpha[-1], self._beta_n = w_v, float(w_a)
 
     def reset(self) -> None:
         pass
@@ -392,7 +428,7 @@ class RiccatiBackend:
         u, s = (np.zeros(n), np.zeros(n)) if start is None else (start[0].copy(), start[1].copy())
         xr = np.array([0.0, x0[1], x0[2]])
         status, iters = solve_ocp(
-            self._A, self._B, xr, hx, gx, hu, ws, self._c, self._alpha, self._beta, b, on, u, s,
+            self._A, self._B, xr, hx, gx, hu, ws, self._c, self._alpha, self._beta_n, b, on, u, s,
             soft, cfg.ipm_tol, cfg.ipm_max_iter, max(ws, 1.0) * cfg.ipm_mu0_scale,
         )  # fmt: skip
         if status != 0:
