@@ -370,10 +370,12 @@ class MPCController:
         `_end_guess` (the previous plan one step past its end).
 
         ``d`` is continuous-time: a plan of 33 ms steps cannot follow the switch from ``a_min``
-        to the viability line exactly and ends a few millimetres beyond its tangent (3 mm in
-        tests/test_braking.py) while the car still stops before the bound. The bound at N
-        therefore counts as met within ``braking_tol_m`` (as "grow" accepts a charge that
-        short), the other bounds within ``feasibility_tol_m``."""
+        to the viability line exactly and loses about 3 mm against it. The bound at N is
+        therefore charged ``braking_tol_m`` (1 cm) more and counts as met within that much (as
+        "grow" accepts a charge that short), the other bounds within ``feasibility_tol_m``: a
+        plan braking as hard as it may keeps the bound, the optimiser cannot creep into the
+        tolerance (the closed-loop stop in tests/test_braking.py ends 0.5-1.5 cm before its
+        line), and p_crash = 1 still means that no plan's tangent stop ends before the bound."""
         cfg = self.cfg
         v, a = self._terminal_va if self._terminal_va is not None else (x0[1], x0[2])
         last_infeasible = self._last_infeasible
