@@ -245,14 +245,30 @@ def _given(ctx: click.Context, options: dict, places: dict) -> dict:
     default=None,
     help="Act with this hysteresis margin (DQNConfig.switch_margin). Default: the checkpoint's.",
 )
+@click.option(
+    "--infeasible-mask/--no-infeasible-mask",
+    default=None,
+    help="Also mask the actions whose MPC problem is infeasible (EnvConfig.infeasible_mask; "
+    "MPC ego only). Default: the checkpoint's.",
+)
 @click.option("--out", type=click.Path(path_type=Path), required=True)
-def evaluate(checkpoint, scenario, controller, episodes, seed, workers, switch_margin, out) -> None:
+def evaluate(
+    checkpoint, scenario, controller, episodes, seed, workers, switch_margin, infeasible_mask, out
+) -> None:
     """Greedy evaluation of a checkpoint; writes episodes.csv, trips.csv, summary.json."""
     from rlmpc_sumo.train.evaluate import evaluate as run
     from rlmpc_sumo.train.evaluate import format_summary
 
     summary = run(
-        checkpoint, out, scenario, episodes, seed, workers, controller, switch_margin=switch_margin
+        checkpoint,
+        out,
+        scenario,
+        episodes,
+        seed,
+        workers,
+        controller,
+        switch_margin=switch_margin,
+        infeasible_mask=infeasible_mask,
     )
     click.echo(format_summary(summary))
 

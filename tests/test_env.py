@@ -269,3 +269,80 @@ def test_spawn_ranges_off_the_road_are_clear_errors(episode, traffic, message):
         IntersectionEnv(
             EnvConfig(episode=EpisodeConfig(**episode), traffic=TrafficConfig(**traffic))
         )
+
+
+def _masked_episode(env, seed, prefer):
+    """One episode acting on the first allowed action of `prefer` (else on `prefer[0]`, which the
+    env executes all the same); (observations, rewards, masks, last info)."""
+    obs, info = env.reset(seed=seed)
+    trajectory, rewards, masks = [obs], [], [info["action_mask"].astype(bool)]
+    while True:
+        action = next((a for a in prefer if masks[-1][a]), prefer[0])
+        obs, reward, terminated, truncated, info = env.step(action)
+        trajectory.append(obs)
+        rewards.append(reward)
+        masks.append(info["action_mask"].astype(bool))
+        if terminated or truncated:
+            return np.stack(trajectory), rewards, np.stack(masks), info
+
+
+def test_infeasible_mask_forbids_only_infeasible_actions_and_leaves_the_drive_alone():
+    from dataclasses import replace
+
+    from rlmpc_sumo.control.ego_controllers import predictions
+    from rlmpc_sumo.control.mpc import MPCController
+    from rlmpc_sumo.env.observation import action_mask
+    from rlmpc_sumo.train.trainer import chosen_env
+
+    base = replace(chosen_env(), scenario="double", controller="mpc")
+    with pytest.raises(ConfigError, match="MPC ego"):
+        IntersectionEnv(replace(base, controller="sm", infeasible_mask=True))
+    runs, forbidden = {}, 0
+    for masked in (False, True):
+        env = IntersectionEnv(replace(base, infeasible_mask=masked))
+        try:  # always take way: the mask changes what is allowed, not what is driven
+            runs[masked] = [_masked_episode(env, s, [0]) for s in range(3)]
+            env.reset(seed=0)
+            ego = env.controller
+            probe = MPCController(ego.mpc.cfg, ego.mpc.v_ref_mps)
+            for _ in range(60 if masked else 0):  # a forbidden action's problem has no plan
+                state = env.sim.ego.state
+                for a in np.flatnonzero(action_mask(env.slots) & ~env.action_masks().astype(bool)):
+                    lower, upper = ego.builder.bounds(a, state.position_m, predictions(env.slots))
+                    probe.reset()
+                    assert probe.solve(state.as_array(), lower, upper).p_crash == 1.0
+                    forbidden += 1
+                if any(env.step(0)[2:4]):
+                    break
+        finally:
+            env.close()
+    assert forbidden > 0
+    changed = 0
+    for (obs, rewards, plain_masks, _), (obs_m, rewards_m, masks, _) in zip(
+        runs[False], runs[True], strict=True
+    ):
+        np.testing.assert_array_equal(obs, obs_m)
+        assert rewards == rewards_m
+        assert not (masks & ~plain_masks).any() and masks.any(axis=1).all()
+        changed += int((masks != plain_masks).any(axis=1).sum())
+    assert changed > 0  # the mask acted in these episodes
+
+
+def test_acting_on_the_infeasible_mask_avoids_collisions_of_always_take_way():
+    from dataclasses import replace
+
+    from rlmpc_sumo.train.trainer import chosen_env
+
+    outcomes = {}
+    for masked in (False, True):
+        env = IntersectionEnv(replace(chosen_env(), scenario="single", infeasible_mask=masked))
+        try:  # take way unless the mask forbids it, then give way
+            runs = [_masked_episode(env, s, [0, 1]) for s in range(40)]
+        finally:
+            env.close()
+        outcomes[masked] = [info["outcome"] for *_, info in runs]
+    plain, masked = (np.array(outcomes[m]) == "collision" for m in (False, True))
+    print(f"collisions: always take way {plain.sum()}, with the mask {masked.sum()} of 40")
+    # measured: 13 and 8 of 40. Many take-way collisions are not foreseeable at decision time
+    # (the car speeds up later), or give way is no longer feasible either by then
+    assert plain.sum() >= 8 and masked.sum() <= plain.sum() - 3

@@ -156,6 +156,17 @@ def test_evaluate_writes_csvs_and_summary(tmp_path, capsys):
     assert (tmp_path / "ev" / "trips.csv").is_file()
     err = capsys.readouterr().err
     assert "note: evaluating with scenario single; the checkpoint was trained with double" in err
+    assert summary["infeasible_mask"] is False and (ep["infeasible_masked"] == 0).all()
+    # the infeasible mask asks the MPC: an SM checkpoint with it is a clear error, no run dir
+    with pytest.raises(ConfigError, match="infeasible_mask needs the MPC ego"):
+        evaluate(
+            tmp_path / "r" / "checkpoints" / "latest.pt",
+            tmp_path / "ev2",
+            episodes=2,
+            infeasible_mask=True,
+            show_progress=False,
+        )
+    assert not (tmp_path / "ev2").exists()
 
 
 def test_corrupt_and_mismatched_checkpoints_name_the_file(tmp_path):
@@ -177,6 +188,18 @@ def test_small_real_mpc_training_run(tmp_path):
     rows = pd.read_csv(out / "train_episodes.csv")
     assert len(rows) == 6 and (rows["n_decisions"] > 0).all()
     check_rates(pd.read_csv(out / "evals.csv"))
+    summary = evaluate(
+        out / "checkpoints" / "final.pt",
+        tmp_path / "ev",
+        episodes=4,
+        seed=7,
+        workers=1,
+        infeasible_mask=True,
+        show_progress=False,
+    )
+    ep = pd.read_csv(tmp_path / "ev" / "episodes.csv")
+    assert summary["infeasible_mask"] is True and len(ep) == 4
+    assert ep["infeasible_masked"].between(0, ep["n_decisions"]).all()
 
 
 @pytest.mark.slow

@@ -93,9 +93,21 @@ class MPCEgo:
             )
         self.mpc = MPCController(mpc_cfg, v_ref_mps)
         self.builder = ConstraintBuilder(constraint_cfg, mpc_cfg.horizon, mpc_cfg.dt_s)
+        self._probe: MPCController | None = None  # what-if solves (`feasible`), built on use
 
     def reset(self) -> None:
         self.mpc.reset()
+
+    def feasible(self, sim: CoSimulation, action: int, slots) -> bool:
+        """Whether the action's problem from the ego's current state meets its bounds (p_crash
+        = 0). A second controller solves it from a cold start, so the driving controller keeps
+        its warm start and an unmasked episode drives exactly as without the question."""
+        if self._probe is None:
+            self._probe = MPCController(self.mpc.cfg, self.mpc.v_ref_mps)
+        self._probe.reset()
+        ego = sim.ego.state
+        lower, upper = self.builder.bounds(action, ego.position_m, predictions(slots))
+        return self._probe.solve(ego.as_array(), lower, upper).p_crash == 0.0
 
     def control(self, sim: CoSimulation, action: int, slots) -> ControlOutput:
         ego = sim.ego.state

@@ -70,6 +70,8 @@ class EnvConfig:
     timeout_terminal: bool = True  # a timeout is a terminal state (paper); False: truncation
     invalid_action: str = "take_way"  # a masked action: "take_way" is executed (Tram 2018) with
     # RewardConfig.invalid_action added, or "raise" (ControllerError)
+    infeasible_mask: bool = False  # the mask also forbids actions whose MPC problem is
+    # infeasible at decision time, unless all are (beyond the paper; MPC ego only)
     sumo: SumoConfig = field(default_factory=SumoConfig)  # SUMO options
     traffic: TrafficConfig = field(default_factory=TrafficConfig)  # background cars
     episode: EpisodeConfig = field(default_factory=EpisodeConfig)  # spawning and ending
@@ -86,7 +88,8 @@ class EnvConfig:
 INVALID_ACTION_MODES = ("take_way", "raise")
 
 
-def _validate(cfg: EnvConfig) -> None:
+def validate_config(cfg: EnvConfig) -> None:
+    """Raise ConfigError for values no env can run with (checked before processes start)."""
     if cfg.controller not in CONTROLLERS:
         raise ConfigError(
             f"unknown controller {cfg.controller!r}; choose from {', '.join(CONTROLLERS)}"
@@ -96,6 +99,8 @@ def _validate(cfg: EnvConfig) -> None:
             f"unknown invalid_action {cfg.invalid_action!r}; choose from "
             f"{', '.join(INVALID_ACTION_MODES)}"
         )
+    if cfg.infeasible_mask and cfg.controller != "mpc":
+        raise ConfigError("infeasible_mask needs the MPC ego (controller = 'mpc')")
     if cfg.decision_steps < 1:
         raise ConfigError(f"decision_steps must be >= 1, got {cfg.decision_steps}")
     if abs(cfg.mpc.dt_s - cfg.sumo.step_length_s) > 1e-12:
@@ -136,7 +141,7 @@ class IntersectionEnv(gym.Env):
         self, config: EnvConfig | None = None, render_mode: str | None = None, **overrides
     ):
         self.cfg = config or EnvConfig(**overrides)
-        _validate(self.cfg)
+        validate_config(self.cfg)
         self.render_mode = check_render_mode(render_mode)
         self.show_intentions = True  # render: colour background cars by their true intention
         self.trace: list[dict] | None = None  # a list: every control step appends a record
@@ -160,6 +165,7 @@ class IntersectionEnv(gym.Env):
         self._controllers = {}
         self.scenario_spec = None
         self.slots = []
+        self._mask = np.ones(N_ACTIONS, dtype=bool)
         self.stats = EpisodeStats()
 
     # --- gymnasium API ---------------------------------------------------------------------
@@ -176,6 +182,7 @@ class IntersectionEnv(gym.Env):
         self.last_action, self.last_control = None, None
         if self.trace is not None:
             self.trace.clear()
+        self._mask = self._decision_mask()
         return self._observe(), self._info(0.0, 0.0, [])
 
     def step(self, action):
@@ -205,6 +212,7 @@ class IntersectionEnv(gym.Env):
             self.sim.step(out.jerk_mps3)
             steps += 1
         self.slots = car_slots(self.sim)
+        self._mask = self._decision_mask()
         p_comf /= steps
         reward = shaping_reward(
             self.cfg.reward, p_crash, p_comf, steps * self.sim.dt_s, self.cfg.episode.timeout_s
@@ -244,7 +252,7 @@ class IntersectionEnv(gym.Env):
 
     def action_masks(self) -> np.ndarray:
         """int8 (6,): 1 where the action is allowed now."""
-        return action_mask(self.slots).astype(np.int8)
+        return self._mask.astype(np.int8)
 
     def close(self) -> None:
         """Stop SUMO (idempotent; the env can be reset again afterwards)."""
@@ -267,6 +275,21 @@ class IntersectionEnv(gym.Env):
             if FOLLOW_0 <= a < N_ACTIONS and self.slots[a - FOLLOW_0] is None:
                 return TAKE_WAY, True
         return check_action(action, self.slots), False
+
+    def _decision_mask(self) -> np.ndarray:
+        """The next decision's mask: follow j only if slot j holds a car; with
+        `infeasible_mask` also only actions whose MPC problem is feasible now, unless none is
+        (then the agent still chooses among all allowed actions)."""
+        mask = action_mask(self.slots)
+        if not self.cfg.infeasible_mask or self.sim.outcome is not Outcome.RUNNING:
+            return mask
+        feasible = np.array(
+            [ok and self.controller.feasible(self.sim, a, self.slots) for a, ok in enumerate(mask)]
+        )
+        if not feasible.any():
+            return mask
+        self.stats.infeasible_masked += int((feasible != mask).any())
+        return feasible
 
     def _controller_for(self, spec):
         """One controller per speed reference: scenarios of a family share its solver setup
@@ -317,6 +340,7 @@ class EpisodeStats:
     actions: list[int] = field(default_factory=list)
     p_crash_decisions: int = 0  # decisions during which any MPC step had p_crash = 1
     p_crash_steps: int = 0  # control steps with p_crash = 1
+    infeasible_masked: int = 0  # decisions at which `infeasible_mask` forbade some action
     fallbacks: int = 0  # control steps on the MPC's safe fallback
     solve_times_s: list[float] = field(default_factory=list)
     solves: list[int] = field(default_factory=list)  # p_crash-rule solves per control step

@@ -11,6 +11,7 @@ from tqdm import tqdm
 
 from rlmpc_sumo.agent.dqn import DQNAgent, read_checkpoint
 from rlmpc_sumo.config import from_dict, to_dict
+from rlmpc_sumo.env.intersection_env import validate_config
 from rlmpc_sumo.errors import CheckpointError, ConfigError, announce
 from rlmpc_sumo.record.records import EPISODE_COLUMNS, TRIP_COLUMNS, CsvAppender
 from rlmpc_sumo.rundir import prepare_run_dir, write_run_info
@@ -42,9 +43,11 @@ def evaluate(
     show_progress: bool = True,
     chunk: int = 20,
     switch_margin: float | None = None,
+    infeasible_mask: bool | None = None,
 ) -> dict:
     """Run `episodes` greedy episodes (episode i has seed episode_seed(seed, i)); a
-    `switch_margin` replaces the checkpoint's acting hysteresis (DQNConfig.switch_margin)."""
+    `switch_margin` replaces the checkpoint's acting hysteresis (DQNConfig.switch_margin),
+    an `infeasible_mask` its env's (EnvConfig.infeasible_mask)."""
     if episodes < 1:
         raise ConfigError(f"--episodes must be >= 1, got {episodes}")
     agent, train_cfg = load_policy(Path(checkpoint))
@@ -56,13 +59,17 @@ def evaluate(
         scenario=scenario or train_cfg.env.scenario,
         controller=controller or train_cfg.env.controller,
     )
+    if infeasible_mask is not None:
+        env_cfg = replace(env_cfg, infeasible_mask=infeasible_mask)
     for what, now, then in [
         ("scenario", env_cfg.scenario, train_cfg.env.scenario),
         ("controller", env_cfg.controller, train_cfg.env.controller),
         ("switch margin", dqn_cfg.switch_margin, train_cfg.dqn.switch_margin),
+        ("infeasible mask", env_cfg.infeasible_mask, train_cfg.env.infeasible_mask),
     ]:
         if now != then:
             announce(f"evaluating with {what} {now}; the checkpoint was trained with {then}")
+    validate_config(env_cfg)
     load_scenarios(env_cfg.scenario)
     out = prepare_run_dir(out)
     write_run_info(
@@ -104,6 +111,7 @@ def evaluate(
             "controller": env_cfg.controller,
             "seed": seed,
             "switch_margin": dqn_cfg.switch_margin,
+            "infeasible_mask": env_cfg.infeasible_mask,
             "switches_median": float(np.median(switches)),
             "switches_mean": float(np.mean(switches)),
         }

@@ -35,7 +35,7 @@ from rlmpc_sumo.agent.replay import EpisodeReplay
 from rlmpc_sumo.config import from_dict, to_dict
 from rlmpc_sumo.control.constraints import ConstraintConfig
 from rlmpc_sumo.control.mpc import MPCConfig
-from rlmpc_sumo.env.intersection_env import ACTION_NAMES, EnvConfig
+from rlmpc_sumo.env.intersection_env import ACTION_NAMES, EnvConfig, validate_config
 from rlmpc_sumo.env.observation import ObservationConfig, n_features
 from rlmpc_sumo.errors import CheckpointError, ConfigError, announce
 from rlmpc_sumo.record.records import CsvAppender
@@ -162,7 +162,8 @@ def _check(cfg: TrainConfig) -> None:
             f"eval_fixed_actions: unknown action(s) {unknown}; "
             f"choose from {', '.join(ACTION_NAMES)}"
         )
-    load_scenarios(cfg.env.scenario)  # fail fast on a bad scenario, before any process starts
+    validate_config(cfg.env)  # fail fast, before any process starts
+    load_scenarios(cfg.env.scenario)
 
 
 class Trainer:
