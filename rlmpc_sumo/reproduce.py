@@ -213,7 +213,42 @@ def bootstrap_rate(per_seed: list[np.ndarray], n: int, rng: np.random.Generator)
     return pooled, float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
 
 
-def _load_evals(out: Path, controller: str, scenario: str, seeds, which: str) -> list:
+SAME_EPISODE_COLUMNS = ("episode", "n_cars", "intentions")  # what makes two rows one episode
+
+
+def episode_outcomes(results: Path, controller: str, scenario: str, which: str) -> pd.DataFrame:
+    """(test episodes x seeds) outcomes of one agent's `which` checkpoints; no seed: empty."""
+    columns = {}
+    for folder in sorted(
+        (results / "evals").glob(f"{run_name(controller, scenario, '*')}_{which}")
+    ):
+        frame = pd.read_csv(folder / "episodes.csv").set_index(list(SAME_EPISODE_COLUMNS))
+        seed = folder.name.removesuffix(f"_{which}").rsplit("_s", 1)[1]
+        columns[int(seed)] = frame["outcome"]
+    if not columns:
+        return pd.DataFrame()
+    table = pd.DataFrame(columns)
+    if table.isna().any().any():
+        raise ConfigError(
+            f"{controller} {scenario}: the seeds' evaluations are not the same episodes"
+        )
+    return table
+
+
+def paired_difference(a: np.ndarray, b: np.ndarray, n: int, rng: np.random.Generator) -> tuple:
+    """Mean of a minus mean of b, with a 95 % interval. ``a``, ``b``: (episodes x seeds) 0/1
+    arrays over the same episodes; each draw resamples the episodes once for both, then each
+    array's seeds."""
+    diffs = np.empty(n)
+    for i in range(n):
+        rows = rng.integers(a.shape[0], size=a.shape[0])
+        seeds_a = rng.integers(a.shape[1], size=a.shape[1])
+        seeds_b = rng.integers(b.shape[1], size=b.shape[1])
+        diffs[i] = a[rows][:, seeds_a].mean() - b[rows][:, seeds_b].mean()
+    return float(a.mean() - b.mean()), *np.percentile(diffs, [2.5, 97.5]).tolist()
+
+
+def load_evals(out: Path, controller: str, scenario: str, seeds, which: str) -> list:
     frames = []
     for seed in seeds:
         path = out / "evals" / f"{run_name(controller, scenario, seed)}_{which}" / "episodes.csv"
@@ -222,7 +257,7 @@ def _load_evals(out: Path, controller: str, scenario: str, seeds, which: str) ->
     return frames
 
 
-def _rates(frames: list, n: int, rng: np.random.Generator) -> dict:
+def outcome_rates(frames: list, n: int, rng: np.random.Generator) -> dict:
     """Outcome rates and CTR with two-level bootstrap intervals over `frames` (one per seed)."""
     row = {}
     for name in ("success", "collision", "timeout"):
@@ -267,7 +302,7 @@ def table(cfg: ReproduceConfig, out: Path) -> pd.DataFrame:
             cells = [
                 (which, len(frames), frames)
                 for which in ("final", "best")
-                if (frames := _load_evals(out, controller, scenario, cfg.seeds, which))
+                if (frames := load_evals(out, controller, scenario, cfg.seeds, which))
             ]
             for action in cfg.baseline_actions:
                 path = out / "baselines" / f"{controller}_{scenario}_{action}" / "episodes.csv"
@@ -278,7 +313,7 @@ def table(cfg: ReproduceConfig, out: Path) -> pd.DataFrame:
             for which, seeds, frames in cells:
                 # one stream per row: a row's interval does not move when other rows appear
                 rng = np.random.default_rng(zlib.crc32(f"{controller}/{scenario}/{which}".encode()))
-                rates = _rates(frames, cfg.bootstrap_samples, rng)
+                rates = outcome_rates(frames, cfg.bootstrap_samples, rng)
                 rows.append(
                     {
                         "controller": controller,
@@ -345,7 +380,7 @@ def convergence(cfg: ReproduceConfig, out: Path) -> pd.DataFrame:
 def dcross(cfg: ReproduceConfig, out: Path) -> pd.DataFrame:
     rows = []
     for controller in cfg.controllers:
-        frames = _load_evals(out, controller, "double", cfg.seeds, "final")
+        frames = load_evals(out, controller, "double", cfg.seeds, "final")
         if not frames:
             continue
         allf = pd.concat(frames)

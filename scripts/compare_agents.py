@@ -19,47 +19,14 @@ import numpy as np
 import pandas as pd
 
 from rlmpc_sumo.errors import ConfigError, RlmpcError
-from rlmpc_sumo.reproduce import run_name
+from rlmpc_sumo.reproduce import episode_outcomes, paired_difference
 
 AGENTS = ("mpc", "sm")
-SAME_EPISODE_COLUMNS = ("episode", "n_cars", "intentions")  # what makes two rows one episode
-
-
-def outcomes(results: Path, controller: str, scenario: str, which: str) -> pd.DataFrame:
-    """(test episodes x seeds) outcomes of one agent's `which` checkpoints; no seed: empty."""
-    columns = {}
-    for folder in sorted(
-        (results / "evals").glob(f"{run_name(controller, scenario, '*')}_{which}")
-    ):
-        frame = pd.read_csv(folder / "episodes.csv").set_index(list(SAME_EPISODE_COLUMNS))
-        seed = folder.name.removesuffix(f"_{which}").rsplit("_s", 1)[1]
-        columns[int(seed)] = frame["outcome"]
-    if not columns:
-        return pd.DataFrame()
-    table = pd.DataFrame(columns)
-    if table.isna().any().any():
-        raise ConfigError(
-            f"{controller} {scenario}: the seeds' evaluations are not the same episodes"
-        )
-    return table
-
-
-def paired_difference(a: np.ndarray, b: np.ndarray, n: int, rng: np.random.Generator) -> tuple:
-    """Mean of a minus mean of b, with a 95 % interval. ``a``, ``b``: (episodes x seeds) 0/1
-    arrays over the same episodes; each draw resamples the episodes once for both, then each
-    array's seeds."""
-    diffs = np.empty(n)
-    for i in range(n):
-        rows = rng.integers(a.shape[0], size=a.shape[0])
-        seeds_a = rng.integers(a.shape[1], size=a.shape[1])
-        seeds_b = rng.integers(b.shape[1], size=b.shape[1])
-        diffs[i] = a[rows][:, seeds_a].mean() - b[rows][:, seeds_b].mean()
-    return float(a.mean() - b.mean()), *np.percentile(diffs, [2.5, 97.5]).tolist()
 
 
 def compare(results: Path, scenario: str, which: str, n: int = 2000) -> dict | None:
     """One scenario's row, or None when an agent has no evaluation."""
-    mpc, sm = (outcomes(results, c, scenario, which) for c in AGENTS)
+    mpc, sm = (episode_outcomes(results, c, scenario, which) for c in AGENTS)
     if mpc.empty or sm.empty:
         return None
     if not mpc.index.equals(sm.index):

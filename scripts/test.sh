@@ -8,4 +8,5 @@ bash scripts/setup.sh
 .venv/bin/python -m pip install -q --disable-pip-version-check -e ".[dev,sb3,ray]"
 .venv/bin/ruff check rlmpc_sumo tests scripts
 .venv/bin/ruff format --check rlmpc_sumo tests scripts
-.venv/bin/python -m pytest -q "$@"
+# two test processes (pytest-xdist): the suite is mostly single-process work, 2 cores here
+.venv/bin/python -m pytest -q -n 2 "$@"

@@ -1,6 +1,7 @@
 """The analysis scripts are code: their parsing and counting, pinned on hand-made inputs."""
 
 import importlib.util
+import json
 from pathlib import Path
 
 import numpy as np
@@ -276,6 +277,8 @@ def test_env_benchmark_runs_each_braking_rule_and_counts_its_re_solves():
     assert bench.env_config("mpc-safe", "single").mpc.braking_rule == "tangent"  # the default
     assert bench.env_config("mpc-safe-grow", "single").mpc.braking_rule == "grow"
     assert bench.env_config("mpc-safe-fp", "single").mpc.braking_rule == "fixed_point"
+    assert bench.env_config("mpc-safe-mask", "single").infeasible_mask
+    assert not bench.env_config("mpc-safe", "single").infeasible_mask
     r = bench.run("mpc-safe", "single", 1, "random")
     assert r["steps_per_s"] > 0 and 0.0 <= r["resolved_share"] <= 1.0
     assert 0 < r["solve_median_ms"] <= r["solve_p99_ms"]
@@ -290,3 +293,43 @@ def test_solver_benchmark_records_the_default_mpc_and_both_backends_agree():
     ipm, osqp = (bench.solve_all(b, problems, mpc) for b in ("ipm", "osqp"))
     assert len(problems) > 50 and len(ipm) == len(osqp) == len(problems)
     assert [r.p_crash for r in ipm] == [r.p_crash for r in osqp]
+
+
+def test_mask_study_pairs_the_masked_agent_with_the_unmasked_one_and_sm(tmp_path):
+    from rlmpc_sumo.config import to_dict
+    from rlmpc_sumo.reproduce import ReproduceConfig
+
+    study = _script("mask_study")
+    with pytest.raises(RlmpcError, match="not a `rlmpc-sumo reproduce` folder"):
+        study.masked_evaluations(tmp_path, "final", 1)
+    cfg = ReproduceConfig(seeds=(1,), scenarios=("single",))  # seed 2 added later: on disk
+    (tmp_path / "config.json").write_text(json.dumps(to_dict(cfg)))
+    assert study.masked_evaluations(tmp_path, "final", 1) == []  # no run trained yet
+    outcomes = {  # 4 test episodes per seed
+        "evals/mpc_single_s1": ["success", "collision", "collision", "success"],
+        "evals/mpc_single_s2": ["success", "success", "collision", "success"],
+        "evals/sm_single_s1": ["collision"] * 4,
+        "evals/sm_single_s2": ["success", "collision", "collision", "collision"],
+        "infeasible_mask/evals/mpc_single_s1": ["success", "success", "timeout", "success"],
+        "infeasible_mask/evals/mpc_single_s2": ["success", "success", "collision", "success"],
+    }
+    for run, rows in outcomes.items():
+        folder = tmp_path / f"{run}_final"
+        folder.mkdir(parents=True)
+        (tmp_path / "runs" / run.rsplit("/", 1)[1]).mkdir(parents=True, exist_ok=True)
+        frame = pd.DataFrame({"episode": range(4), "n_cars": 1, "intentions": "take_way"})
+        frame = frame.assign(outcome=rows, n_decisions=10)
+        if run.startswith("infeasible_mask"):
+            frame = frame.assign(infeasible_masked=[0, 5, 10, 5])
+        frame.to_csv(folder / "episodes.csv", index=False)
+    tab = study.table(tmp_path, "final").set_index("agent")
+    assert tab.loc["MPC", "success_rate"] == 5 / 8 and tab.loc["SM", "success_rate"] == 1 / 8
+    masked = tab.loc["MPC + infeasible mask"]
+    assert masked["success_rate"] == 6 / 8 and masked["timeout_rate"] == 1 / 8
+    assert masked["ctr"] == 0.5 and masked["masked_decisions_share"] == 0.5
+    assert masked["success_minus_mpc"] == 1 / 8 and masked["collision_minus_mpc"] == -2 / 8
+    assert masked["success_minus_sm"] == 5 / 8 and masked["collision_minus_sm"] == -6 / 8
+    for key in ("success_minus_mpc", "collision_minus_sm"):
+        assert masked[f"{key}_lo"] <= masked[key] <= masked[f"{key}_hi"]
+    text = study.markdown(study.table(tmp_path, "final"))
+    assert "| MPC + infeasible mask | single | 2 | 0.750 [" in text and "| -0.750 [" in text

@@ -1,0 +1,164 @@
+"""Does the MPC's own feasibility check prevent the MPC agent's collisions? The infeasible mask.
+
+`EnvConfig.infeasible_mask` (beyond the paper) also masks every action whose MPC problem is
+infeasible at decision time (p_crash = 1), unless all are; it uses only what the agent sees
+(the MPC's predictions, not the hidden intentions) and changes acting only, so trained
+checkpoints are scored as they are. For every MPC run of a `reproduce` folder: its `which`
+checkpoint on the folder's test episodes (its config.json: test_seed, eval_episodes) with the
+mask, beside the same checkpoint without it (the folder's evals/) and the SM agent, with the
+paired differences on the same episodes (`rlmpc_sumo.reproduce.paired_difference`).
+
+    python scripts/mask_study.py --results results/protocol_v3 [--which final] [--workers 1]
+
+Writes <results>/infeasible_mask/: evals/<run>_<which>/ (one `rlmpc-sumo evaluate
+--infeasible-mask` each), table_<which>.csv and .md. Resumable: an evaluation with a summary.json
+is read, not re-run.
+"""
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from rlmpc_sumo.config import from_dict
+from rlmpc_sumo.errors import ConfigError, RlmpcError
+from rlmpc_sumo.reproduce import (
+    ReproduceConfig,
+    episode_outcomes,
+    load_evals,
+    outcome_rates,
+    paired_difference,
+    run_name,
+)
+from rlmpc_sumo.train.evaluate import evaluate
+
+SUBFOLDER = "infeasible_mask"
+
+
+def reproduce_config(results: Path) -> ReproduceConfig:
+    path = results / "config.json"
+    if not path.is_file():
+        raise ConfigError(f"{results} has no config.json: not a `rlmpc-sumo reproduce` folder")
+    return from_dict(ReproduceConfig, json.loads(path.read_text()), str(path))
+
+
+def seeds_on_disk(results: Path) -> list[int]:
+    """The seeds of the folder's runs (config.json lists those of its last command only)."""
+    return sorted({int(p.name.rsplit("_s", 1)[1]) for p in (results / "runs").glob("*_s*")})
+
+
+def masked_evaluations(results: Path, which: str, workers: int) -> list[Path]:
+    """Evaluate every MPC run's `which` checkpoint with the mask (skipping finished ones)."""
+    cfg = reproduce_config(results)
+    done = []
+    for scenario in cfg.scenarios:
+        for seed in seeds_on_disk(results):
+            run = run_name("mpc", scenario, seed)
+            ckpt = results / "runs" / run / "checkpoints" / f"{which}.pt"
+            if not ckpt.is_file():
+                continue  # not trained yet: the table shows the seeds that are
+            folder = results / SUBFOLDER / "evals" / f"{run}_{which}"
+            if not (folder / "summary.json").is_file():
+                evaluate(ckpt, folder, None, cfg.eval_episodes, cfg.test_seed, workers,
+                         infeasible_mask=True)  # fmt: skip
+            done.append(folder)
+    return done
+
+
+def _agent_row(frames: list, agent: str, scenario: str, rng) -> dict:
+    row = {"agent": agent, "scenario": scenario, "seeds": len(frames)}
+    row.update(outcome_rates(frames, 2000, rng))
+    if "infeasible_masked" in frames[0]:
+        masked = pd.concat(frames)["infeasible_masked"] / pd.concat(frames)["n_decisions"]
+        row["masked_decisions_share"] = float(masked.mean())
+    return row
+
+
+def table(results: Path, which: str) -> pd.DataFrame:
+    """Per scenario: SM, MPC and MPC with the mask (rates, 95% intervals), and the paired
+    differences of the masked agent against the unmasked one and against SM."""
+    cfg, seeds = reproduce_config(results), seeds_on_disk(results)
+    masked_root = results / SUBFOLDER
+    rng = np.random.default_rng(0)
+    rows = []
+    for scenario in cfg.scenarios:
+        masked = load_evals(masked_root, "mpc", scenario, seeds, which)
+        if not masked:
+            continue
+        for agent, root, controller in (("SM", results, "sm"), ("MPC", results, "mpc")):
+            frames = load_evals(root, controller, scenario, seeds, which)
+            if frames:
+                rows.append(_agent_row(frames, agent, scenario, rng))
+        row = _agent_row(masked, "MPC + infeasible mask", scenario, rng)
+        with_mask = episode_outcomes(masked_root, "mpc", scenario, which)
+        for name, other in (("mpc", "mpc"), ("sm", "sm")):
+            base = episode_outcomes(results, other, scenario, which)
+            if base.empty:
+                continue
+            if not base.index.equals(with_mask.index):
+                raise ConfigError(
+                    f"{scenario}: the masked and {other} evaluations differ in episodes"
+                )
+            for outcome in ("success", "collision"):
+                d = paired_difference(
+                    (with_mask == outcome).to_numpy(float),
+                    (base == outcome).to_numpy(float),
+                    2000,
+                    rng,
+                )
+                row[f"{outcome}_minus_{name}"] = d[0]
+                row[f"{outcome}_minus_{name}_lo"], row[f"{outcome}_minus_{name}_hi"] = d[1:]
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _ci(r, key: str, signed: bool = False) -> str:
+    fmt = "{:+.3f}" if signed else "{:.3f}"
+    value, lo, hi = (getattr(r, k, np.nan) for k in (key, f"{key}_lo", f"{key}_hi"))
+    if pd.isna(value):
+        return "-"
+    return f"{fmt.format(value)} [{fmt.format(lo)}, {fmt.format(hi)}]"
+
+
+def markdown(tab: pd.DataFrame) -> str:
+    lines = [
+        "| agent | scenario | seeds | success [95% CI] | collision [95% CI] | timeout [95% CI] "
+        "| CTR | decisions masked | success vs MPC | collision vs MPC | success vs SM "
+        "| collision vs SM |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in tab.itertuples(index=False):
+        share = getattr(r, "masked_decisions_share", np.nan)
+        lines.append(
+            f"| {r.agent} | {r.scenario} | {r.seeds} | {_ci(r, 'success_rate')} "
+            f"| {_ci(r, 'collision_rate')} | {_ci(r, 'timeout_rate')} "
+            f"| {'-' if pd.isna(getattr(r, 'ctr', np.nan)) else f'{r.ctr:.2f}'} "
+            f"| {'-' if pd.isna(share) else f'{share:.3f}'} "
+            f"| {_ci(r, 'success_minus_mpc', True)} | {_ci(r, 'collision_minus_mpc', True)} "
+            f"| {_ci(r, 'success_minus_sm', True)} | {_ci(r, 'collision_minus_sm', True)} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--results", type=Path, required=True, help="a `reproduce` output folder")
+    ap.add_argument("--which", default="final", choices=("final", "best"))
+    ap.add_argument("--workers", type=int, default=1)
+    args = ap.parse_args()
+    try:
+        masked_evaluations(args.results, args.which, args.workers)
+        tab = table(args.results, args.which)
+    except RlmpcError as err:
+        raise SystemExit(f"error: {err}") from None
+    out = args.results / SUBFOLDER
+    out.mkdir(parents=True, exist_ok=True)
+    tab.to_csv(out / f"table_{args.which}.csv", index=False, float_format="%.4f")
+    (out / f"table_{args.which}.md").write_text(markdown(tab))
+    print(markdown(tab))
+
+
+if __name__ == "__main__":
+    main()
