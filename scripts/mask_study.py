@@ -77,8 +77,9 @@ def _agent_row(frames: list, agent: str, scenario: str, rng) -> dict:
 
 
 def table(results: Path, which: str) -> pd.DataFrame:
-    """Per scenario: SM, MPC and MPC with the mask (rates, 95% intervals), and the paired
-    differences of the masked agent against the unmasked one and against SM."""
+    """Per scenario: SM, MPC and MPC with the mask (rates, 95% intervals), the paired
+    differences of the masked agent against the unmasked one and against SM, and how many
+    (seed, episode) pairs the mask turns from a failure into a success and back."""
     cfg, seeds = reproduce_config(results), seeds_on_disk(results)
     masked_root = results / SUBFOLDER
     rng = np.random.default_rng(0)
@@ -110,6 +111,13 @@ def table(results: Path, which: str) -> pd.DataFrame:
                 )
                 row[f"{outcome}_minus_{name}"] = d[0]
                 row[f"{outcome}_minus_{name}_lo"], row[f"{outcome}_minus_{name}_hi"] = d[1:]
+            if name == "mpc":  # the same checkpoint on the same episode, with and without
+                row["failures_fixed"] = int(
+                    ((base != "success") & (with_mask == "success")).sum().sum()
+                )
+                row["successes_lost"] = int(
+                    ((base == "success") & (with_mask != "success")).sum().sum()
+                )
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -122,12 +130,17 @@ def _ci(r, key: str, signed: bool = False) -> str:
     return f"{fmt.format(value)} [{fmt.format(lo)}, {fmt.format(hi)}]"
 
 
+def _count(r, key: str) -> str:
+    value = getattr(r, key, np.nan)
+    return "-" if pd.isna(value) else f"{int(value)}"
+
+
 def markdown(tab: pd.DataFrame) -> str:
     lines = [
         "| agent | scenario | seeds | success [95% CI] | collision [95% CI] | timeout [95% CI] "
-        "| CTR | decisions masked | success vs MPC | collision vs MPC | success vs SM "
-        "| collision vs SM |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| CTR | decisions masked | success vs MPC | collision vs MPC | failures fixed "
+        "| successes lost | success vs SM | collision vs SM |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in tab.itertuples(index=False):
         share = getattr(r, "masked_decisions_share", np.nan)
@@ -137,6 +150,7 @@ def markdown(tab: pd.DataFrame) -> str:
             f"| {'-' if pd.isna(getattr(r, 'ctr', np.nan)) else f'{r.ctr:.2f}'} "
             f"| {'-' if pd.isna(share) else f'{share:.3f}'} "
             f"| {_ci(r, 'success_minus_mpc', True)} | {_ci(r, 'collision_minus_mpc', True)} "
+            f"| {_count(r, 'failures_fixed')} | {_count(r, 'successes_lost')} "
             f"| {_ci(r, 'success_minus_sm', True)} | {_ci(r, 'collision_minus_sm', True)} |"
         )
     return "\n".join(lines) + "\n"

@@ -329,7 +329,13 @@ def test_mask_study_pairs_the_masked_agent_with_the_unmasked_one_and_sm(tmp_path
     assert masked["ctr"] == 0.5 and masked["masked_decisions_share"] == 0.5
     assert masked["success_minus_mpc"] == 1 / 8 and masked["collision_minus_mpc"] == -2 / 8
     assert masked["success_minus_sm"] == 5 / 8 and masked["collision_minus_sm"] == -6 / 8
+    assert (masked["failures_fixed"], masked["successes_lost"]) == (1, 0)  # s1: C -> S, C -> T
     for key in ("success_minus_mpc", "collision_minus_sm"):
         assert masked[f"{key}_lo"] <= masked[key] <= masked[f"{key}_hi"]
     text = study.markdown(study.table(tmp_path, "final"))
     assert "| MPC + infeasible mask | single | 2 | 0.750 [" in text and "| -0.750 [" in text
+    lost = tmp_path / "infeasible_mask/evals/mpc_single_s2_final/episodes.csv"
+    pd.read_csv(lost).assign(outcome=["timeout", "success", "collision", "success"]).to_csv(
+        lost, index=False
+    )
+    assert study.table(tmp_path, "final").iloc[-1]["successes_lost"] == 1
