@@ -375,3 +375,21 @@ def test_the_protocol_v3_config_pins_the_ensemble_learner_and_the_safe_give_way(
     assert env.observation.time_to_cross and env.observation.conflict_gaps
     assert env.mpc.terminal_braking and env.mpc.braking_rule == "tangent"
     assert train.dqn.lr_end == 5e-5 and train.dqn.epsilon_decay_episodes == 5000
+
+
+def test_the_mask_confirmation_differs_from_protocol_v3_by_the_mask_only():
+    from dataclasses import replace
+    from pathlib import Path
+
+    from rlmpc_sumo.config import load_toml, with_overrides
+
+    configs = Path(__file__).resolve().parents[1] / "results/configs"
+    v3, mask = (
+        with_overrides(ReproduceConfig(), load_toml(configs / f"{n}.toml"), n)
+        for n in ("protocol_v3", "confirm_mpc_mask")
+    )
+    assert mask.train.env.infeasible_mask and not v3.train.env.infeasible_mask
+    assert (mask.controllers, mask.scenarios) == (("mpc",), ("double",))
+    same_env = replace(mask.train.env, infeasible_mask=False)
+    assert replace(mask.train, env=same_env) == v3.train
+    assert replace(mask, train=v3.train, controllers=v3.controllers, scenarios=v3.scenarios) == v3
