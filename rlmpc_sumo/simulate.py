@@ -69,8 +69,9 @@ def run_episode(sim: CoSimulation, scenarios, cfg: SimulateConfig, episode: int)
 class FixedPolicy:
     """`policy(obs, mask) -> action` for the batch simulator: one action name, or random.
 
-    A follow of a car that is absent (not spawned yet, or left) gives way instead; the record
-    says so (action_sequence) and `gave_way_for_absent` counts those decisions."""
+    A masked action (a follow of an absent car, or with `EnvConfig.infeasible_mask` an action
+    whose MPC problem is infeasible) gives way instead; the record says so (action_sequence)
+    and `gave_way_when_masked` counts those decisions. Random draws among the allowed ones."""
 
     def __init__(self, action: str, rng: np.random.Generator):
         from rlmpc_sumo.env.intersection_env import ACTION_NAMES
@@ -82,14 +83,14 @@ class FixedPolicy:
         self.action, self.rng = action, rng
         self.index = None if action == "random" else ACTION_NAMES.index(action)
         self.give_way = ACTION_NAMES.index("give_way")
-        self.gave_way_for_absent = 0
+        self.gave_way_when_masked = 0
 
     def __call__(self, obs, mask) -> int:
         if self.index is None:
             return int(self.rng.choice(np.flatnonzero(mask)))
         if mask[self.index]:
             return self.index
-        self.gave_way_for_absent += 1
+        self.gave_way_when_masked += 1
         return self.give_way
 
 
@@ -134,13 +135,14 @@ def run_action_batch(
             trips_csv.append(r.trip_rows)
             counts[r.outcome] += 1
             decisions += r.episode_row["n_decisions"]
-            substituted += policy.gave_way_for_absent
+            substituted += policy.gave_way_when_masked
             bar.set_postfix(counts, refresh=False)
     finally:
         env.close()
     if substituted:
         announce(
-            f"{action}: the followed car was absent at {substituted} of {decisions} decisions; "
+            f"{action}: masked at {substituted} of {decisions} decisions (the followed car was "
+            f"absent{', or the problem infeasible' if env_cfg.infeasible_mask else ''}); "
             "the ego gave way there (action_sequence in episodes.csv shows it)"
         )
     return counts

@@ -10,19 +10,24 @@ paired differences on the same episodes (`rlmpc_sumo.reproduce.paired_difference
 
     python scripts/mask_study.py --results results/protocol_v3 [--which final] [--workers 1]
 
+Also scores `BASELINES` (random over the allowed actions with and without the mask, take way
+unless the mask forbids it) on the same episodes: what the mask alone achieves.
+
 Writes <results>/infeasible_mask/: evals/<run>_<which>/ (one `rlmpc-sumo evaluate
---infeasible-mask` each), table_<which>.csv and .md. Resumable: an evaluation with a summary.json
-is read, not re-run.
+--infeasible-mask` each), baselines/, table_<which>.csv and .md. Resumable: an evaluation with
+a summary.json, a baseline with all its episodes, is read, not re-run.
 """
 
 import argparse
 import json
+import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from rlmpc_sumo.config import from_dict
+from rlmpc_sumo.config import from_dict, to_dict
 from rlmpc_sumo.errors import ConfigError, RlmpcError
 from rlmpc_sumo.reproduce import (
     ReproduceConfig,
@@ -32,9 +37,17 @@ from rlmpc_sumo.reproduce import (
     paired_difference,
     run_name,
 )
+from rlmpc_sumo.simulate import run_action_batch
 from rlmpc_sumo.train.evaluate import evaluate
 
 SUBFOLDER = "infeasible_mask"
+# what the learned policy must beat once the mask is on (the same test episodes): random over
+# the allowed actions, with and without the mask, and take way unless masked (then give way)
+BASELINES = {
+    "random, no mask": ("random", False),
+    "random, masked": ("random", True),
+    "take way (else give way), masked": ("take_way", True),
+}
 
 
 def reproduce_config(results: Path) -> ReproduceConfig:
@@ -65,6 +78,34 @@ def masked_evaluations(results: Path, which: str, workers: int) -> list[Path]:
                          infeasible_mask=True)  # fmt: skip
             done.append(folder)
     return done
+
+
+def baseline_folder(results: Path, scenario: str, name: str) -> Path:
+    action, masked = BASELINES[name]
+    return (
+        results / SUBFOLDER / "baselines" / f"mpc_{scenario}_{action}{'' if masked else '_nomask'}"
+    )
+
+
+def masked_baselines(results: Path, show_progress: bool = True) -> None:
+    """Run `BASELINES` on the test episodes of every scenario with an MPC run (resumable)."""
+    cfg = reproduce_config(results)
+    for scenario in cfg.scenarios:
+        if not any((results / "runs").glob(f"mpc_{scenario}_s*")):
+            continue
+        for name, (action, masked) in BASELINES.items():
+            dest = baseline_folder(results, scenario, name)
+            episodes = dest / "episodes.csv"
+            if episodes.is_file() and len(pd.read_csv(episodes)) == cfg.eval_episodes:
+                continue
+            shutil.rmtree(dest, ignore_errors=True)  # an interrupted batch starts over
+            env = replace(
+                cfg.train.env, scenario=scenario, controller="mpc", infeasible_mask=masked
+            )
+            info = {"env": to_dict(env), "action": action, "episodes": cfg.eval_episodes}
+            run_action_batch(
+                env, action, cfg.eval_episodes, cfg.test_seed, dest, info, show_progress
+            )
 
 
 def _agent_row(frames: list, agent: str, scenario: str, rng) -> dict:
@@ -119,6 +160,10 @@ def table(results: Path, which: str) -> pd.DataFrame:
                     ((base == "success") & (with_mask != "success")).sum().sum()
                 )
         rows.append(row)
+        for name in BASELINES:
+            episodes = baseline_folder(results, scenario, name) / "episodes.csv"
+            if episodes.is_file():
+                rows.append(_agent_row([pd.read_csv(episodes)], name, scenario, rng))
     return pd.DataFrame(rows)
 
 
@@ -161,9 +206,12 @@ def main() -> None:
     ap.add_argument("--results", type=Path, required=True, help="a `reproduce` output folder")
     ap.add_argument("--which", default="final", choices=("final", "best"))
     ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--no-baselines", action="store_true", help="skip `BASELINES` (1 process)")
     args = ap.parse_args()
     try:
         masked_evaluations(args.results, args.which, args.workers)
+        if not args.no_baselines:
+            masked_baselines(args.results)
         tab = table(args.results, args.which)
     except RlmpcError as err:
         raise SystemExit(f"error: {err}") from None

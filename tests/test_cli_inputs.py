@@ -132,9 +132,9 @@ def test_following_an_absent_car_is_announced(tmp_path):
     r = rlmpc("simulate", "--ego", "sm", "--action", "follow_4", "--scenario", "single",
               "--episodes", "2", "--out", "x", cwd=tmp_path)  # fmt: skip
     assert r.returncode == 0, r.stderr
-    assert "note: follow_4: the followed car was absent at" in r.stderr
+    assert "note: follow_4: masked at" in r.stderr and "(the followed car was absent)" in r.stderr
     import pandas as pd
 
     seq = pd.read_csv(tmp_path / "x" / "episodes.csv")["action_sequence"].str.cat()
-    n_absent = int(r.stderr.split("absent at ")[1].split(" of")[0])
+    n_absent = int(r.stderr.split("masked at ")[1].split(" of")[0])
     assert seq.count("G") == n_absent > 0  # each substituted decision is a recorded give way

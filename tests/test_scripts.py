@@ -302,7 +302,7 @@ def test_mask_study_pairs_the_masked_agent_with_the_unmasked_one_and_sm(tmp_path
     study = _script("mask_study")
     with pytest.raises(RlmpcError, match="not a `rlmpc-sumo reproduce` folder"):
         study.masked_evaluations(tmp_path, "final", 1)
-    cfg = ReproduceConfig(seeds=(1,), scenarios=("single",))  # seed 2 added later: on disk
+    cfg = ReproduceConfig(seeds=(1,), scenarios=("single",), eval_episodes=2)  # seed 2: on disk
     (tmp_path / "config.json").write_text(json.dumps(to_dict(cfg)))
     assert study.masked_evaluations(tmp_path, "final", 1) == []  # no run trained yet
     outcomes = {  # 4 test episodes per seed
@@ -339,3 +339,16 @@ def test_mask_study_pairs_the_masked_agent_with_the_unmasked_one_and_sm(tmp_path
         lost, index=False
     )
     assert study.table(tmp_path, "final").iloc[-1]["successes_lost"] == 1
+
+    # the baselines run for real (2 test episodes each), once
+    study.masked_baselines(tmp_path, show_progress=False)
+    random_masked = study.baseline_folder(tmp_path, "single", "random, masked") / "episodes.csv"
+    before = random_masked.stat().st_mtime_ns
+    study.masked_baselines(tmp_path, show_progress=False)
+    assert random_masked.stat().st_mtime_ns == before  # complete: read, not re-run
+    rows = study.table(tmp_path, "final").set_index("agent").loc[list(study.BASELINES)]
+    assert (rows["seeds"] == 1).all() and rows["success_rate"].between(0, 1).all()
+    unmasked = pd.read_csv(
+        study.baseline_folder(tmp_path, "single", "random, no mask") / "episodes.csv"
+    )
+    assert len(unmasked) == 2 and (unmasked["infeasible_masked"] == 0).all()
