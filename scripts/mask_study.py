@@ -30,6 +30,7 @@ import pandas as pd
 from rlmpc_sumo.config import from_dict, to_dict
 from rlmpc_sumo.errors import ConfigError, RlmpcError
 from rlmpc_sumo.reproduce import (
+    SAME_EPISODE_COLUMNS,
     ReproduceConfig,
     episode_outcomes,
     load_evals,
@@ -48,6 +49,7 @@ BASELINES = {
     "random, masked": ("random", True),
     "take way (else give way), masked": ("take_way", True),
 }
+RULE = "take way (else give way), masked"  # the simplest policy that uses the mask
 
 
 def reproduce_config(results: Path) -> ReproduceConfig:
@@ -159,6 +161,20 @@ def table(results: Path, which: str) -> pd.DataFrame:
                 row["successes_lost"] = int(
                     ((base == "success") & (with_mask != "success")).sum().sum()
                 )
+        rule = baseline_folder(results, scenario, RULE) / "episodes.csv"
+        if rule.is_file():  # what learning adds to the mask: paired on the same episodes
+            frame = pd.read_csv(rule).set_index(list(SAME_EPISODE_COLUMNS))["outcome"]
+            frame = frame.reindex(with_mask.index)
+            if frame.isna().any():
+                raise ConfigError(f"{scenario}: the {RULE!r} baseline is not on the test episodes")
+            d = paired_difference(
+                (with_mask == "success").to_numpy(float),
+                (frame == "success").to_numpy(float)[:, None],
+                2000,
+                rng,
+            )
+            row["success_minus_rule"], row["success_minus_rule_lo"] = d[0], d[1]
+            row["success_minus_rule_hi"] = d[2]
         rows.append(row)
         for name in BASELINES:
             episodes = baseline_folder(results, scenario, name) / "episodes.csv"
@@ -184,8 +200,8 @@ def markdown(tab: pd.DataFrame) -> str:
     lines = [
         "| agent | scenario | seeds | success [95% CI] | collision [95% CI] | timeout [95% CI] "
         "| CTR | decisions masked | success vs MPC | collision vs MPC | failures fixed "
-        "| successes lost | success vs SM | collision vs SM |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| successes lost | success vs SM | collision vs SM | success vs the rule |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in tab.itertuples(index=False):
         share = getattr(r, "masked_decisions_share", np.nan)
@@ -196,7 +212,8 @@ def markdown(tab: pd.DataFrame) -> str:
             f"| {'-' if pd.isna(share) else f'{share:.3f}'} "
             f"| {_ci(r, 'success_minus_mpc', True)} | {_ci(r, 'collision_minus_mpc', True)} "
             f"| {_count(r, 'failures_fixed')} | {_count(r, 'successes_lost')} "
-            f"| {_ci(r, 'success_minus_sm', True)} | {_ci(r, 'collision_minus_sm', True)} |"
+            f"| {_ci(r, 'success_minus_sm', True)} | {_ci(r, 'collision_minus_sm', True)} "
+            f"| {_ci(r, 'success_minus_rule', True)} |"
         )
     return "\n".join(lines) + "\n"
 

@@ -302,7 +302,7 @@ def test_mask_study_pairs_the_masked_agent_with_the_unmasked_one_and_sm(tmp_path
     study = _script("mask_study")
     with pytest.raises(RlmpcError, match="not a `rlmpc-sumo reproduce` folder"):
         study.masked_evaluations(tmp_path, "final", 1)
-    cfg = ReproduceConfig(seeds=(1,), scenarios=("single",), eval_episodes=2)  # seed 2: on disk
+    cfg = ReproduceConfig(seeds=(1,), scenarios=("single",), eval_episodes=4)  # seed 2: on disk
     (tmp_path / "config.json").write_text(json.dumps(to_dict(cfg)))
     assert study.masked_evaluations(tmp_path, "final", 1) == []  # no run trained yet
     outcomes = {  # 4 test episodes per seed
@@ -312,11 +312,13 @@ def test_mask_study_pairs_the_masked_agent_with_the_unmasked_one_and_sm(tmp_path
         "evals/sm_single_s2": ["success", "collision", "collision", "collision"],
         "infeasible_mask/evals/mpc_single_s1": ["success", "success", "timeout", "success"],
         "infeasible_mask/evals/mpc_single_s2": ["success", "success", "collision", "success"],
+        "infeasible_mask/baselines/mpc_single_take_way": ["success", "collision"] * 2,  # the rule
     }
     for run, rows in outcomes.items():
-        folder = tmp_path / f"{run}_final"
+        folder = tmp_path / (run if "baselines" in run else f"{run}_final")
         folder.mkdir(parents=True)
-        (tmp_path / "runs" / run.rsplit("/", 1)[1]).mkdir(parents=True, exist_ok=True)
+        if "evals" in run:
+            (tmp_path / "runs" / run.rsplit("/", 1)[1]).mkdir(parents=True, exist_ok=True)
         frame = pd.DataFrame({"episode": range(4), "n_cars": 1, "intentions": "take_way"})
         frame = frame.assign(outcome=rows, n_decisions=10)
         if run.startswith("infeasible_mask"):
@@ -330,6 +332,7 @@ def test_mask_study_pairs_the_masked_agent_with_the_unmasked_one_and_sm(tmp_path
     assert masked["success_minus_mpc"] == 1 / 8 and masked["collision_minus_mpc"] == -2 / 8
     assert masked["success_minus_sm"] == 5 / 8 and masked["collision_minus_sm"] == -6 / 8
     assert (masked["failures_fixed"], masked["successes_lost"]) == (1, 0)  # s1: C -> S, C -> T
+    assert masked["success_minus_rule"] == 6 / 8 - 2 / 4
     for key in ("success_minus_mpc", "collision_minus_sm"):
         assert masked[f"{key}_lo"] <= masked[key] <= masked[f"{key}_hi"]
     text = study.markdown(study.table(tmp_path, "final"))
@@ -338,9 +341,10 @@ def test_mask_study_pairs_the_masked_agent_with_the_unmasked_one_and_sm(tmp_path
     pd.read_csv(lost).assign(outcome=["timeout", "success", "collision", "success"]).to_csv(
         lost, index=False
     )
-    assert study.table(tmp_path, "final").iloc[-1]["successes_lost"] == 1
+    again = study.table(tmp_path, "final").set_index("agent")
+    assert again.loc["MPC + infeasible mask", "successes_lost"] == 1
 
-    # the baselines run for real (2 test episodes each), once
+    # the other baselines run for real (4 test episodes each), once; the rule's is complete
     study.masked_baselines(tmp_path, show_progress=False)
     random_masked = study.baseline_folder(tmp_path, "single", "random, masked") / "episodes.csv"
     before = random_masked.stat().st_mtime_ns
@@ -351,4 +355,4 @@ def test_mask_study_pairs_the_masked_agent_with_the_unmasked_one_and_sm(tmp_path
     unmasked = pd.read_csv(
         study.baseline_folder(tmp_path, "single", "random, no mask") / "episodes.csv"
     )
-    assert len(unmasked) == 2 and (unmasked["infeasible_masked"] == 0).all()
+    assert len(unmasked) == 4 and (unmasked["infeasible_masked"] == 0).all()
