@@ -110,9 +110,14 @@ def masked_baselines(results: Path, show_progress: bool = True) -> None:
             )
 
 
-def _agent_row(frames: list, agent: str, scenario: str, rng) -> dict:
+def _rng() -> np.random.Generator:
+    """A fresh bootstrap stream per interval: adding a row leaves the others' intervals alone."""
+    return np.random.default_rng(0)
+
+
+def _agent_row(frames: list, agent: str, scenario: str) -> dict:
     row = {"agent": agent, "scenario": scenario, "seeds": len(frames)}
-    row.update(outcome_rates(frames, 2000, rng))
+    row.update(outcome_rates(frames, 2000, _rng()))
     if "infeasible_masked" in frames[0]:
         masked = pd.concat(frames)["infeasible_masked"] / pd.concat(frames)["n_decisions"]
         row["masked_decisions_share"] = float(masked.mean())
@@ -125,7 +130,6 @@ def table(results: Path, which: str) -> pd.DataFrame:
     (seed, episode) pairs the mask turns from a failure into a success and back."""
     cfg, seeds = reproduce_config(results), seeds_on_disk(results)
     masked_root = results / SUBFOLDER
-    rng = np.random.default_rng(0)
     rows = []
     for scenario in cfg.scenarios:
         masked = load_evals(masked_root, "mpc", scenario, seeds, which)
@@ -134,8 +138,8 @@ def table(results: Path, which: str) -> pd.DataFrame:
         for agent, root, controller in (("SM", results, "sm"), ("MPC", results, "mpc")):
             frames = load_evals(root, controller, scenario, seeds, which)
             if frames:
-                rows.append(_agent_row(frames, agent, scenario, rng))
-        row = _agent_row(masked, "MPC + infeasible mask", scenario, rng)
+                rows.append(_agent_row(frames, agent, scenario))
+        row = _agent_row(masked, "MPC + infeasible mask", scenario)
         with_mask = episode_outcomes(masked_root, "mpc", scenario, which)
         for name, other in (("mpc", "mpc"), ("sm", "sm")):
             base = episode_outcomes(results, other, scenario, which)
@@ -150,7 +154,7 @@ def table(results: Path, which: str) -> pd.DataFrame:
                     (with_mask == outcome).to_numpy(float),
                     (base == outcome).to_numpy(float),
                     2000,
-                    rng,
+                    _rng(),
                 )
                 row[f"{outcome}_minus_{name}"] = d[0]
                 row[f"{outcome}_minus_{name}_lo"], row[f"{outcome}_minus_{name}_hi"] = d[1:]
@@ -171,7 +175,7 @@ def table(results: Path, which: str) -> pd.DataFrame:
                 (with_mask == "success").to_numpy(float),
                 (frame == "success").to_numpy(float)[:, None],
                 2000,
-                rng,
+                _rng(),
             )
             row["success_minus_rule"], row["success_minus_rule_lo"] = d[0], d[1]
             row["success_minus_rule_hi"] = d[2]
@@ -179,7 +183,7 @@ def table(results: Path, which: str) -> pd.DataFrame:
         for name in BASELINES:
             episodes = baseline_folder(results, scenario, name) / "episodes.csv"
             if episodes.is_file():
-                rows.append(_agent_row([pd.read_csv(episodes)], name, scenario, rng))
+                rows.append(_agent_row([pd.read_csv(episodes)], name, scenario))
     return pd.DataFrame(rows)
 
 
