@@ -11,7 +11,10 @@ gymnasium's `Discrete.sample(mask=...)` wants it; also `action_masks()`, for sb3
 Actions the mask forbids (follow an empty car slot): with `invalid_action = "take_way"` (the
 default, Tram et al. 2018) take way is executed instead, `RewardConfig.invalid_action` is added
 and `info["invalid_action"]` is True, so unmasked algorithms can train; with `"raise"` such an
-action raises `ControllerError`. An action outside 0..5 always raises.
+action raises `ControllerError`. An action outside 0..5 always raises. With `infeasible_mask`
+(beyond the paper, MPC ego) the mask also forbids the actions whose MPC problem is infeasible at
+decision time, unless all are (`MPCEgo.feasible`); such an action, if chosen anyway, is executed
+as it is: the mask tells the agent, it does not overrule it.
 
 SUMO starts at the first `reset()`, not in `__init__`, and `close()` releases it (idempotent):
 an env that was built but never reset holds nothing. libsumo allows one simulation per
