@@ -15,7 +15,8 @@ unless the mask forbids it) on the same episodes: what the mask alone achieves.
 
 Writes <results>/infeasible_mask/: evals/<run>_<which>/ (one `rlmpc-sumo evaluate
 --infeasible-mask` each), baselines/, table_<which>.csv and .md. Resumable: an evaluation with
-a summary.json, a baseline with all its episodes, is read, not re-run.
+a summary.json, a baseline with all its episodes, is read, not re-run. For the double
+crossing also dcross_<which>.csv: success per d_cross of every agent and baseline.
 """
 
 import argparse
@@ -187,6 +188,28 @@ def table(results: Path, which: str) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def dcross_table(results: Path, which: str) -> pd.DataFrame:
+    """Double crossing: success per d_cross [m] (rows) of every agent and baseline (columns),
+    pooled over seeds, where the crossings' spacing decides most (the paper does not give it)."""
+    seeds, masked_root = seeds_on_disk(results), results / SUBFOLDER
+    agents = {
+        "SM": load_evals(results, "sm", "double", seeds, which),
+        "MPC": load_evals(results, "mpc", "double", seeds, which),
+        "MPC + infeasible mask": load_evals(masked_root, "mpc", "double", seeds, which),
+    }
+    for name in BASELINES:
+        episodes = baseline_folder(results, "double", name) / "episodes.csv"
+        agents[name] = [pd.read_csv(episodes)] if episodes.is_file() else []
+    columns = {
+        agent: pd.concat(frames)
+        .groupby("d_cross_m")["outcome"]
+        .apply(lambda o: float((o == "success").mean()))
+        for agent, frames in agents.items()
+        if frames
+    }
+    return pd.DataFrame(columns).rename_axis("d_cross_m").reset_index() if columns else None
+
+
 def _ci(r, key: str, signed: bool = False) -> str:
     fmt = "{:+.3f}" if signed else "{:.3f}"
     value, lo, hi = (getattr(r, k, np.nan) for k in (key, f"{key}_lo", f"{key}_hi"))
@@ -240,6 +263,10 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     tab.to_csv(out / f"table_{args.which}.csv", index=False, float_format="%.4f")
     (out / f"table_{args.which}.md").write_text(markdown(tab))
+    per_dcross = dcross_table(args.results, args.which)
+    if per_dcross is not None:
+        per_dcross.to_csv(out / f"dcross_{args.which}.csv", index=False, float_format="%.4f")
+        print(per_dcross.to_string(index=False, float_format="%.3f"))
     print(markdown(tab))
 
 

@@ -352,6 +352,17 @@ def test_mask_study_pairs_the_masked_agent_with_the_unmasked_one_and_sm(tmp_path
     assert random_masked.stat().st_mtime_ns == before  # complete: read, not re-run
     rows = study.table(tmp_path, "final").set_index("agent").loc[list(study.BASELINES)]
     assert (rows["seeds"] == 1).all() and rows["success_rate"].between(0, 1).all()
+    assert study.dcross_table(tmp_path, "final") is None  # no double crossing here
+    double = tmp_path / "double"
+    for run, rows in {"evals/mpc_double_s1": ["success", "collision", "success", "success"],
+                      "infeasible_mask/evals/mpc_double_s1": ["success"] * 4}.items():  # fmt: skip
+        (double / f"{run}_final").mkdir(parents=True)
+        frame = pd.DataFrame({"episode": range(4), "d_cross_m": [4.0, 4.0, 8.0, 8.0]})
+        frame.assign(outcome=rows).to_csv(double / f"{run}_final" / "episodes.csv", index=False)
+    (double / "runs" / "mpc_double_s1").mkdir(parents=True)
+    per_dcross = study.dcross_table(double, "final").set_index("d_cross_m")
+    assert per_dcross["MPC"].tolist() == [0.5, 1.0]
+    assert per_dcross["MPC + infeasible mask"].tolist() == [1.0, 1.0]
     unmasked = pd.read_csv(
         study.baseline_folder(tmp_path, "single", "random, no mask") / "episodes.csv"
     )
