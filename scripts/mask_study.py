@@ -119,9 +119,12 @@ def _rng() -> np.random.Generator:
 def _agent_row(frames: list, agent: str, scenario: str) -> dict:
     row = {"agent": agent, "scenario": scenario, "seeds": len(frames)}
     row.update(outcome_rates(frames, 2000, _rng()))
-    if "infeasible_masked" in frames[0]:
-        masked = pd.concat(frames)["infeasible_masked"] / pd.concat(frames)["n_decisions"]
-        row["masked_decisions_share"] = float(masked.mean())
+    episodes = pd.concat(frames)
+    for column, key in (("infeasible_masked", "masked"), ("infeasible_all", "all_infeasible")):
+        if column in episodes:  # share of the decisions (infeasible_all: since 2026-12-16)
+            row[f"{key}_decisions_share"] = float(
+                (episodes[column] / episodes["n_decisions"]).mean()
+            )
     return row
 
 
@@ -218,6 +221,11 @@ def _ci(r, key: str, signed: bool = False) -> str:
     return f"{fmt.format(value)} [{fmt.format(lo)}, {fmt.format(hi)}]"
 
 
+def _share(r, key: str) -> str:
+    value = getattr(r, key, np.nan)
+    return "-" if pd.isna(value) else f"{value:.3f}"
+
+
 def _count(r, key: str) -> str:
     value = getattr(r, key, np.nan)
     return "-" if pd.isna(value) else f"{int(value)}"
@@ -226,17 +234,18 @@ def _count(r, key: str) -> str:
 def markdown(tab: pd.DataFrame) -> str:
     lines = [
         "| agent | scenario | seeds | success [95% CI] | collision [95% CI] | timeout [95% CI] "
-        "| CTR | decisions masked | success vs MPC | collision vs MPC | failures fixed "
-        "| successes lost | success vs SM | collision vs SM | success vs the rule |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| CTR | decisions masked | decisions all infeasible | success vs MPC | collision vs MPC "
+        "| failures fixed | successes lost | success vs SM | collision vs SM "
+        "| success vs the rule |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in tab.itertuples(index=False):
-        share = getattr(r, "masked_decisions_share", np.nan)
         lines.append(
             f"| {r.agent} | {r.scenario} | {r.seeds} | {_ci(r, 'success_rate')} "
             f"| {_ci(r, 'collision_rate')} | {_ci(r, 'timeout_rate')} "
             f"| {'-' if pd.isna(getattr(r, 'ctr', np.nan)) else f'{r.ctr:.2f}'} "
-            f"| {'-' if pd.isna(share) else f'{share:.3f}'} "
+            f"| {_share(r, 'masked_decisions_share')} "
+            f"| {_share(r, 'all_infeasible_decisions_share')} "
             f"| {_ci(r, 'success_minus_mpc', True)} | {_ci(r, 'collision_minus_mpc', True)} "
             f"| {_count(r, 'failures_fixed')} | {_count(r, 'successes_lost')} "
             f"| {_ci(r, 'success_minus_sm', True)} | {_ci(r, 'collision_minus_sm', True)} "

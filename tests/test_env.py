@@ -302,12 +302,17 @@ def test_infeasible_mask_forbids_only_infeasible_actions_and_leaves_the_drive_al
         env = IntersectionEnv(replace(base, infeasible_mask=masked))
         try:  # always take way: the mask changes what is allowed, not what is driven
             runs[masked] = [_masked_episode(env, s, [0]) for s in range(3)]
-            env.reset(seed=0)
+            env.reset(seed=2)  # measured: 5 decisions with every action infeasible, 8 masked
             ego = env.controller
             probe = MPCController(ego.mpc.cfg, ego.mpc.v_ref_mps)
+            all_before = 0
             for _ in range(60 if masked else 0):  # a forbidden action's problem has no plan
-                state = env.sim.ego.state
-                for a in np.flatnonzero(action_mask(env.slots) & ~env.action_masks().astype(bool)):
+                state, allowed = env.sim.ego.state, action_mask(env.slots)
+                forbid = allowed & ~env.action_masks().astype(bool)
+                if env.stats.infeasible_all > all_before:  # all infeasible: all allowed again
+                    assert not forbid.any()
+                    forbid, all_before = allowed, env.stats.infeasible_all
+                for a in np.flatnonzero(forbid):
                     lower, upper = ego.builder.bounds(a, state.position_m, predictions(env.slots))
                     probe.reset()
                     assert probe.solve(state.as_array(), lower, upper).p_crash == 1.0
@@ -316,7 +321,7 @@ def test_infeasible_mask_forbids_only_infeasible_actions_and_leaves_the_drive_al
                     break
         finally:
             env.close()
-    assert forbidden > 0
+    assert forbidden > 0 and all_before > 0
     changed = 0
     for (obs, rewards, plain_masks, _), (obs_m, rewards_m, masks, _) in zip(
         runs[False], runs[True], strict=True

@@ -199,7 +199,7 @@ def test_small_real_mpc_training_run(tmp_path):
     )
     ep = pd.read_csv(tmp_path / "ev" / "episodes.csv")
     assert summary["infeasible_mask"] is True and len(ep) == 4
-    assert ep["infeasible_masked"].between(0, ep["n_decisions"]).all()
+    assert (ep["infeasible_masked"] + ep["infeasible_all"]).between(0, ep["n_decisions"]).all()
 
 
 @pytest.mark.slow

@@ -290,6 +290,7 @@ class IntersectionEnv(gym.Env):
             [ok and self.controller.feasible(self.sim, a, self.slots) for a, ok in enumerate(mask)]
         )
         if not feasible.any():
+            self.stats.infeasible_all += 1
             return mask
         self.stats.infeasible_masked += int((feasible != mask).any())
         return feasible
@@ -344,6 +345,8 @@ class EpisodeStats:
     p_crash_decisions: int = 0  # decisions during which any MPC step had p_crash = 1
     p_crash_steps: int = 0  # control steps with p_crash = 1
     infeasible_masked: int = 0  # decisions at which `infeasible_mask` forbade some action
+    infeasible_all: int = 0  # decisions at which every allowed action was infeasible (the mask
+    # then allows them all): under the MPC's predictions no action could avoid a violation
     fallbacks: int = 0  # control steps on the MPC's safe fallback
     solve_times_s: list[float] = field(default_factory=list)
     solves: list[int] = field(default_factory=list)  # p_crash-rule solves per control step
