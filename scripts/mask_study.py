@@ -144,6 +144,9 @@ def table(results: Path, which: str) -> pd.DataFrame:
             if frames:
                 rows.append(_agent_row(frames, agent, scenario))
         row = _agent_row(masked, "MPC + infeasible mask", scenario)
+        left = pd.concat(masked).query("outcome == 'collision'")
+        row["collisions_left"] = len(left)  # ... and in how many the mask forbade nothing
+        row["collisions_unmasked"] = int((left["infeasible_masked"] == 0).sum())
         with_mask = episode_outcomes(masked_root, "mpc", scenario, which)
         for name, other in (("mpc", "mpc"), ("sm", "sm")):
             base = episode_outcomes(results, other, scenario, which)
@@ -251,6 +254,13 @@ def markdown(tab: pd.DataFrame) -> str:
             f"| {_ci(r, 'success_minus_sm', True)} | {_ci(r, 'collision_minus_sm', True)} "
             f"| {_ci(r, 'success_minus_rule', True)} |"
         )
+    for r in tab.itertuples(index=False):
+        if not pd.isna(getattr(r, "collisions_left", np.nan)):
+            lines.append(
+                f"\n{r.agent}, {r.scenario}: {int(r.collisions_left)} collisions left, "
+                f"{int(r.collisions_unmasked)} of them in episodes where the mask forbade no "
+                "action (every decision's actions all feasible, or all infeasible)."
+            )
     return "\n".join(lines) + "\n"
 
 

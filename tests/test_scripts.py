@@ -333,6 +333,7 @@ def test_mask_study_pairs_the_masked_agent_with_the_unmasked_one_and_sm(tmp_path
     assert masked["success_minus_sm"] == 5 / 8 and masked["collision_minus_sm"] == -6 / 8
     assert (masked["failures_fixed"], masked["successes_lost"]) == (1, 0)  # s1: C -> S, C -> T
     assert masked["success_minus_rule"] == 6 / 8 - 2 / 4
+    assert (masked["collisions_left"], masked["collisions_unmasked"]) == (1, 0)  # s2 ep 2: 10
     for key in ("success_minus_mpc", "collision_minus_sm"):
         assert masked[f"{key}_lo"] <= masked[key] <= masked[f"{key}_hi"]
     text = study.markdown(study.table(tmp_path, "final"))
