@@ -368,3 +368,41 @@ def test_mask_study_pairs_the_masked_agent_with_the_unmasked_one_and_sm(tmp_path
         study.baseline_folder(tmp_path, "single", "random, no mask") / "episodes.csv"
     )
     assert len(unmasked) == 4 and (unmasked["infeasible_masked"] == 0).all()
+
+
+def test_collect_runs_copies_finished_runs_without_latest_pt_and_complete_baselines(tmp_path):
+    study = _script("collect_runs")
+    src, dst = tmp_path / "src", tmp_path / "dst"
+    with pytest.raises(RlmpcError, match="not a `rlmpc-sumo reproduce` folder"):
+        study.collect(src, dst)
+    files = {
+        "config.json": '{"eval_episodes": 2}',
+        "run.json": "{}",
+        "runs/sm_single_s1/checkpoints/final.pt": "f",
+        "runs/sm_single_s1/checkpoints/latest.pt": "big",
+        "runs/sm_single_s1/train_episodes.csv": "a\n1\n",
+        "runs/mpc_single_s1/checkpoints/latest.pt": "unfinished",
+        "evals/sm_single_s1_final/summary.json": "{}",
+        "evals/sm_single_s1_best/episodes.csv": "x\n",  # no summary.json: interrupted
+        "baselines/sm_single_take_way/episodes.csv": "outcome\nsuccess\ncollision\n",
+        "baselines/sm_single_give_way/episodes.csv": "outcome\nsuccess\n",  # 1 of 2
+    }
+    for rel, text in files.items():
+        (src / rel).parent.mkdir(parents=True, exist_ok=True)
+        (src / rel).write_text(text)
+    copied = study.collect(src, dst)
+    assert copied == [
+        "runs/sm_single_s1",
+        "evals/sm_single_s1_final",
+        "baselines/sm_single_take_way",
+    ]
+    assert (dst / "runs/sm_single_s1/checkpoints/final.pt").read_text() == "f"
+    assert not (dst / "runs/sm_single_s1/checkpoints/latest.pt").exists()
+    assert (
+        not (dst / "runs/mpc_single_s1").exists() and not (dst / "evals/sm_single_s1_best").exists()
+    )
+    assert (dst / "config.json").read_text() == files["config.json"]
+    assert study.collect(src, dst) == copied  # again: the same, harmless
+    (dst / "config.json").write_text('{"eval_episodes": 3}')
+    with pytest.raises(RlmpcError, match="different config.json"):
+        study.collect(src, dst)
