@@ -9,9 +9,13 @@ mask, beside the same checkpoint without it (the folder's evals/) and the SM age
 paired differences on the same episodes (`rlmpc_sumo.reproduce.paired_difference`).
 
     python scripts/mask_study.py --results results/protocol_v3 [--which final] [--workers 1]
+        [--trained-with-mask results/confirm_mpc_mask]
 
 Also scores `BASELINES` (random over the allowed actions with and without the mask, take way
-unless the mask forbids it) on the same episodes: what the mask alone achieves.
+unless the mask forbids it) on the same episodes: what the mask alone achieves. With
+`--trained-with-mask`, also the agents of a folder trained with the mask (`[train.env]
+infeasible_mask = true`), paired against the agents masked at evaluation only: does training
+with the mask add anything?
 
 Writes <results>/infeasible_mask/: evals/<run>_<which>/ (one `rlmpc-sumo evaluate
 --infeasible-mask` each), baselines/, table_<which>.csv and .md. Resumable: an evaluation with
@@ -128,10 +132,46 @@ def _agent_row(frames: list, agent: str, scenario: str) -> dict:
     return row
 
 
-def table(results: Path, which: str) -> pd.DataFrame:
+def _add_paired(row: dict, outcomes: pd.DataFrame, base: pd.DataFrame, name: str) -> None:
+    """Paired differences (success, collision) of `outcomes` minus `base` (test episodes x
+    seeds, the same episodes) into `row`, keyed `<outcome>_minus_<name>` with `_lo` / `_hi`."""
+    if not base.index.equals(outcomes.index):
+        raise ConfigError(f"{row['scenario']}: {row['agent']} and {name} differ in episodes")
+    for outcome in ("success", "collision"):
+        d = paired_difference(
+            (outcomes == outcome).to_numpy(float), (base == outcome).to_numpy(float), 2000, _rng()
+        )
+        row[f"{outcome}_minus_{name}"] = d[0]
+        row[f"{outcome}_minus_{name}_lo"], row[f"{outcome}_minus_{name}_hi"] = d[1:]
+
+
+def _rule_outcomes(results: Path, scenario: str, index: pd.Index) -> pd.DataFrame:
+    """The `RULE` baseline's outcomes on `index` (one column); no baseline yet: empty."""
+    path = baseline_folder(results, scenario, RULE) / "episodes.csv"
+    if not path.is_file():
+        return pd.DataFrame()
+    frame = pd.read_csv(path).set_index(list(SAME_EPISODE_COLUMNS))[["outcome"]]
+    frame = frame.reindex(index)
+    if frame["outcome"].isna().any():
+        raise ConfigError(f"{scenario}: the {RULE!r} baseline is not on the test episodes")
+    return frame
+
+
+def _masked_row(frames: list, agent: str, scenario: str) -> dict:
+    """A masked agent's rates, and the collisions it leaves (how many where it forbade nothing)."""
+    row = _agent_row(frames, agent, scenario)
+    left = pd.concat(frames).query("outcome == 'collision'")
+    row["collisions_left"] = len(left)
+    row["collisions_unmasked"] = int((left["infeasible_masked"] == 0).sum())
+    return row
+
+
+def table(results: Path, which: str, trained_with_mask: Path | None = None) -> pd.DataFrame:
     """Per scenario: SM, MPC and MPC with the mask (rates, 95% intervals), the paired
-    differences of the masked agent against the unmasked one and against SM, and how many
-    (seed, episode) pairs the mask turns from a failure into a success and back."""
+    differences of the masked agent against the unmasked one, SM and `RULE`, and how many
+    (seed, episode) pairs the mask turns from a failure into a success and back.
+    `trained_with_mask`: a `reproduce` folder of MPC agents trained with the mask on the same
+    test episodes; adds their row, paired against the agent masked at evaluation only."""
     cfg, seeds = reproduce_config(results), seeds_on_disk(results)
     masked_root = results / SUBFOLDER
     rows = []
@@ -143,50 +183,22 @@ def table(results: Path, which: str) -> pd.DataFrame:
             frames = load_evals(root, controller, scenario, seeds, which)
             if frames:
                 rows.append(_agent_row(frames, agent, scenario))
-        row = _agent_row(masked, "MPC + infeasible mask", scenario)
-        left = pd.concat(masked).query("outcome == 'collision'")
-        row["collisions_left"] = len(left)  # ... and in how many the mask forbade nothing
-        row["collisions_unmasked"] = int((left["infeasible_masked"] == 0).sum())
+        row = _masked_row(masked, "MPC + infeasible mask", scenario)
         with_mask = episode_outcomes(masked_root, "mpc", scenario, which)
-        for name, other in (("mpc", "mpc"), ("sm", "sm")):
-            base = episode_outcomes(results, other, scenario, which)
-            if base.empty:
-                continue
-            if not base.index.equals(with_mask.index):
-                raise ConfigError(
-                    f"{scenario}: the masked and {other} evaluations differ in episodes"
-                )
-            for outcome in ("success", "collision"):
-                d = paired_difference(
-                    (with_mask == outcome).to_numpy(float),
-                    (base == outcome).to_numpy(float),
-                    2000,
-                    _rng(),
-                )
-                row[f"{outcome}_minus_{name}"] = d[0]
-                row[f"{outcome}_minus_{name}_lo"], row[f"{outcome}_minus_{name}_hi"] = d[1:]
-            if name == "mpc":  # the same checkpoint on the same episode, with and without
-                row["failures_fixed"] = int(
-                    ((base != "success") & (with_mask == "success")).sum().sum()
-                )
-                row["successes_lost"] = int(
-                    ((base == "success") & (with_mask != "success")).sum().sum()
-                )
-        rule = baseline_folder(results, scenario, RULE) / "episodes.csv"
-        if rule.is_file():  # what learning adds to the mask: paired on the same episodes
-            frame = pd.read_csv(rule).set_index(list(SAME_EPISODE_COLUMNS))["outcome"]
-            frame = frame.reindex(with_mask.index)
-            if frame.isna().any():
-                raise ConfigError(f"{scenario}: the {RULE!r} baseline is not on the test episodes")
-            d = paired_difference(
-                (with_mask == "success").to_numpy(float),
-                (frame == "success").to_numpy(float)[:, None],
-                2000,
-                _rng(),
-            )
-            row["success_minus_rule"], row["success_minus_rule_lo"] = d[0], d[1]
-            row["success_minus_rule_hi"] = d[2]
+        bases = {name: episode_outcomes(results, name, scenario, which) for name in ("mpc", "sm")}
+        bases["rule"] = _rule_outcomes(results, scenario, with_mask.index)
+        for name, base in bases.items():
+            if not base.empty:
+                _add_paired(row, with_mask, base, name)
+        if not bases["mpc"].empty:  # the same checkpoint on the same episode, with and without
+            before, after = bases["mpc"] != "success", with_mask == "success"
+            row["failures_fixed"] = int((before & after).sum().sum())
+            row["successes_lost"] = int((~before & ~after).sum().sum())
         rows.append(row)
+        if trained_with_mask is not None:
+            trained = _trained_with_mask_row(trained_with_mask, scenario, which, with_mask, bases)
+            if trained:
+                rows.append(trained)
         for name in BASELINES:
             episodes = baseline_folder(results, scenario, name) / "episodes.csv"
             if episodes.is_file():
@@ -194,7 +206,24 @@ def table(results: Path, which: str) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def dcross_table(results: Path, which: str) -> pd.DataFrame:
+def _trained_with_mask_row(
+    folder: Path, scenario: str, which: str, masked_at_eval: pd.DataFrame, bases: dict
+) -> dict | None:
+    """The row of `folder`'s MPC agents (trained and scored with the mask): rates, and paired
+    differences against the agent masked at evaluation only (`..._minus_masked`), SM and
+    `RULE`. None while `folder` has no scored seed of `scenario`."""
+    frames = load_evals(folder, "mpc", scenario, seeds_on_disk(folder), which)
+    if not frames:
+        return None
+    row = _masked_row(frames, "MPC trained with the mask", scenario)
+    outcomes = episode_outcomes(folder, "mpc", scenario, which)
+    for name, base in {"masked": masked_at_eval, **bases}.items():
+        if name != "mpc" and not base.empty:
+            _add_paired(row, outcomes, base, name)
+    return row
+
+
+def dcross_table(results: Path, which: str, trained_with_mask: Path | None = None) -> pd.DataFrame:
     """Double crossing: success per d_cross [m] (rows) of every agent and baseline (columns),
     pooled over seeds, where the crossings' spacing decides most (the paper does not give it)."""
     seeds, masked_root = seeds_on_disk(results), results / SUBFOLDER
@@ -203,6 +232,10 @@ def dcross_table(results: Path, which: str) -> pd.DataFrame:
         "MPC": load_evals(results, "mpc", "double", seeds, which),
         "MPC + infeasible mask": load_evals(masked_root, "mpc", "double", seeds, which),
     }
+    if trained_with_mask is not None:
+        agents["MPC trained with the mask"] = load_evals(
+            trained_with_mask, "mpc", "double", seeds_on_disk(trained_with_mask), which
+        )
     for name in BASELINES:
         episodes = baseline_folder(results, "double", name) / "episodes.csv"
         agents[name] = [pd.read_csv(episodes)] if episodes.is_file() else []
@@ -239,8 +272,8 @@ def markdown(tab: pd.DataFrame) -> str:
         "| agent | scenario | seeds | success [95% CI] | collision [95% CI] | timeout [95% CI] "
         "| CTR | decisions masked | decisions all infeasible | success vs MPC | collision vs MPC "
         "| failures fixed | successes lost | success vs SM | collision vs SM "
-        "| success vs the rule |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| success vs the rule | success vs MPC + mask |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in tab.itertuples(index=False):
         lines.append(
@@ -252,7 +285,7 @@ def markdown(tab: pd.DataFrame) -> str:
             f"| {_ci(r, 'success_minus_mpc', True)} | {_ci(r, 'collision_minus_mpc', True)} "
             f"| {_count(r, 'failures_fixed')} | {_count(r, 'successes_lost')} "
             f"| {_ci(r, 'success_minus_sm', True)} | {_ci(r, 'collision_minus_sm', True)} "
-            f"| {_ci(r, 'success_minus_rule', True)} |"
+            f"| {_ci(r, 'success_minus_rule', True)} | {_ci(r, 'success_minus_masked', True)} |"
         )
     for r in tab.itertuples(index=False):
         if not pd.isna(getattr(r, "collisions_left", np.nan)):
@@ -270,19 +303,27 @@ def main() -> None:
     ap.add_argument("--which", default="final", choices=("final", "best"))
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--no-baselines", action="store_true", help="skip `BASELINES` (1 process)")
+    ap.add_argument(
+        "--trained-with-mask",
+        type=Path,
+        metavar="FOLDER",
+        help="a `reproduce` folder of MPC agents trained with the mask, on the same test episodes",
+    )
     args = ap.parse_args()
     try:
         masked_evaluations(args.results, args.which, args.workers)
         if not args.no_baselines:
             masked_baselines(args.results)
-        tab = table(args.results, args.which)
+        if args.trained_with_mask is not None:
+            reproduce_config(args.trained_with_mask)  # a clear error for a wrong folder
+        tab = table(args.results, args.which, args.trained_with_mask)
     except RlmpcError as err:
         raise SystemExit(f"error: {err}") from None
     out = args.results / SUBFOLDER
     out.mkdir(parents=True, exist_ok=True)
     tab.to_csv(out / f"table_{args.which}.csv", index=False, float_format="%.4f")
     (out / f"table_{args.which}.md").write_text(markdown(tab))
-    per_dcross = dcross_table(args.results, args.which)
+    per_dcross = dcross_table(args.results, args.which, args.trained_with_mask)
     if per_dcross is not None:
         per_dcross.to_csv(out / f"dcross_{args.which}.csv", index=False, float_format="%.4f")
         print(per_dcross.to_string(index=False, float_format="%.3f"))

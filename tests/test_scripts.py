@@ -370,6 +370,62 @@ def test_mask_study_pairs_the_masked_agent_with_the_unmasked_one_and_sm(tmp_path
     assert len(unmasked) == 4 and (unmasked["infeasible_masked"] == 0).all()
 
 
+def _fake_reproduce(root, scenario, evals: dict) -> None:
+    """A `reproduce` folder with 4 test episodes: config.json, runs/, <evals key>/episodes.csv."""
+    from rlmpc_sumo.config import to_dict
+    from rlmpc_sumo.reproduce import ReproduceConfig
+
+    root.mkdir(parents=True)
+    cfg = ReproduceConfig(seeds=(1,), scenarios=(scenario,), eval_episodes=4)
+    (root / "config.json").write_text(json.dumps(to_dict(cfg)))
+    for path, outcomes in evals.items():
+        (root / path).mkdir(parents=True)
+        if "/evals/" in f"/{path}":  # an agent's evaluation: its run is on disk
+            run = path.rsplit("/", 1)[1].removesuffix("_final")
+            (root / "runs" / run).mkdir(parents=True, exist_ok=True)
+        frame = pd.DataFrame({"episode": range(4), "d_cross_m": [4.0, 4.0, 8.0, 8.0]})
+        frame = frame.assign(n_cars=1, intentions="take_way", outcome=outcomes, n_decisions=10)
+        frame = frame.assign(infeasible_masked=[0, 5, 0, 5])
+        frame.to_csv(root / path / "episodes.csv", index=False)
+
+
+def test_mask_study_pairs_agents_trained_with_the_mask_with_those_masked_at_evaluation(tmp_path):
+    study = _script("mask_study")
+    s, c = "success", "collision"
+    for scenario in ("single", "double"):
+        base, trained = tmp_path / scenario / "base", tmp_path / scenario / "trained"
+        _fake_reproduce(base, scenario, {
+            f"evals/mpc_{scenario}_s1_final": [s, c, c, c],
+            f"evals/sm_{scenario}_s1_final": [c, c, c, c],
+            f"infeasible_mask/evals/mpc_{scenario}_s1_final": [s, s, c, c],
+            f"infeasible_mask/baselines/mpc_{scenario}_take_way": [s, c, s, c],  # the rule
+        })  # fmt: skip
+        _fake_reproduce(trained, scenario, {
+            f"evals/mpc_{scenario}_s1_final": [s, s, s, c],
+            f"evals/mpc_{scenario}_s2_final": [s, s, s, s],
+        })  # fmt: skip
+    base, trained = tmp_path / "single" / "base", tmp_path / "single" / "trained"
+    assert "MPC trained with the mask" not in set(study.table(base, "final")["agent"])
+    row = study.table(base, "final", trained).set_index("agent").loc["MPC trained with the mask"]
+    assert row["seeds"] == 2 and row["success_rate"] == 7 / 8
+    assert row["success_minus_masked"] == 7 / 8 - 2 / 4
+    assert row["success_minus_sm"] == 7 / 8 and row["success_minus_rule"] == 7 / 8 - 2 / 4
+    assert row["success_minus_masked_lo"] <= row["success_minus_masked"]
+    assert (row["collisions_left"], row["collisions_unmasked"]) == (1, 0)  # episode 3: masked 5
+    assert "| MPC trained with the mask | single | 2 | 0.875 [" in study.markdown(
+        study.table(base, "final", trained)
+    )
+    double = tmp_path / "double"
+    per_dcross = study.dcross_table(double / "base", "final", double / "trained")
+    assert per_dcross.set_index("d_cross_m")["MPC trained with the mask"].tolist() == [1.0, 0.75]
+    shifted = trained / "evals/mpc_single_s2_final/episodes.csv"
+    pd.read_csv(shifted).assign(episode=range(10, 14)).to_csv(shifted, index=False)
+    with pytest.raises(RlmpcError, match="not the same episodes"):
+        study.table(base, "final", trained)
+    with pytest.raises(RlmpcError, match="not a `rlmpc-sumo reproduce` folder"):
+        study.reproduce_config(tmp_path)
+
+
 def test_collect_runs_copies_finished_runs_without_latest_pt_and_complete_baselines(tmp_path):
     study = _script("collect_runs")
     src, dst = tmp_path / "src", tmp_path / "dst"
