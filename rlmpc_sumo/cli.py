@@ -251,9 +251,25 @@ def _given(ctx: click.Context, options: dict, places: dict) -> dict:
     help="Also mask the actions whose MPC problem is infeasible (EnvConfig.infeasible_mask; "
     "MPC ego only). Default: the checkpoint's.",
 )
+@click.option(
+    "--infeasible-fallback",
+    type=click.Choice(["all", "least_violation"]),  # env.intersection_env.INFEASIBLE_FALLBACKS
+    default=None,
+    help="With the infeasible mask, when every action is infeasible: allow them all, or only "
+    "the least_violation one (EnvConfig.infeasible_fallback). Default: the checkpoint's.",
+)
 @click.option("--out", type=click.Path(path_type=Path), required=True)
 def evaluate(
-    checkpoint, scenario, controller, episodes, seed, workers, switch_margin, infeasible_mask, out
+    checkpoint,
+    scenario,
+    controller,
+    episodes,
+    seed,
+    workers,
+    switch_margin,
+    infeasible_mask,
+    infeasible_fallback,
+    out,
 ) -> None:
     """Greedy evaluation of a checkpoint; writes episodes.csv, trips.csv, summary.json."""
     from rlmpc_sumo.train.evaluate import evaluate as run
@@ -269,6 +285,7 @@ def evaluate(
         controller,
         switch_margin=switch_margin,
         infeasible_mask=infeasible_mask,
+        infeasible_fallback=infeasible_fallback,
     )
     click.echo(format_summary(summary))
 

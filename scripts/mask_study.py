@@ -15,7 +15,9 @@ Also scores `BASELINES` (random over the allowed actions with and without the ma
 unless the mask forbids it) on the same episodes: what the mask alone achieves. With
 `--trained-with-mask`, also the agents of a folder trained with the mask (`[train.env]
 infeasible_mask = true`), paired against the agents masked at evaluation only: does training
-with the mask add anything?
+with the mask add anything? With `--fallback least_violation` (EnvConfig.infeasible_fallback:
+when every action is infeasible only the one of least violation stays allowed) the masked
+evaluations and baselines go to infeasible_mask_least_violation/ instead.
 
 Writes <results>/infeasible_mask/: evals/<run>_<which>/ (one `rlmpc-sumo evaluate
 --infeasible-mask` each), baselines/, table_<which>.csv and .md. Resumable: an evaluation with
@@ -69,7 +71,12 @@ def seeds_on_disk(results: Path) -> list[int]:
     return sorted({int(p.name.rsplit("_s", 1)[1]) for p in (results / "runs").glob("*_s*")})
 
 
-def masked_evaluations(results: Path, which: str, workers: int) -> list[Path]:
+def mask_root(results: Path, fallback: str = "all") -> Path:
+    """Where the study with `fallback` (EnvConfig.infeasible_fallback) writes."""
+    return results / (SUBFOLDER if fallback == "all" else f"{SUBFOLDER}_{fallback}")
+
+
+def masked_evaluations(results: Path, which: str, workers: int, fallback: str = "all") -> list:
     """Evaluate every MPC run's `which` checkpoint with the mask (skipping finished ones)."""
     cfg = reproduce_config(results)
     done = []
@@ -79,35 +86,39 @@ def masked_evaluations(results: Path, which: str, workers: int) -> list[Path]:
             ckpt = results / "runs" / run / "checkpoints" / f"{which}.pt"
             if not ckpt.is_file():
                 continue  # not trained yet: the table shows the seeds that are
-            folder = results / SUBFOLDER / "evals" / f"{run}_{which}"
+            folder = mask_root(results, fallback) / "evals" / f"{run}_{which}"
             if not (folder / "summary.json").is_file():
                 evaluate(ckpt, folder, None, cfg.eval_episodes, cfg.test_seed, workers,
-                         infeasible_mask=True)  # fmt: skip
+                         infeasible_mask=True, infeasible_fallback=fallback)  # fmt: skip
             done.append(folder)
     return done
 
 
-def baseline_folder(results: Path, scenario: str, name: str) -> Path:
+def baseline_folder(results: Path, scenario: str, name: str, fallback: str = "all") -> Path:
+    """A baseline's folder (one without the mask is the same for every `fallback`)."""
     action, masked = BASELINES[name]
-    return (
-        results / SUBFOLDER / "baselines" / f"mpc_{scenario}_{action}{'' if masked else '_nomask'}"
-    )
+    root = mask_root(results, fallback if masked else "all")
+    return root / "baselines" / f"mpc_{scenario}_{action}{'' if masked else '_nomask'}"
 
 
-def masked_baselines(results: Path, show_progress: bool = True) -> None:
+def masked_baselines(results: Path, show_progress: bool = True, fallback: str = "all") -> None:
     """Run `BASELINES` on the test episodes of every scenario with an MPC run (resumable)."""
     cfg = reproduce_config(results)
     for scenario in cfg.scenarios:
         if not any((results / "runs").glob(f"mpc_{scenario}_s*")):
             continue
         for name, (action, masked) in BASELINES.items():
-            dest = baseline_folder(results, scenario, name)
+            dest = baseline_folder(results, scenario, name, fallback)
             episodes = dest / "episodes.csv"
             if episodes.is_file() and len(pd.read_csv(episodes)) == cfg.eval_episodes:
                 continue
             shutil.rmtree(dest, ignore_errors=True)  # an interrupted batch starts over
             env = replace(
-                cfg.train.env, scenario=scenario, controller="mpc", infeasible_mask=masked
+                cfg.train.env,
+                scenario=scenario,
+                controller="mpc",
+                infeasible_mask=masked,
+                infeasible_fallback=fallback if masked else "all",
             )
             info = {"env": to_dict(env), "action": action, "episodes": cfg.eval_episodes}
             run_action_batch(
@@ -145,9 +156,9 @@ def _add_paired(row: dict, outcomes: pd.DataFrame, base: pd.DataFrame, name: str
         row[f"{outcome}_minus_{name}_lo"], row[f"{outcome}_minus_{name}_hi"] = d[1:]
 
 
-def _rule_outcomes(results: Path, scenario: str, index: pd.Index) -> pd.DataFrame:
+def _rule_outcomes(results: Path, scenario: str, index: pd.Index, fallback: str) -> pd.DataFrame:
     """The `RULE` baseline's outcomes on `index` (one column); no baseline yet: empty."""
-    path = baseline_folder(results, scenario, RULE) / "episodes.csv"
+    path = baseline_folder(results, scenario, RULE, fallback) / "episodes.csv"
     if not path.is_file():
         return pd.DataFrame()
     frame = pd.read_csv(path).set_index(list(SAME_EPISODE_COLUMNS))[["outcome"]]
@@ -166,14 +177,17 @@ def _masked_row(frames: list, agent: str, scenario: str) -> dict:
     return row
 
 
-def table(results: Path, which: str, trained_with_mask: Path | None = None) -> pd.DataFrame:
+def table(
+    results: Path, which: str, trained_with_mask: Path | None = None, fallback: str = "all"
+) -> pd.DataFrame:
     """Per scenario: SM, MPC and MPC with the mask (rates, 95% intervals), the paired
     differences of the masked agent against the unmasked one, SM and `RULE`, and how many
     (seed, episode) pairs the mask turns from a failure into a success and back.
     `trained_with_mask`: a `reproduce` folder of MPC agents trained with the mask on the same
-    test episodes; adds their row, paired against the agent masked at evaluation only."""
+    test episodes; adds their row, paired against the agent masked at evaluation only.
+    `fallback`: the study of `mask_root(results, fallback)`."""
     cfg, seeds = reproduce_config(results), seeds_on_disk(results)
-    masked_root = results / SUBFOLDER
+    masked_root = mask_root(results, fallback)
     rows = []
     for scenario in cfg.scenarios:
         masked = load_evals(masked_root, "mpc", scenario, seeds, which)
@@ -186,7 +200,7 @@ def table(results: Path, which: str, trained_with_mask: Path | None = None) -> p
         row = _masked_row(masked, "MPC + infeasible mask", scenario)
         with_mask = episode_outcomes(masked_root, "mpc", scenario, which)
         bases = {name: episode_outcomes(results, name, scenario, which) for name in ("mpc", "sm")}
-        bases["rule"] = _rule_outcomes(results, scenario, with_mask.index)
+        bases["rule"] = _rule_outcomes(results, scenario, with_mask.index, fallback)
         for name, base in bases.items():
             if not base.empty:
                 _add_paired(row, with_mask, base, name)
@@ -200,7 +214,7 @@ def table(results: Path, which: str, trained_with_mask: Path | None = None) -> p
             if trained:
                 rows.append(trained)
         for name in BASELINES:
-            episodes = baseline_folder(results, scenario, name) / "episodes.csv"
+            episodes = baseline_folder(results, scenario, name, fallback) / "episodes.csv"
             if episodes.is_file():
                 rows.append(_agent_row([pd.read_csv(episodes)], name, scenario))
     return pd.DataFrame(rows)
@@ -223,10 +237,12 @@ def _trained_with_mask_row(
     return row
 
 
-def dcross_table(results: Path, which: str, trained_with_mask: Path | None = None) -> pd.DataFrame:
+def dcross_table(
+    results: Path, which: str, trained_with_mask: Path | None = None, fallback: str = "all"
+) -> pd.DataFrame:
     """Double crossing: success per d_cross [m] (rows) of every agent and baseline (columns),
     pooled over seeds, where the crossings' spacing decides most (the paper does not give it)."""
-    seeds, masked_root = seeds_on_disk(results), results / SUBFOLDER
+    seeds, masked_root = seeds_on_disk(results), mask_root(results, fallback)
     agents = {
         "SM": load_evals(results, "sm", "double", seeds, which),
         "MPC": load_evals(results, "mpc", "double", seeds, which),
@@ -237,7 +253,7 @@ def dcross_table(results: Path, which: str, trained_with_mask: Path | None = Non
             trained_with_mask, "mpc", "double", seeds_on_disk(trained_with_mask), which
         )
     for name in BASELINES:
-        episodes = baseline_folder(results, "double", name) / "episodes.csv"
+        episodes = baseline_folder(results, "double", name, fallback) / "episodes.csv"
         agents[name] = [pd.read_csv(episodes)] if episodes.is_file() else []
     columns = {
         agent: pd.concat(frames)
@@ -304,6 +320,12 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--no-baselines", action="store_true", help="skip `BASELINES` (1 process)")
     ap.add_argument(
+        "--fallback",
+        default="all",
+        choices=("all", "least_violation"),
+        help="EnvConfig.infeasible_fallback; not 'all': written to infeasible_mask_<fallback>/",
+    )
+    ap.add_argument(
         "--trained-with-mask",
         type=Path,
         metavar="FOLDER",
@@ -311,19 +333,19 @@ def main() -> None:
     )
     args = ap.parse_args()
     try:
-        masked_evaluations(args.results, args.which, args.workers)
+        masked_evaluations(args.results, args.which, args.workers, args.fallback)
         if not args.no_baselines:
-            masked_baselines(args.results)
+            masked_baselines(args.results, fallback=args.fallback)
         if args.trained_with_mask is not None:
             reproduce_config(args.trained_with_mask)  # a clear error for a wrong folder
-        tab = table(args.results, args.which, args.trained_with_mask)
+        tab = table(args.results, args.which, args.trained_with_mask, args.fallback)
     except RlmpcError as err:
         raise SystemExit(f"error: {err}") from None
-    out = args.results / SUBFOLDER
+    out = mask_root(args.results, args.fallback)
     out.mkdir(parents=True, exist_ok=True)
     tab.to_csv(out / f"table_{args.which}.csv", index=False, float_format="%.4f")
     (out / f"table_{args.which}.md").write_text(markdown(tab))
-    per_dcross = dcross_table(args.results, args.which, args.trained_with_mask)
+    per_dcross = dcross_table(args.results, args.which, args.trained_with_mask, args.fallback)
     if per_dcross is not None:
         per_dcross.to_csv(out / f"dcross_{args.which}.csv", index=False, float_format="%.4f")
         print(per_dcross.to_string(index=False, float_format="%.3f"))

@@ -333,6 +333,48 @@ def test_infeasible_mask_forbids_only_infeasible_actions_and_leaves_the_drive_al
     assert changed > 0  # the mask acted in these episodes
 
 
+def test_infeasible_fallback_keeps_only_the_least_violation_action_when_all_are_infeasible():
+    from dataclasses import replace
+
+    from rlmpc_sumo.control.ego_controllers import predictions
+    from rlmpc_sumo.control.mpc import MPCController
+    from rlmpc_sumo.env.intersection_env import validate_config
+    from rlmpc_sumo.env.observation import action_mask
+    from rlmpc_sumo.train.trainer import chosen_env
+
+    base = replace(chosen_env(), scenario="double", controller="mpc", infeasible_mask=True)
+    with pytest.raises(ConfigError, match="unknown infeasible_fallback 'least'"):
+        validate_config(replace(base, infeasible_fallback="least"))
+    with pytest.raises(ConfigError, match="needs infeasible_mask = true"):
+        validate_config(replace(base, infeasible_mask=False, infeasible_fallback="least_violation"))
+    env = IntersectionEnv(replace(base, infeasible_fallback="least_violation"))
+    try:
+        env.reset(seed=2)  # the episode of the test above: 5 decisions all infeasible
+        probe = MPCController(env.controller.mpc.cfg, env.controller.mpc.v_ref_mps)
+        fallbacks = 0
+        for _ in range(60):
+            state, allowed = env.sim.ego.state, action_mask(env.slots)
+            mask = env.action_masks().astype(bool)
+            violations = {}
+            for a in np.flatnonzero(allowed):
+                bounds = env.controller.builder.bounds(a, state.position_m, predictions(env.slots))
+                probe.reset()
+                res = probe.solve(state.as_array(), *bounds)
+                violations[a] = (res.p_crash, res.violation_m)
+            if all(p_crash == 1.0 for p_crash, _ in violations.values()):
+                least = min(violations, key=lambda a: violations[a][1])
+                assert np.flatnonzero(mask).tolist() == [least]
+                assert violations[least][1] > 0.0
+                fallbacks += 1
+            else:  # some action feasible: the mask is the plain infeasible mask
+                assert all(violations[a][0] == 0.0 for a in np.flatnonzero(mask))
+            if any(env.step(0)[2:4]):  # always take way (a masked action still drives)
+                break
+        assert fallbacks == env.stats.infeasible_all > 0
+    finally:
+        env.close()
+
+
 def test_acting_on_the_infeasible_mask_avoids_collisions_of_always_take_way():
     from dataclasses import replace
 

@@ -368,6 +368,18 @@ def test_mask_study_pairs_the_masked_agent_with_the_unmasked_one_and_sm(tmp_path
         study.baseline_folder(tmp_path, "single", "random, no mask") / "episodes.csv"
     )
     assert len(unmasked) == 4 and (unmasked["infeasible_masked"] == 0).all()
+    # the least-violation fallback: its own masked baselines, the unmasked one shared
+    study.masked_baselines(tmp_path, show_progress=False, fallback="least_violation")
+    rule = study.baseline_folder(tmp_path, "single", study.RULE, "least_violation")
+    assert rule.parent.parent == tmp_path / "infeasible_mask_least_violation"
+    assert json.loads((rule / "config.json").read_text())["env"]["infeasible_fallback"] == (
+        "least_violation"
+    )
+    assert len(pd.read_csv(rule / "episodes.csv")) == 4
+    assert not (rule.parent / "mpc_single_random_nomask").exists()
+    assert study.baseline_folder(tmp_path, "single", "random, no mask", "least_violation") == (
+        study.baseline_folder(tmp_path, "single", "random, no mask")
+    )
 
 
 def _fake_reproduce(root, scenario, evals: dict) -> None:

@@ -98,16 +98,19 @@ class MPCEgo:
     def reset(self) -> None:
         self.mpc.reset()
 
-    def feasible(self, sim: CoSimulation, action: int, slots) -> bool:
+    def feasibility(self, sim: CoSimulation, action: int, slots) -> tuple[bool, float]:
         """Whether the action's problem from the ego's current state meets its bounds (p_crash
-        = 0). A second controller solves it from a cold start, so the driving controller keeps
-        its warm start and an unmasked episode drives exactly as without the question."""
+        = 0), and its plan's total bound violation [m] (0 when feasible; when not, the least
+        the car can do under the MPC's predictions). A second controller solves it from a cold
+        start, so the driving controller keeps its warm start and an unmasked episode drives
+        exactly as without the question."""
         if self._probe is None:
             self._probe = MPCController(self.mpc.cfg, self.mpc.v_ref_mps)
         self._probe.reset()
         ego = sim.ego.state
         lower, upper = self.builder.bounds(action, ego.position_m, predictions(slots))
-        return self._probe.solve(ego.as_array(), lower, upper).p_crash == 0.0
+        res = self._probe.solve(ego.as_array(), lower, upper)
+        return res.p_crash == 0.0, res.violation_m
 
     def control(self, sim: CoSimulation, action: int, slots) -> ControlOutput:
         ego = sim.ego.state

@@ -13,8 +13,9 @@ default, Tram et al. 2018) take way is executed instead, `RewardConfig.invalid_a
 and `info["invalid_action"]` is True, so unmasked algorithms can train; with `"raise"` such an
 action raises `ControllerError`. An action outside 0..5 always raises. With `infeasible_mask`
 (beyond the paper, MPC ego) the mask also forbids the actions whose MPC problem is infeasible at
-decision time, unless all are (`MPCEgo.feasible`); such an action, if chosen anyway, is executed
-as it is: the mask tells the agent, it does not overrule it.
+decision time, unless all are (`MPCEgo.feasibility`; then, with `infeasible_fallback =
+"least_violation"`, all but the one whose plan violates its bounds least); such an action, if
+chosen anyway, is executed as it is: the mask tells the agent, it does not overrule it.
 
 SUMO starts at the first `reset()`, not in `__init__`, and `close()` releases it (idempotent):
 an env that was built but never reset holds nothing. libsumo allows one simulation per
@@ -75,6 +76,8 @@ class EnvConfig:
     # RewardConfig.invalid_action added, or "raise" (ControllerError)
     infeasible_mask: bool = False  # the mask also forbids actions whose MPC problem is
     # infeasible at decision time, unless all are (beyond the paper; MPC ego only)
+    infeasible_fallback: str = "all"  # infeasible_mask, every allowed action infeasible: "all"
+    # stay allowed, or only the "least_violation" one (the least total bound violation)
     sumo: SumoConfig = field(default_factory=SumoConfig)  # SUMO options
     traffic: TrafficConfig = field(default_factory=TrafficConfig)  # background cars
     episode: EpisodeConfig = field(default_factory=EpisodeConfig)  # spawning and ending
@@ -89,6 +92,7 @@ class EnvConfig:
 
 
 INVALID_ACTION_MODES = ("take_way", "raise")
+INFEASIBLE_FALLBACKS = ("all", "least_violation")
 
 
 def validate_config(cfg: EnvConfig) -> None:
@@ -104,6 +108,15 @@ def validate_config(cfg: EnvConfig) -> None:
         )
     if cfg.infeasible_mask and cfg.controller != "mpc":
         raise ConfigError("infeasible_mask needs the MPC ego (controller = 'mpc')")
+    if cfg.infeasible_fallback not in INFEASIBLE_FALLBACKS:
+        raise ConfigError(
+            f"unknown infeasible_fallback {cfg.infeasible_fallback!r}; choose from "
+            f"{', '.join(INFEASIBLE_FALLBACKS)}"
+        )
+    if cfg.infeasible_fallback != "all" and not cfg.infeasible_mask:
+        raise ConfigError(
+            f"infeasible_fallback = {cfg.infeasible_fallback!r} needs infeasible_mask = true"
+        )
     if cfg.decision_steps < 1:
         raise ConfigError(f"decision_steps must be >= 1, got {cfg.decision_steps}")
     if abs(cfg.mpc.dt_s - cfg.sumo.step_length_s) > 1e-12:
@@ -281,16 +294,22 @@ class IntersectionEnv(gym.Env):
 
     def _decision_mask(self) -> np.ndarray:
         """The next decision's mask: follow j only if slot j holds a car; with
-        `infeasible_mask` also only actions whose MPC problem is feasible now, unless none is
-        (then the agent still chooses among all allowed actions)."""
+        `infeasible_mask` also only actions whose MPC problem is feasible now; if none is, all
+        allowed actions (`infeasible_fallback = "all"`) or the one of least violation."""
         mask = action_mask(self.slots)
         if not self.cfg.infeasible_mask or self.sim.outcome is not Outcome.RUNNING:
             return mask
-        feasible = np.array(
-            [ok and self.controller.feasible(self.sim, a, self.slots) for a, ok in enumerate(mask)]
-        )
+        answers = [
+            self.controller.feasibility(self.sim, a, self.slots) if ok else (False, np.inf)
+            for a, ok in enumerate(mask)
+        ]
+        feasible = np.array([ok for ok, _ in answers])
         if not feasible.any():
             self.stats.infeasible_all += 1
+            if self.cfg.infeasible_fallback == "least_violation":
+                least = np.zeros_like(mask)
+                least[int(np.argmin([violation for _, violation in answers]))] = True
+                return least
             return mask
         self.stats.infeasible_masked += int((feasible != mask).any())
         return feasible
@@ -346,7 +365,8 @@ class EpisodeStats:
     p_crash_steps: int = 0  # control steps with p_crash = 1
     infeasible_masked: int = 0  # decisions at which `infeasible_mask` forbade some action
     infeasible_all: int = 0  # decisions at which every allowed action was infeasible (the mask
-    # then allows them all): under the MPC's predictions no action could avoid a violation
+    # then allows them all, or the least-violation one): under the MPC's predictions no action
+    # could avoid a violation
     fallbacks: int = 0  # control steps on the MPC's safe fallback
     solve_times_s: list[float] = field(default_factory=list)
     solves: list[int] = field(default_factory=list)  # p_crash-rule solves per control step

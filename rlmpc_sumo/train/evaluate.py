@@ -44,10 +44,12 @@ def evaluate(
     chunk: int = 20,
     switch_margin: float | None = None,
     infeasible_mask: bool | None = None,
+    infeasible_fallback: str | None = None,
 ) -> dict:
     """Run `episodes` greedy episodes (episode i has seed episode_seed(seed, i)); a
     `switch_margin` replaces the checkpoint's acting hysteresis (DQNConfig.switch_margin),
-    an `infeasible_mask` its env's (EnvConfig.infeasible_mask)."""
+    an `infeasible_mask` / `infeasible_fallback` its env's (EnvConfig); turning the mask off
+    also turns its fallback back to "all"."""
     if episodes < 1:
         raise ConfigError(f"--episodes must be >= 1, got {episodes}")
     agent, train_cfg = load_policy(Path(checkpoint))
@@ -61,11 +63,14 @@ def evaluate(
     )
     if infeasible_mask is not None:
         env_cfg = replace(env_cfg, infeasible_mask=infeasible_mask)
+    if infeasible_fallback is not None or infeasible_mask is False:
+        env_cfg = replace(env_cfg, infeasible_fallback=infeasible_fallback or "all")
     for what, now, then in [
         ("scenario", env_cfg.scenario, train_cfg.env.scenario),
         ("controller", env_cfg.controller, train_cfg.env.controller),
         ("switch margin", dqn_cfg.switch_margin, train_cfg.dqn.switch_margin),
         ("infeasible mask", env_cfg.infeasible_mask, train_cfg.env.infeasible_mask),
+        ("fallback", env_cfg.infeasible_fallback, train_cfg.env.infeasible_fallback),
     ]:
         if now != then:
             announce(f"evaluating with {what} {now}; the checkpoint was trained with {then}")
@@ -112,6 +117,7 @@ def evaluate(
             "seed": seed,
             "switch_margin": dqn_cfg.switch_margin,
             "infeasible_mask": env_cfg.infeasible_mask,
+            "infeasible_fallback": env_cfg.infeasible_fallback,
             "switches_median": float(np.median(switches)),
             "switches_mean": float(np.mean(switches)),
         }
