@@ -168,13 +168,24 @@ def _rule_outcomes(results: Path, scenario: str, index: pd.Index, fallback: str)
     return frame
 
 
-def _masked_row(frames: list, agent: str, scenario: str) -> dict:
-    """A masked agent's rates, and the collisions it leaves (how many where it forbade nothing)."""
+def _masked_row(frames: list, agent: str, scenario: str, fallback: str) -> dict:
+    """A masked agent's rates, and the collisions it leaves (how many in episodes where the
+    mask changed no decision: it forbade nothing, and the fallback, if any, never acted)."""
     row = _agent_row(frames, agent, scenario)
     left = pd.concat(frames).query("outcome == 'collision'")
+    untouched = left["infeasible_masked"] == 0
+    if fallback != "all":
+        untouched &= left["infeasible_all"] == 0
     row["collisions_left"] = len(left)
-    row["collisions_unmasked"] = int((left["infeasible_masked"] == 0).sum())
+    row["collisions_unmasked"] = int(untouched.sum())
     return row
+
+
+def _eval_fallback(folder: Path, scenario: str, which: str) -> str:
+    """The infeasible fallback `folder`'s MPC evaluations ran with ("all" before it existed)."""
+    for summary in sorted((folder / "evals").glob(f"mpc_{scenario}_s*_{which}/summary.json")):
+        return json.loads(summary.read_text()).get("infeasible_fallback", "all")
+    return "all"
 
 
 def table(
@@ -197,10 +208,12 @@ def table(
             frames = load_evals(root, controller, scenario, seeds, which)
             if frames:
                 rows.append(_agent_row(frames, agent, scenario))
-        row = _masked_row(masked, "MPC + infeasible mask", scenario)
+        row = _masked_row(masked, "MPC + infeasible mask", scenario, fallback)
         with_mask = episode_outcomes(masked_root, "mpc", scenario, which)
         bases = {name: episode_outcomes(results, name, scenario, which) for name in ("mpc", "sm")}
         bases["rule"] = _rule_outcomes(results, scenario, with_mask.index, fallback)
+        if fallback != "all":  # what the fallback adds: the same checkpoints without it
+            bases["no_fallback"] = episode_outcomes(mask_root(results), "mpc", scenario, which)
         for name, base in bases.items():
             if not base.empty:
                 _add_paired(row, with_mask, base, name)
@@ -229,10 +242,11 @@ def _trained_with_mask_row(
     frames = load_evals(folder, "mpc", scenario, seeds_on_disk(folder), which)
     if not frames:
         return None
-    row = _masked_row(frames, "MPC trained with the mask", scenario)
+    fallback = _eval_fallback(folder, scenario, which)
+    row = _masked_row(frames, "MPC trained with the mask", scenario, fallback)
     outcomes = episode_outcomes(folder, "mpc", scenario, which)
     for name, base in {"masked": masked_at_eval, **bases}.items():
-        if name != "mpc" and not base.empty:
+        if name not in ("mpc", "no_fallback") and not base.empty:
             _add_paired(row, outcomes, base, name)
     return row
 
@@ -288,8 +302,8 @@ def markdown(tab: pd.DataFrame) -> str:
         "| agent | scenario | seeds | success [95% CI] | collision [95% CI] | timeout [95% CI] "
         "| CTR | decisions masked | decisions all infeasible | success vs MPC | collision vs MPC "
         "| failures fixed | successes lost | success vs SM | collision vs SM "
-        "| success vs the rule | success vs MPC + mask |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| success vs the rule | success vs MPC + mask | success vs fallback all |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in tab.itertuples(index=False):
         lines.append(
@@ -301,14 +315,16 @@ def markdown(tab: pd.DataFrame) -> str:
             f"| {_ci(r, 'success_minus_mpc', True)} | {_ci(r, 'collision_minus_mpc', True)} "
             f"| {_count(r, 'failures_fixed')} | {_count(r, 'successes_lost')} "
             f"| {_ci(r, 'success_minus_sm', True)} | {_ci(r, 'collision_minus_sm', True)} "
-            f"| {_ci(r, 'success_minus_rule', True)} | {_ci(r, 'success_minus_masked', True)} |"
+            f"| {_ci(r, 'success_minus_rule', True)} | {_ci(r, 'success_minus_masked', True)} "
+            f"| {_ci(r, 'success_minus_no_fallback', True)} |"
         )
     for r in tab.itertuples(index=False):
         if not pd.isna(getattr(r, "collisions_left", np.nan)):
             lines.append(
                 f"\n{r.agent}, {r.scenario}: {int(r.collisions_left)} collisions left, "
-                f"{int(r.collisions_unmasked)} of them in episodes where the mask forbade no "
-                "action (every decision's actions all feasible, or all infeasible)."
+                f"{int(r.collisions_unmasked)} of them in episodes where the mask changed no "
+                "decision (every decision's actions all feasible, or all infeasible without "
+                "the least-violation fallback)."
             )
     return "\n".join(lines) + "\n"
 

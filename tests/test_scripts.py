@@ -2,6 +2,7 @@
 
 import importlib.util
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -397,7 +398,7 @@ def _fake_reproduce(root, scenario, evals: dict) -> None:
             (root / "runs" / run).mkdir(parents=True, exist_ok=True)
         frame = pd.DataFrame({"episode": range(4), "d_cross_m": [4.0, 4.0, 8.0, 8.0]})
         frame = frame.assign(n_cars=1, intentions="take_way", outcome=outcomes, n_decisions=10)
-        frame = frame.assign(infeasible_masked=[0, 5, 0, 5])
+        frame = frame.assign(infeasible_masked=[0, 5, 0, 5], infeasible_all=[0, 0, 1, 0])
         frame.to_csv(root / path / "episodes.csv", index=False)
 
 
@@ -427,6 +428,13 @@ def test_mask_study_pairs_agents_trained_with_the_mask_with_those_masked_at_eval
     assert "| MPC trained with the mask | single | 2 | 0.875 [" in study.markdown(
         study.table(base, "final", trained)
     )
+    masked = study.table(base, "final").set_index("agent").loc["MPC + infeasible mask"]
+    assert (masked["collisions_left"], masked["collisions_unmasked"]) == (2, 1)  # episode 2
+    shutil.copytree(base / "infeasible_mask", study.mask_root(base, "least_violation"))
+    masked = study.table(base, "final", fallback="least_violation").set_index("agent")
+    assert masked.loc["MPC + infeasible mask", "collisions_unmasked"] == 0  # the fallback acted
+    assert masked.loc["MPC + infeasible mask", "success_minus_no_fallback"] == 0.0  # a copy
+    assert "success_minus_no_fallback" not in study.table(base, "final").columns
     double = tmp_path / "double"
     per_dcross = study.dcross_table(double / "base", "final", double / "trained")
     assert per_dcross.set_index("d_cross_m")["MPC trained with the mask"].tolist() == [1.0, 0.75]
