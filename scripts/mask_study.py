@@ -57,6 +57,7 @@ BASELINES = {
     "take way (else give way), masked": ("take_way", True),
 }
 RULE = "take way (else give way), masked"  # the simplest policy that uses the mask
+CHANCE = "random, masked"  # what a choice among the allowed actions is worth without learning
 
 
 def reproduce_config(results: Path) -> ReproduceConfig:
@@ -156,15 +157,17 @@ def _add_paired(row: dict, outcomes: pd.DataFrame, base: pd.DataFrame, name: str
         row[f"{outcome}_minus_{name}_lo"], row[f"{outcome}_minus_{name}_hi"] = d[1:]
 
 
-def _rule_outcomes(results: Path, scenario: str, index: pd.Index, fallback: str) -> pd.DataFrame:
-    """The `RULE` baseline's outcomes on `index` (one column); no baseline yet: empty."""
-    path = baseline_folder(results, scenario, RULE, fallback) / "episodes.csv"
+def _baseline_outcomes(
+    results: Path, scenario: str, name: str, index: pd.Index, fallback: str
+) -> pd.DataFrame:
+    """Baseline `name`'s outcomes on `index` (one column); no baseline yet: empty."""
+    path = baseline_folder(results, scenario, name, fallback) / "episodes.csv"
     if not path.is_file():
         return pd.DataFrame()
     frame = pd.read_csv(path).set_index(list(SAME_EPISODE_COLUMNS))[["outcome"]]
     frame = frame.reindex(index)
     if frame["outcome"].isna().any():
-        raise ConfigError(f"{scenario}: the {RULE!r} baseline is not on the test episodes")
+        raise ConfigError(f"{scenario}: the {name!r} baseline is not on the test episodes")
     return frame
 
 
@@ -192,8 +195,8 @@ def table(
     results: Path, which: str, trained_with_mask: Path | None = None, fallback: str = "all"
 ) -> pd.DataFrame:
     """Per scenario: SM, MPC and MPC with the mask (rates, 95% intervals), the paired
-    differences of the masked agent against the unmasked one, SM and `RULE`, and how many
-    (seed, episode) pairs the mask turns from a failure into a success and back.
+    differences of the masked agent against the unmasked one, SM, `RULE` and `CHANCE`, and
+    how many (seed, episode) pairs the mask turns from a failure into a success and back.
     `trained_with_mask`: a `reproduce` folder of MPC agents trained with the mask on the same
     test episodes; adds their row, paired against the agent masked at evaluation only.
     `fallback`: the study of `mask_root(results, fallback)`."""
@@ -211,7 +214,8 @@ def table(
         row = _masked_row(masked, "MPC + infeasible mask", scenario, fallback)
         with_mask = episode_outcomes(masked_root, "mpc", scenario, which)
         bases = {name: episode_outcomes(results, name, scenario, which) for name in ("mpc", "sm")}
-        bases["rule"] = _rule_outcomes(results, scenario, with_mask.index, fallback)
+        for key, name in (("rule", RULE), ("random", CHANCE)):
+            bases[key] = _baseline_outcomes(results, scenario, name, with_mask.index, fallback)
         if fallback != "all":  # what the fallback adds: the same checkpoints without it
             bases["no_fallback"] = episode_outcomes(mask_root(results), "mpc", scenario, which)
         for name, base in bases.items():
@@ -238,7 +242,7 @@ def _trained_with_mask_row(
 ) -> dict | None:
     """The row of `folder`'s MPC agents (trained and scored with the mask): rates, and paired
     differences against the agent masked at evaluation only (`..._minus_masked`), SM and
-    `RULE`. None while `folder` has no scored seed of `scenario`."""
+    `RULE` and `CHANCE`. None while `folder` has no scored seed of `scenario`."""
     frames = load_evals(folder, "mpc", scenario, seeds_on_disk(folder), which)
     if not frames:
         return None
@@ -302,8 +306,9 @@ def markdown(tab: pd.DataFrame) -> str:
         "| agent | scenario | seeds | success [95% CI] | collision [95% CI] | timeout [95% CI] "
         "| CTR | decisions masked | decisions all infeasible | success vs MPC | collision vs MPC "
         "| failures fixed | successes lost | success vs SM | collision vs SM "
-        "| success vs the rule | success vs MPC + mask | success vs fallback all |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| success vs the rule | success vs random masked | success vs MPC + mask "
+        "| success vs fallback all |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in tab.itertuples(index=False):
         lines.append(
@@ -315,7 +320,8 @@ def markdown(tab: pd.DataFrame) -> str:
             f"| {_ci(r, 'success_minus_mpc', True)} | {_ci(r, 'collision_minus_mpc', True)} "
             f"| {_count(r, 'failures_fixed')} | {_count(r, 'successes_lost')} "
             f"| {_ci(r, 'success_minus_sm', True)} | {_ci(r, 'collision_minus_sm', True)} "
-            f"| {_ci(r, 'success_minus_rule', True)} | {_ci(r, 'success_minus_masked', True)} "
+            f"| {_ci(r, 'success_minus_rule', True)} | {_ci(r, 'success_minus_random', True)} "
+            f"| {_ci(r, 'success_minus_masked', True)} "
             f"| {_ci(r, 'success_minus_no_fallback', True)} |"
         )
     for r in tab.itertuples(index=False):

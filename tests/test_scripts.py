@@ -314,6 +314,7 @@ def test_mask_study_pairs_the_masked_agent_with_the_unmasked_one_and_sm(tmp_path
         "infeasible_mask/evals/mpc_single_s1": ["success", "success", "timeout", "success"],
         "infeasible_mask/evals/mpc_single_s2": ["success", "success", "collision", "success"],
         "infeasible_mask/baselines/mpc_single_take_way": ["success", "collision"] * 2,  # the rule
+        "infeasible_mask/baselines/mpc_single_random": ["success"] * 3 + ["collision"],  # chance
     }
     for run, rows in outcomes.items():
         folder = tmp_path / (run if "baselines" in run else f"{run}_final")
@@ -334,6 +335,7 @@ def test_mask_study_pairs_the_masked_agent_with_the_unmasked_one_and_sm(tmp_path
     assert masked["success_minus_sm"] == 5 / 8 and masked["collision_minus_sm"] == -6 / 8
     assert (masked["failures_fixed"], masked["successes_lost"]) == (1, 0)  # s1: C -> S, C -> T
     assert masked["success_minus_rule"] == 6 / 8 - 2 / 4
+    assert masked["success_minus_random"] == 6 / 8 - 3 / 4
     assert (masked["collisions_left"], masked["collisions_unmasked"]) == (1, 0)  # s2 ep 2: 10
     for key in ("success_minus_mpc", "collision_minus_sm"):
         assert masked[f"{key}_lo"] <= masked[key] <= masked[f"{key}_hi"]
@@ -346,12 +348,12 @@ def test_mask_study_pairs_the_masked_agent_with_the_unmasked_one_and_sm(tmp_path
     again = study.table(tmp_path, "final").set_index("agent")
     assert again.loc["MPC + infeasible mask", "successes_lost"] == 1
 
-    # the other baselines run for real (4 test episodes each), once; the rule's is complete
+    # the other baseline runs for real (4 test episodes), once; the rule's and chance's are complete
     study.masked_baselines(tmp_path, show_progress=False)
-    random_masked = study.baseline_folder(tmp_path, "single", "random, masked") / "episodes.csv"
-    before = random_masked.stat().st_mtime_ns
+    random_plain = study.baseline_folder(tmp_path, "single", "random, no mask") / "episodes.csv"
+    before = random_plain.stat().st_mtime_ns
     study.masked_baselines(tmp_path, show_progress=False)
-    assert random_masked.stat().st_mtime_ns == before  # complete: read, not re-run
+    assert random_plain.stat().st_mtime_ns == before  # complete: read, not re-run
     rows = study.table(tmp_path, "final").set_index("agent").loc[list(study.BASELINES)]
     assert (rows["seeds"] == 1).all() and rows["success_rate"].between(0, 1).all()
     assert study.dcross_table(tmp_path, "final") is None  # no double crossing here
@@ -412,6 +414,7 @@ def test_mask_study_pairs_agents_trained_with_the_mask_with_those_masked_at_eval
             f"evals/sm_{scenario}_s1_final": [c, c, c, c],
             f"infeasible_mask/evals/mpc_{scenario}_s1_final": [s, s, c, c],
             f"infeasible_mask/baselines/mpc_{scenario}_take_way": [s, c, s, c],  # the rule
+            f"infeasible_mask/baselines/mpc_{scenario}_random": [s, s, s, c],  # chance, masked
         })  # fmt: skip
         _fake_reproduce(trained, scenario, {
             f"evals/mpc_{scenario}_s1_final": [s, s, s, c],
@@ -424,6 +427,9 @@ def test_mask_study_pairs_agents_trained_with_the_mask_with_those_masked_at_eval
     assert row["success_minus_masked"] == 7 / 8 - 2 / 4
     assert row["success_minus_sm"] == 7 / 8 and row["success_minus_rule"] == 7 / 8 - 2 / 4
     assert row["success_minus_masked_lo"] <= row["success_minus_masked"]
+    assert row["success_minus_random"] == 7 / 8 - 3 / 4
+    masked = study.table(base, "final").set_index("agent").loc["MPC + infeasible mask"]
+    assert masked["success_minus_random"] == 2 / 4 - 3 / 4
     assert (row["collisions_left"], row["collisions_unmasked"]) == (1, 0)  # episode 3: masked 5
     assert "| MPC trained with the mask | single | 2 | 0.875 [" in study.markdown(
         study.table(base, "final", trained)
