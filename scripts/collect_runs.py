@@ -50,18 +50,12 @@ def collect(src: Path, dst: Path) -> list[str]:
         src / "config.json"
     ).read_text():
         raise ConfigError(f"{src} and {dst} hold reproductions with different config.json")
-    copied = []
+    folders = []
     for run in finished_runs(src):
-        folders = [run] + [
-            e
-            for e in sorted((src / "evals").glob(f"{run.name}_*"))
-            if (e / "summary.json").is_file()
-        ]
-        for folder in folders:
-            rel = folder.relative_to(src)
-            shutil.copytree(folder, dst / rel, ignore=LEFT_BEHIND, dirs_exist_ok=True)
-            copied.append(str(rel))
-    for folder in complete_baselines(src):
+        evals = sorted((src / "evals").glob(f"{run.name}_*"))
+        folders += [run] + [e for e in evals if (e / "summary.json").is_file()]
+    copied = []
+    for folder in folders + complete_baselines(src):
         rel = folder.relative_to(src)
         shutil.copytree(folder, dst / rel, ignore=LEFT_BEHIND, dirs_exist_ok=True)
         copied.append(str(rel))
