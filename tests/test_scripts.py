@@ -488,3 +488,34 @@ def test_collect_runs_copies_finished_runs_without_latest_pt_and_complete_baseli
     (dst / "config.json").write_text('{"eval_episodes": 3}')
     with pytest.raises(RlmpcError, match="different config.json"):
         study.collect(src, dst)
+
+
+def test_table1_copies_each_cell_from_the_csv_that_made_it(tmp_path):
+    """Table I of protocol v2: the agents' rows from reproduce's table.csv and convergence.csv,
+    the mask's rows from each fallback's mask_study table; without them, the four agent rows."""
+    table1 = _script("table1")
+    results = ROOT / "results" / "protocol_v2"
+    rows = table1.rows(results)
+    assert len(rows) == 16 and [r["scenario"] for r in rows] == ["single"] * 8 + ["double"] * 8
+    sm = rows[0]
+    assert (sm["agent"], sm["success"], sm["paper"], sm["ceiling"]) == (
+        "SM",
+        "0.940 [0.921, 0.957]",
+        "0.961",
+        "0.997",
+    )
+    assert sm["convergence"] == "7,000 [5,500-7,500] (paper 40,000)" and sm["runs"] == "3 x 300"
+    fallback = rows[5]
+    assert fallback["agent"] == "MPC + infeasible mask (evaluation only) + least-violation fallback"
+    assert (fallback["success"], fallback["paper"], fallback["paper_ctr"]) == (
+        "0.993 [0.988, 0.998]",
+        "0.973",
+        "0.45",
+    )
+    rule = rows[14]
+    assert rule["agent"].startswith("no DQN: take way") and rule["success"].startswith("0.943")
+    assert rule["paper"] == "-" and rule["runs"] == "1 x 300"
+    assert table1.markdown(rows).count("\n") == 18  # header, rule, 16 rows
+    for name in ("table.csv", "convergence.csv", "config.json"):
+        shutil.copy(results / name, tmp_path / name)
+    assert [r["agent"] for r in table1.rows(tmp_path)] == ["SM", "MPC", "SM", "MPC"]
