@@ -519,3 +519,72 @@ def test_table1_copies_each_cell_from_the_csv_that_made_it(tmp_path):
     for name in ("table.csv", "convergence.csv", "config.json"):
         shutil.copy(results / name, tmp_path / name)
     assert [r["agent"] for r in table1.rows(tmp_path)] == ["SM", "MPC", "SM", "MPC"]
+
+
+def test_fallback_study_env_is_the_least_violation_fallback_and_overrides_one_decision():
+    """The study's env chooses as the env's own least-violation fallback does (the same masks
+    over an episode with 5 all-infeasible decisions, tests/test_env.py), records each such
+    decision, and with an override allows only the given action at that one decision."""
+    from dataclasses import replace
+
+    from rlmpc_sumo.train.trainer import chosen_env
+
+    study = _script("fallback_study")
+    cfg = replace(chosen_env(), scenario="double", controller="mpc", infeasible_mask=True)
+    cfg = replace(cfg, infeasible_fallback="least_violation")
+
+    def take_way(obs, mask):
+        return 0
+
+    env = IntersectionEnv(cfg)
+    try:
+        plain = run_episode(env, take_way, 0, 2, "take_way", 0)
+    finally:
+        env.close()
+    env = study.FallbackStudyEnv(cfg)
+    try:
+        env.plan("least_violation")
+        same = run_episode(env, take_way, 0, 2, "take_way", 0)
+        records = env.records
+        assert len(records) == plain.episode_row["infeasible_all"] == 5
+        assert np.array_equal(same.masks, plain.masks) and same.outcome == plain.outcome
+        first = records[0]
+        assert first["choice"] == int(np.argmin(first["violations_m"]))
+        assert np.flatnonzero(same.masks[first["decision"]]).tolist() == [first["choice"]]
+        other = int(np.flatnonzero(np.isfinite(first["violations_m"]))[-1])
+        assert other != first["choice"]
+        env.plan("least_violation", (first["decision"], other))
+        changed = run_episode(env, take_way, 0, 2, "take_way", 0)
+        assert np.flatnonzero(changed.masks[first["decision"]]).tolist() == [other]
+        assert np.array_equal(changed.masks[: first["decision"]], plain.masks[: first["decision"]])
+        env.plan("take_way")
+        run_episode(env, take_way, 0, 2, "take_way", 0)
+        assert all(r["choice"] == 0 for r in env.records) and env.records
+    finally:
+        env.close()
+
+
+def test_fallback_study_counts_saves_and_what_take_way_fixes_and_breaks():
+    study = _script("fallback_study")
+    episodes = pd.DataFrame(
+        {
+            "episode": [0, 1, 2, 3, 4],
+            "outcome": ["success", "collision", "collision", "success", "timeout"],
+            "all_infeasible": [2, 3, 1, 0, 0],
+            "outcome_take_way": ["collision", "success", "collision", np.nan, np.nan],
+        }
+    )
+    cf = pd.DataFrame(
+        {
+            "episode": [1, 1, 2],
+            "violation_m": [50.0, 1.0, 9.0],
+            "fallback_violation_m": [4.0, 4.0, 2.0],
+            "outcome": ["success", "success", "collision"],
+        }
+    )
+    counts = study.summary(episodes, cf)
+    assert counts["failures"] == 3 and counts["failures_with_all_infeasible_decisions"] == 2
+    assert counts["episodes_with_all_infeasible_decisions"] == 3
+    assert counts["failures_one_other_choice_saves"] == 1
+    assert counts["failures_saved_by_a_choice_of_larger_violation"] == 1
+    assert (counts["take_way_fixes"], counts["take_way_breaks"]) == (1, 1)

@@ -306,13 +306,19 @@ class IntersectionEnv(gym.Env):
         feasible = np.array([ok for ok, _ in answers])
         if not feasible.any():
             self.stats.infeasible_all += 1
-            if self.cfg.infeasible_fallback == "least_violation":
-                least = np.zeros_like(mask)
-                least[int(np.argmin([violation for _, violation in answers]))] = True
-                return least
-            return mask
+            return self._fallback_mask(mask, np.array([violation for _, violation in answers]))
         self.stats.infeasible_masked += int((feasible != mask).any())
         return feasible
+
+    def _fallback_mask(self, mask: np.ndarray, violations_m: np.ndarray) -> np.ndarray:
+        """The mask when no allowed action is feasible, from each action's total bound
+        violation [m] (inf where not allowed): all allowed actions, or the least-violation one
+        (scripts/fallback_study.py overrides this to try other choices)."""
+        if self.cfg.infeasible_fallback == "least_violation":
+            least = np.zeros_like(mask)
+            least[int(np.argmin(violations_m))] = True
+            return least
+        return mask
 
     def _controller_for(self, spec):
         """One controller per speed reference: scenarios of a family share its solver setup
