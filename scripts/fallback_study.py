@@ -77,8 +77,16 @@ def _decision_row(episode: int, record: dict) -> dict:
     return row
 
 
-def study(checkpoint: Path, scenario: str, seed: int, episodes: int, show_progress: bool = True):
-    """The three tables: decisions, episodes and counterfactuals (see the module docstring)."""
+def study(
+    checkpoint: Path,
+    scenario: str,
+    seed: int,
+    episodes: int,
+    counterfactuals: bool = True,
+    show_progress: bool = True,
+):
+    """The three tables: decisions, episodes and counterfactuals (see the module docstring;
+    ``counterfactuals=False`` leaves the third empty, for the take-way rule alone)."""
     agent, train_cfg = load_policy(checkpoint)
     env_cfg = replace(
         train_cfg.env,
@@ -87,7 +95,7 @@ def study(checkpoint: Path, scenario: str, seed: int, episodes: int, show_progre
         infeasible_fallback="least_violation",
     )
     env = FallbackStudyEnv(env_cfg)
-    decisions, rows, counterfactuals = [], [], []
+    decisions, rows, alternatives = [], [], []
     try:
         for i in tqdm(range(episodes), desc="episodes", disable=not show_progress):
             outcome, records = run(env, agent, i, seed, "least_violation")
@@ -96,14 +104,14 @@ def study(checkpoint: Path, scenario: str, seed: int, episodes: int, show_progre
             if records:
                 row["outcome_take_way"] = run(env, agent, i, seed, "take_way")[0]
             rows.append(row)
-            if outcome == "success":
+            if outcome == "success" or not counterfactuals:
                 continue
             for r in records:
                 for a in np.flatnonzero(np.isfinite(r["violations_m"])):
                     if a == r["choice"]:
                         continue
                     cf_outcome = run(env, agent, i, seed, "least_violation", (r["decision"], a))[0]
-                    counterfactuals.append(
+                    alternatives.append(
                         {
                             "episode": i,
                             "decision": r["decision"],
@@ -121,29 +129,33 @@ def study(checkpoint: Path, scenario: str, seed: int, episodes: int, show_progre
     return (
         pd.DataFrame(decisions),
         pd.DataFrame(rows),
-        pd.DataFrame(counterfactuals, columns=cf_columns),
+        pd.DataFrame(alternatives, columns=cf_columns),
     )
 
 
-def summary(episodes: pd.DataFrame, counterfactuals: pd.DataFrame) -> dict:
-    """The counts of summary.md."""
+def summary(episodes: pd.DataFrame, counterfactuals: pd.DataFrame | None) -> dict:
+    """The counts of summary.md (``counterfactuals`` None: not run)."""
     failed = episodes[episodes["outcome"] != "success"]
     with_decisions = episodes[episodes["all_infeasible"] > 0]
-    saves = counterfactuals[counterfactuals["outcome"] == "success"]
-    larger = saves[saves["violation_m"] > saves["fallback_violation_m"]]
     take_way = with_decisions.get("outcome_take_way", pd.Series(dtype=object))
     lv_ok = with_decisions["outcome"] == "success"
     tw_ok = take_way == "success"
-    return {
+    counts = {
         "episodes": len(episodes),
         "failures": len(failed),
         "failures_with_all_infeasible_decisions": int((failed["all_infeasible"] > 0).sum()),
         "episodes_with_all_infeasible_decisions": len(with_decisions),
-        "failures_one_other_choice_saves": int(saves["episode"].nunique()),
-        "failures_saved_by_a_choice_of_larger_violation": int(larger["episode"].nunique()),
         "take_way_fixes": int((~lv_ok & tw_ok).sum()),
         "take_way_breaks": int((lv_ok & ~tw_ok).sum()),
+        "failures_one_other_choice_saves": "not run",
+        "failures_saved_by_a_choice_of_larger_violation": "not run",
     }
+    if counterfactuals is not None:
+        saves = counterfactuals[counterfactuals["outcome"] == "success"]
+        larger = saves[saves["violation_m"] > saves["fallback_violation_m"]]
+        counts["failures_one_other_choice_saves"] = int(saves["episode"].nunique())
+        counts["failures_saved_by_a_choice_of_larger_violation"] = int(larger["episode"].nunique())
+    return counts
 
 
 def main() -> None:
@@ -153,16 +165,23 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=2019, help="episode seed set (2019: validation)")
     ap.add_argument("--episodes", type=int, default=300)
     ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument(
+        "--no-counterfactuals",
+        action="store_true",
+        help="only the take-way rule (the counterfactuals re-run each failure many times)",
+    )
     args = ap.parse_args()
     out = prepare_run_dir(args.out)
-    write_run_info(out, {"checkpoint": str(args.checkpoint), "scenario": args.scenario}, args.seed)
+    info = {"checkpoint": str(args.checkpoint), "scenario": args.scenario}
+    info["counterfactuals"] = not args.no_counterfactuals
+    write_run_info(out, info, args.seed)
     decisions, episodes, counterfactuals = study(
-        args.checkpoint, args.scenario, args.seed, args.episodes
+        args.checkpoint, args.scenario, args.seed, args.episodes, not args.no_counterfactuals
     )
     decisions.to_csv(out / "decisions.csv", index=False)
     episodes.to_csv(out / "episodes.csv", index=False)
     counterfactuals.to_csv(out / "counterfactuals.csv", index=False)
-    counts = summary(episodes, counterfactuals)
+    counts = summary(episodes, None if args.no_counterfactuals else counterfactuals)
     lines = [f"# Fallback study: {args.checkpoint}, {args.scenario}, seed set {args.seed}", ""]
     lines += [f"- {k.replace('_', ' ')}: {v}" for k, v in counts.items()]
     (out / "summary.md").write_text("\n".join(lines) + "\n")

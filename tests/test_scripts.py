@@ -588,3 +588,4 @@ def test_fallback_study_counts_saves_and_what_take_way_fixes_and_breaks():
     assert counts["failures_one_other_choice_saves"] == 1
     assert counts["failures_saved_by_a_choice_of_larger_violation"] == 1
     assert (counts["take_way_fixes"], counts["take_way_breaks"]) == (1, 1)
+    assert study.summary(episodes, None)["failures_one_other_choice_saves"] == "not run"
