@@ -20,6 +20,7 @@ counterfactuals.csv and summary.md (the counts).
 """
 
 import argparse
+import json
 from dataclasses import replace
 from pathlib import Path
 
@@ -148,20 +149,35 @@ def summary(episodes: pd.DataFrame, counterfactuals: pd.DataFrame | None) -> dic
         "take_way_fixes": int((~lv_ok & tw_ok).sum()),
         "take_way_breaks": int((lv_ok & ~tw_ok).sum()),
         "failures_one_other_choice_saves": "not run",
-        "failures_saved_by_a_choice_of_larger_violation": "not run",
+        "saving_violation_median_multiple_of_the_fallbacks": "not run",
     }
-    if counterfactuals is not None:
+    if counterfactuals is not None:  # every other choice violates more: the fallback's is least
         saves = counterfactuals[counterfactuals["outcome"] == "success"]
-        larger = saves[saves["violation_m"] > saves["fallback_violation_m"]]
+        multiple = (saves["violation_m"] / saves["fallback_violation_m"]).median()
         counts["failures_one_other_choice_saves"] = int(saves["episode"].nunique())
-        counts["failures_saved_by_a_choice_of_larger_violation"] = int(larger["episode"].nunique())
+        counts["saving_violation_median_multiple_of_the_fallbacks"] = round(float(multiple), 1)
     return counts
+
+
+def write_summary(out: Path) -> str:
+    """summary.md from OUT's CSVs and config.json (what `--summary-only` re-makes)."""
+    info = json.loads((out / "config.json").read_text())
+    seed = json.loads((out / "run.json").read_text())["seed"]
+    episodes = pd.read_csv(out / "episodes.csv")
+    ran = info.get("counterfactuals", True)  # always run before --no-counterfactuals existed
+    counterfactuals = pd.read_csv(out / "counterfactuals.csv") if ran else None
+    title = f"# Fallback study: {info['checkpoint']}, {info['scenario']}, seed set {seed}"
+    lines = [title, ""] + [
+        f"- {k.replace('_', ' ')}: {v}" for k, v in summary(episodes, counterfactuals).items()
+    ]
+    (out / "summary.md").write_text("\n".join(lines) + "\n")
+    return "\n".join(lines)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--checkpoint", type=Path, required=True)
-    ap.add_argument("--scenario", required=True, help="e.g. single or double")
+    ap.add_argument("--checkpoint", type=Path, help="required unless --summary-only")
+    ap.add_argument("--scenario", help="e.g. single or double; required unless --summary-only")
     ap.add_argument("--seed", type=int, default=2019, help="episode seed set (2019: validation)")
     ap.add_argument("--episodes", type=int, default=300)
     ap.add_argument("--out", type=Path, required=True)
@@ -170,22 +186,22 @@ def main() -> None:
         action="store_true",
         help="only the take-way rule (the counterfactuals re-run each failure many times)",
     )
+    ap.add_argument("--summary-only", action="store_true", help="re-make OUT/summary.md")
     args = ap.parse_args()
-    out = prepare_run_dir(args.out)
-    info = {"checkpoint": str(args.checkpoint), "scenario": args.scenario}
-    info["counterfactuals"] = not args.no_counterfactuals
-    write_run_info(out, info, args.seed)
-    decisions, episodes, counterfactuals = study(
-        args.checkpoint, args.scenario, args.seed, args.episodes, not args.no_counterfactuals
-    )
-    decisions.to_csv(out / "decisions.csv", index=False)
-    episodes.to_csv(out / "episodes.csv", index=False)
-    counterfactuals.to_csv(out / "counterfactuals.csv", index=False)
-    counts = summary(episodes, None if args.no_counterfactuals else counterfactuals)
-    lines = [f"# Fallback study: {args.checkpoint}, {args.scenario}, seed set {args.seed}", ""]
-    lines += [f"- {k.replace('_', ' ')}: {v}" for k, v in counts.items()]
-    (out / "summary.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    if not args.summary_only:
+        if args.checkpoint is None or args.scenario is None:
+            ap.error("--checkpoint and --scenario are required (or --summary-only)")
+        out = prepare_run_dir(args.out)
+        info = {"checkpoint": str(args.checkpoint), "scenario": args.scenario}
+        info["counterfactuals"] = not args.no_counterfactuals
+        write_run_info(out, info, args.seed)
+        decisions, episodes, counterfactuals = study(
+            args.checkpoint, args.scenario, args.seed, args.episodes, not args.no_counterfactuals
+        )
+        decisions.to_csv(out / "decisions.csv", index=False)
+        episodes.to_csv(out / "episodes.csv", index=False)
+        counterfactuals.to_csv(out / "counterfactuals.csv", index=False)
+    print(write_summary(args.out))
 
 
 if __name__ == "__main__":

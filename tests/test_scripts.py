@@ -564,7 +564,7 @@ def test_fallback_study_env_is_the_least_violation_fallback_and_overrides_one_de
         env.close()
 
 
-def test_fallback_study_counts_saves_and_what_take_way_fixes_and_breaks():
+def test_fallback_study_counts_saves_and_what_take_way_fixes_and_breaks(tmp_path):
     study = _script("fallback_study")
     episodes = pd.DataFrame(
         {
@@ -586,6 +586,14 @@ def test_fallback_study_counts_saves_and_what_take_way_fixes_and_breaks():
     assert counts["failures"] == 3 and counts["failures_with_all_infeasible_decisions"] == 2
     assert counts["episodes_with_all_infeasible_decisions"] == 3
     assert counts["failures_one_other_choice_saves"] == 1
-    assert counts["failures_saved_by_a_choice_of_larger_violation"] == 1
+    assert counts["saving_violation_median_multiple_of_the_fallbacks"] == 6.4  # 12.5, 0.25
     assert (counts["take_way_fixes"], counts["take_way_breaks"]) == (1, 1)
     assert study.summary(episodes, None)["failures_one_other_choice_saves"] == "not run"
+    episodes.to_csv(tmp_path / "episodes.csv", index=False)  # --summary-only re-makes it
+    (tmp_path / "config.json").write_text(json.dumps({"checkpoint": "c.pt", "scenario": "double"}))
+    (tmp_path / "run.json").write_text(json.dumps({"seed": 2019}))
+    cf.to_csv(tmp_path / "counterfactuals.csv", index=False)
+    text = study.write_summary(tmp_path)
+    assert text.startswith("# Fallback study: c.pt, double, seed set 2019")
+    assert "- take way fixes: 1\n" in text and "fallbacks: 6.4" in text
+    assert (tmp_path / "summary.md").read_text() == text + "\n"
