@@ -447,10 +447,11 @@ def _markdown(tab: pd.DataFrame) -> str:
         lines.append(
             "| "
             + "".join(f"{r[k]} | " for k in lead)
-            + f"{r.controller} | {r.scenario} | {r.checkpoint} | {_ci(r, 'success_rate')} | "
+            + f"{r.controller} | {r.scenario} | {r.checkpoint} | {format_ci(r, 'success_rate')} | "
             f"{r.paper_success_rate:.3f} | {r.collision_rate:.3f} | {r.timeout_rate:.3f} | "
-            f"{_ci(r, 'ctr')} | {r.paper_ctr:.2f} | "
-            f"{_num(r.ceiling)} | {_num(r.success_of_ceiling)} | {_num(r.switches_median, 1)} | "
+            f"{format_ci(r, 'ctr')} | {r.paper_ctr:.2f} | "
+            f"{format_number(r.ceiling)} | {format_number(r.success_of_ceiling)} | "
+            f"{format_number(r.switches_median, 1)} | "
             f"{r.seeds if r.seeds else 'fixed'} x {r.episodes // max(r.seeds, 1)} |"
         )
     return "\n".join(lines) + "\n"
@@ -475,17 +476,18 @@ def table1_markdown(tab: pd.DataFrame, conv: pd.DataFrame) -> str:
         )
         paper_conv = PAPER_CONVERGENCE[r.controller] if r.scenario == "single" else np.nan
         rows.append(
-            f"| {r.controller.upper()} | {r.scenario} | {_ci(r, 'success_rate')} | "
-            f"{_num(r.paper_success_rate)} | {_ci(r, 'collision_rate')} | "
-            f"{_ci(r, 'timeout_rate')} | {_ci(r, 'ctr')} | {_num(r.paper_ctr, 2)} | "
-            f"{_num(r.ceiling)} | {conv_text} | "
+            f"| {r.controller.upper()} | {r.scenario} | {format_ci(r, 'success_rate')} | "
+            f"{format_number(r.paper_success_rate)} | {format_ci(r, 'collision_rate')} | "
+            f"{format_ci(r, 'timeout_rate')} | {format_ci(r, 'ctr')} | "
+            f"{format_number(r.paper_ctr, 2)} | "
+            f"{format_number(r.ceiling)} | {conv_text} | "
             f"{'-' if pd.isna(paper_conv) else f'{paper_conv:,.0f}'} | "
             f"{r.seeds} x {r.episodes // max(r.seeds, 1)} |"
         )
     return head + "\n".join(rows) + "\n" if rows else "no final evaluations yet\n"
 
 
-def _ci(row, name: str) -> str:
+def format_ci(row, name: str) -> str:
     """``value [lo, hi]`` of a table row's rate (a named tuple or a Series); "-" if absent."""
     value = getattr(row, name, np.nan)
     if pd.isna(value):
@@ -493,7 +495,8 @@ def _ci(row, name: str) -> str:
     return f"{value:.3f} [{getattr(row, name + '_lo'):.3f}, {getattr(row, name + '_hi'):.3f}]"
 
 
-def _num(value: float, digits: int = 3) -> str:
+def format_number(value: float, digits: int = 3) -> str:
+    """``value`` with ``digits`` decimals; "-" if absent."""
     return "-" if pd.isna(value) else f"{value:.{digits}f}"
 
 

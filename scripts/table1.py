@@ -19,6 +19,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from rlmpc_sumo.reproduce import format_ci, format_number
+
 FALLBACKS = {  # mask_study's folder per fallback, and how its rows are labelled here
     "infeasible_mask": "",
     "infeasible_mask_least_violation": " + least-violation fallback",
@@ -29,18 +31,6 @@ MASK_ROWS = {  # mask_study's agent name -> the label here (before the fallback'
     "take way (else give way), masked": "no DQN: take way unless masked, then give way",
     "random, masked": "no DQN: random among the allowed actions",
 }
-
-
-def _ci(row, key: str) -> str:
-    value = row.get(key, np.nan)
-    if pd.isna(value):
-        return "-"
-    return f"{value:.3f} [{row[key + '_lo']:.3f}, {row[key + '_hi']:.3f}]"
-
-
-def _rate(row, key: str) -> str:
-    value = row.get(key, np.nan)
-    return "-" if pd.isna(value) else f"{value:.3f}"
 
 
 def _convergence(conv: pd.DataFrame, controller: str, scenario: str) -> str:
@@ -72,42 +62,36 @@ def rows(results: Path) -> list[dict]:
     out = []
     for scenario in ("single", "double"):
         paper = {}
-        for r in tab[tab["scenario"] == scenario].to_dict("records"):
-            paper[r["controller"]] = (r["paper_success_rate"], r["paper_ctr"])
-            out.append(_row(r, r["controller"].upper(), scenario, paper[r["controller"]], n_test))
-            out[-1]["ceiling"] = _rate(r, "ceiling")
-            out[-1]["convergence"] = _convergence(conv, r["controller"], scenario)
+        for _, r in tab[tab["scenario"] == scenario].iterrows():
+            paper[r.controller] = (r.paper_success_rate, r.paper_ctr)
+            conv_text = _convergence(conv, r.controller, scenario)
+            out.append(_row(r, r.controller.upper(), paper[r.controller], n_test, conv_text))
+            out[-1]["ceiling"] = format_number(r.ceiling)
         for folder, suffix in FALLBACKS.items():
-            if folder not in masked:
-                continue
-            frame = masked[folder]
+            frame = masked.get(folder, pd.DataFrame(columns=["agent", "scenario"]))
             for name, label in MASK_ROWS.items():
-                for r in frame[(frame["agent"] == name) & (frame["scenario"] == scenario)].to_dict(
-                    "records"
-                ):
-                    paper_values = paper.get("mpc", (np.nan, np.nan))
-                    if label.startswith("no DQN"):
-                        paper_values = (np.nan, np.nan)
-                    out.append(_row(r, label + suffix, scenario, paper_values, n_test))
-                    out[-1]["convergence"] = (
-                        "the same checkpoints" if name == "MPC + infeasible mask" else "-"
-                    )
+                mine = frame[(frame["agent"] == name) & (frame["scenario"] == scenario)]
+                is_agent = not label.startswith("no DQN")  # the baselines have no paper value
+                paper_values = paper.get("mpc", (np.nan, np.nan)) if is_agent else (np.nan,) * 2
+                same = "the same checkpoints" if name == "MPC + infeasible mask" else "-"
+                for _, r in mine.iterrows():
+                    out.append(_row(r, label + suffix, paper_values, n_test, same))
     return out
 
 
-def _row(r: dict, agent: str, scenario: str, paper: tuple, n_test: int) -> dict:
+def _row(r: pd.Series, agent: str, paper: tuple, n_test: int, convergence: str) -> dict:
     seeds = r.get("seeds", np.nan)
     return {
         "agent": agent,
-        "scenario": scenario,
-        "success": _ci(r, "success_rate"),
-        "paper": _rate({"v": paper[0]}, "v"),
-        "collision": _ci(r, "collision_rate"),
-        "timeout": _rate(r, "timeout_rate"),
-        "ctr": _rate(r, "ctr"),
-        "paper_ctr": "-" if pd.isna(paper[1]) else f"{paper[1]:.2f}",
+        "scenario": r.scenario,
+        "success": format_ci(r, "success_rate"),
+        "paper": format_number(paper[0]),
+        "collision": format_ci(r, "collision_rate"),
+        "timeout": format_number(r.timeout_rate),
+        "ctr": format_number(r.ctr),
+        "paper_ctr": format_number(paper[1], 2),
         "ceiling": "-",
-        "convergence": "-",
+        "convergence": convergence,
         "runs": f"1 policy x {n_test}" if pd.isna(seeds) else f"{int(seeds)} x {n_test}",
     }
 
