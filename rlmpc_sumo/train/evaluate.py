@@ -9,9 +9,9 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from rlmpc_sumo.agent.dqn import DQNAgent, read_checkpoint
+from rlmpc_sumo.agent.dqn import DQNAgent, DQNConfig, read_checkpoint
 from rlmpc_sumo.config import from_dict, to_dict
-from rlmpc_sumo.env.intersection_env import validate_config
+from rlmpc_sumo.env.intersection_env import EnvConfig, validate_config
 from rlmpc_sumo.errors import CheckpointError, ConfigError, announce
 from rlmpc_sumo.record.records import EPISODE_COLUMNS, TRIP_COLUMNS, CsvAppender
 from rlmpc_sumo.rundir import prepare_run_dir, write_run_info
@@ -53,27 +53,9 @@ def evaluate(
     if episodes < 1:
         raise ConfigError(f"--episodes must be >= 1, got {episodes}")
     agent, train_cfg = load_policy(Path(checkpoint))
-    dqn_cfg = train_cfg.dqn
-    if switch_margin is not None:
-        dqn_cfg = replace(dqn_cfg, switch_margin=switch_margin)
-    env_cfg = replace(
-        train_cfg.env,
-        scenario=scenario or train_cfg.env.scenario,
-        controller=controller or train_cfg.env.controller,
+    env_cfg, dqn_cfg = _evaluation_configs(
+        train_cfg, scenario, controller, switch_margin, infeasible_mask, infeasible_fallback
     )
-    if infeasible_mask is not None:
-        env_cfg = replace(env_cfg, infeasible_mask=infeasible_mask)
-    if infeasible_fallback is not None or infeasible_mask is False:
-        env_cfg = replace(env_cfg, infeasible_fallback=infeasible_fallback or "all")
-    for what, now, then in [
-        ("scenario", env_cfg.scenario, train_cfg.env.scenario),
-        ("controller", env_cfg.controller, train_cfg.env.controller),
-        ("switch margin", dqn_cfg.switch_margin, train_cfg.dqn.switch_margin),
-        ("infeasible mask", env_cfg.infeasible_mask, train_cfg.env.infeasible_mask),
-        ("fallback", env_cfg.infeasible_fallback, train_cfg.env.infeasible_fallback),
-    ]:
-        if now != then:
-            announce(f"evaluating with {what} {now}; the checkpoint was trained with {then}")
     validate_config(env_cfg)
     load_scenarios(env_cfg.scenario)
     out = prepare_run_dir(out)
@@ -124,6 +106,40 @@ def evaluate(
     )
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def _evaluation_configs(
+    train_cfg: TrainConfig,
+    scenario: str | None,
+    controller: str | None,
+    switch_margin: float | None,
+    infeasible_mask: bool | None,
+    infeasible_fallback: str | None,
+) -> tuple[EnvConfig, DQNConfig]:
+    """The checkpoint's env and DQN configs with evaluate's overrides; says each one that
+    differs from training."""
+    dqn_cfg = train_cfg.dqn
+    if switch_margin is not None:
+        dqn_cfg = replace(dqn_cfg, switch_margin=switch_margin)
+    env_cfg = replace(
+        train_cfg.env,
+        scenario=scenario or train_cfg.env.scenario,
+        controller=controller or train_cfg.env.controller,
+    )
+    if infeasible_mask is not None:
+        env_cfg = replace(env_cfg, infeasible_mask=infeasible_mask)
+    if infeasible_fallback is not None or infeasible_mask is False:
+        env_cfg = replace(env_cfg, infeasible_fallback=infeasible_fallback or "all")
+    for what, now, then in [
+        ("scenario", env_cfg.scenario, train_cfg.env.scenario),
+        ("controller", env_cfg.controller, train_cfg.env.controller),
+        ("switch margin", dqn_cfg.switch_margin, train_cfg.dqn.switch_margin),
+        ("infeasible mask", env_cfg.infeasible_mask, train_cfg.env.infeasible_mask),
+        ("fallback", env_cfg.infeasible_fallback, train_cfg.env.infeasible_fallback),
+    ]:
+        if now != then:
+            announce(f"evaluating with {what} {now}; the checkpoint was trained with {then}")
+    return env_cfg, dqn_cfg
 
 
 def trained_episodes(checkpoint: Path) -> int | None:
