@@ -114,7 +114,27 @@ class OsqpBackend:
         self.n, self._A = n, A
         self.nx, self.nz = 3 * n, 5 * n
         self._iu, self._is = 3 * n, 4 * n  # first jerk and first slack variable
+        # first row of each block of n rows: speed, acceleration, jerk, lower and upper
+        # position bound, slack >= 0, viability (a_k + c v_k >= 0)
+        self._rV = 3 * n
+        self._rG = self._rV + n
+        self._rJ = self._rG + n
+        self._rPL = self._rJ + n
+        self._rPU = self._rPL + n
+        self._rS = self._rPU + n
+        self._rW = self._rS + n
+        self.m = self._rW + n
+        self._set_cost()
+        self._set_constraint_matrix(A, B, c_stop)
+        self._set_box_bounds()
+        self._set_up_solvers()
+        self._reach_m = 2.0 * cfg.v_max_mps * n * cfg.dt_s + 10.0  # beyond any reachable p
+        self._xw, self._yw = np.zeros(self.nz), np.zeros(self.m)  # warm start
+        self._have_prev, self._prev_p0 = False, 0.0
 
+    def _set_cost(self) -> None:
+        """P and q of sum_k w (x_k - x_ref)^2 + r j_k^2 + slack_weight s_k."""
+        cfg, n = self.cfg, self.n
         qd = np.array([cfg.q_position, cfg.q_speed, cfg.q_accel])
         qt = np.array([cfg.terminal_q_position, cfg.terminal_q_speed, cfg.terminal_q_accel])
         self._wx = np.concatenate([np.tile(qd, n - 1), qt])  # weights of x_1..x_N
@@ -123,6 +143,9 @@ class OsqpBackend:
         self._q = np.zeros(self.nz)
         self._q[self._is :] = cfg.slack_weight
 
+    def _set_constraint_matrix(self, A: np.ndarray, B: np.ndarray, c_stop: float) -> None:
+        """The dynamics rows and one row block per bound; the sparsity never changes after."""
+        cfg, n = self.cfg, self.n
         rows, cols, vals = [], [], []
         # braking rule "tangent" moves the terminal row (`set_terminal_row`); other rules keep
         # the matrix of the stop point (an extra stored zero changes clarabel's rounding)
@@ -142,14 +165,6 @@ class OsqpBackend:
                         if A[i, c] != 0.0:
                             add(r, 3 * (k - 1) + c, -A[i, c])
                 add(r, self._iu + k, -B[i])
-        self._rV = 3 * n
-        self._rG = self._rV + n
-        self._rJ = self._rG + n
-        self._rPL = self._rJ + n
-        self._rPU = self._rPL + n
-        self._rS = self._rPU + n
-        self._rW = self._rS + n
-        self.m = self._rW + n
         for k in range(n):  # step k + 1
             add(self._rV + k, 3 * k + 1, 1.0)
             add(self._rG + k, 3 * k + 2, 1.0)
@@ -172,6 +187,10 @@ class OsqpBackend:
             [self._entry(end, 3 * n - 2), self._entry(end, 3 * n - 1)] if tangent else None
         )
 
+    def _set_box_bounds(self) -> None:
+        """Bounds that never change: speed, acceleration, jerk, slack >= 0 (the position rows
+        are set per solve)."""
+        cfg = self.cfg
         self._l, self._u = np.zeros(self.m), np.zeros(self.m)
         self._u[self._rV : self._rG] = cfg.v_max_mps
         self._l[self._rG : self._rJ] = cfg.a_min_mps2
@@ -182,9 +201,12 @@ class OsqpBackend:
         self._u[self._rPL : self._rS] = _INF
         self._u[self._rS :] = _INF  # slack >= 0 and viability rows
 
+    def _set_up_solvers(self) -> None:
+        """OSQP for the soft problem, clarabel for the feasibility problem (the soft and hard
+        clarabel problems are set up per speed reference, `set_reference`)."""
+        cfg = self.cfg
         self._osqp = osqp.OSQP()
         self._osqp.setup(self._P, self._q, self._Acon, self._l, self._u, **osqp_settings(cfg))
-        self._reach_m = 2.0 * cfg.v_max_mps * n * cfg.dt_s + 10.0  # beyond any reachable p
         eq = np.zeros(self.m, dtype=bool)
         eq[: self._rV] = True
         both = np.zeros(self.m, dtype=bool)
@@ -195,10 +217,7 @@ class OsqpBackend:
         P0 = sp.csc_matrix((self.nz, self.nz))
         # the feasibility and hard problems are rare and thin: refined, tolerance / 100
         self._cl_feas = _ClarabelQP(cfg, P0, q_feas, self._Acon, self._l, self._u, eq, both, True)
-        self._cl_soft = self._cl_hard = None  # set up per speed reference (set_reference)
-
-        self._xw, self._yw = np.zeros(self.nz), np.zeros(self.m)  # warm start
-        self._have_prev, self._prev_p0 = False, 0.0
+        self._cl_soft = self._cl_hard = None
 
     def set_reference(self, v_ref_mps: float) -> None:
         """Linear term of (v - v_ref)^2: -2 w v_ref v."""
