@@ -168,36 +168,13 @@ class ConstraintBuilder:
         cars: Sequence[CarPrediction | None],
     ) -> tuple[np.ndarray, np.ndarray]:
         """Per-step ``(lower, upper)`` position bounds [m] for k = 0..N (k = 0 unconstrained)."""
-        if isinstance(action, bool) or not isinstance(action, int | np.integer):
-            raise ControllerError(f"action must be an int in [0, {N_ACTIONS - 1}], got {action!r}")
-        if not 0 <= action < N_ACTIONS:
-            raise ControllerError(f"action {action} out of range: expected 0..{N_ACTIONS - 1}")
-        if len(cars) != N_SLOTS:
-            raise ControllerError(f"expected {N_SLOTS} car slots, got {len(cars)}")
-        if not np.isfinite(ego_position_m):
-            raise ControllerError(f"ego position must be finite, got {ego_position_m}")
-        for slot, car in enumerate(cars):
-            if car is None:
-                continue
-            vals = (car.p_cross_ego_m, car.dist_to_cross_m, car.speed_mps)
-            if not all(np.isfinite(vals)) or car.speed_mps < 0:
-                raise ControllerError(f"car slot {slot}: invalid prediction {car}")
-
+        _check_inputs(action, ego_position_m, cars)
         n1 = self.horizon + 1
         lower = np.full(n1, -np.inf)
         upper = np.full(n1, np.inf)
         stop = self.cfg.stop_padding_m
         pas = self.cfg.pass_padding_m
-
-        # relevant cars: present, window non-empty, crossing not cleared by the ego
-        relevant: list[tuple[int, CarPrediction, np.ndarray]] = []
-        for slot, car in enumerate(cars):
-            if car is None or ego_position_m >= car.p_cross_ego_m + pas:
-                continue
-            occ = self._window(car, action)
-            if occ.any():
-                relevant.append((slot, car, occ))
-
+        relevant = self._relevant(action, ego_position_m, cars)
         if action == TAKE_WAY or action == GIVE_WAY:
             if relevant:
                 any_occ = np.logical_or.reduce([occ for _, _, occ in relevant])
@@ -206,29 +183,65 @@ class ConstraintBuilder:
                 else:
                     upper[any_occ] = min(c.p_cross_ego_m for _, c, _ in relevant) - stop
         else:
-            j = action - FOLLOW_0
-            target = cars[j]
-            if target is None:
-                raise ControllerError(f"action {action} follows car slot {j}, which is empty")
-            if ego_position_m < target.p_cross_ego_m + pas:
-                mask = self.not_passed(target)
-                upper[mask] = np.minimum(upper[mask], target.p_cross_ego_m - stop)
-            key_j = self._entry_key(target)
-            tol = self.cfg.same_crossing_tol_m
-            for slot, car, occ in relevant:
-                if slot == j:
-                    continue
-                diff = car.p_cross_ego_m - target.p_cross_ego_m
-                if abs(diff) <= tol:
-                    ahead_of_j = self._entry_key(car) < key_j
-                    as_upper = ahead_of_j
-                else:
-                    as_upper = diff > 0
-                if as_upper:
-                    upper[occ] = np.minimum(upper[occ], car.p_cross_ego_m - stop)
-                else:
-                    lower[occ] = np.maximum(lower[occ], car.p_cross_ego_m + pas)
-
+            self._follow_bounds(action - FOLLOW_0, ego_position_m, cars, relevant, lower, upper)
         lower[0] = -np.inf
         upper[0] = np.inf
         return lower, upper
+
+    def _relevant(
+        self, action: int, ego_position_m: float, cars: Sequence[CarPrediction | None]
+    ) -> list[tuple[int, CarPrediction, np.ndarray]]:
+        """(slot, car, occupancy window) of the cars present, whose crossing the ego has not
+        cleared and whose window is not empty."""
+        relevant = []
+        for slot, car in enumerate(cars):
+            if car is None or ego_position_m >= car.p_cross_ego_m + self.cfg.pass_padding_m:
+                continue
+            occ = self._window(car, action)
+            if occ.any():
+                relevant.append((slot, car, occ))
+        return relevant
+
+    def _follow_bounds(self, j, ego_position_m, cars, relevant, lower, upper) -> None:
+        """Follow car j: stay behind its crossing until it passed; every other relevant car
+        at a farther crossing (or ahead of j at the same one) is an upper bound while it
+        occupies its crossing, the others a lower bound. Writes into lower / upper."""
+        stop, pas = self.cfg.stop_padding_m, self.cfg.pass_padding_m
+        target = cars[j]
+        if target is None:
+            raise ControllerError(f"action {FOLLOW_0 + j} follows car slot {j}, which is empty")
+        if ego_position_m < target.p_cross_ego_m + pas:
+            mask = self.not_passed(target)
+            upper[mask] = np.minimum(upper[mask], target.p_cross_ego_m - stop)
+        key_j = self._entry_key(target)
+        tol = self.cfg.same_crossing_tol_m
+        for slot, car, occ in relevant:
+            if slot == j:
+                continue
+            diff = car.p_cross_ego_m - target.p_cross_ego_m
+            if abs(diff) <= tol:
+                as_upper = self._entry_key(car) < key_j  # ahead of j at the same crossing
+            else:
+                as_upper = diff > 0
+            if as_upper:
+                upper[occ] = np.minimum(upper[occ], car.p_cross_ego_m - stop)
+            else:
+                lower[occ] = np.maximum(lower[occ], car.p_cross_ego_m + pas)
+
+
+def _check_inputs(action, ego_position_m: float, cars: Sequence[CarPrediction | None]) -> None:
+    """A clear ControllerError for an action, position or prediction the bounds cannot use."""
+    if isinstance(action, bool) or not isinstance(action, int | np.integer):
+        raise ControllerError(f"action must be an int in [0, {N_ACTIONS - 1}], got {action!r}")
+    if not 0 <= action < N_ACTIONS:
+        raise ControllerError(f"action {action} out of range: expected 0..{N_ACTIONS - 1}")
+    if len(cars) != N_SLOTS:
+        raise ControllerError(f"expected {N_SLOTS} car slots, got {len(cars)}")
+    if not np.isfinite(ego_position_m):
+        raise ControllerError(f"ego position must be finite, got {ego_position_m}")
+    for slot, car in enumerate(cars):
+        if car is None:
+            continue
+        vals = (car.p_cross_ego_m, car.dist_to_cross_m, car.speed_mps)
+        if not all(np.isfinite(vals)) or car.speed_mps < 0:
+            raise ControllerError(f"car slot {slot}: invalid prediction {car}")
