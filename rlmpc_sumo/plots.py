@@ -101,28 +101,9 @@ def plot_training_curves(run_dirs: list[Path], out: Path) -> Path:
     """Per run: success rate (95% CI band) and the learning diagnostics of its evaluations
     (Q calibration beside the terminal rewards, action gap, switches, episodes lost that a
     fixed action wins) against training episodes. Panels without data say so."""
-    import json
-
-    import pandas as pd
-
-    from rlmpc_sumo.errors import ConfigError
-
     fig, axes = plt.subplots(1, 1 + len(DIAGNOSTIC_PANELS), figsize=(22, 3.8))
     for run in map(Path, run_dirs):
-        path = run / "evals.csv"
-        if not path.is_file():
-            raise ConfigError(f"{path} not found: is {run} a training run folder?")
-        try:
-            ev = pd.read_csv(path)
-        except pd.errors.EmptyDataError:  # a zero-byte file: not even the header
-            ev = pd.DataFrame()
-        if ev.empty:
-            raise ConfigError(f"{path} has no evaluations yet: nothing to plot for {run}")
-        cfg = (
-            json.loads((run / "config.json").read_text()) if (run / "config.json").exists() else {}
-        )
-        env = cfg.get("env", {})
-        label = f"{run.name} ({env.get('controller', '?')}, {env.get('scenario', '?')})"
+        ev, label = _run_evals(run)
         x = ev["after_episodes"]
         line = axes[0].plot(x, ev["success_rate"], marker="o", label=label)[0]
         axes[0].fill_between(x, ev["success_rate_lo"], ev["success_rate_hi"], alpha=0.2)
@@ -137,6 +118,38 @@ def plot_training_curves(run_dirs: list[Path], out: Path) -> Path:
                         color=line.get_color(),
                         label=f"{column} ({run.name})",
                     )
+    _label_panels(axes)
+    fig.tight_layout()
+    out = png_path(out)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return Path(out)
+
+
+def _run_evals(run: Path):
+    """A run's evals.csv and its legend label; a ConfigError when it has no evaluations."""
+    import json
+
+    import pandas as pd
+
+    from rlmpc_sumo.errors import ConfigError
+
+    path = run / "evals.csv"
+    if not path.is_file():
+        raise ConfigError(f"{path} not found: is {run} a training run folder?")
+    try:
+        ev = pd.read_csv(path)
+    except pd.errors.EmptyDataError:  # a zero-byte file: not even the header
+        ev = pd.DataFrame()
+    if ev.empty:
+        raise ConfigError(f"{path} has no evaluations yet: nothing to plot for {run}")
+    cfg = json.loads((run / "config.json").read_text()) if (run / "config.json").exists() else {}
+    env = cfg.get("env", {})
+    return ev, f"{run.name} ({env.get('controller', '?')}, {env.get('scenario', '?')})"
+
+
+def _label_panels(axes) -> None:
+    """Axis labels, titles, the terminal rewards on the Q panel, legends, grids."""
     axes[0].set(
         xlabel="training episodes",
         ylabel="success rate (greedy evaluation)",
@@ -163,11 +176,6 @@ def plot_training_curves(run_dirs: list[Path], out: Path) -> Path:
             ax.text(0.5, 0.5, "not in evals.csv\n(older run)", ha="center", transform=ax.transAxes)
     for ax in axes:
         ax.grid(alpha=0.3)
-    fig.tight_layout()
-    out = png_path(out)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return Path(out)
 
 
 __all__ = ["intention_profiles", "plot_intentions", "plot_training_curves"]
