@@ -2,6 +2,7 @@
 
 import importlib.util
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -597,3 +598,37 @@ def test_fallback_study_counts_saves_and_what_take_way_fixes_and_breaks(tmp_path
     assert text.startswith("# Fallback study: c.pt, double, seed set 2019")
     assert "- take way fixes: 1\n" in text and "fallbacks: 6.4" in text
     assert (tmp_path / "summary.md").read_text() == text + "\n"
+
+
+def test_learning_speed_reads_finished_curves_at_the_budgets(tmp_path):
+    study = _script("learning_speed")
+    (tmp_path / "config.json").write_text(json.dumps({"episodes": 1000}))
+    curves = {  # success after 500 and 1,000 episodes; n = 10^6 makes the binomial draws exact
+        "sm_single_s1": [0.50, 0.80],
+        "sm_single_s2": [0.60, 0.90],
+        "mpc_single_s1": [0.75, 0.85],
+        "mpc_single_s2": [0.75, 0.85],
+        "mpc_single_s3": [0.10],  # unfinished: left out
+    }
+    for run, rates in curves.items():
+        folder = tmp_path / "runs" / run
+        folder.mkdir(parents=True)
+        after = [500, 1000][: len(rates)]
+        pd.DataFrame({"after_episodes": after, "n_episodes": 10**6, "success_rate": rates}).to_csv(
+            folder / "evals.csv", index=False
+        )
+    table = study.rows(tmp_path, [500, 1000], n=400)
+    assert [r["after episodes"] for r in table] == [
+        "500",
+        "1,000",
+        "mean of the evaluations up to 1,000",
+    ]
+    assert all(r["seeds (sm, mpc)"] == "2, 2" for r in table)  # the unfinished run is not read
+    numbers = lambda text: [float(x) for x in re.findall(r"[-+]?\d+\.\d+", text)]  # noqa: E731
+    assert numbers(table[0]["SM success"]) == pytest.approx([0.55, 0.50, 0.60], abs=0.002)
+    assert numbers(table[0]["MPC success"]) == pytest.approx([0.75, 0.75, 0.75], abs=0.002)
+    assert numbers(table[0]["MPC - SM"]) == pytest.approx([0.20, 0.15, 0.25], abs=0.002)
+    # over the curve: SM (0.65 + 0.75) / 2 = 0.70, MPC 0.80
+    assert numbers(table[2]["MPC - SM"])[0] == pytest.approx(0.10)
+    with pytest.raises(RlmpcError, match="no training evaluation after 700"):
+        study.rows(tmp_path, [700], n=10)

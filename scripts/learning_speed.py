@@ -1,0 +1,125 @@
+"""Does the MPC agent learn faster? The learning curves read at fixed training budgets.
+
+The paper's third claim is faster convergence with the MPC (1e4 against 4e4 episodes, single
+crossing). `convergence.csv` (reproduce) gives the first evaluation within 1 point of a run's
+plateau, which 300-episode evaluations move by thousands of episodes. This reads the curves at
+fixed budgets instead: per scenario and agent, the success rate of the training evaluations
+after B episodes (and the mean of the evaluations up to the last budget, an area under the
+curve), pooled over the finished seeds, and MPC minus SM. The 95 % intervals come from a
+parametric two-level bootstrap (resample the seeds, then each evaluation's successes as
+binomial(n, rate)): evals.csv keeps rates, not episodes, so the two agents are not paired.
+
+    python scripts/learning_speed.py --results results/protocol_v3 [--budgets 500,1000,2000,5000]
+
+Writes learning_speed.csv and learning_speed.md into the results folder and prints the markdown.
+"""
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from rlmpc_sumo.errors import ConfigError, RlmpcError
+from rlmpc_sumo.reproduce import run_name
+
+AGENTS = ("sm", "mpc")
+
+
+def finished_curves(results: Path, agent: str, scenario: str, episodes: int) -> list:
+    """evals.csv of each run of the agent that evaluated after all its `episodes`."""
+    curves = []
+    for path in sorted((results / "runs").glob(f"{run_name(agent, scenario, '*')}/evals.csv")):
+        ev = pd.read_csv(path)
+        if not ev.empty and ev["after_episodes"].max() == episodes:
+            curves.append(ev.set_index("after_episodes"))
+    return curves
+
+
+def draws(curves: list, budget: int | None, last: int, n: int, rng) -> tuple[float, np.ndarray]:
+    """The pooled success at `budget` (None: the mean of the evaluations up to `last`) and `n`
+    bootstrap draws of it."""
+
+    def at(ev: pd.DataFrame) -> pd.DataFrame:
+        if budget is None:
+            return ev.loc[:last]
+        if budget not in ev.index:
+            raise ConfigError(f"no training evaluation after {budget} episodes: choose budgets "
+                              f"among {', '.join(map(str, ev.index))}")  # fmt: skip
+        return ev.loc[[budget]]
+
+    picked = [at(ev) for ev in curves]
+    rates = [p["success_rate"].to_numpy() for p in picked]
+    sizes = [p["n_episodes"].to_numpy() for p in picked]
+    out = np.empty(n)
+    for i in range(n):
+        seeds = rng.integers(len(picked), size=len(picked))
+        out[i] = np.mean([np.mean(rng.binomial(sizes[s], rates[s]) / sizes[s]) for s in seeds])
+    return float(np.mean([r.mean() for r in rates])), out
+
+
+def rows(results: Path, budgets: list[int], n: int = 2000) -> list[dict]:
+    episodes = json.loads((results / "config.json").read_text())["episodes"]
+    rng = np.random.default_rng(0)
+    table = []
+    for scenario in ("single", "double"):
+        curves = {a: finished_curves(results, a, scenario, episodes) for a in AGENTS}
+        if not all(curves.values()):
+            continue
+        for budget in [*budgets, None]:
+            row = {"scenario": scenario, "after episodes": _label(budget, budgets[-1])}
+            point, sample = {}, {}
+            for agent in AGENTS:
+                point[agent], sample[agent] = draws(curves[agent], budget, budgets[-1], n, rng)
+                lo, hi = np.percentile(sample[agent], [2.5, 97.5])
+                row[f"{agent.upper()} success"] = f"{point[agent]:.3f} [{lo:.3f}, {hi:.3f}]"
+            diff = sample["mpc"] - sample["sm"]
+            lo, hi = np.percentile(diff, [2.5, 97.5])
+            row["MPC - SM"] = f"{point['mpc'] - point['sm']:+.3f} [{lo:+.3f}, {hi:+.3f}]"
+            row["seeds (sm, mpc)"] = f"{len(curves['sm'])}, {len(curves['mpc'])}"
+            table.append(row)
+    return table
+
+
+def _label(budget: int | None, last: int) -> str:
+    return f"{budget:,}" if budget is not None else f"mean of the evaluations up to {last:,}"
+
+
+def markdown(table: list[dict]) -> str:
+    frame = pd.DataFrame(table)
+    head = "| " + " | ".join(frame.columns) + " |\n|" + "---|" * len(frame.columns) + "\n"
+    return head + "".join("| " + " | ".join(map(str, r)) + " |\n" for r in frame.to_numpy())
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--results", type=Path, required=True, help="a `reproduce` output folder")
+    ap.add_argument(
+        "--budgets", default="500,1000,2000,5000", help="training episodes, comma-separated"
+    )
+    args = ap.parse_args()
+    try:
+        budgets = sorted(int(b) for b in args.budgets.split(","))
+    except ValueError:
+        raise SystemExit(
+            f"error: --budgets must be integers like 500,1000, got {args.budgets}"
+        ) from None
+    try:
+        if not (args.results / "config.json").is_file():
+            raise ConfigError(
+                f"{args.results} has no config.json: give a `reproduce` output folder"
+            )
+        table = rows(args.results, budgets)
+        if not table:
+            raise ConfigError(f"{args.results}: no scenario has finished MPC and SM runs")
+    except RlmpcError as err:
+        raise SystemExit(f"error: {err}") from None
+    pd.DataFrame(table).to_csv(args.results / "learning_speed.csv", index=False)
+    text = markdown(table)
+    (args.results / "learning_speed.md").write_text(text)
+    print(text, end="")
+
+
+if __name__ == "__main__":
+    main()
