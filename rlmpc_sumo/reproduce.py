@@ -487,6 +487,13 @@ def table1_markdown(tab: pd.DataFrame, conv: pd.DataFrame) -> str:
     return head + "\n".join(rows) + "\n" if rows else "no final evaluations yet\n"
 
 
+def markdown_table(rows: list[dict]) -> str:
+    """A markdown table of same-keyed dicts, the keys as its header."""
+    frame = pd.DataFrame(rows)
+    head = "| " + " | ".join(frame.columns) + " |\n|" + "---|" * len(frame.columns) + "\n"
+    return head + "".join("| " + " | ".join(map(str, r)) + " |\n" for r in frame.to_numpy())
+
+
 def format_ci(row, name: str) -> str:
     """``value [lo, hi]`` of a table row's rate (a named tuple or a Series); "-" if absent."""
     value = getattr(row, name, np.nan)

@@ -16,10 +16,9 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from rlmpc_sumo.errors import ConfigError, RlmpcError
-from rlmpc_sumo.reproduce import episode_outcomes, paired_difference
+from rlmpc_sumo.reproduce import episode_outcomes, markdown_table, paired_difference
 
 AGENTS = ("mpc", "sm")
 
@@ -49,12 +48,6 @@ def compare(results: Path, scenario: str, which: str, n: int = 2000) -> dict | N
     return row
 
 
-def markdown(rows: list[dict]) -> str:
-    frame = pd.DataFrame(rows)
-    head = "| " + " | ".join(frame.columns) + " |\n|" + "---|" * len(frame.columns) + "\n"
-    return head + "".join("| " + " | ".join(map(str, r)) + " |\n" for r in frame.to_numpy())
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--results", type=Path, required=True, help="a `reproduce` output folder")
@@ -68,7 +61,7 @@ def main() -> None:
             raise ConfigError(f"{args.results}: no scenario has both MPC and SM evaluations")
     except RlmpcError as err:
         raise SystemExit(f"error: {err}") from None
-    text = markdown(rows)
+    text = markdown_table(rows)
     (args.results / "compare_agents.md").write_text(text)
     print(text, end="")
 

@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 
 from rlmpc_sumo.errors import ConfigError, RlmpcError
-from rlmpc_sumo.reproduce import run_name
+from rlmpc_sumo.reproduce import markdown_table, run_name
 
 AGENTS = ("sm", "mpc")
 
@@ -86,12 +86,6 @@ def _label(budget: int | None, last: int) -> str:
     return f"{budget:,}" if budget is not None else f"mean of the evaluations up to {last:,}"
 
 
-def markdown(table: list[dict]) -> str:
-    frame = pd.DataFrame(table)
-    head = "| " + " | ".join(frame.columns) + " |\n|" + "---|" * len(frame.columns) + "\n"
-    return head + "".join("| " + " | ".join(map(str, r)) + " |\n" for r in frame.to_numpy())
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--results", type=Path, required=True, help="a `reproduce` output folder")
@@ -116,7 +110,7 @@ def main() -> None:
     except RlmpcError as err:
         raise SystemExit(f"error: {err}") from None
     pd.DataFrame(table).to_csv(args.results / "learning_speed.csv", index=False)
-    text = markdown(table)
+    text = markdown_table(table)
     (args.results / "learning_speed.md").write_text(text)
     print(text, end="")
 
