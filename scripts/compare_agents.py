@@ -7,9 +7,15 @@ a bootstrap that resamples the test episodes (shared by both agents: the pairing
 agent on its own, its seeds; and the episodes every seed of an agent fails, split into those
 both agents fail and those only one does.
 
-    python scripts/compare_agents.py --results results/protocol_v2 [--which final]
+With `--against FOLDER` (another `reproduce` folder scored on the same test episodes) it
+compares each agent with itself instead: this folder's checkpoints minus FOLDER's, per agent
+and scenario (e.g. what protocol v3 changed against protocol v2).
 
-Writes `compare_agents.md` into the results folder and prints it.
+    python scripts/compare_agents.py --results results/protocol_v2 [--which final]
+    python scripts/compare_agents.py --results results/protocol_v3 --against results/protocol_v2
+
+Writes `compare_agents.md` (`compare_against_<FOLDER name>.md`) into the results folder and
+prints it.
 """
 
 import argparse
@@ -28,18 +34,9 @@ def compare(results: Path, scenario: str, which: str, n: int = 2000) -> dict | N
     mpc, sm = (episode_outcomes(results, c, scenario, which) for c in AGENTS)
     if mpc.empty or sm.empty:
         return None
-    if not mpc.index.equals(sm.index):
-        raise ConfigError(
-            f"{scenario}: the MPC and SM evaluations are not the same test episodes; "
-            "re-run `rlmpc-sumo reproduce` so both are scored on its test set"
-        )
+    _check_same_episodes(mpc, sm, f"{scenario}: the MPC and SM evaluations")
     row = {"scenario": scenario, "seeds (mpc, sm)": f"{mpc.shape[1]}, {sm.shape[1]}"}
-    rng = np.random.default_rng(0)
-    for name in ("success", "collision"):
-        d, lo, hi = paired_difference(
-            (mpc == name).to_numpy(float), (sm == name).to_numpy(float), n, rng
-        )
-        row[f"{name} mpc - sm"] = f"{d:+.3f} [{lo:+.3f}, {hi:+.3f}]"
+    row.update(_differences(mpc, sm, "mpc - sm", n))
     mpc_fail, sm_fail = ((t != "success").all(axis=1) for t in (mpc, sm))
     row["failed by every seed: both"] = int((mpc_fail & sm_fail).sum())
     row["only mpc"] = int((mpc_fail & ~sm_fail).sum())
@@ -48,21 +45,74 @@ def compare(results: Path, scenario: str, which: str, n: int = 2000) -> dict | N
     return row
 
 
+def compare_against(
+    results: Path, against: Path, agent: str, scenario: str, which: str, n: int = 2000
+) -> dict | None:
+    """One agent's row: its checkpoints in `results` minus those in `against`; None when
+    either folder has no evaluation of it."""
+    new, old = (episode_outcomes(folder, agent, scenario, which) for folder in (results, against))
+    if new.empty or old.empty:
+        return None
+    _check_same_episodes(new, old, f"{agent} {scenario}: {results} and {against}")
+    row = {"agent": agent.upper(), "scenario": scenario}
+    row[f"seeds ({results.name}, {against.name})"] = f"{new.shape[1]}, {old.shape[1]}"
+    for name, table in ((results.name, new), (against.name, old)):
+        row[f"success {name}"] = f"{(table == 'success').to_numpy().mean():.3f}"
+    row.update(_differences(new, old, "difference", n))
+    row["test episodes"] = len(new)
+    return row
+
+
+def _check_same_episodes(a, b, what: str) -> None:
+    if not a.index.equals(b.index):
+        raise ConfigError(
+            f"{what} are not the same test episodes; re-run `rlmpc-sumo reproduce` so both are "
+            "scored on its test set"
+        )
+
+
+def _differences(a, b, label: str, n: int) -> dict:
+    """Success and collision rate of a minus b, paired on the episodes, with 95 % intervals."""
+    rng = np.random.default_rng(0)
+    out = {}
+    for name in ("success", "collision"):
+        d, lo, hi = paired_difference(
+            (a == name).to_numpy(float), (b == name).to_numpy(float), n, rng
+        )
+        out[f"{name} {label}"] = f"{d:+.3f} [{lo:+.3f}, {hi:+.3f}]"
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--results", type=Path, required=True, help="a `reproduce` output folder")
     ap.add_argument("--which", default="final", choices=("final", "best"))
+    ap.add_argument(
+        "--against", type=Path, help="another `reproduce` folder: per-agent differences"
+    )
     args = ap.parse_args()
     try:
-        if not (args.results / "evals").is_dir():
-            raise ConfigError(f"{args.results} has no evals/: give a `reproduce` output folder")
-        rows = [r for s in ("single", "double") if (r := compare(args.results, s, args.which))]
+        for folder in (args.results, args.against):
+            if folder is not None and not (folder / "evals").is_dir():
+                raise ConfigError(f"{folder} has no evals/: give a `reproduce` output folder")
+        scenarios = ("single", "double")
+        if args.against is None:
+            rows = [r for s in scenarios if (r := compare(args.results, s, args.which))]
+            out = args.results / "compare_agents.md"
+        else:
+            pairs = [(a, s) for s in scenarios for a in ("sm", "mpc")]
+            rows = [
+                r
+                for a, s in pairs
+                if (r := compare_against(args.results, args.against, a, s, args.which))
+            ]
+            out = args.results / f"compare_against_{args.against.resolve().name}.md"
         if not rows:
-            raise ConfigError(f"{args.results}: no scenario has both MPC and SM evaluations")
+            raise ConfigError(f"{args.results}: nothing to compare (no agent evaluated in both)")
     except RlmpcError as err:
         raise SystemExit(f"error: {err}") from None
     text = markdown_table(rows)
-    (args.results / "compare_agents.md").write_text(text)
+    out.write_text(text)
     print(text, end="")
 
 

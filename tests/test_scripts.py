@@ -268,10 +268,20 @@ def test_compare_agents_pairs_the_same_test_episodes(tmp_path):
     )[1:]
     assert lo == hi == 1.0
 
+    other = tmp_path / "other" / "evals" / "sm_single_s1_final"  # one seed, every episode won
+    other.mkdir(parents=True)
+    frame.assign(outcome="success").to_csv(other / "episodes.csv", index=False)
+    row = study.compare_against(tmp_path, tmp_path / "other", "sm", "single", "final", n=200)
+    assert row["success difference"].startswith("-0.625 [")  # 3/8 - 4/4
+    assert (row["success other"], row[f"seeds ({tmp_path.name}, other)"]) == ("1.000", "2, 1")
+    assert study.compare_against(tmp_path, tmp_path / "other", "mpc", "single", "final") is None
+
     moved = tmp_path / "evals" / "sm_single_s2_final" / "episodes.csv"
     pd.read_csv(moved).assign(episode=[4, 5, 6, 7]).to_csv(moved, index=False)
     with pytest.raises(RlmpcError, match="not the same"):
         study.compare(tmp_path, "single", "final")
+    with pytest.raises(RlmpcError, match="not the same"):
+        study.compare_against(tmp_path, tmp_path / "other", "sm", "single", "final")
 
 
 def test_env_benchmark_runs_each_braking_rule_and_counts_its_re_solves():
