@@ -97,8 +97,8 @@ def simulate(
     scenario: str, episodes: int, seed: int, ego_policy: str, action: str, out: Path
 ) -> None:
     """Headless batch simulation; writes episodes.csv and trips.csv into OUT."""
-    from rlmpc_sumo.simulate import SimulateConfig
-    from rlmpc_sumo.simulate import simulate as run
+    from rlmpc_sumo.rollout.simulate import SimulateConfig
+    from rlmpc_sumo.rollout.simulate import simulate as run
 
     cfg = SimulateConfig(
         scenario=scenario, episodes=episodes, seed=seed, ego_policy=ego_policy, action=action
@@ -331,7 +331,7 @@ def reproduce(ctx, out, config_file, summary_only, backend, address, parallel, *
     Re-running the same command resumes: finished runs and evaluations are skipped."""
     from rlmpc_sumo.config import load_toml, with_overrides
     from rlmpc_sumo.errors import ConfigError
-    from rlmpc_sumo.reproduce import ReproduceConfig, run_all, summarise
+    from rlmpc_sumo.experiment.reproduce import ReproduceConfig, run_all, summarise
 
     for name in ("seeds", "controllers", "scenarios"):
         options[name] = [v.strip() for v in options[name].split(",") if v.strip()]
@@ -384,9 +384,9 @@ def reproduce(ctx, out, config_file, summary_only, backend, address, parallel, *
 def sweep(config_file, out, backend, address, parallel, variants, summary_only) -> None:
     """Run every variant x seed of a sweep file as independent tasks; one table across them.
     Re-running the same command resumes: finished runs and evaluations are skipped."""
-    from rlmpc_sumo.ablation import variant_configs
-    from rlmpc_sumo.sweep import select_variants, summarise_sweep
-    from rlmpc_sumo.sweep import sweep as run
+    from rlmpc_sumo.experiment.ablation import variant_configs
+    from rlmpc_sumo.experiment.sweep import select_variants, summarise_sweep
+    from rlmpc_sumo.experiment.sweep import sweep as run
 
     chosen = select_variants(variant_configs(config_file), variants, config_file)
     if summary_only:
@@ -418,7 +418,7 @@ def plot() -> None:
 @click.option("--out", type=click.Path(path_type=Path), required=True, help="PNG file.")
 def plot_intentions(out: Path) -> None:
     """Speed profiles of the three background intentions approaching a crossing."""
-    from rlmpc_sumo.plots import plot_intentions as draw
+    from rlmpc_sumo.view.curves import plot_intentions as draw
 
     _check_parent(out)
     click.echo(f"wrote {draw(out)}")
@@ -429,7 +429,7 @@ def plot_intentions(out: Path) -> None:
 @click.option("--out", type=click.Path(path_type=Path), required=True, help="PNG file.")
 def plot_curve(run_dirs, out: Path) -> None:
     """Evaluation success rate against training episodes for one or several runs."""
-    from rlmpc_sumo.plots import plot_training_curves
+    from rlmpc_sumo.view.curves import plot_training_curves
 
     _check_parent(out)
     click.echo(f"wrote {plot_training_curves(list(run_dirs), out)}")
@@ -483,7 +483,7 @@ def replay(
     checkpoint, scenario, controller, action, seed, episode, gui, hide_intentions, fps, out
 ) -> None:
     """Re-simulate one evaluation episode: episode.gif, space_time.png, episode.csv."""
-    from rlmpc_sumo.replay import replay as run
+    from rlmpc_sumo.episode_replay import replay as run
 
     row = run(
         out, seed, episode, checkpoint, scenario, controller, action, gui, hide_intentions, fps

@@ -12,8 +12,8 @@ import numpy as np
 
 from rlmpc_sumo.scenario.catalog import load_scenario
 from rlmpc_sumo.sim.cosim import CoSimulation, Outcome
-from rlmpc_sumo.sim.ego import EgoState
 from rlmpc_sumo.sim.traffic import BackgroundCar, Intention
+from rlmpc_sumo.vehicle.kinematics import EgoState
 
 
 def four_cars(geometry):

@@ -27,10 +27,10 @@ from tqdm import tqdm
 from rlmpc_sumo.config import to_dict
 from rlmpc_sumo.env import IntersectionEnv
 from rlmpc_sumo.errors import ConfigError, RlmpcError
+from rlmpc_sumo.experiment.reproduce import bootstrap_rate
 from rlmpc_sumo.record.records import EPISODE_COLUMNS, CsvAppender
-from rlmpc_sumo.reproduce import bootstrap_rate
+from rlmpc_sumo.rollout.episodes import DECISION_COLUMNS, episode_seed, run_episode
 from rlmpc_sumo.rundir import prepare_run_dir, write_run_info
-from rlmpc_sumo.train.episodes import DECISION_COLUMNS, episode_seed, run_episode
 from rlmpc_sumo.train.evaluate import load_policy
 from rlmpc_sumo.train.metrics import outcome_summary
 

@@ -30,10 +30,10 @@ from tqdm import tqdm
 
 from rlmpc_sumo.control.constraints import TAKE_WAY
 from rlmpc_sumo.env.intersection_env import ACTION_NAMES, IntersectionEnv
+from rlmpc_sumo.rollout.episodes import episode_seed, run_episode
+from rlmpc_sumo.rollout.workers import Job, job_policy
 from rlmpc_sumo.rundir import prepare_run_dir, write_run_info
-from rlmpc_sumo.train.episodes import episode_seed, run_episode
 from rlmpc_sumo.train.evaluate import load_policy
-from rlmpc_sumo.train.workers import Job, job_policy
 
 RULES = ("least_violation", "take_way")
 

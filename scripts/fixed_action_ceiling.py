@@ -18,7 +18,7 @@ import pandas as pd
 
 from rlmpc_sumo.config import with_env_of
 from rlmpc_sumo.env.intersection_env import ACTION_NAMES, EnvConfig
-from rlmpc_sumo.simulate import run_action_batch
+from rlmpc_sumo.rollout.simulate import run_action_batch
 
 
 def main() -> None:

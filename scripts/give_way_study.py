@@ -19,7 +19,7 @@ from rlmpc_sumo.config import with_env_of, with_overrides
 from rlmpc_sumo.control.constraints import GIVE_WAY
 from rlmpc_sumo.env.intersection_env import EnvConfig, IntersectionEnv
 from rlmpc_sumo.errors import RlmpcError
-from rlmpc_sumo.train.episodes import episode_seed
+from rlmpc_sumo.rollout.episodes import episode_seed
 from rlmpc_sumo.train.metrics import wilson
 
 HELD = {"give_way_until_passed": True}

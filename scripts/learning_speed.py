@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 
 from rlmpc_sumo.errors import ConfigError, RlmpcError
-from rlmpc_sumo.reproduce import markdown_table, run_name
+from rlmpc_sumo.experiment.reproduce import markdown_table, run_name
 
 AGENTS = ("sm", "mpc")
 

@@ -9,7 +9,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from rlmpc_sumo.control.mpc import MPCConfig
-from rlmpc_sumo.sim.ego import triple_integrator
+from rlmpc_sumo.vehicle.kinematics import triple_integrator
 
 
 def clarabel_solve(x0, lo, up, v_ref=25.0, kind="soft", cfg=None, terminal=None):

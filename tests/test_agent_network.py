@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import torch
 
+from rlmpc_sumo.agent.buffer import EpisodeReplay
 from rlmpc_sumo.agent.dqn import DQNAgent, DQNConfig, n_step_targets, td_targets
 from rlmpc_sumo.agent.network import QNetConfig, QNetwork, masked_q
-from rlmpc_sumo.agent.replay import EpisodeReplay
 from rlmpc_sumo.errors import CheckpointError, ConfigError
 
 torch.set_num_threads(1)

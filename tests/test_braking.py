@@ -5,7 +5,7 @@ import pytest
 
 from rlmpc_sumo.control.braking import braking_distance, shortest_stop
 from rlmpc_sumo.control.mpc import MPCConfig, MPCController
-from rlmpc_sumo.sim.ego import EgoModel, EgoState
+from rlmpc_sumo.vehicle.kinematics import EgoModel, EgoState
 
 J, A_MIN = 10.0, -5.0
 

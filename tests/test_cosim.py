@@ -8,9 +8,9 @@ import pytest
 from rlmpc_sumo.errors import SimulationError
 from rlmpc_sumo.scenario.catalog import load_scenario
 from rlmpc_sumo.sim.cosim import EGO_ID, CoSimulation, EpisodeConfig, Outcome
-from rlmpc_sumo.sim.ego import EgoState
 from rlmpc_sumo.sim.sumo_session import SumoConfig, SumoSession
 from rlmpc_sumo.sim.traffic import BackgroundCar, Intention
+from rlmpc_sumo.vehicle.kinematics import EgoState
 
 
 def car_at(sim, dist_m, speed, intention=Intention.TAKE_WAY, crossing=0, veh_id="car0"):
@@ -160,7 +160,7 @@ def test_cannot_step_a_finished_episode(make_sim):
 def test_ego_never_moves_backwards_within_a_step():
     """Regression: hard braking at low speed then a large jerk made the exact cubic dip
     backwards; the commanded speed went negative, which hands the car back to SUMO."""
-    from rlmpc_sumo.sim.ego import EgoModel
+    from rlmpc_sumo.vehicle.kinematics import EgoModel
 
     model = EgoModel(0.033, EgoState(98.1416, 0.019, -5.0))
     before = model.state.position_m
@@ -172,14 +172,16 @@ def test_mirror_holds_for_the_sm_ego_stop_and_go(make_sim):
     """The SM ego (accel reached in one step) brakes hard for the line, then takes way while
     still braking: the mirror check (1e-6 m) raises on any mismatch."""
     from rlmpc_sumo.control.ego_controllers import SMEgo, SMEgoConfig
+    from rlmpc_sumo.env.intersection_env import control_input
 
     sim = make_sim("single", episode_cfg=EpisodeConfig(mirror_tolerance_m=1e-6))
     sim.reset(np.random.default_rng(0), ego_at(sim, 30.0, 10.0), [])
-    ego, go = SMEgo(SMEgoConfig(), 30.0), False
+    ego, go = SMEgo(SMEgoConfig(), 30.0, sim.dt_s), False
     while sim.outcome is Outcome.RUNNING:
         state = sim.ego.state
         go = go or (state.speed_mps < 0.3 and state.accel_mps2 <= -4.0)  # still braking hard
-        sim.step(ego.control(sim, 0 if go else 1, [None] * 4).jerk_mps3)  # give, then take way
+        inp = control_input(sim, [None] * 4)
+        sim.step(ego.control(inp, 0 if go else 1).jerk_mps3)  # give, then take way
     assert go and sim.outcome is Outcome.SUCCESS
 
 

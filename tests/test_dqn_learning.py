@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 import torch
 
+from rlmpc_sumo.agent.buffer import EpisodeReplay
 from rlmpc_sumo.agent.dqn import DQNAgent, DQNConfig, epsilon_at, lr_at
 from rlmpc_sumo.agent.network import QNetConfig
-from rlmpc_sumo.agent.replay import EpisodeReplay
 from rlmpc_sumo.errors import ConfigError
 
 torch.set_num_threads(1)

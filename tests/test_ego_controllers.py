@@ -6,13 +6,14 @@ import pandas as pd
 import pytest
 
 from rlmpc_sumo.control.ego_controllers import SMEgo, SMEgoConfig
+from rlmpc_sumo.env.intersection_env import control_input
 from rlmpc_sumo.env.observation import car_slots
-from rlmpc_sumo.scenario.network import CAR_LENGTH_M
+from rlmpc_sumo.rollout.simulate import SimulateConfig, simulate
 from rlmpc_sumo.sim.collision import crossing_gap_m
 from rlmpc_sumo.sim.cosim import Outcome
-from rlmpc_sumo.sim.ego import EgoState
 from rlmpc_sumo.sim.traffic import BackgroundCar, Intention
-from rlmpc_sumo.simulate import SimulateConfig, simulate
+from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M
+from rlmpc_sumo.vehicle.kinematics import EgoState
 
 
 def test_sm_follow_crosses_behind_the_followed_car_with_a_gap(make_sim):
@@ -20,11 +21,11 @@ def test_sm_follow_crosses_behind_the_followed_car_with_a_gap(make_sim):
     c = sim.geometry.crossings[0]
     car = BackgroundCar("car0", c, Intention.TAKE_WAY, c.p_cross_own_m - 30.0, 10.0, 10.0, 30.0)
     sim.reset(np.random.default_rng(0), EgoState(c.p_cross_ego_m - 50.0, 15.0, 0.0), [car])
-    ego = SMEgo(SMEgoConfig(), 30.0)
+    ego = SMEgo(SMEgoConfig(), 30.0, sim.dt_s)
     slots = car_slots(sim)
     min_gap_to_virtual, min_gap = np.inf, np.inf
     while sim.outcome is Outcome.RUNNING:
-        sim.step(ego.control(sim, 2, slots).jerk_mps3)  # follow car 1 (slot 0)
+        sim.step(ego.control(control_input(sim, slots), 2).jerk_mps3)  # follow car 1 (slot 0)
         virtual_rear = c.p_cross_ego_m - car.dist_to_cross_m - CAR_LENGTH_M
         if car.in_network:
             min_gap_to_virtual = min(min_gap_to_virtual, virtual_rear - sim.ego.state.position_m)

@@ -9,9 +9,9 @@ import pandas as pd
 import pytest
 import torch
 
+from rlmpc_sumo.agent.buffer import EpisodeReplay
 from rlmpc_sumo.agent.dqn import DQNAgent, DQNConfig
 from rlmpc_sumo.agent.network import QEnsemble, QNetConfig, QNetwork
-from rlmpc_sumo.agent.replay import EpisodeReplay
 from rlmpc_sumo.errors import CheckpointError, ConfigError
 from rlmpc_sumo.train.evaluate import evaluate
 from rlmpc_sumo.train.trainer import TrainConfig, chosen_dqn, chosen_env, train

@@ -289,8 +289,8 @@ def _masked_episode(env, seed, prefer):
 def test_infeasible_mask_forbids_only_infeasible_actions_and_leaves_the_drive_alone():
     from dataclasses import replace
 
-    from rlmpc_sumo.control.ego_controllers import predictions
     from rlmpc_sumo.control.mpc import MPCController
+    from rlmpc_sumo.env.intersection_env import control_input
     from rlmpc_sumo.env.observation import action_mask
     from rlmpc_sumo.train.trainer import chosen_env
 
@@ -313,7 +313,9 @@ def test_infeasible_mask_forbids_only_infeasible_actions_and_leaves_the_drive_al
                     assert not forbid.any()
                     forbid, all_before = allowed, env.stats.infeasible_all
                 for a in np.flatnonzero(forbid):
-                    lower, upper = ego.builder.bounds(a, state.position_m, predictions(env.slots))
+                    lower, upper = ego.builder.bounds(
+                        a, state.position_m, control_input(env.sim, env.slots).cars
+                    )
                     probe.reset()
                     assert probe.solve(state.as_array(), lower, upper).p_crash == 1.0
                     forbidden += 1
@@ -336,9 +338,8 @@ def test_infeasible_mask_forbids_only_infeasible_actions_and_leaves_the_drive_al
 def test_infeasible_fallback_keeps_only_the_least_violation_action_when_all_are_infeasible():
     from dataclasses import replace
 
-    from rlmpc_sumo.control.ego_controllers import predictions
     from rlmpc_sumo.control.mpc import MPCController
-    from rlmpc_sumo.env.intersection_env import validate_config
+    from rlmpc_sumo.env.intersection_env import control_input, validate_config
     from rlmpc_sumo.env.observation import action_mask
     from rlmpc_sumo.train.trainer import chosen_env
 
@@ -357,7 +358,9 @@ def test_infeasible_fallback_keeps_only_the_least_violation_action_when_all_are_
             mask = env.action_masks().astype(bool)
             violations = {}
             for a in np.flatnonzero(allowed):
-                bounds = env.controller.builder.bounds(a, state.position_m, predictions(env.slots))
+                bounds = env.controller.builder.bounds(
+                    a, state.position_m, control_input(env.sim, env.slots).cars
+                )
                 probe.reset()
                 res = probe.solve(state.as_array(), *bounds)
                 violations[a] = (res.p_crash, res.violation_m)

@@ -155,7 +155,7 @@ def test_a_sumo_error_in_a_worker_counts_as_a_dead_worker():
     import libsumo
 
     from rlmpc_sumo.errors import SimulationError
-    from rlmpc_sumo.train.workers import WorkerDied, WorkerPool, error_kind
+    from rlmpc_sumo.rollout.workers import WorkerDied, WorkerPool, error_kind
 
     assert error_kind(libsumo.TraCIException("vehicle 'x' is not known")) == "sumo"
     assert error_kind(SimulationError("bad spec")) == "user"

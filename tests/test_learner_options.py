@@ -5,14 +5,14 @@ import numpy as np
 import pytest
 import torch
 
+from rlmpc_sumo.agent.buffer import EpisodeReplay
 from rlmpc_sumo.agent.dqn import DQNAgent, DQNConfig
 from rlmpc_sumo.agent.network import QNetConfig, QNetwork
-from rlmpc_sumo.agent.replay import EpisodeReplay
 from rlmpc_sumo.env.intersection_env import EnvConfig, IntersectionEnv
 from rlmpc_sumo.errors import ConfigError
+from rlmpc_sumo.rollout.diagnostics import episode_diagnostics, evaluation_diagnostics
+from rlmpc_sumo.rollout.episodes import EpisodeResult, run_episode
 from rlmpc_sumo.sim.cosim import EpisodeConfig
-from rlmpc_sumo.train.diagnostics import episode_diagnostics, evaluation_diagnostics
-from rlmpc_sumo.train.episodes import EpisodeResult, run_episode
 
 torch.set_num_threads(1)
 SMALL_NET = QNetConfig(hidden_1=16, hidden_2=16, hidden_3=16, lstm_size=16)

@@ -7,7 +7,7 @@ from mpc_reference import clarabel_cost as _clarabel_cost  # noqa: E402
 from rlmpc_sumo.control.constraints import CarPrediction, ConstraintBuilder, ConstraintConfig
 from rlmpc_sumo.control.mpc import MPCConfig, MPCController
 from rlmpc_sumo.errors import ControllerError
-from rlmpc_sumo.sim.ego import EgoModel, EgoState, triple_integrator
+from rlmpc_sumo.vehicle.kinematics import EgoModel, EgoState, triple_integrator
 
 TOL = 1e-4
 CFG = MPCConfig()

@@ -12,8 +12,8 @@ import pytest
 from PIL import Image
 
 from rlmpc_sumo.env.intersection_env import IntersectionEnv
+from rlmpc_sumo.episode_replay import replay
 from rlmpc_sumo.errors import ConfigError
-from rlmpc_sumo.replay import replay
 from rlmpc_sumo.view.trace import TRACE_COLUMNS
 
 REPO = Path(__file__).resolve().parents[1]

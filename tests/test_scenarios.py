@@ -8,7 +8,8 @@ import pytest
 from rlmpc_sumo.errors import ScenarioError
 from rlmpc_sumo.scenario.catalog import load_scenario, load_scenarios, scenario_folder
 from rlmpc_sumo.scenario.geometry import read_geometry
-from rlmpc_sumo.scenario.network import generate_network, scenario_files
+from rlmpc_sumo.scenario.names import scenario_files
+from rlmpc_sumo.scenario.network import generate_network
 from rlmpc_sumo.scenario.spec import available_scenarios, parse_spec, resolve_spec
 
 COMMITTED = available_scenarios()
@@ -132,7 +133,7 @@ def test_a_network_generated_from_another_spec_is_refused(tmp_path):
 
 
 def test_a_failed_generation_leaves_the_old_network(tmp_path, monkeypatch):
-    from rlmpc_sumo.scenario import geometry
+    from rlmpc_sumo.scenario import network
 
     spec = resolve_spec("single")
     files = generate_network(spec, tmp_path / "single")
@@ -141,7 +142,7 @@ def test_a_failed_generation_leaves_the_old_network(tmp_path, monkeypatch):
     def broken(*_):
         raise ScenarioError("measured geometry is wrong")
 
-    monkeypatch.setattr(geometry, "measure_geometry", broken)
+    monkeypatch.setattr(network, "measure_geometry", broken)
     with pytest.raises(ScenarioError, match="measured geometry is wrong"):
         generate_network(spec, tmp_path / "single")
     assert files["net.xml"].read_bytes() == before

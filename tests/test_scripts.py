@@ -12,7 +12,7 @@ import pytest
 
 from rlmpc_sumo.env.intersection_env import EnvConfig, IntersectionEnv
 from rlmpc_sumo.errors import RlmpcError
-from rlmpc_sumo.train.episodes import run_episode
+from rlmpc_sumo.rollout.episodes import run_episode
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -87,8 +87,8 @@ def _fake_variant(folder: Path, cfg, success: list[str], q_collision: float, bas
 
 
 def test_ablation_table_rows_and_last_evaluation_diagnostics(tmp_path):
-    from rlmpc_sumo.ablation import ablation_table, write_summary
-    from rlmpc_sumo.reproduce import ReproduceConfig
+    from rlmpc_sumo.experiment.ablation import ablation_table, write_summary
+    from rlmpc_sumo.experiment.reproduce import ReproduceConfig
 
     cfg = ReproduceConfig(
         seeds=(1,),
@@ -309,7 +309,7 @@ def test_solver_benchmark_records_the_default_mpc_and_both_backends_agree():
 
 def test_mask_study_pairs_the_masked_agent_with_the_unmasked_one_and_sm(tmp_path):
     from rlmpc_sumo.config import to_dict
-    from rlmpc_sumo.reproduce import ReproduceConfig
+    from rlmpc_sumo.experiment.reproduce import ReproduceConfig
 
     study = _script("mask_study")
     with pytest.raises(RlmpcError, match="not a `rlmpc-sumo reproduce` folder"):
@@ -399,7 +399,7 @@ def test_mask_study_pairs_the_masked_agent_with_the_unmasked_one_and_sm(tmp_path
 def _fake_reproduce(root, scenario, evals: dict) -> None:
     """A `reproduce` folder with 4 test episodes: config.json, runs/, <evals key>/episodes.csv."""
     from rlmpc_sumo.config import to_dict
-    from rlmpc_sumo.reproduce import ReproduceConfig
+    from rlmpc_sumo.experiment.reproduce import ReproduceConfig
 
     root.mkdir(parents=True)
     cfg = ReproduceConfig(seeds=(1,), scenarios=(scenario,), eval_episodes=4)

@@ -7,9 +7,9 @@ import sys
 import pandas as pd
 import pytest
 
-import rlmpc_sumo.simulate as simulate_mod
+import rlmpc_sumo.rollout.simulate as simulate_mod
 from rlmpc_sumo.record.records import EPISODE_COLUMNS, TRIP_COLUMNS
-from rlmpc_sumo.simulate import SimulateConfig, simulate
+from rlmpc_sumo.rollout.simulate import SimulateConfig, simulate
 
 
 def run(tmp_path, name="run", **kw):
@@ -52,14 +52,14 @@ def test_same_seed_gives_byte_identical_csvs(tmp_path):
 
 
 def test_interrupted_batch_keeps_finished_episodes(tmp_path, monkeypatch):
-    real = simulate_mod.run_episode
+    real = simulate_mod.run_scripted_episode
 
     def interrupt_at_5(sim, scenarios, cfg, episode):
         if episode == 5:
             raise KeyboardInterrupt
         return real(sim, scenarios, cfg, episode)
 
-    monkeypatch.setattr(simulate_mod, "run_episode", interrupt_at_5)
+    monkeypatch.setattr(simulate_mod, "run_scripted_episode", interrupt_at_5)
     with pytest.raises(KeyboardInterrupt):
         run(tmp_path)
     ep = pd.read_csv(tmp_path / "run" / "episodes.csv")

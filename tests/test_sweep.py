@@ -10,11 +10,11 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from rlmpc_sumo.ablation import grid_variants, variant_configs
 from rlmpc_sumo.agent.dqn import DQNConfig
 from rlmpc_sumo.errors import ConfigError
-from rlmpc_sumo.reproduce import ReproduceConfig, run_all
-from rlmpc_sumo.sweep import reproduction_tasks, run_tasks
+from rlmpc_sumo.experiment.ablation import grid_variants, variant_configs
+from rlmpc_sumo.experiment.reproduce import ReproduceConfig, run_all
+from rlmpc_sumo.experiment.sweep import reproduction_tasks, run_tasks
 from rlmpc_sumo.train.trainer import TrainConfig
 
 
@@ -147,7 +147,7 @@ def test_a_killed_ray_task_is_retried_from_its_checkpoint(tmp_path):
 
 def test_the_committed_ablation_folders_match_their_sweep_file():
     # so that re-running the sweep command resumes them (adds seeds) instead of refusing
-    from rlmpc_sumo.reproduce import _check_same_config
+    from rlmpc_sumo.experiment.reproduce import _check_same_config
 
     repo = Path(__file__).resolve().parents[1]
     configs = variant_configs(repo / "results/configs/ablation_sm_single.toml")

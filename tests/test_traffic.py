@@ -4,10 +4,10 @@ never stops, take way never yields; the SM law's stop and follow behaviour."""
 import numpy as np
 import pytest
 
-from rlmpc_sumo.control.sliding_mode import SlidingModeConfig, follow_target, sm_command
 from rlmpc_sumo.sim.cosim import Outcome
-from rlmpc_sumo.sim.ego import EgoState
 from rlmpc_sumo.sim.traffic import BackgroundCar, Intention, TrafficConfig, spawn_traffic
+from rlmpc_sumo.vehicle.kinematics import EgoState
+from rlmpc_sumo.vehicle.sliding_mode import SlidingModeConfig, follow_target, sm_command
 
 
 def run_with_waiting_ego(sim, intention, speed=12.0, dist=50.0, seconds=12.0):

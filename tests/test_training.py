@@ -11,10 +11,9 @@ from rlmpc_sumo.agent.dqn import DQNConfig
 from rlmpc_sumo.agent.network import QNetConfig
 from rlmpc_sumo.env.intersection_env import ACTION_NAMES, EnvConfig
 from rlmpc_sumo.errors import CheckpointError, ConfigError
-from rlmpc_sumo.plots import plot_training_curves
 from rlmpc_sumo.record.records import EPISODE_COLUMNS
+from rlmpc_sumo.rollout.episodes import DECISION_COLUMNS
 from rlmpc_sumo.train import trainer as trainer_mod
-from rlmpc_sumo.train.episodes import DECISION_COLUMNS
 from rlmpc_sumo.train.evaluate import evaluate
 from rlmpc_sumo.train.trainer import (
     EVAL_COLUMNS,
@@ -25,6 +24,7 @@ from rlmpc_sumo.train.trainer import (
     chosen_env,
     train,
 )
+from rlmpc_sumo.view.curves import plot_training_curves
 
 
 def small_cfg(controller="sm", episodes=12, **kw):

@@ -35,8 +35,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from rlmpc_sumo.agent.buffer import SequenceBatch
 from rlmpc_sumo.agent.network import LSTMState, QNetConfig, build_q_network, masked_q
-from rlmpc_sumo.agent.replay import SequenceBatch
 from rlmpc_sumo.config import from_dict
 from rlmpc_sumo.errors import CheckpointError, ConfigError
 

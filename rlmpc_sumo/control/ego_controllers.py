@@ -1,5 +1,9 @@
 """Action -> ego jerk: the two ego controllers behind the DQN's decisions.
 
+A controller sees a `ControlInput` (the ego's state, constant-velocity predictions of the cars
+in the observation's slots, where the next intersection starts), never the simulation: the env
+builds the input from the co-simulation (`control_input`), and a test can build it by hand.
+
 - `MPCEgo`: constant-velocity predictions -> the action's position bounds (constraints.py) ->
   OSQP plan (mpc.py); applies the plan's first jerk.
 - `SMEgo`: the paper's sliding-mode agent (Tram 2018) with per-action targets:
@@ -26,13 +30,22 @@ from rlmpc_sumo.control.constraints import (
 )
 from rlmpc_sumo.control.mpc import MPCConfig, MPCController
 from rlmpc_sumo.control.scripted import accel_to_jerk
-from rlmpc_sumo.control.sliding_mode import SlidingModeConfig, follow_target, sm_command
 from rlmpc_sumo.errors import ControllerError
-from rlmpc_sumo.scenario.network import CAR_LENGTH_M
-from rlmpc_sumo.sim.cosim import CoSimulation
-from rlmpc_sumo.sim.traffic import BackgroundCar
+from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M
+from rlmpc_sumo.vehicle.kinematics import EgoState
+from rlmpc_sumo.vehicle.sliding_mode import SlidingModeConfig, follow_target, sm_command
 
 CONTROLLERS = ("mpc", "sm")
+
+
+@dataclass(frozen=True)
+class ControlInput:
+    """What a controller knows at one SUMO step."""
+
+    ego: EgoState  # the ego's measured state (front bumper along its route)
+    cars: list[CarPrediction | None]  # the observation's car slots (None: empty slot)
+    junction_start_m: float | None  # [m] where the nearest intersection the ego has not
+    # cleared starts on its route (None: all cleared)
 
 
 @dataclass
@@ -59,7 +72,7 @@ class SMEgoConfig:
     sm: SlidingModeConfig = field(default_factory=SlidingModeConfig)  # law and gains
 
 
-def check_action(action, slots: list[BackgroundCar | None]) -> int:
+def check_action(action, slots: list) -> int:
     """The action as an int, or a ControllerError saying why it cannot be executed."""
     if isinstance(action, bool) or not hasattr(action, "__index__"):
         raise ControllerError(f"action must be an integer in [0, {N_ACTIONS - 1}], got {action!r}")
@@ -72,15 +85,6 @@ def check_action(action, slots: list[BackgroundCar | None]) -> int:
             "empty; use the env's action mask"
         )
     return action
-
-
-def predictions(slots: list[BackgroundCar | None]) -> list[CarPrediction | None]:
-    return [
-        None
-        if c is None
-        else CarPrediction(c.crossing.p_cross_ego_m, c.dist_to_cross_m, c.speed_mps)
-        for c in slots
-    ]
 
 
 class MPCEgo:
@@ -98,7 +102,7 @@ class MPCEgo:
     def reset(self) -> None:
         self.mpc.reset()
 
-    def feasibility(self, sim: CoSimulation, action: int, slots) -> tuple[bool, float]:
+    def feasibility(self, inp: ControlInput, action: int) -> tuple[bool, float]:
         """Whether the action's problem from the ego's current state meets its bounds (p_crash
         = 0), and its plan's total bound violation [m] (0 when feasible; when not, the least
         the car can do under the MPC's predictions). A second controller solves it from a cold
@@ -107,15 +111,13 @@ class MPCEgo:
         if self._probe is None:
             self._probe = MPCController(self.mpc.cfg, self.mpc.v_ref_mps)
         self._probe.reset()
-        ego = sim.ego.state
-        lower, upper = self.builder.bounds(action, ego.position_m, predictions(slots))
-        res = self._probe.solve(ego.as_array(), lower, upper)
+        lower, upper = self.builder.bounds(action, inp.ego.position_m, inp.cars)
+        res = self._probe.solve(inp.ego.as_array(), lower, upper)
         return res.p_crash == 0.0, res.violation_m
 
-    def control(self, sim: CoSimulation, action: int, slots) -> ControlOutput:
-        ego = sim.ego.state
-        lower, upper = self.builder.bounds(action, ego.position_m, predictions(slots))
-        res = self.mpc.solve(ego.as_array(), lower, upper)
+    def control(self, inp: ControlInput, action: int) -> ControlOutput:
+        lower, upper = self.builder.bounds(action, inp.ego.position_m, inp.cars)
+        res = self.mpc.solve(inp.ego.as_array(), lower, upper)
         return ControlOutput(
             res.jerk_mps3,
             res.p_crash,
@@ -132,36 +134,34 @@ class MPCEgo:
 class SMEgo:
     """The paper's sliding-mode agent (baseline)."""
 
-    def __init__(self, cfg: SMEgoConfig, v_max_mps: float):
-        self.cfg, self.v_max_mps = cfg, v_max_mps
+    def __init__(self, cfg: SMEgoConfig, v_max_mps: float, dt_s: float):
+        self.cfg, self.v_max_mps, self.dt_s = cfg, v_max_mps, dt_s
 
     def reset(self) -> None:
         pass
 
-    def accel(self, sim: CoSimulation, action: int, slots) -> float:
-        ego, cfg = sim.ego.state, self.cfg
+    def accel(self, inp: ControlInput, action: int) -> float:
+        ego, cfg = inp.ego, self.cfg
         if action == TAKE_WAY:
             return sm_command(cfg.sm, ego.position_m, ego.speed_mps, self.v_max_mps)
         if action == GIVE_WAY:
-            ahead = [c for c in sim.geometry.crossings if not sim.ego_passed(c.index)]
-            if not ahead:
+            if inp.junction_start_m is None:
                 return sm_command(cfg.sm, ego.position_m, ego.speed_mps, self.v_max_mps)
-            c = ahead[0]
-            stop = c.p_cross_ego_m - c.delta_ego_m - cfg.stop_margin_m
+            stop = inp.junction_start_m - cfg.stop_margin_m
             if ego.position_m > stop + 0.5:  # already inside: clear the intersection
                 return sm_command(cfg.sm, ego.position_m, ego.speed_mps, self.v_max_mps)
             return sm_command(cfg.sm, ego.position_m, ego.speed_mps, self.v_max_mps, stop, 0.0)
-        car = slots[action - FOLLOW_0]
-        virtual_front = car.crossing.p_cross_ego_m - car.dist_to_cross_m
+        car = inp.cars[action - FOLLOW_0]
+        virtual_front = car.p_cross_ego_m - car.dist_to_cross_m
         target = follow_target(cfg.sm, virtual_front - CAR_LENGTH_M, ego.speed_mps)
         return sm_command(
             cfg.sm, ego.position_m, ego.speed_mps, self.v_max_mps, target, car.speed_mps
         )
 
-    def control(self, sim: CoSimulation, action: int, slots) -> ControlOutput:
-        a_cmd = self.accel(sim, action, slots)
-        if sim.ego.state.speed_mps <= 0.0:
+    def control(self, inp: ControlInput, action: int) -> ControlOutput:
+        a_cmd = self.accel(inp, action)
+        if inp.ego.speed_mps <= 0.0:
             a_cmd = max(a_cmd, 0.0)
         return ControlOutput(
-            accel_to_jerk(a_cmd, sim.ego.state.accel_mps2, sim.dt_s, self.cfg.jerk_limit_mps3)
+            accel_to_jerk(a_cmd, inp.ego.accel_mps2, self.dt_s, self.cfg.jerk_limit_mps3)
         )

@@ -6,7 +6,7 @@ Tram et al., ITSC 2019. Problem (paper eq. 2): minimise
 ``r = [0, v_ref, 0]``, ``Q = diag(q_position, q_speed, q_accel)`` (paper: diag(0, 1, 1)),
 ``R = r_jerk`` (paper: 1), ``P = Q`` (terminal weights), subject to
 
-* dynamics ``x_{k+1} = A x_k + B u_k`` (``rlmpc_sumo.sim.ego.triple_integrator``, exact ZOH);
+* dynamics ``x_{k+1} = A x_k + B u_k`` (``vehicle.kinematics.triple_integrator``, exact ZOH);
 * hard limits ``0 <= v_k <= v_max``, ``a_min <= a_k <= a_max``, ``|u_k| <= j_max``;
 * viability ``a_k + c v_k >= 0``, ``c = j_max / |a_min|`` (hard, not in the paper): without it
   the plan may end its horizon at low speed with strong braking, from which the jerk limit cannot
@@ -79,7 +79,7 @@ from rlmpc_sumo.control.braking import braking_distance, shortest_stop
 from rlmpc_sumo.control.plan_check import bound_violations, rollout_check
 from rlmpc_sumo.control.qp_osqp import OsqpBackend
 from rlmpc_sumo.errors import ControllerError
-from rlmpc_sumo.sim.ego import triple_integrator
+from rlmpc_sumo.vehicle.kinematics import triple_integrator
 
 BACKENDS = ("ipm", "osqp")
 BRAKING_RULES = ("grow", "fixed_point", "tangent")

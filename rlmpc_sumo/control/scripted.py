@@ -3,9 +3,9 @@ a stop before the first intersection. Each maps the ego state to a jerk command.
 
 from dataclasses import dataclass, field
 
-from rlmpc_sumo.control.sliding_mode import SlidingModeConfig, sm_command
 from rlmpc_sumo.errors import ConfigError
-from rlmpc_sumo.sim.ego import EgoState
+from rlmpc_sumo.vehicle.kinematics import EgoState
+from rlmpc_sumo.vehicle.sliding_mode import SlidingModeConfig, sm_command
 
 SCRIPTED_PROFILES = ("constant_speed", "constant_accel", "stop")
 

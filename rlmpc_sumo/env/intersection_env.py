@@ -29,9 +29,17 @@ from typing import ClassVar
 import gymnasium as gym
 import numpy as np
 
-from rlmpc_sumo.control.constraints import FOLLOW_0, N_ACTIONS, TAKE_WAY, ConstraintConfig
+from rlmpc_sumo.control.constraints import (
+    FOLLOW_0,
+    N_ACTIONS,
+    N_SLOTS,
+    TAKE_WAY,
+    CarPrediction,
+    ConstraintConfig,
+)
 from rlmpc_sumo.control.ego_controllers import (
     CONTROLLERS,
+    ControlInput,
     MPCEgo,
     SMEgo,
     SMEgoConfig,
@@ -39,7 +47,6 @@ from rlmpc_sumo.control.ego_controllers import (
 )
 from rlmpc_sumo.control.mpc import MPCConfig
 from rlmpc_sumo.env.observation import (
-    N_SLOTS,
     ObservationConfig,
     action_mask,
     car_slots,
@@ -49,10 +56,10 @@ from rlmpc_sumo.env.observation import (
 from rlmpc_sumo.env.reward import RewardConfig, shaping_reward, terminal_reward
 from rlmpc_sumo.errors import ConfigError, SimulationError
 from rlmpc_sumo.scenario.catalog import load_scenarios
-from rlmpc_sumo.scenario.network import CAR_LENGTH_M
 from rlmpc_sumo.sim.cosim import CoSimulation, EpisodeConfig, Outcome
 from rlmpc_sumo.sim.sumo_session import SumoConfig
 from rlmpc_sumo.sim.traffic import TrafficConfig
+from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M
 from rlmpc_sumo.view.frame import (
     available_render_modes,
     check_render_mode,
@@ -216,7 +223,7 @@ class IntersectionEnv(gym.Env):
         p_crash, p_comf, solve_times = 0.0, 0.0, []
         steps = 0
         while steps < self.cfg.decision_steps and self.sim.outcome is Outcome.RUNNING:
-            out = self.controller.control(self.sim, action, decided_on)
+            out = self.controller.control(control_input(self.sim, decided_on), action)
             p_crash = max(p_crash, out.p_crash)
             p_comf += out.p_comf
             if self.cfg.controller == "mpc":
@@ -299,8 +306,9 @@ class IntersectionEnv(gym.Env):
         mask = action_mask(self.slots)
         if not self.cfg.infeasible_mask or self.sim.outcome is not Outcome.RUNNING:
             return mask
+        now = control_input(self.sim, self.slots)
         answers = [
-            self.controller.feasibility(self.sim, a, self.slots) if ok else (False, np.inf)
+            self.controller.feasibility(now, a) if ok else (False, np.inf)
             for a, ok in enumerate(mask)
         ]
         feasible = np.array([ok for ok, _ in answers])
@@ -328,7 +336,7 @@ class IntersectionEnv(gym.Env):
             if self.cfg.controller == "mpc":
                 self._controllers[v_ref] = MPCEgo(self.cfg.mpc, self.cfg.constraints, v_ref)
             else:
-                self._controllers[v_ref] = SMEgo(self.cfg.sm_ego, v_ref)
+                self._controllers[v_ref] = SMEgo(self.cfg.sm_ego, v_ref, self.sim.dt_s)
         return self._controllers[v_ref]
 
     def _observe(self) -> np.ndarray:
@@ -382,3 +390,17 @@ class EpisodeStats:
         self.fallbacks += int(out.fallback)
         self.solve_times_s.append(out.solve_time_s)
         self.solves.append(out.solves)
+
+
+def control_input(sim: CoSimulation, slots: list) -> ControlInput:
+    """The controller's view now: the ego's state, the slot cars' constant-velocity
+    predictions (their current distances and speeds), the next uncleared intersection."""
+    cars = [
+        None
+        if c is None
+        else CarPrediction(c.crossing.p_cross_ego_m, c.dist_to_cross_m, c.speed_mps)
+        for c in slots
+    ]
+    ahead = [c for c in sim.geometry.crossings if not sim.ego_passed(c.index)]
+    junction = ahead[0].p_cross_ego_m - ahead[0].delta_ego_m if ahead else None
+    return ControlInput(sim.ego.state, cars, junction)

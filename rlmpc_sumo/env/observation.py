@@ -40,9 +40,9 @@ from typing import ClassVar
 import numpy as np
 
 from rlmpc_sumo.control.constraints import FOLLOW_0, N_ACTIONS, N_SLOTS
-from rlmpc_sumo.scenario.network import CAR_LENGTH_M, CAR_WIDTH_M
 from rlmpc_sumo.sim.cosim import CoSimulation
 from rlmpc_sumo.sim.traffic import BackgroundCar, Intention
+from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M, CAR_WIDTH_M
 
 N_FEATURES = 8  # the paper's features per slot
 EGO_PART = slice(0, 4)

@@ -15,7 +15,7 @@ from sumolib.geomhelper import intersectsAtLengths2D
 
 from rlmpc_sumo.config import differences
 from rlmpc_sumo.errors import ScenarioError
-from rlmpc_sumo.scenario.network import crossing_edges, ego_edges, scenario_files
+from rlmpc_sumo.scenario.names import crossing_edges, ego_edges, scenario_files
 from rlmpc_sumo.scenario.spec import ScenarioSpec, spec_record
 
 

@@ -18,21 +18,10 @@ from pathlib import Path
 import sumolib
 
 from rlmpc_sumo.errors import ScenarioError
+from rlmpc_sumo.scenario.geometry import measure_geometry
+from rlmpc_sumo.scenario.names import VTYPE_ID, crossing_edges, ego_edges, scenario_files
 from rlmpc_sumo.scenario.spec import ScenarioSpec, spec_record
-
-CAR_LENGTH_M = 4.0  # [m] paper
-CAR_WIDTH_M = 2.0  # [m] paper
-VTYPE_ID = "car"
-
-
-def ego_edges(spec: ScenarioSpec) -> list[str]:
-    """Edge ids of the ego route, in driving order."""
-    return [f"ego_{i}" for i in range(len(spec.crossings) + 1)]
-
-
-def crossing_edges(index: int) -> list[str]:
-    """Edge ids of crossing road `index`, in driving order."""
-    return [f"x{index}_in", f"x{index}_out"]
+from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M, CAR_WIDTH_M
 
 
 def _nodes_xml(spec: ScenarioSpec) -> str:
@@ -104,14 +93,6 @@ def _sumocfg_xml(name: str) -> str:
 """
 
 
-def scenario_files(name: str, folder: Path) -> dict[str, Path]:
-    """Paths of every file a scenario folder holds."""
-    return {
-        ext: Path(folder) / f"{name}.{ext}"
-        for ext in ("nod.xml", "edg.xml", "con.xml", "rou.xml", "net.xml", "sumocfg", "spec.json")
-    }
-
-
 def generate_network(spec: ScenarioSpec, folder: Path) -> dict[str, Path]:
     """Write all SUMO files for `spec` into `folder` (created), and `NAME.spec.json`, the spec
     they were made from (a stale network is then recognised); atomic: all or nothing."""
@@ -133,8 +114,6 @@ def generate_network(spec: ScenarioSpec, folder: Path) -> dict[str, Path]:
         files["sumocfg"].write_text(_sumocfg_xml(spec.name))
         _run_netconvert(spec.name, tmp)
         files["spec.json"].write_text(json.dumps(spec_record(spec), indent=2) + "\n")
-        from rlmpc_sumo.scenario.geometry import measure_geometry  # (geometry imports us)
-
         measure_geometry(spec, tmp)  # a network SUMO built differently never replaces one
         if folder.exists():
             shutil.rmtree(folder)

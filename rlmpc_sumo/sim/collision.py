@@ -9,7 +9,7 @@ paper's "safety boundary"); with margin 0 only true overlap counts, as in SUMO w
 
 import math
 
-from rlmpc_sumo.scenario.network import CAR_LENGTH_M, CAR_WIDTH_M
+from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M, CAR_WIDTH_M
 
 
 def _interval_gap(lo1: float, hi1: float, lo2: float, hi2: float) -> float:

@@ -15,9 +15,7 @@ import numpy as np
 
 from rlmpc_sumo.errors import SimulationError
 from rlmpc_sumo.scenario.geometry import ScenarioGeometry
-from rlmpc_sumo.scenario.network import CAR_LENGTH_M, CAR_WIDTH_M
 from rlmpc_sumo.sim.collision import crossing_gap_m
-from rlmpc_sumo.sim.ego import EgoModel, EgoState
 from rlmpc_sumo.sim.sumo_session import SumoConfig, SumoSession
 from rlmpc_sumo.sim.traffic import (
     BackgroundCar,
@@ -26,6 +24,8 @@ from rlmpc_sumo.sim.traffic import (
     spawn_traffic,
     traffic_accels,
 )
+from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M, CAR_WIDTH_M
+from rlmpc_sumo.vehicle.kinematics import EgoModel, EgoState
 
 EGO_ID = "ego"
 ARRIVAL_EPS_M = 0.1  # [m] SUMO removes a car once its front is within POSITION_EPS of its end

@@ -26,7 +26,7 @@ import libsumo
 
 from rlmpc_sumo.errors import SimulationError
 from rlmpc_sumo.scenario.geometry import ScenarioGeometry
-from rlmpc_sumo.scenario.network import VTYPE_ID
+from rlmpc_sumo.scenario.names import VTYPE_ID
 
 SPEED_MODE_IGNORE_ALL = 32  # no safe speed, no accel/decel limits, no right of way
 

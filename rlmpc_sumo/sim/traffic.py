@@ -18,7 +18,9 @@ from enum import StrEnum
 
 import numpy as np
 
-from rlmpc_sumo.control.sliding_mode import (
+from rlmpc_sumo.scenario.geometry import CrossingGeometry
+from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M
+from rlmpc_sumo.vehicle.sliding_mode import (
     SlidingModeConfig,
     follow_target,
     saturate,
@@ -26,8 +28,6 @@ from rlmpc_sumo.control.sliding_mode import (
     sm_command,
     speed_accel,
 )
-from rlmpc_sumo.scenario.geometry import CrossingGeometry
-from rlmpc_sumo.scenario.network import CAR_LENGTH_M
 
 
 class Intention(StrEnum):

@@ -14,12 +14,12 @@ from rlmpc_sumo.config import from_dict, to_dict
 from rlmpc_sumo.env.intersection_env import EnvConfig, validate_config
 from rlmpc_sumo.errors import CheckpointError, ConfigError, announce
 from rlmpc_sumo.record.records import EPISODE_COLUMNS, TRIP_COLUMNS, CsvAppender
+from rlmpc_sumo.rollout.episodes import DECISION_COLUMNS, episode_seed
+from rlmpc_sumo.rollout.workers import Job, WorkerPool
 from rlmpc_sumo.rundir import prepare_run_dir, write_run_info
 from rlmpc_sumo.scenario.catalog import load_scenarios
-from rlmpc_sumo.train.episodes import DECISION_COLUMNS, episode_seed
 from rlmpc_sumo.train.metrics import outcome_summary
 from rlmpc_sumo.train.trainer import TrainConfig
-from rlmpc_sumo.train.workers import Job, WorkerPool
 
 
 def load_policy(checkpoint: Path) -> tuple[DQNAgent, TrainConfig]:

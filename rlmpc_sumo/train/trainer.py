@@ -29,9 +29,9 @@ import pandas as pd
 import torch
 from tqdm import tqdm
 
+from rlmpc_sumo.agent.buffer import EpisodeReplay
 from rlmpc_sumo.agent.dqn import DQNAgent, DQNConfig, epsilon_at, lr_at
 from rlmpc_sumo.agent.network import QNetConfig
-from rlmpc_sumo.agent.replay import EpisodeReplay
 from rlmpc_sumo.config import from_dict, to_dict
 from rlmpc_sumo.control.constraints import ConstraintConfig
 from rlmpc_sumo.control.mpc import MPCConfig
@@ -39,13 +39,13 @@ from rlmpc_sumo.env.intersection_env import ACTION_NAMES, EnvConfig, validate_co
 from rlmpc_sumo.env.observation import ObservationConfig, n_features
 from rlmpc_sumo.errors import CheckpointError, ConfigError, announce
 from rlmpc_sumo.record.records import CsvAppender
+from rlmpc_sumo.rollout.diagnostics import DIAGNOSTIC_COLUMNS, evaluation_diagnostics
+from rlmpc_sumo.rollout.episodes import EpisodeResult, episode_seed
+from rlmpc_sumo.rollout.workers import Job, WorkerPool
 from rlmpc_sumo.rundir import prepare_run_dir, write_run_info
 from rlmpc_sumo.scenario.catalog import load_scenarios
-from rlmpc_sumo.train.diagnostics import DIAGNOSTIC_COLUMNS, evaluation_diagnostics
-from rlmpc_sumo.train.episodes import EpisodeResult, episode_seed
 from rlmpc_sumo.train.memory import MEMORY_COLUMNS, memory_row
 from rlmpc_sumo.train.metrics import outcome_summary
-from rlmpc_sumo.train.workers import Job, WorkerPool
 
 TRAIN_COLUMNS = [
     "episode",

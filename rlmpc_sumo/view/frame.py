@@ -16,7 +16,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
 from rlmpc_sumo.errors import ConfigError
-from rlmpc_sumo.scenario.network import CAR_LENGTH_M
+from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M
 
 RENDER_MODES = ("rgb_array", "human")
 FRAME_SIZE_PX = (800, 600)  # (width, height)

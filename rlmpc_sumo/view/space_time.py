@@ -20,7 +20,7 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
-from rlmpc_sumo.scenario.network import CAR_LENGTH_M  # noqa: E402
+from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M  # noqa: E402
 from rlmpc_sumo.view.frame import ACTION_LABELS, INTENTION_COLOURS  # noqa: E402
 
 ACTION_COLOURS = ("tab:red", "tab:green", "tab:purple", "tab:brown", "tab:pink", "tab:cyan")

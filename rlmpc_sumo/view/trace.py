@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pandas as pd
 
-from rlmpc_sumo.env.observation import N_SLOTS
+from rlmpc_sumo.control.constraints import N_SLOTS
 
 TRACE_COLUMNS = [
     "time_s",  # [s] simulation time at the start of the step

@@ -21,7 +21,7 @@ import pandas as pd  # noqa: E402
 
 from rlmpc_sumo.config import load_toml, with_overrides  # noqa: E402
 from rlmpc_sumo.errors import ConfigError  # noqa: E402
-from rlmpc_sumo.reproduce import (  # noqa: E402
+from rlmpc_sumo.experiment.reproduce import (
     ReproduceConfig,
     _finished_seeds,
     _markdown,

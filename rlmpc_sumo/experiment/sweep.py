@@ -72,7 +72,7 @@ def reproduction_tasks(cfg, folder: Path) -> list[Task]:
 
 def execute(task: Task, show_progress: bool = False) -> str:
     """Run one task (idempotent: what is finished on disk is skipped)."""
-    from rlmpc_sumo.reproduce import _baseline_one, _evaluate_one, _train_one
+    from rlmpc_sumo.experiment.reproduce import _baseline_one, _evaluate_one, _train_one
 
     cfg, out = task.cfg, task.folder
     if task.seed is None:
@@ -157,8 +157,8 @@ def select_variants(configs: dict, names: str, path: Path) -> dict:
 def summarise_sweep(configs: dict, out: Path):
     """Each started variant's tables and curves, then table.md / table.csv / curves.png across
     the variants (rebuilt from the files alone: `--summary-only`)."""
-    from rlmpc_sumo.ablation import write_summary
-    from rlmpc_sumo.reproduce import summarise
+    from rlmpc_sumo.experiment.ablation import write_summary
+    from rlmpc_sumo.experiment.reproduce import summarise
 
     out = Path(out)
     for name, cfg in configs.items():
@@ -176,7 +176,7 @@ def sweep(
     show_progress: bool = True,
 ):
     """Every variant's reproduction as tasks, then each variant's tables and one across them."""
-    from rlmpc_sumo.reproduce import prepare_reproduction
+    from rlmpc_sumo.experiment.reproduce import prepare_reproduction
 
     out = Path(out)
     tasks = []

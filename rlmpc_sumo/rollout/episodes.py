@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rlmpc_sumo.env.intersection_env import ACTION_NAMES, IntersectionEnv
+from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.record.records import episode_row, trip_rows
 
 ACTION_LETTERS = "TG1234"  # action_sequence: take way, give way, follow car 1..4
@@ -31,6 +32,36 @@ DECISION_COLUMNS = [
 def episode_seed(base_seed: int, index: int) -> int:
     """A 32-bit seed for episode `index` of a run with `base_seed` (independent streams)."""
     return int(np.random.SeedSequence([base_seed, index]).generate_state(1)[0])
+
+
+def episode_rng(seed: int, episode: int) -> np.random.Generator:
+    return np.random.default_rng([seed, episode])
+
+
+class FixedPolicy:
+    """`policy(obs, mask) -> action` for the batch simulator: one action name, or random.
+
+    A masked action (a follow of an absent car, or with `EnvConfig.infeasible_mask` an action
+    whose MPC problem is infeasible) gives way instead; the record says so (action_sequence)
+    and `gave_way_when_masked` counts those decisions. Random draws among the allowed ones."""
+
+    def __init__(self, action: str, rng: np.random.Generator):
+        if action != "random" and action not in ACTION_NAMES:
+            raise ConfigError(
+                f"unknown action {action!r}; choose random or one of {', '.join(ACTION_NAMES)}"
+            )
+        self.action, self.rng = action, rng
+        self.index = None if action == "random" else ACTION_NAMES.index(action)
+        self.give_way = ACTION_NAMES.index("give_way")
+        self.gave_way_when_masked = 0
+
+    def __call__(self, obs, mask) -> int:
+        if self.index is None:
+            return int(self.rng.choice(np.flatnonzero(mask)))
+        if mask[self.index]:
+            return self.index
+        self.gave_way_when_masked += 1
+        return self.give_way
 
 
 @dataclass

@@ -21,10 +21,9 @@ from rlmpc_sumo.view.frame import has_display
 
 def _setup(checkpoint, scenario, controller, action, seed, episode):
     """(env config, policy factory, policy name) for the replayed episode."""
-    from rlmpc_sumo.simulate import FixedPolicy, episode_rng
-    from rlmpc_sumo.train.episodes import episode_seed
+    from rlmpc_sumo.rollout.episodes import FixedPolicy, episode_rng, episode_seed
+    from rlmpc_sumo.rollout.workers import Job, job_policy
     from rlmpc_sumo.train.trainer import chosen_env
-    from rlmpc_sumo.train.workers import Job, job_policy
 
     if checkpoint is not None:
         if action is not None:
@@ -61,7 +60,7 @@ def replay(
     from PIL import Image
 
     from rlmpc_sumo.env.intersection_env import IntersectionEnv
-    from rlmpc_sumo.train.episodes import episode_seed, run_episode
+    from rlmpc_sumo.rollout.episodes import episode_seed, run_episode
     from rlmpc_sumo.view.space_time import draw_space_time
     from rlmpc_sumo.view.trace import trace_frame
 

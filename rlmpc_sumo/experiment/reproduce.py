@@ -32,9 +32,9 @@ from rlmpc_sumo.agent.dqn import read_checkpoint  # noqa: E402
 from rlmpc_sumo.config import differences, from_dict, to_dict  # noqa: E402
 from rlmpc_sumo.env.intersection_env import ACTION_NAMES  # noqa: E402
 from rlmpc_sumo.errors import ConfigError  # noqa: E402
+from rlmpc_sumo.rollout.simulate import run_action_batch  # noqa: E402
 from rlmpc_sumo.rundir import write_run_info  # noqa: E402
 from rlmpc_sumo.scenario.catalog import load_scenarios  # noqa: E402
-from rlmpc_sumo.simulate import run_action_batch  # noqa: E402
 from rlmpc_sumo.train.evaluate import evaluate, trained_episodes  # noqa: E402
 from rlmpc_sumo.train.trainer import TrainConfig, train  # noqa: E402
 
@@ -100,7 +100,7 @@ def run_all(
     address: str | None = None,
 ) -> dict:
     """Every run and baseline of the protocol (as `sweep.py` tasks), then the tables."""
-    from rlmpc_sumo.sweep import reproduction_tasks, run_tasks
+    from rlmpc_sumo.experiment.sweep import reproduction_tasks, run_tasks
 
     out = Path(out)
     prepare_reproduction(cfg, out)

@@ -42,9 +42,8 @@ def job_policy(agent, job: Job):
 
 
 def _run_job(env, agent, job: Job):
-    from rlmpc_sumo.simulate import FixedPolicy
-    from rlmpc_sumo.train.diagnostics import episode_diagnostics
-    from rlmpc_sumo.train.episodes import run_episode
+    from rlmpc_sumo.rollout.diagnostics import episode_diagnostics
+    from rlmpc_sumo.rollout.episodes import FixedPolicy, run_episode
 
     if job.fixed_action:
         policy = FixedPolicy(job.fixed_action, np.random.default_rng(0))

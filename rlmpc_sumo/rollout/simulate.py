@@ -19,6 +19,13 @@ from rlmpc_sumo.record.records import (
     episode_row,
     trip_rows,
 )
+from rlmpc_sumo.rollout.episodes import (
+    DECISION_COLUMNS,
+    FixedPolicy,
+    episode_rng,
+    episode_seed,
+    run_episode,
+)
 from rlmpc_sumo.rundir import prepare_run_dir, write_run_info
 from rlmpc_sumo.scenario.catalog import load_scenarios
 from rlmpc_sumo.sim.cosim import CoSimulation, EpisodeConfig, Outcome
@@ -43,11 +50,7 @@ class SimulateConfig:
     scripted: ScriptedConfig = field(default_factory=ScriptedConfig)  # scripted profiles
 
 
-def episode_rng(seed: int, episode: int) -> np.random.Generator:
-    return np.random.default_rng([seed, episode])
-
-
-def run_episode(sim: CoSimulation, scenarios, cfg: SimulateConfig, episode: int):
+def run_scripted_episode(sim: CoSimulation, scenarios, cfg: SimulateConfig, episode: int):
     """Run one scripted episode; returns (episodes row, trips rows)."""
     rng = episode_rng(cfg.seed, episode)
     spec, geometry = scenarios[int(rng.integers(len(scenarios)))]
@@ -64,34 +67,6 @@ def run_episode(sim: CoSimulation, scenarios, cfg: SimulateConfig, episode: int)
         pass
     row = episode_row(sim, episode, spec.name, cfg.seed, cfg.ego_policy, spec.d_cross_m)
     return row, trip_rows(sim, episode)
-
-
-class FixedPolicy:
-    """`policy(obs, mask) -> action` for the batch simulator: one action name, or random.
-
-    A masked action (a follow of an absent car, or with `EnvConfig.infeasible_mask` an action
-    whose MPC problem is infeasible) gives way instead; the record says so (action_sequence)
-    and `gave_way_when_masked` counts those decisions. Random draws among the allowed ones."""
-
-    def __init__(self, action: str, rng: np.random.Generator):
-        from rlmpc_sumo.env.intersection_env import ACTION_NAMES
-
-        if action != "random" and action not in ACTION_NAMES:
-            raise ConfigError(
-                f"unknown action {action!r}; choose random or one of {', '.join(ACTION_NAMES)}"
-            )
-        self.action, self.rng = action, rng
-        self.index = None if action == "random" else ACTION_NAMES.index(action)
-        self.give_way = ACTION_NAMES.index("give_way")
-        self.gave_way_when_masked = 0
-
-    def __call__(self, obs, mask) -> int:
-        if self.index is None:
-            return int(self.rng.choice(np.flatnonzero(mask)))
-        if mask[self.index]:
-            return self.index
-        self.gave_way_when_masked += 1
-        return self.give_way
 
 
 def simulate_controller(cfg: SimulateConfig, out: Path, show_progress: bool) -> dict[str, int]:
@@ -115,7 +90,6 @@ def run_action_batch(
     """`episodes` episodes of the env under one fixed action (or random) into `out`; episode k
     has seed episode_seed(seed, k), as in a DQN evaluation. `info` is written as config.json."""
     from rlmpc_sumo.env.intersection_env import IntersectionEnv
-    from rlmpc_sumo.train.episodes import DECISION_COLUMNS, episode_seed, run_episode
 
     FixedPolicy(action, np.random.default_rng(0))  # validate before starting anything
     env = IntersectionEnv(env_cfg)
@@ -174,7 +148,7 @@ def simulate(cfg: SimulateConfig, out: Path, show_progress: bool = True) -> dict
     try:
         bar = tqdm(range(cfg.episodes), desc="episodes", unit="ep", disable=not show_progress)
         for k in bar:
-            row, trips = run_episode(sim, scenarios, cfg, k)
+            row, trips = run_scripted_episode(sim, scenarios, cfg, k)
             episodes_csv.append([row])
             trips_csv.append(trips)
             counts[row["outcome"]] += 1
