@@ -331,7 +331,9 @@ def reproduce(ctx, out, config_file, summary_only, backend, address, parallel, *
     Re-running the same command resumes: finished runs and evaluations are skipped."""
     from rlmpc_sumo.config import load_toml, with_overrides
     from rlmpc_sumo.errors import ConfigError
-    from rlmpc_sumo.experiment.reproduce import ReproduceConfig, run_all, summarise
+    from rlmpc_sumo.experiment.protocol import ReproduceConfig
+    from rlmpc_sumo.experiment.runners import reproduce as run_all
+    from rlmpc_sumo.experiment.summaries import summarise
 
     for name in ("seeds", "controllers", "scenarios"):
         options[name] = [v.strip() for v in options[name].split(",") if v.strip()]
@@ -384,9 +386,9 @@ def reproduce(ctx, out, config_file, summary_only, backend, address, parallel, *
 def sweep(config_file, out, backend, address, parallel, variants, summary_only) -> None:
     """Run every variant x seed of a sweep file as independent tasks; one table across them.
     Re-running the same command resumes: finished runs and evaluations are skipped."""
-    from rlmpc_sumo.experiment.ablation import variant_configs
-    from rlmpc_sumo.experiment.sweep import select_variants, summarise_sweep
-    from rlmpc_sumo.experiment.sweep import sweep as run
+    from rlmpc_sumo.experiment.runners import sweep as run
+    from rlmpc_sumo.experiment.summaries import summarise_sweep
+    from rlmpc_sumo.experiment.variants import select_variants, variant_configs
 
     chosen = select_variants(variant_configs(config_file), variants, config_file)
     if summary_only:

@@ -24,7 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from rlmpc_sumo.errors import ConfigError, RlmpcError
-from rlmpc_sumo.experiment.reproduce import episode_outcomes, markdown_table, paired_difference
+from rlmpc_sumo.experiment.statistics import episode_outcomes, paired_difference
+from rlmpc_sumo.experiment.summaries import markdown_table
 
 AGENTS = ("mpc", "sm")
 

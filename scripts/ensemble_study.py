@@ -27,7 +27,7 @@ from tqdm import tqdm
 from rlmpc_sumo.config import to_dict
 from rlmpc_sumo.env import IntersectionEnv
 from rlmpc_sumo.errors import ConfigError, RlmpcError
-from rlmpc_sumo.experiment.reproduce import bootstrap_rate
+from rlmpc_sumo.experiment.statistics import bootstrap_rate
 from rlmpc_sumo.record.records import EPISODE_COLUMNS, CsvAppender
 from rlmpc_sumo.rollout.episodes import DECISION_COLUMNS, episode_seed, run_episode
 from rlmpc_sumo.rundir import prepare_run_dir, write_run_info

@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 
 from rlmpc_sumo.errors import ConfigError, RlmpcError
-from rlmpc_sumo.experiment.reproduce import bootstrap_rate
+from rlmpc_sumo.experiment.statistics import bootstrap_rate
 from rlmpc_sumo.train.evaluate import evaluate
 
 

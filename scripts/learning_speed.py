@@ -22,7 +22,8 @@ import numpy as np
 import pandas as pd
 
 from rlmpc_sumo.errors import ConfigError, RlmpcError
-from rlmpc_sumo.experiment.reproduce import markdown_table, run_name
+from rlmpc_sumo.experiment.protocol import run_name
+from rlmpc_sumo.experiment.summaries import markdown_table
 
 AGENTS = ("sm", "mpc")
 

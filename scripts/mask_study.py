@@ -6,7 +6,7 @@ infeasible at decision time (p_crash = 1), unless all are; it uses only what the
 checkpoints are scored as they are. For every MPC run of a `reproduce` folder: its `which`
 checkpoint on the folder's test episodes (its config.json: test_seed, eval_episodes) with the
 mask, beside the same checkpoint without it (the folder's evals/) and the SM agent, with the
-paired differences on the same episodes (`rlmpc_sumo.experiment.reproduce.paired_difference`).
+paired differences on the same episodes (`rlmpc_sumo.experiment.statistics.paired_difference`).
 
     python scripts/mask_study.py --results results/protocol_v3 [--which final] [--workers 1]
         [--trained-with-mask results/confirm_mpc_mask]
@@ -36,14 +36,13 @@ import pandas as pd
 
 from rlmpc_sumo.config import from_dict, to_dict
 from rlmpc_sumo.errors import ConfigError, RlmpcError
-from rlmpc_sumo.experiment.reproduce import (
+from rlmpc_sumo.experiment.protocol import ReproduceConfig, run_name
+from rlmpc_sumo.experiment.statistics import (
     SAME_EPISODE_COLUMNS,
-    ReproduceConfig,
     episode_outcomes,
     load_evals,
     outcome_rates,
     paired_difference,
-    run_name,
 )
 from rlmpc_sumo.rollout.simulate import run_action_batch
 from rlmpc_sumo.train.evaluate import evaluate

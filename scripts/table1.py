@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from rlmpc_sumo.experiment.reproduce import format_ci, format_number
+from rlmpc_sumo.experiment.summaries import format_ci, format_number
 
 FALLBACKS = {  # mask_study's folder per fallback, and how its rows are labelled here
     "infeasible_mask": "",

@@ -13,13 +13,10 @@ import pytest
 from rlmpc_sumo.agent.dqn import DQNConfig
 from rlmpc_sumo.config import to_dict
 from rlmpc_sumo.errors import CheckpointError, ConfigError
-from rlmpc_sumo.experiment.reproduce import (
-    ReproduceConfig,
-    _check_same_config,
-    run_all,
-    summarise,
-    table,
-)
+from rlmpc_sumo.experiment.protocol import ReproduceConfig
+from rlmpc_sumo.experiment.protocol import check_same_config as _check_same_config
+from rlmpc_sumo.experiment.runners import reproduce as run_all
+from rlmpc_sumo.experiment.summaries import summarise, table
 from rlmpc_sumo.train.trainer import TrainConfig
 
 
@@ -120,7 +117,7 @@ def test_reproduce_refuses_to_mix_settings_into_an_existing_folder(tmp_path):
 
 def test_a_failed_command_leaves_nothing_that_blocks_the_corrected_one(tmp_path):
     from rlmpc_sumo.errors import ScenarioError
-    from rlmpc_sumo.experiment.reproduce import prepare_reproduction
+    from rlmpc_sumo.experiment.protocol import prepare_reproduction
 
     cfg = ReproduceConfig(seeds=(1,), controllers=("sm",), scenarios=("single",))
     with pytest.raises(ScenarioError, match="unknown scenario 'nosuch'"):
@@ -306,7 +303,7 @@ def test_committed_run_configs_still_describe_their_results(config, folder):
 
 
 def test_table1_puts_each_rate_with_its_interval_beside_the_paper():
-    from rlmpc_sumo.experiment.reproduce import table1_markdown
+    from rlmpc_sumo.experiment.summaries import table1_markdown
 
     row = {"controller": "mpc", "scenario": "single", "checkpoint": "final", "seeds": 3}
     row |= {"episodes": 900, "ceiling": 0.99, "paper_success_rate": 0.973, "paper_ctr": 0.45}

@@ -48,7 +48,8 @@ def test_policy_report_leaves_switches_out_for_evaluations_without_the_column():
 
 
 def test_the_committed_ablation_config_resolves_and_bad_files_are_named(tmp_path):
-    ablation = _script("ablation")
+    from rlmpc_sumo.experiment import variants as ablation
+
     configs = ablation.variant_configs(ROOT / "results/configs/ablation_sm_single.toml")
     assert {"base", "combined"} <= set(configs) and len(configs) >= 8
     base, combined = configs["base"], configs["combined"]
@@ -87,8 +88,9 @@ def _fake_variant(folder: Path, cfg, success: list[str], q_collision: float, bas
 
 
 def test_ablation_table_rows_and_last_evaluation_diagnostics(tmp_path):
-    from rlmpc_sumo.experiment.ablation import ablation_table, write_summary
-    from rlmpc_sumo.experiment.reproduce import ReproduceConfig
+    from rlmpc_sumo.experiment.protocol import ReproduceConfig
+    from rlmpc_sumo.experiment.summaries import sweep_table as ablation_table
+    from rlmpc_sumo.experiment.summaries import write_sweep_summary as write_summary
 
     cfg = ReproduceConfig(
         seeds=(1,),
@@ -309,7 +311,7 @@ def test_solver_benchmark_records_the_default_mpc_and_both_backends_agree():
 
 def test_mask_study_pairs_the_masked_agent_with_the_unmasked_one_and_sm(tmp_path):
     from rlmpc_sumo.config import to_dict
-    from rlmpc_sumo.experiment.reproduce import ReproduceConfig
+    from rlmpc_sumo.experiment.protocol import ReproduceConfig
 
     study = _script("mask_study")
     with pytest.raises(RlmpcError, match="not a `rlmpc-sumo reproduce` folder"):
@@ -399,7 +401,7 @@ def test_mask_study_pairs_the_masked_agent_with_the_unmasked_one_and_sm(tmp_path
 def _fake_reproduce(root, scenario, evals: dict) -> None:
     """A `reproduce` folder with 4 test episodes: config.json, runs/, <evals key>/episodes.csv."""
     from rlmpc_sumo.config import to_dict
-    from rlmpc_sumo.experiment.reproduce import ReproduceConfig
+    from rlmpc_sumo.experiment.protocol import ReproduceConfig
 
     root.mkdir(parents=True)
     cfg = ReproduceConfig(seeds=(1,), scenarios=(scenario,), eval_episodes=4)

@@ -12,9 +12,11 @@ import pytest
 
 from rlmpc_sumo.agent.dqn import DQNConfig
 from rlmpc_sumo.errors import ConfigError
-from rlmpc_sumo.experiment.ablation import grid_variants, variant_configs
-from rlmpc_sumo.experiment.reproduce import ReproduceConfig, run_all
-from rlmpc_sumo.experiment.sweep import reproduction_tasks, run_tasks
+from rlmpc_sumo.experiment.protocol import ReproduceConfig
+from rlmpc_sumo.experiment.runners import reproduce as run_all
+from rlmpc_sumo.experiment.runners import run_tasks
+from rlmpc_sumo.experiment.tasks import reproduction_tasks
+from rlmpc_sumo.experiment.variants import grid_variants, variant_configs
 from rlmpc_sumo.train.trainer import TrainConfig
 
 
@@ -147,7 +149,7 @@ def test_a_killed_ray_task_is_retried_from_its_checkpoint(tmp_path):
 
 def test_the_committed_ablation_folders_match_their_sweep_file():
     # so that re-running the sweep command resumes them (adds seeds) instead of refusing
-    from rlmpc_sumo.experiment.reproduce import _check_same_config
+    from rlmpc_sumo.experiment.protocol import check_same_config as _check_same_config
 
     repo = Path(__file__).resolve().parents[1]
     configs = variant_configs(repo / "results/configs/ablation_sm_single.toml")

@@ -1,8 +1,8 @@
 """Many runs as independent tasks, on local processes (default) or on a Ray cluster.
 
-A reproduction (`reproduce.py`) is a list of tasks: one per training run (train, then score
-its final and best checkpoints on the test episodes) and one per fixed-action baseline. A
-sweep is the same for every variant of a sweep file (`ablation.variant_configs`: `[common]`,
+A reproduction (`protocol.py`) is a list of tasks (`tasks.py`): one per training run (train,
+then score its final and best checkpoints on the test episodes) and one per fixed-action
+baseline. A sweep is the same for every variant of a sweep file (`variants.variant_configs`: `[common]`,
 `[variants.NAME]` tables and/or a `[grid]` of dotted keys to lists), each variant in its own
 reproduction folder, then one table and curves across the variants.
 
@@ -23,65 +23,17 @@ same seeds (tested).
 
 import os
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
 from pathlib import Path
 
 from rlmpc_sumo.errors import ConfigError, RlmpcError
+from rlmpc_sumo.experiment.protocol import ReproduceConfig, prepare_reproduction
+from rlmpc_sumo.experiment.summaries import summarise, summarise_sweep
+from rlmpc_sumo.experiment.tasks import Task, execute, reproduction_tasks
 
 BACKENDS = ("local", "ray")
+
+
 RAY_MAX_RETRIES = 3  # re-runs of a task whose worker process or node died
-
-
-@dataclass(frozen=True)
-class Task:
-    """One unit of work inside a reproduction folder."""
-
-    folder: Path  # the reproduction folder it writes into
-    cfg: object  # its ReproduceConfig
-    controller: str
-    scenario: str
-    seed: int | None = None  # a training run (train + final/best evaluations) ...
-    action: str | None = None  # ... or a fixed-action baseline
-
-    @property
-    def name(self) -> str:
-        what = f"s{self.seed}" if self.seed is not None else self.action
-        return f"{self.folder.name}/{self.controller}_{self.scenario}_{what}"
-
-    @property
-    def cpus(self) -> int:
-        return max(1, self.cfg.workers) if self.seed is not None else 1
-
-
-def reproduction_tasks(cfg, folder: Path) -> list[Task]:
-    """Seed-major training runs, then the baselines (the order `reproduce` has always used)."""
-    runs = [
-        Task(folder, cfg, c, s, seed=seed)
-        for seed in cfg.seeds
-        for c in cfg.controllers
-        for s in cfg.scenarios
-    ]
-    baselines = [
-        Task(folder, cfg, c, s, action=a)
-        for c in cfg.controllers
-        for s in cfg.scenarios
-        for a in cfg.baseline_actions
-    ]
-    return runs + baselines
-
-
-def execute(task: Task, show_progress: bool = False) -> str:
-    """Run one task (idempotent: what is finished on disk is skipped)."""
-    from rlmpc_sumo.experiment.reproduce import _baseline_one, _evaluate_one, _train_one
-
-    cfg, out = task.cfg, task.folder
-    if task.seed is None:
-        _baseline_one(cfg, out, task.controller, task.scenario, task.action, show_progress)
-        return task.name
-    _train_one(cfg, out, task.controller, task.scenario, task.seed, show_progress)
-    for which in ("final", "best"):
-        _evaluate_one(cfg, out, task.controller, task.scenario, task.seed, which, show_progress)
-    return task.name
 
 
 def run_tasks(
@@ -144,27 +96,20 @@ def _run_ray(tasks: list[Task], address: str | None) -> None:
         )
 
 
-def select_variants(configs: dict, names: str, path: Path) -> dict:
-    """The comma-separated subset `names` of a sweep file's variants, in that order (all if
-    empty); an unknown name is a ConfigError."""
-    chosen = [v.strip() for v in names.split(",") if v.strip()] or list(configs)
-    missing = sorted(set(chosen) - set(configs))
-    if missing:
-        raise ConfigError(f"unknown variant(s) {missing}; {path} has {list(configs)}")
-    return {n: configs[n] for n in chosen}
-
-
-def summarise_sweep(configs: dict, out: Path):
-    """Each started variant's tables and curves, then table.md / table.csv / curves.png across
-    the variants (rebuilt from the files alone: `--summary-only`)."""
-    from rlmpc_sumo.experiment.ablation import write_summary
-    from rlmpc_sumo.experiment.reproduce import summarise
-
+def reproduce(
+    cfg: ReproduceConfig,
+    out: Path,
+    show_progress: bool = True,
+    backend: str = "local",
+    parallel: int = 1,
+    address: str | None = None,
+) -> dict:
+    """Every run and baseline of the protocol (as tasks), then the tables: `rlmpc-sumo reproduce`."""
     out = Path(out)
-    for name, cfg in configs.items():
-        if (out / name).is_dir():
-            summarise(cfg, out / name)
-    return write_summary(configs, out)
+    prepare_reproduction(cfg, out)
+    # seed-major order: an unfinished reproduction already compares every cell on some seeds
+    run_tasks(reproduction_tasks(cfg, out), backend, parallel, address, show_progress)
+    return summarise(cfg, out)
 
 
 def sweep(
@@ -176,8 +121,6 @@ def sweep(
     show_progress: bool = True,
 ):
     """Every variant's reproduction as tasks, then each variant's tables and one across them."""
-    from rlmpc_sumo.experiment.reproduce import prepare_reproduction
-
     out = Path(out)
     tasks = []
     for name, cfg in configs.items():
