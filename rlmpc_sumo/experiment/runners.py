@@ -2,7 +2,8 @@
 
 A reproduction (`protocol.py`) is a list of tasks (`tasks.py`): one per training run (train,
 then score its final and best checkpoints on the test episodes) and one per fixed-action
-baseline. A sweep is the same for every variant of a sweep file (`variants.variant_configs`: `[common]`,
+baseline. A sweep is the same for every variant of a sweep file (`variants.variant_configs`:
+`[common]`,
 `[variants.NAME]` tables and/or a `[grid]` of dotted keys to lists), each variant in its own
 reproduction folder, then one table and curves across the variants.
 
@@ -104,7 +105,7 @@ def reproduce(
     parallel: int = 1,
     address: str | None = None,
 ) -> dict:
-    """Every run and baseline of the protocol (as tasks), then the tables: `rlmpc-sumo reproduce`."""
+    """Every run and baseline of the protocol (as tasks), then the tables (`reproduce`)."""
     out = Path(out)
     prepare_reproduction(cfg, out)
     # seed-major order: an unfinished reproduction already compares every cell on some seeds
