@@ -1,7 +1,8 @@
 """Double DQN with a recurrent Q-network, Q-masking and sequence replay.
 
 The paper (Tram et al. 2019) defers training details to Tram et al. 2018; the values here
-are the DESIGN.md stand-ins unless marked "paper". The learner update is:
+are stand-ins (docs/design.md, "Stand-in values and their sources") unless marked "paper".
+The learner update is:
 
 1. run the target network over the whole window (no grad);
 2. run the online network over the ``burn_in`` warm-up steps (no grad), then over the
@@ -46,10 +47,11 @@ CHECKPOINT_VERSION = 1
 
 @dataclass(frozen=True)
 class DQNConfig:
-    """Learner hyper-parameters (sources: "paper", "Tram 2018", "stand-in (DESIGN.md)")."""
+    """Learner hyper-parameters (sources: "paper", "Tram 2018", "stand-in": docs/design.md,
+    "Stand-in values and their sources")."""
 
     lr: float = 5e-4
-    """Adam learning rate (stand-in, DESIGN.md); the start of the decay below."""
+    """Adam learning rate (stand-in, docs/design.md); the start of the decay below."""
     lr_end: float = 5e-5
     """Adam learning rate after `lr_decay_episodes` (linear in episodes; beyond the paper)."""
     lr_decay_episodes: int = 0
@@ -57,14 +59,14 @@ class DQNConfig:
     (stand-in). A decaying rate lets the final policy settle instead of moving with the
     latest batches."""
     gamma: float = 0.99
-    """Discount factor per decision step (stand-in, DESIGN.md); ignored when
+    """Discount factor per decision step (stand-in, docs/design.md); ignored when
     `gamma_horizon_s` is set."""
     gamma_horizon_s: float = 0.0
     """[s] if > 0, the discount as a time constant: gamma = exp(-decision period / horizon),
     so a different decision period keeps the same horizon (0.99 per 0.198 s = 19.7 s).
     0 = use `gamma` as given."""
     batch_size: int = 32
-    """Windows per learner update (stand-in, DESIGN.md)."""
+    """Windows per learner update (stand-in, docs/design.md)."""
     seq_len: int = 4
     """Learning steps per window, trained with backpropagation through time (stand-in:
     Tram 2018 trained 1 step after 3 warm-up steps; 4 lets the LSTM learn to store cues)."""
@@ -74,23 +76,26 @@ class DQNConfig:
     """Steps of real rewards in each TD target before bootstrapping (1 = one-step Q-learning;
     R2D2 used 5). Longer targets carry terminal rewards back faster with a hard target net."""
     double_dqn: bool = True
-    """Double DQN: online net picks the next action, target net rates it (stand-in, DESIGN.md)."""
+    """Double DQN: online net picks the next action, target net rates it (stand-in,
+    docs/design.md)."""
     loss: str = "huber"
-    """TD loss: "huber" (stand-in, DESIGN.md) or "mse" (squared error: a collision's large TD
+    """TD loss: "huber" (stand-in, docs/design.md) or "mse" (squared error: a collision's large TD
     error is not capped at huber_delta)."""
     huber_delta: float = 1.0
-    """Huber loss threshold; rewards are scaled to [-2, 1] per episode (stand-in, DESIGN.md)."""
+    """Huber loss threshold; rewards are scaled to [-2, 1] per episode (stand-in,
+    docs/design.md)."""
     grad_clip_norm: float = 10.0
-    """Clip the global gradient norm to this value; <= 0 disables (stand-in, DESIGN.md)."""
+    """Clip the global gradient norm to this value; <= 0 disables (stand-in, docs/design.md)."""
     target_update_every: int = 5000
     """Learner updates between target syncs; 5000 updates = 2e4 decisions at the default
-    updates_per_decision (stand-in, DESIGN.md "~2e4 steps")."""
+    updates_per_decision (stand-in: the starting value "~2e4 steps", docs/design.md)."""
     tau: float = 1.0
-    """Target sync target <- tau*online + (1-tau)*target; 1 = hard copy (stand-in, DESIGN.md)."""
+    """Target sync target <- tau*online + (1-tau)*target; 1 = hard copy (stand-in,
+    docs/design.md)."""
     epsilon_start: float = 1.0
-    """Exploration rate at episode 0 (stand-in, DESIGN.md)."""
+    """Exploration rate at episode 0 (stand-in, docs/design.md)."""
     epsilon_end: float = 0.05
-    """Exploration rate after the decay (stand-in, DESIGN.md)."""
+    """Exploration rate after the decay (stand-in, docs/design.md)."""
     epsilon_decay_episodes: int = 5000
     """Training episodes of the linear epsilon decay: half of a 1e4-episode run; the paper's
     MPC agent converged after ~1e4 episodes (stand-in)."""
@@ -114,7 +119,7 @@ class DQNConfig:
     updates_per_decision: float = 0.25
     """Learner updates per new decision step stored; each update trains batch_size*seq_len
     = 128 steps, so each transition is replayed ~32 times (stand-in: keeps 1e4 episodes
-    under an hour, DESIGN.md section 5)."""
+    under an hour, docs/design.md "Performance budget")."""
     switch_margin: float = 0.0
     """Acting only (beyond the paper): keep the previous action while its Q is within this
     margin of the best allowed Q (hysteresis against dithering on tiny action gaps); 0 = the

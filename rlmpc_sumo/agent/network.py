@@ -42,20 +42,20 @@ _ACTIVATIONS = {"tanh": torch.tanh, "relu": torch.relu}
 
 @dataclass(frozen=True)
 class QNetConfig:
-    """Shape of the Q-network (paper, Fig. "Network"; widths are stand-ins, DESIGN.md)."""
+    """Shape of the Q-network (paper, Fig. "Network"; widths are stand-ins, docs/design.md)."""
 
     n_slots: int = 4
     """Number of observed-car slots (paper: up to four cars)."""
     n_features: int = 8
     """Features per slot: [p_e, v_e, a_e, delta_e, p_n, v_n, a_n, delta_n] (paper)."""
     hidden_1: int = 64
-    """Width of the first shared per-slot layer h1 (stand-in, DESIGN.md)."""
+    """Width of the first shared per-slot layer h1 (stand-in, docs/design.md)."""
     hidden_2: int = 64
-    """Width of the second shared per-slot layer h2 (stand-in, DESIGN.md)."""
+    """Width of the second shared per-slot layer h2 (stand-in, docs/design.md)."""
     hidden_3: int = 64
-    """Width of the merging layer h3 = act(sum_i W3i h2_i + b3) (stand-in, DESIGN.md)."""
+    """Width of the merging layer h3 = act(sum_i W3i h2_i + b3) (stand-in, docs/design.md)."""
     lstm_size: int = 64
-    """Hidden size of the LSTM layer h4 (stand-in, DESIGN.md)."""
+    """Hidden size of the LSTM layer h4 (stand-in, docs/design.md)."""
     n_actions: int = 6
     """Q-values: take way, give way, follow car slot 1..4 (paper)."""
     activation: str = "tanh"

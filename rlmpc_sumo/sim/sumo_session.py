@@ -8,7 +8,8 @@ So a second env in one process works (gymnasium's check_env, SyncVectorEnv), onl
 `SumoConfig.backend = "traci"` asks for TraCI always, which `gui = True` (sumo-gui,
 `rlmpc-sumo replay --gui`) needs: the libsumo wheel has no GUI (`libsumo.hasGUI()` is False).
 
-Facts this relies on (DESIGN.md section 3, pinned in tests/test_sumo_session.py):
+Facts this relies on (docs/design.md, "SUMO facts the code relies on"; pinned in
+tests/test_cosim.py):
 - speed mode 32 + setSpeed each step makes SUMO apply the commanded speed exactly and ignore
   right of way; with the default Euler update, position += v_new * dt;
 - libsumo holds ONE simulation per process and a second start silently resets the first, so
