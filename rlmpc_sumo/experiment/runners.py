@@ -3,9 +3,8 @@
 A reproduction (`protocol.py`) is a list of tasks (`tasks.py`): one per training run (train,
 then score its final and best checkpoints on the test episodes) and one per fixed-action
 baseline. A sweep is the same for every variant of a sweep file (`variants.variant_configs`:
-`[common]`,
-`[variants.NAME]` tables and/or a `[grid]` of dotted keys to lists), each variant in its own
-reproduction folder, then one table and curves across the variants.
+`[common]`, `[variants.NAME]` tables and/or a `[grid]` of dotted keys to lists), each variant
+in its own reproduction folder, then one table and curves across the variants.
 
 Backends (`--backend`):
 - `local`: `parallel` tasks side by side, each in its own process (its rollout workers are
