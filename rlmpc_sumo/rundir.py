@@ -3,7 +3,6 @@ results, so any number in a CSV can be traced back to the exact code and setting
 
 import dataclasses
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -49,6 +48,22 @@ def prepare_run_dir(path: Path, resume: bool = False) -> Path:
     return path
 
 
+def relative_path(path) -> str:
+    """`path` relative to the working folder when it is an absolute path under it, else as
+    given: records name paths as a user of a clone types them, never the machine's folders."""
+    p = Path(path)
+    if p.is_absolute() and p.is_relative_to(Path.cwd()):
+        return str(p.relative_to(Path.cwd()))
+    return str(path)
+
+
+def _command_arg(arg: str) -> str:
+    """A command-line argument with an absolute path under the working folder made relative
+    (also the value of `--option=/path`)."""
+    option, eq, value = arg.partition("=") if arg.startswith("--") else ("", "", arg)
+    return option + eq + relative_path(value) if value.startswith("/") else arg
+
+
 def write_run_info(
     path: Path, config, seed: int, extra: dict | None = None, name: str = "run.json"
 ) -> None:
@@ -56,10 +71,9 @@ def write_run_info(
     cfg = dataclasses.asdict(config) if dataclasses.is_dataclass(config) else config
     (Path(path) / "config.json").write_text(json.dumps(cfg, indent=2, sort_keys=True) + "\n")
     info = {
-        "command": " ".join([Path(sys.argv[0]).name] + sys.argv[1:]),
+        "command": " ".join([Path(sys.argv[0]).name] + [_command_arg(a) for a in sys.argv[1:]]),
         "seed": seed,
         "git_revision": git_revision(),
-        "cwd": os.getcwd(),
         **(extra or {}),
     }
     (Path(path) / name).write_text(json.dumps(info, indent=2) + "\n")

@@ -52,6 +52,8 @@ def evaluate(
     also turns its fallback back to "all"."""
     if episodes < 1:
         raise ConfigError(f"--episodes must be >= 1, got {episodes}")
+    if Path(checkpoint).is_absolute() and Path(checkpoint).is_relative_to(Path.cwd()):
+        checkpoint = Path(checkpoint).relative_to(Path.cwd())  # the records name no machine folder
     agent, train_cfg = load_policy(Path(checkpoint))
     env_cfg, dqn_cfg = _evaluation_configs(
         train_cfg, scenario, controller, switch_margin, infeasible_mask, infeasible_fallback
