@@ -3,7 +3,7 @@
 Episode K of an evaluation with seed S (`rlmpc-sumo evaluate --seed S`, or a reproduction's
 test set, seed 7) is re-run exactly: the same env config (the checkpoint's, with the same
 --scenario / --controller overrides), the same episode seed `episode_seed(S, K)` and the same
-greedy policy code (`train.workers.job_policy`). Without a checkpoint, `--ego` and
+greedy policy code (`rollout.workers.job_policy`). Without a checkpoint, `--ego` and
 `--action` replay a fixed action as `rlmpc-sumo simulate` / the reproduction baselines run it.
 Writes OUT/episode.gif (one frame before each decision and one of the end state),
 OUT/space_time.png (view/space_time.py), OUT/episode.csv (the per-step trace,
@@ -15,7 +15,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from rlmpc_sumo.errors import ConfigError
-from rlmpc_sumo.rundir import prepare_run_dir, write_run_info
+from rlmpc_sumo.rundir import prepare_run_dir, relative_path, write_run_info
 from rlmpc_sumo.view.frame import has_display
 
 
@@ -78,7 +78,7 @@ def replay(
         env_cfg = replace(env_cfg, sumo=replace(env_cfg.sumo, gui=True, backend="traci"))
     out = prepare_run_dir(Path(out))
     info = {
-        "checkpoint": None if checkpoint is None else str(checkpoint),
+        "checkpoint": None if checkpoint is None else relative_path(checkpoint),
         "episode": episode,
         "action": action,
         "env": env_cfg,

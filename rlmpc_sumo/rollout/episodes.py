@@ -77,7 +77,7 @@ class EpisodeResult:
     outcome: str
     episode_row: dict = field(default_factory=dict)
     trip_rows: list = field(default_factory=list)
-    diagnostics: dict = field(default_factory=dict)  # greedy episodes: see train/diagnostics.py
+    diagnostics: dict = field(default_factory=dict)  # greedy episodes: see rollout/diagnostics.py
 
 
 def run_episode(

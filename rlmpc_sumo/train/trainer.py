@@ -3,7 +3,7 @@ checkpoints and exact resume.
 
 The loop, top to bottom, one round at a time:
   1. at every `eval_every` episodes: `eval_episodes` greedy episodes on a fixed seed set ->
-     evals.csv with the learning diagnostics (train/diagnostics.py; the fixed actions are run
+     evals.csv with the learning diagnostics (rollout/diagnostics.py; the fixed actions are run
      once on the same episodes, eval_fixed_actions.csv) (+ best checkpoint by success rate);
   2. send the current weights and the next episodes (index k has seed episode_seed(seed, k)
      and epsilon epsilon_at(k)) to the workers; results come back in index order;
