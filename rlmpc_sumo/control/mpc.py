@@ -55,7 +55,7 @@ Backends (``backend``): "ipm", a Riccati-structured interior point compiled by n
 behind it (``qp_osqp.py``). Both answer the three problems; the plan is always the exact rollout
 of the backend's (clipped) jerks from ``x_0`` and is accepted only if it meets the hard limits to
 ``accept_tol`` (and, in step 3, the widened bounds). Agreement with an independent formulation
-on recorded problems: ``tests/test_mpc_fixture.py``. Timings: ``scripts/bench_mpc.py`` (and
+on recorded problems: ``tests/test_mpc_fixture.py``. Timings: ``scripts/bench/bench_mpc.py`` (and
 docs/design.md, "MPC solver").
 
 Fallback (no acceptable plan: possible only if the measured state already breaks the hard

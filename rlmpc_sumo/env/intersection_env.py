@@ -314,14 +314,16 @@ class IntersectionEnv(gym.Env):
         feasible = np.array([ok for ok, _ in answers])
         if not feasible.any():
             self.stats.infeasible_all += 1
-            return self._fallback_mask(mask, np.array([violation for _, violation in answers]))
+            return self.fallback_mask(mask, np.array([violation for _, violation in answers]))
         self.stats.infeasible_masked += int((feasible != mask).any())
         return feasible
 
-    def _fallback_mask(self, mask: np.ndarray, violations_m: np.ndarray) -> np.ndarray:
+    def fallback_mask(self, mask: np.ndarray, violations_m: np.ndarray) -> np.ndarray:
         """The mask when no allowed action is feasible, from each action's total bound
-        violation [m] (inf where not allowed): all allowed actions, or the least-violation one
-        (scripts/fallback_study.py overrides this to try other choices)."""
+        violation [m] (inf where not allowed): all allowed actions, or the least-violation one.
+        The extension point for other fallbacks: a subclass may override it
+        (scripts/studies/fallback_study.py does; `len(self.stats.actions)` is then the index of
+        the decision being made)."""
         if self.cfg.infeasible_fallback == "least_violation":
             least = np.zeros_like(mask)
             least[int(np.argmin(violations_m))] = True

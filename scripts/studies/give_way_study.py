@@ -6,7 +6,7 @@ condition (`mpc.terminal_braking`), and both. For each: success, collision and t
 of the fixed give-way action, and the share of collisions whose first decision already had
 p_crash = 1 (the hard problem was infeasible from the start: give way was the wrong action).
 
-    python scripts/give_way_study.py --scenario single --episodes 300 --seed 7 \
+    python scripts/studies/give_way_study.py --scenario single --episodes 300 --seed 7 \
         --config results/configs/mpc_exact_e10000.toml
 """
 

@@ -6,7 +6,7 @@ they are. For each margin: every checkpoint on the same test episodes (`rlmpc-su
 --switch-margin M`), pooled success / collision / timeout with 95% intervals and the median
 action switches per episode (issue 11's target: <= 2).
 
-    python scripts/hysteresis_study.py --out results/ablations/hysteresis \
+    python scripts/studies/hysteresis_study.py --out results/ablations/hysteresis \
         --margins 0,0.01,0.02,0.05 --seed 7 --episodes 300 \
         --checkpoints results/ablations/ttc3_gaps_lrdecay_e10000/runs/sm_single_s*/\
 checkpoints/final.pt

@@ -6,14 +6,14 @@ learner: K seeds are K times the training). If the seeds fail on different test 
 (`scripts/compare_agents.py`), their average may fail on fewer. One checkpoint alone gives its
 own greedy evaluation, episode for episode (tested).
 
-    python scripts/ensemble_study.py --out results/protocol_v2/ensemble/sm_single \
+    python scripts/studies/ensemble_study.py --out results/protocol_v2/ensemble/sm_single \
         --checkpoints results/protocol_v2/runs/sm_single_s*/checkpoints/final.pt
 
 Writes episodes.csv (the columns of `rlmpc-sumo evaluate`), summary.json and run.json into
 `--out`; test episodes: seed set 7, as `reproduce` scores its checkpoints. Several ensembles
 (e.g. one per seed) pooled, with the reproduce tables' two-level bootstrap interval:
 
-    python scripts/ensemble_study.py --pool results/protocol_v2/ensemble/sm_single_s*_best_final
+    python scripts/studies/ensemble_study.py --pool results/protocol_v2/ensemble/sm_single_s*_best_final
 """
 
 import argparse

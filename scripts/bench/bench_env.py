@@ -1,6 +1,6 @@
 """Benchmark: env control steps/s with the MPC ego and with the SM ego, in one run.
 
-    python scripts/bench_env.py [--episodes 40] [--scenario double]
+    python scripts/bench/bench_env.py [--episodes 40] [--scenario double]
 
 Two action policies: uniformly random over the allowed actions (many infeasible MPC problems)
 and always take way. Reports the median over episodes of control steps per wall second, and

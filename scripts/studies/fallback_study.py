@@ -1,6 +1,6 @@
 """When no action is feasible, is the least-violation action the one to take? Counterfactuals.
 
-    python scripts/fallback_study.py --checkpoint CKPT --scenario double --seed 2019 \\
+    python scripts/studies/fallback_study.py --checkpoint CKPT --scenario double --seed 2019 \\
         --episodes 300 --out results/protocol_v2/fallback_study/mpc_double_s1
 
 Runs the checkpoint's greedy episodes with the infeasible mask and the least-violation fallback
@@ -44,18 +44,15 @@ class FallbackStudyEnv(IntersectionEnv):
 
     def plan(self, rule: str = "least_violation", override: tuple[int, int] | None = None):
         """Set up the next episode's fallback choices (call before `reset`)."""
-        self.rule, self.override, self.decision, self.records = rule, override, -1, []
+        self.rule, self.override, self.records = rule, override, []
 
-    def _decision_mask(self) -> np.ndarray:
-        self.decision += 1
-        return super()._decision_mask()
-
-    def _fallback_mask(self, mask: np.ndarray, violations_m: np.ndarray) -> np.ndarray:
+    def fallback_mask(self, mask: np.ndarray, violations_m: np.ndarray) -> np.ndarray:
+        decision = len(self.stats.actions)  # decisions taken so far = this one's index
         choice = int(np.argmin(violations_m)) if self.rule == "least_violation" else TAKE_WAY
-        if self.override is not None and self.override[0] == self.decision:
+        if self.override is not None and self.override[0] == decision:
             choice = self.override[1]
         self.records.append(
-            {"decision": self.decision, "choice": choice, "violations_m": violations_m.copy()}
+            {"decision": decision, "choice": choice, "violations_m": violations_m.copy()}
         )
         only = np.zeros_like(mask)
         only[choice] = True

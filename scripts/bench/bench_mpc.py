@@ -8,7 +8,7 @@ p99 and max of ``MPCResult.solve_time_s`` (every solver call of the step, the pl
 included), the share of each phase, the fallbacks, and the per-problem time ratio to the
 default backend measured in the same run.
 
-    python scripts/bench_mpc.py --episodes 8 [--env default]
+    python scripts/bench/bench_mpc.py --episodes 8 [--env default]
 
 ``--env paper`` (the default of this script) is the paper's MPC (its give way, the stop point);
 ``--env default`` the MPC of `train` / `reproduce` (the safe give way, the braking terminal

@@ -1,7 +1,7 @@
 """Benchmark: co-simulation steps/s with four background cars and a scripted ego, and the
 per-episode reset cost (remove + re-add cars, vs a full simulation.load).
 
-    python scripts/bench_cosim.py [--runs 7] [--steps 3000]
+    python scripts/bench/bench_cosim.py [--runs 7] [--steps 3000]
 """
 
 import argparse
