@@ -3,7 +3,8 @@ workers, and the wall time of an N-episode run extrapolated to 10,000 episodes.
 
     python scripts/bench/bench_train.py --controller mpc --episodes 200 --workers 1 2
     python scripts/bench/bench_train.py --controller mpc --episodes 1000 --workers 2   # the 1k run
-    python scripts/bench/bench_train.py --controller sm --episodes 300 --workers 1 --ensemble-size 1 3
+    python scripts/bench/bench_train.py --controller sm --episodes 300 --workers 1 \
+        --ensemble-size 1 3
 
 Evaluation is switched off (eval_every > episodes) so only training is timed. Numbers come
 from timing.json, which the trainer writes: rollout time (workers busy, learner waiting) and

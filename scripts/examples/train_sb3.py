@@ -1,6 +1,7 @@
 """Train a Stable-Baselines3 agent on the env: a client example (needs `pip install -e ".[sb3]"`).
 
-    python scripts/examples/train_sb3.py --algo maskable_ppo --timesteps 20000 --envs 2 --out runs/ppo
+    python scripts/examples/train_sb3.py --algo maskable_ppo --timesteps 20000 --envs 2 \
+        --out runs/ppo
     python scripts/examples/train_sb3.py --algo dqn --timesteps 20000 --out runs/sb3_dqn
 
 - maskable_ppo (sb3-contrib): the env's action masks (`IntersectionEnv.action_masks()`, int8)

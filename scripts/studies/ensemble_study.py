@@ -13,7 +13,8 @@ Writes episodes.csv (the columns of `rlmpc-sumo evaluate`), summary.json and run
 `--out`; test episodes: seed set 7, as `reproduce` scores its checkpoints. Several ensembles
 (e.g. one per seed) pooled, with the reproduce tables' two-level bootstrap interval:
 
-    python scripts/studies/ensemble_study.py --pool results/protocol_v2/ensemble/sm_single_s*_best_final
+    python scripts/studies/ensemble_study.py \
+        --pool results/protocol_v2/ensemble/sm_single_s*_best_final
 """
 
 import argparse
