@@ -17,9 +17,12 @@ def from_dict(cls, data: dict, where: str = "config"):
 
     A key missing from `data` takes the field's default, unless the class lists it in
     ``LEGACY_VALUES``: the value that reproduces how configs saved before the field existed
-    behaved (a changed behaviour behind a new field must not change old runs)."""
+    behaved (a changed behaviour behind a new field must not change old runs). A key the class
+    lists in ``RETIRED_KEYS`` (a removed field no live behaviour read) is dropped."""
     if not isinstance(data, dict):
         raise ConfigError(f"{where}: expected a mapping, got {type(data).__name__}")
+    retired = getattr(cls, "RETIRED_KEYS", ())
+    data = {name: value for name, value in data.items() if name not in retired}
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - names)

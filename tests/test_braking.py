@@ -1,10 +1,18 @@
 """The shortest stop under the MPC's limits, and the MPC terminal condition built on it."""
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from rlmpc_sumo.control.braking import braking_distance, shortest_stop
+from rlmpc_sumo.config import from_dict
+from rlmpc_sumo.control.braking import shortest_stop
 from rlmpc_sumo.control.mpc import MPCConfig, MPCController
+from rlmpc_sumo.env.intersection_env import EnvConfig, validate_config
+from rlmpc_sumo.errors import ConfigError
+from rlmpc_sumo.train.evaluate import evaluate
+from rlmpc_sumo.train.trainer import load_run_config
 from rlmpc_sumo.vehicle.kinematics import EgoModel, EgoState
 
 J, A_MIN = 10.0, -5.0
@@ -20,17 +28,11 @@ def simulated_stop(v, a, dt=1e-4):
     return s
 
 
-@pytest.mark.parametrize("v, a", [(27.2, 0.0), (30.0, 5.0), (12.0, -3.0), (4.0, -5.0), (3.0, 2.0)])
-def test_braking_distance_matches_a_simulated_stop(v, a):
-    # a ramp that ends below 2.5 m/s is cut at 2.5 m/s (3.0, 2.0: 2 cm short)
-    assert braking_distance(v, a, J, A_MIN) == pytest.approx(simulated_stop(v, a), abs=3e-2)
-
-
-def test_braking_distance_reduces_to_the_stop_point_below_the_viability_speed():
-    assert braking_distance(2.0, -4.0, J, A_MIN) == pytest.approx(2.0 / 2.0)
-    assert braking_distance(0.0, 0.0, J, A_MIN) == 0.0
+def test_shortest_stop_reduces_to_the_stop_point_on_the_viability_line():
+    assert shortest_stop(2.0, -4.0, J, A_MIN)[0] == pytest.approx(2.0 / 2.0)
+    assert shortest_stop(0.0, 0.0, J, A_MIN)[0] == 0.0
     # 27 m/s: the stop point v / c charges 13.6 m, the real stop takes 81 m
-    assert braking_distance(27.2, 0.0, J, A_MIN) == pytest.approx(81.4, abs=0.1)
+    assert shortest_stop(27.2, 0.0, J, A_MIN)[0] == pytest.approx(81.4, abs=0.1)
 
 
 STATES = [(27.2, 0.0), (30.0, 5.0), (12.0, -3.0), (4.0, -5.0), (3.0, 2.0), (2.0, 3.0), (1.0, 0.0)]
@@ -38,7 +40,7 @@ STATES = [(27.2, 0.0), (30.0, 5.0), (12.0, -3.0), (4.0, -5.0), (3.0, 2.0), (2.0,
 
 @pytest.mark.parametrize("v, a", STATES)
 def test_shortest_stop_matches_a_simulated_stop(v, a):
-    # unlike braking_distance it also ramps down below 2.5 m/s: (2, 3) takes 2.40 m, not 1
+    # it also ramps down below 2.5 m/s: (2, 3) takes 2.40 m, not the stop point's 1
     expected = pytest.approx(simulated_stop(v, a), rel=5e-5, abs=1e-3)
     assert shortest_stop(v, a, J, A_MIN)[0] == expected
 
@@ -57,18 +59,18 @@ def test_shortest_stop_is_convex_with_the_gradient_it_reports():
             fd_v = shortest_stop(v + h, a, J, A_MIN)[0] - shortest_stop(v - h, a, J, A_MIN)[0]
             fd_a = shortest_stop(v, a + h, J, A_MIN)[0] - shortest_stop(v, a - h, J, A_MIN)[0]
             assert (fd_v / (2 * h), fd_a / (2 * h)) == pytest.approx((d_v, d_a), abs=1e-6)
-    # continuous at 2.5 m/s, where braking_distance jumps
+    # continuous at 2.5 m/s, where the viability line starts to limit the braking
     assert shortest_stop(2.5 - 1e-9, 5.0, J, A_MIN)[0] == pytest.approx(
         shortest_stop(2.5 + 1e-9, 5.0, J, A_MIN)[0], abs=1e-6
     )
 
 
-def closed_loop_stop(terminal_braking: bool, gap_m: float, steps: int = 240, rule: str = "grow"):
+def closed_loop_stop(terminal_braking: bool, gap_m: float, steps: int = 240):
     """Ego at 27 m/s, a line it may not pass held over the whole horizon, 8 s closed loop.
     Returns (final state, line, p_crash steps, solves)."""
-    cfg = MPCConfig(terminal_braking=terminal_braking, braking_rule=rule)
+    cfg = MPCConfig(terminal_braking=terminal_braking)
     mpc = MPCController(cfg, 30.0)
-    line = braking_distance(27.0, 0.0, J, A_MIN) + gap_m
+    line = shortest_stop(27.0, 0.0, J, A_MIN)[0] + gap_m
     ego = EgoModel(cfg.dt_s, EgoState(0.0, 27.0, 0.0))
     lower = np.full(cfg.horizon + 1, -np.inf)
     upper = np.r_[np.inf, np.full(cfg.horizon, line)]
@@ -81,9 +83,8 @@ def closed_loop_stop(terminal_braking: bool, gap_m: float, steps: int = 240, rul
     return ego.state, line, crashes, solves
 
 
-@pytest.mark.parametrize("rule", ["grow", "tangent"])
-def test_terminal_braking_stops_before_a_line_the_stop_point_runs_over(rule):
-    state, line, crashes, _ = closed_loop_stop(terminal_braking=True, gap_m=1.0, rule=rule)
+def test_terminal_braking_stops_before_a_line_the_stop_point_runs_over():
+    state, line, crashes, _ = closed_loop_stop(terminal_braking=True, gap_m=1.0)
     assert crashes == 0 and state.position_m <= line + 1e-3 and state.speed_mps < 0.1
     # the paper's terminal condition keeps speed too long: infeasible later, over the line
     state, line, crashes, _ = closed_loop_stop(terminal_braking=False, gap_m=1.0)
@@ -93,20 +94,19 @@ def test_terminal_braking_stops_before_a_line_the_stop_point_runs_over(rule):
 def test_tangent_rule_keeps_its_margin_and_solves_once_per_step():
     # the bound at N is charged braking_tol_m (1 cm) more than the continuous-time stop: the
     # 33 ms plans lose ~3 mm of it where the braking meets the viability line
-    state, line, crashes, solves = closed_loop_stop(True, gap_m=1.0, rule="tangent")
+    state, line, crashes, solves = closed_loop_stop(True, gap_m=1.0)
     assert line - 0.015 <= state.position_m <= line - 0.005 and crashes == 0
     assert solves <= 240 + 3  # re-solves only while the first guess is the measured state
 
 
 def test_terminal_braking_reports_a_line_closer_than_the_shortest_stop_at_once():
-    for rule in ("grow", "tangent"):
-        _, _, crashes, _ = closed_loop_stop(terminal_braking=True, gap_m=-0.5, steps=1, rule=rule)
-        assert crashes == 1
+    _, _, crashes, _ = closed_loop_stop(terminal_braking=True, gap_m=-0.5, steps=1)
+    assert crashes == 1
     _, _, crashes, _ = closed_loop_stop(terminal_braking=False, gap_m=-0.5, steps=1)
     assert crashes == 0  # the stop point alone does not see it yet
 
 
-def _stops_beyond_the_line(braking_rule: str) -> tuple[int, int, float]:
+def _stops_beyond_the_line() -> tuple[int, int, float]:
     """(feasible steps, feasible steps whose plan cannot stop before the bound at N, share of
     the steps with a finite bound at N solved more than once): the MPC ego under random
     actions, double crossing, episode seed 3 (it has such steps)."""
@@ -116,8 +116,7 @@ def _stops_beyond_the_line(braking_rule: str) -> tuple[int, int, float]:
     from rlmpc_sumo.train.trainer import chosen_env
 
     cfg = chosen_env()
-    mpc_cfg = replace(cfg.mpc, braking_rule=braking_rule)
-    env = IntersectionEnv(replace(cfg, scenario="double", controller="mpc", mpc=mpc_cfg))
+    env = IntersectionEnv(replace(cfg, scenario="double", controller="mpc"))
     ctrl_solve, seen, solves = MPCController.solve, [], []
 
     def solve(self, x0, lower, upper):
@@ -126,8 +125,7 @@ def _stops_beyond_the_line(braking_rule: str) -> tuple[int, int, float]:
             solves.append(r.solves)
         if np.isfinite(upper[-1]) and not r.p_crash:
             v, a = r.speeds_mps[-1], r.accels_mps2[-1]
-            stop = shortest_stop if braking_rule == "tangent" else braking_distance
-            reach = r.positions_m[-1] + max(np.ravel(stop(v, a, J, A_MIN))[0], v / 2.0)
+            reach = r.positions_m[-1] + max(shortest_stop(v, a, J, A_MIN)[0], v / 2.0)
             seen.append(reach - upper[-1])
         return r
 
@@ -144,23 +142,62 @@ def _stops_beyond_the_line(braking_rule: str) -> tuple[int, int, float]:
         MPCController.solve = ctrl_solve
         env.close()
     over = np.asarray(seen) > MPCConfig().braking_tol_m + 1e-3
-    cap = MPCConfig().tangent_iters if braking_rule == "tangent" else MPCConfig().braking_iters
-    assert 1 <= min(solves) and max(solves) <= cap
+    assert 1 <= min(solves) and max(solves) <= MPCConfig().tangent_iters
     return len(seen), int(over.sum()), float(np.mean(np.asarray(solves) > 1))
 
 
-def test_grown_braking_charge_never_leaves_a_feasible_plan_unable_to_stop():
-    feasible, unable, resolved = _stops_beyond_the_line("grow")
+def test_tangent_rule_never_leaves_a_feasible_plan_unable_to_stop():
+    feasible, unable, resolved = _stops_beyond_the_line()
     assert feasible >= 10 and unable == 0
-    # the rule before it alternates on some steps and may end on the plan that cannot stop;
-    # guessing at its end (not one step past it) also re-solves more often
-    feasible, unable, resolved_before = _stops_beyond_the_line("fixed_point")
-    assert feasible >= 10 and unable >= 1
-    assert resolved < resolved_before
+    assert resolved < 0.05  # 2.2 % of this episode's steps with a bound at N were re-solved
 
 
-def test_tangent_rule_never_leaves_a_feasible_plan_unable_to_stop_and_re_solves_less():
-    feasible, unable, resolved = _stops_beyond_the_line("tangent")
-    assert feasible >= 10 and unable == 0
-    _, _, resolved_grow = _stops_beyond_the_line("grow")
-    assert resolved < resolved_grow
+# the braking rules "grow" and "fixed_point" were retired; 71f6c18 is the last commit with them
+RESULTS = Path(__file__).resolve().parents[1] / "results"
+RETIRED = r"mpc\.braking_rule '(grow|fixed_point)' .*was retired.*`git checkout 71f6c18`"
+
+
+@pytest.mark.parametrize("rule", ["grow", "fixed_point"])
+def test_a_retired_braking_rule_is_a_config_error_that_names_the_commit(rule):
+    cfg = MPCConfig(terminal_braking=True, braking_rule=rule)
+    with pytest.raises(ConfigError, match=RETIRED.replace("(grow|fixed_point)", rule)):
+        MPCController(cfg, 20.0)
+    with pytest.raises(ConfigError, match=RETIRED):
+        validate_config(EnvConfig(controller="mpc", mpc=cfg))
+    with pytest.raises(ConfigError, match="braking_rule must be 'tangent'"):
+        from_dict(MPCConfig, {"braking_rule": "gorw"}, "f.json: mpc")
+
+
+@pytest.mark.parametrize(
+    "run, rule",
+    [
+        ("confirm_mpc_ensemble/runs/mpc_single_s1", "grow"),
+        ("protocol_v2/runs/mpc_double_s1", "fixed_point"),  # saved without braking_rule
+    ],
+)
+def test_a_committed_run_made_with_a_retired_rule_fails_with_the_commit(run, rule, tmp_path):
+    cfg = load_run_config(RESULTS / run)  # the record loads, as saved
+    assert (cfg.env.controller, cfg.env.mpc.terminal_braking) == ("mpc", True)
+    assert cfg.env.mpc.braking_rule == rule  # not mapped onto "tangent"
+    with pytest.raises(ConfigError, match=RETIRED):
+        validate_config(cfg.env)  # train --resume, simulate, the env
+    with pytest.raises(ConfigError, match=RETIRED):  # its checkpoint's stored config
+        evaluate(RESULTS / run / "checkpoints/final.pt", tmp_path / "eval", episodes=1)
+    assert not (tmp_path / "eval").exists()
+
+
+@pytest.mark.parametrize(
+    "run",
+    [
+        "protocol_v2/runs/sm_double_s1",  # the SM ego never ran the MPC
+        "ablations/ttc3_gaps_lrdecay_ensemble3_e10000/runs/sm_single_s1",  # SM, "grow"
+        "mpc_exact_e10000/runs/mpc_single_s1",  # terminal_braking false: the rule had no effect
+    ],
+)
+def test_a_committed_run_on_which_the_retired_rule_had_no_effect_still_loads(run):
+    cfg = load_run_config(RESULTS / run)
+    assert cfg.env.controller == "sm" or not cfg.env.mpc.terminal_braking
+    validate_config(cfg.env)
+    saved = json.loads((RESULTS / run / "config.json").read_text())["env"]["mpc"]
+    assert saved.get("braking_iters", 3) == 3  # the SM runs saved it: a removed field, dropped
+    assert not hasattr(cfg.env.mpc, "braking_iters")

@@ -9,38 +9,13 @@ then brake at ``a_min``, and covers about ``v^2 / (2 |a_min|)``: 74 m more than 
 27 m/s. A give-way plan that respects only ``v_N / c`` keeps its speed and meets the line too fast
 to stop a few decisions later (docs/design.md, "MPC give way").
 
-`braking_distance` is that shortest stop: jerk ``-j_max`` until ``a = a_min`` (time-optimal and
-distance-optimal under these box limits), ``a_min`` down to ``v = 2.5`` m/s, then the viability
-line. Continuous time; the MPC's 33 ms steps differ from it by centimetres, and a ramp that
-reaches 2.5 m/s before a_min is cut there (up to 2 cm short, tests/test_braking.py).
+`shortest_stop` is that shortest stop and its gradient: jerk ``-j_max`` until the braking meets
+the floor ``max(a_min, -c v)`` (time-optimal and distance-optimal under these box limits), then
+that floor down to a stop. Continuous time; the MPC's 33 ms steps differ from it by millimetres
+(tests/test_braking.py).
 """
 
 import math
-
-
-def braking_distance(v_mps: float, a_mps2: float, j_max_mps3: float, a_min_mps2: float) -> float:
-    """[m] shortest distance to a stop from speed ``v`` and acceleration ``a``.
-
-    ``a_min_mps2 < 0`` and ``j_max_mps3 > 0`` are the MPC's limits; the state is assumed viable
-    (``a >= a_min`` and ``a >= -c v`` with ``c = j_max / |a_min|``), as every MPC plan is.
-    """
-    am = -a_min_mps2
-    c = j_max_mps3 / am  # [1/s] slope of the viability line a = -c v
-    v_line = am / c  # [m/s] below this speed the viability line, not a_min, limits braking
-    v = max(float(v_mps), 0.0)
-    if v <= v_line:
-        return v / c
-    a = max(float(a_mps2), a_min_mps2)
-    t1 = (a + am) / j_max_mps3  # [s] ramp of the braking up to a_min
-    v1 = v + a * t1 - 0.5 * j_max_mps3 * t1**2
-    if v1 <= v_line:  # the ramp ends below v_line: stop the ramp where v reaches v_line
-        # v + a t - j t^2 / 2 = v_line, the root in [0, t1]
-        disc = a * a + 2.0 * j_max_mps3 * (v - v_line)
-        t1 = (a + math.sqrt(disc)) / j_max_mps3
-        v1 = v_line
-    s1 = v * t1 + 0.5 * a * t1**2 - j_max_mps3 * t1**3 / 6.0
-    s2 = (v1**2 - v_line**2) / (2.0 * am)
-    return s1 + s2 + v_line / c
 
 
 def shortest_stop(
@@ -48,10 +23,10 @@ def shortest_stop(
 ) -> tuple[float, float, float]:
     """[m] the shortest stop from ``(v, a)`` and its gradient ``(d, dd/dv [s], dd/da [s^2])``.
 
-    The braking rule ``"tangent"`` (``mpc.py``) uses it: unlike `braking_distance` it also ramps
-    the braking up when it starts below 2.5 m/s above the viability line (`braking_distance`
-    charges ``v / c`` there, and jumps by up to 3.3 m at 2.5 m/s). The braking ramps at
-    ``-j_max`` until it meets the floor ``max(a_min, -c v)``: either ``a_min`` at a speed
+    The braking rule ``"tangent"`` (``mpc.py``) uses it. It also ramps the braking up when it
+    starts below 2.5 m/s above the viability line (the stop point ``v / c`` alone is short
+    there, by up to 3.3 m at 2.5 m/s). The braking ramps at ``-j_max`` until it meets the
+    floor ``max(a_min, -c v)``: either ``a_min`` at a speed
     ``v1 >= 2.5`` m/s (then ``a_min`` down to 2.5 m/s, then the line), or the line
     ``a = -c v`` itself (then the line, ``v / c``). Continuous and convex over the viable set
     ``a >= max(a_min, -c v)`` (checked on a grid, tests/test_braking.py): every tangent plane

@@ -60,7 +60,7 @@ class ControlOutput:
     plan_positions_m: np.ndarray | None = None  # [m] MPC plan p_0..p_N (MPC only; for views)
     lower_m: np.ndarray | None = None  # [m] the action's lower position bounds k = 0..N (MPC)
     upper_m: np.ndarray | None = None  # [m] the action's upper position bounds k = 0..N (MPC)
-    solves: int = 0  # MPC p_crash-rule solves this step (terminal_braking: up to braking_iters)
+    solves: int = 0  # MPC p_crash-rule solves this step (terminal_braking: up to tangent_iters)
 
 
 @dataclass

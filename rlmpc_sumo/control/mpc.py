@@ -18,10 +18,9 @@ Tram et al., ITSC 2019. Problem (paper eq. 2): minimise
   viability line the car still covers ``v / c`` after the horizon. Without it a give-way plan ends
   at the line still creeping and the receding horizon then crosses it by up to ~1 mm. ``v / c``
   is the real remaining distance only below 2.5 m/s; ``terminal_braking`` (beyond the paper)
-  lowers the bound at N by the rest of the shortest stop (``braking.py``), evaluated where the
-  previous plan predicts this horizon's end and re-evaluated at the new plan's (``_solve_rule``),
-  or (``braking_rule = "tangent"``) puts ``p_N`` plus a tangent plane of the shortest stop under
-  the bound at N, which moves with the plan's end state (``_solve_tangent``).
+  puts ``p_N`` plus a tangent plane of the shortest stop (``braking.py``) under the bound at N,
+  which moves with the plan's end state (``_solve_tangent``). Its earlier braking rules "grow"
+  and "fixed_point" were retired (``check_braking_rule``; commit 71f6c18 still runs them).
 
 p_crash and the executed plan (``p_crash_rule = "exact"``)
 -------------------------------------------------------
@@ -75,15 +74,18 @@ from typing import ClassVar
 
 import numpy as np
 
-from rlmpc_sumo.control.braking import braking_distance, shortest_stop
+from rlmpc_sumo.control.braking import shortest_stop
 from rlmpc_sumo.control.plan_check import bound_violations, rollout_check
 from rlmpc_sumo.control.qp_osqp import OsqpBackend
-from rlmpc_sumo.errors import ControllerError
+from rlmpc_sumo.errors import ConfigError, ControllerError
 from rlmpc_sumo.vehicle.kinematics import triple_integrator
 
 BACKENDS = ("ipm", "osqp")
-BRAKING_RULES = ("grow", "fixed_point", "tangent")
+BRAKING_RULES = ("tangent",)
 P_CRASH_RULES = ("exact", "slack")
+# braking rules of terminal_braking that were removed, and the last commit that runs them
+RETIRED_BRAKING_RULES = ("grow", "fixed_point")
+RETIRED_AT = "71f6c18"
 
 
 @dataclass
@@ -127,13 +129,13 @@ class MPCConfig:
     terminal_stop_distance: bool = True  # upper bound at N on p_N + v_N / c (see docstring)
     terminal_braking: bool = False  # the bound at N also charges the braking distance above
     # the viability line (braking.py), guessed from the previous plan (beyond the paper)
-    braking_iters: int = 3  # terminal_braking, "grow" / "fixed_point": solves per step at most
-    braking_tol_m: float = 0.01  # [m] terminal_braking: re-solve when the charge is off by more
-    # ("tangent": also the bound at N's extra charge and the tolerance it counts as met within)
-    braking_rule: str = "grow"  # terminal_braking: "grow" (re-solve only while the plan needs a
-    # larger charge), "fixed_point" (while the charge moves either way; the rule before it) or
-    # "tangent" (the bound at N on a tangent plane of the shortest stop, `_solve_tangent`)
-    tangent_iters: int = 6  # braking rule "tangent": solves per step at most (1 on 99.5 % of
+    braking_tol_m: float = 0.01  # [m] terminal_braking: the bound at N's extra charge, the
+    # tolerance it counts as met within, and how far the plan's stop may pass its tangent's
+    braking_rule: str = "tangent"  # terminal_braking: the bound at N on a tangent plane of the
+    # shortest stop (`_solve_tangent`), the one live rule; the key stays for the configs that
+    # name it. "grow" / "fixed_point" were retired: a config that ran one is a ConfigError
+    # (`check_braking_rule`), one that did not (terminal_braking false, or the SM ego) loads
+    tangent_iters: int = 6  # terminal_braking: solves per step at most (1 on 99.5 % of
     # the steps of random-action double-crossing episodes, at most 4 measured)
     use_clarabel: bool = True  # "osqp" backend: clarabel when OSQP's answer is not certified
     clarabel_tol: float = 1e-8  # clarabel tol_gap_abs = tol_gap_rel = tol_feas
@@ -142,29 +144,44 @@ class MPCConfig:
     inaccurate_tol: float = 1e-4  # "osqp", last resort before the fallback: an unpolished OSQP
     # plan whose rollout breaks the hard limits by at most this (if clarabel fails too)
 
-    # configs saved before these fields existed ran OSQP and the slack rule
+    # what configs saved before these fields existed ran (config.from_dict)
     LEGACY_VALUES: ClassVar[dict] = {
+        # OSQP + clarabel and the slack p_crash: full_e10000, confirm_mpc_single, the learner
+        # ablations up to ttc3_gaps_e10000 (both still run, for them)
         "backend": "osqp",
         "p_crash_rule": "slack",
+        # the paper-derived stop point only: the same folders, mpc_exact_e10000, ttc3_gaps_*
         "terminal_braking": False,
+        # the rule before "grow": with terminal_braking (protocol_v2's MPC runs) a retired rule,
+        # so those fail in check_braking_rule instead of becoming "tangent"; without it a record
         "braking_rule": "fixed_point",
     }
+    # fields removed with the retired braking rules (nothing live read them): a saved config's
+    # value is dropped on load (config.from_dict)
+    RETIRED_KEYS: ClassVar[tuple[str, ...]] = ("braking_iters",)
 
     def __post_init__(self):
-        if self.braking_iters < 1 or self.tangent_iters < 1 or self.braking_tol_m <= 0:
-            raise ValueError(
-                "mpc.braking_iters and mpc.tangent_iters must be >= 1 and mpc.braking_tol_m > 0"
-            )
-        if self.braking_rule not in BRAKING_RULES:
-            raise ValueError(
-                f"mpc.braking_rule must be one of {BRAKING_RULES}, got {self.braking_rule!r}"
-            )
+        if self.tangent_iters < 1 or self.braking_tol_m <= 0:
+            raise ValueError("mpc.tangent_iters must be >= 1 and mpc.braking_tol_m > 0")
+        if self.braking_rule not in BRAKING_RULES + RETIRED_BRAKING_RULES:
+            raise ValueError(f"mpc.braking_rule must be 'tangent', got {self.braking_rule!r}")
         if self.backend not in BACKENDS:
             raise ValueError(f"mpc.backend must be one of {BACKENDS}, got {self.backend!r}")
         if self.p_crash_rule not in P_CRASH_RULES:
             raise ValueError(
                 f"mpc.p_crash_rule must be one of {P_CRASH_RULES}, got {self.p_crash_rule!r}"
             )
+
+
+def check_braking_rule(cfg: MPCConfig) -> None:
+    """ConfigError if `cfg` runs a retired braking rule: ``terminal_braking`` with
+    ``braking_rule`` "grow" or "fixed_point" (a config without the key ran "fixed_point").
+    Without ``terminal_braking`` the rule was never used and such a config runs as it did."""
+    if cfg.terminal_braking and cfg.braking_rule in RETIRED_BRAKING_RULES:
+        raise ConfigError(
+            f"mpc.braking_rule {cfg.braking_rule!r} (with mpc.terminal_braking = true) was "
+            f"retired; results made with it are reproduced by `git checkout {RETIRED_AT}`"
+        )
 
 
 @dataclass
@@ -187,7 +204,7 @@ class MPCResult:
     cost: float  # paper eq. 2 of the plan, without the slack penalty (nan for the fallback)
     iterations: int  # solver iterations, all phases
     polished: bool  # True if the plan is OSQP's polished, certified answer
-    solves: int = 1  # p_crash-rule solves this step (terminal_braking: up to braking_iters)
+    solves: int = 1  # p_crash-rule solves this step (terminal_braking: up to tangent_iters)
     terminal_gap_m: float = 0.0  # [m] braking rule "tangent": how far the plan's shortest stop
     # ends beyond the bound at N when its solves ran out (0: it can stop in time)
 
@@ -224,6 +241,7 @@ class MPCController:
             raise ControllerError(f"MPC horizon must be >= 2, got {cfg.horizon}")
         if not cfg.a_min_mps2 < 0 < cfg.a_max_mps2 or cfg.j_max_mps3 <= 0 or cfg.v_max_mps <= 0:
             raise ControllerError("MPC limits must satisfy a_min < 0 < a_max, j_max > 0, v_max > 0")
+        check_braking_rule(cfg)
         self.cfg = cfg
         n = cfg.horizon
         self.n = n
@@ -287,7 +305,7 @@ class MPCController:
             return result
         self._plan_jerks = plan.jerks
         self._steps_since_plan = 0
-        self._terminal_va = self._end_guess(plan)
+        self._terminal_va = (float(plan.speeds[-1]), float(plan.accels[-1]))
         return MPCResult(
             jerk_mps3=float(plan.jerks[0]),
             positions_m=plan.positions,
@@ -310,50 +328,14 @@ class MPCController:
         )
 
     def _solve_rule(self, x0, lower, upper) -> tuple[_Outcome, np.ndarray, int]:
-        """The p_crash rule's outcome, the upper bounds it met and the solves it took. With
-        ``terminal_braking`` the bound at N is lowered by the braking distance the stop point
-        does not charge (the *charge*), evaluated where the previous plan predicts this
-        horizon's end (`_end_guess`), then at the new plan's end (at most ``braking_iters``
-        solves):
-
-        * ``"grow"``: again with the plan's own charge while it needs more than it was charged
-          (by more than ``braking_tol_m``), or while it is infeasible and was charged more than
-          it needs (the smaller charge may be feasible). If the solves run out, the last plan
-          that can stop in time is executed. So every executed plan with p_crash = 0 can stop
-          before the bound at N, and a feasible step is not reported infeasible because its
-          guess over-charged it.
-        * ``"fixed_point"`` (the rule before it): again while the charge moves either way.
-          On some steps it alternates between a plan that stops (charge 0) and one that does
-          not (charge ~40 m) and may end on the one that does not, even with p_crash = 0
-          (tests/test_braking.py)."""
+        """The p_crash rule's outcome, the upper bounds it met and the solves it took (with
+        ``terminal_braking`` and a finite bound at N: `_solve_tangent`)."""
         cfg = self.cfg
         rule = self._solve_slack_rule if cfg.p_crash_rule == "slack" else self._solve_exact
         if not (cfg.terminal_braking and np.isfinite(upper[-1])):
             self._set_terminal_row(self._stop_w, 0.0, cfg.feasibility_tol_m)
             return rule(x0, lower, upper), upper, 1
-        if cfg.braking_rule == "tangent":
-            return self._solve_tangent(rule, x0, lower, upper)
-        va = self._terminal_va if self._terminal_va is not None else (x0[1], x0[2])
-        shift = self._braking_beyond_stop_point(*va)
-        last_infeasible = self._last_infeasible
-        tol, grow = cfg.braking_tol_m, cfg.braking_rule == "grow"
-        safe = None  # "grow": the last outcome whose plan can stop in time
-        for solves in range(1, cfg.braking_iters + 1):
-            up = upper.copy()
-            up[-1] -= shift
-            self._last_infeasible = last_infeasible
-            out = rule(x0, lower, up)
-            if out.plan is None:
-                return out, up, solves
-            need = self._braking_beyond_stop_point(out.plan.speeds[-1], out.plan.accels[-1])
-            if not grow and abs(need - shift) <= tol:
-                return out, up, solves
-            if grow and need <= shift + tol:
-                safe = (out, up)
-                if not (out.p_crash and need < shift - tol):
-                    return out, up, solves
-            shift = need
-        return (*(safe or (out, up)), solves)
+        return self._solve_tangent(rule, x0, lower, upper)
 
     def _solve_tangent(self, rule, x0, lower, upper) -> tuple[_Outcome, np.ndarray, int]:
         """Braking rule "tangent": the bound at N holds ``p_N + d(v_N, a_N)``, the shortest stop
@@ -367,15 +349,15 @@ class MPCController:
         tangent moves to the plan's end, at most ``tangent_iters`` solves. If they run out, the
         last plan is executed with p_crash = 1 (no plan was shown to stop in time) and
         `MPCResult.terminal_gap_m` says by how much it cannot stop. The first tangent is at
-        `_end_guess` (the previous plan one step past its end).
+        the previous plan's end state (the measured state when there is none).
 
         ``d`` is continuous-time: a plan of 33 ms steps cannot follow the switch from ``a_min``
         to the viability line exactly and loses about 3 mm against it. The bound at N is
-        therefore charged ``braking_tol_m`` (1 cm) more and counts as met within that much (as
-        "grow" accepts a charge that short), the other bounds within ``feasibility_tol_m``: a
-        plan braking as hard as it may keeps the bound, the optimiser cannot creep into the
-        tolerance (the closed-loop stop in tests/test_braking.py ends 0.5-1.5 cm before its
-        line), and p_crash = 1 still means that no plan's tangent stop ends before the bound."""
+        therefore charged ``braking_tol_m`` (1 cm) more and counts as met within that much, the
+        other bounds within ``feasibility_tol_m``: a plan braking as hard as it may keeps the
+        bound, the optimiser cannot creep into the tolerance (the closed-loop stop in
+        tests/test_braking.py ends 0.5-1.5 cm before its line), and p_crash = 1 still means that
+        no plan's tangent stop ends before the bound."""
         cfg = self.cfg
         v, a = self._terminal_va if self._terminal_va is not None else (x0[1], x0[2])
         last_infeasible = self._last_infeasible
@@ -445,23 +427,6 @@ class MPCController:
             status = "osqp-inaccurate" if plan is not None else status
         p_crash = plan is not None and bool(plan.violations.max() > cfg.slack_tol_m)
         return _Outcome(plan, p_crash, "soft", status, ans.iterations, ans.polished)
-
-    def _end_guess(self, plan: _Plan) -> tuple[float, float]:
-        """(v, a) where the next step's horizon ends if this plan is kept: one step past its end
-        with its last jerk held ("grow"), or its end itself ("fixed_point"). While braking the
-        charge drops ~1 m per step, so the end itself over-charges the next step."""
-        if self.cfg.braking_rule != "grow":
-            return float(plan.speeds[-1]), float(plan.accels[-1])
-        end = np.array([plan.positions[-1], plan.speeds[-1], plan.accels[-1]])
-        x = self._A @ end + self._B * plan.jerks[-1]
-        return max(float(x[1]), 0.0), float(x[2])
-
-    def _braking_beyond_stop_point(self, v: float, a: float) -> float:
-        """[m] braking distance from the end state ``(v, a)`` that the stop point
-        ``p_N + stop_w v_N`` does not charge (``terminal_braking``)."""
-        cfg = self.cfg
-        stop = braking_distance(v, a, cfg.j_max_mps3, cfg.a_min_mps2)
-        return max(stop - self._stop_w * v, 0.0)
 
     def _feasibility_start(self, plan, x0, lower, upper):
         """Where step 2 starts: the soft plan, or when step 1 was skipped the previous step's
@@ -583,8 +548,8 @@ def warm_up() -> None:
     that differ by ~1e-9 m from those of a process that loads them from the cache (numba sets
     the fast-math flags of inlined callees by compile order); closed loops carry that on. With
     a warm cache every run loads the same code, so a rerun repeats bit for bit."""
-    for rule in ("grow", "tangent"):
-        ctrl = MPCController(MPCConfig(terminal_braking=True, braking_rule=rule), 20.0)
+    for terminal_braking in (False, True):  # the stop point's fixed row, then the tangent's
+        ctrl = MPCController(MPCConfig(terminal_braking=terminal_braking), 20.0)
         lower = np.full(ctrl.n + 1, -np.inf)
         for line_m in (100.0, 30.0):  # feasible, then infeasible (least violation, widened)
             ctrl.reset()

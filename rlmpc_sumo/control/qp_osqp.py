@@ -147,9 +147,10 @@ class OsqpBackend:
         """The dynamics rows and one row block per bound; the sparsity never changes after."""
         cfg, n = self.cfg, self.n
         rows, cols, vals = [], [], []
-        # braking rule "tangent" moves the terminal row (`set_terminal_row`); other rules keep
-        # the matrix of the stop point (an extra stored zero changes clarabel's rounding)
-        tangent = cfg.terminal_braking and cfg.braking_rule == "tangent"
+        # terminal_braking (braking rule "tangent") moves the terminal row (`set_terminal_row`);
+        # without it the matrix of the stop point stays (an extra stored zero changes clarabel's
+        # rounding)
+        tangent = cfg.terminal_braking
 
         def add(r, c, v):
             rows.append(r)
@@ -244,9 +245,9 @@ class OsqpBackend:
 
     def set_terminal_row(self, w_v: float, w_a: float) -> None:
         """The upper bound at N holds ``p_N + w_v v_N + w_a a_N`` (OSQP and clarabel updated);
-        only with the braking rule "tangent", which sets up the entries."""
+        only with ``terminal_braking`` (braking rule "tangent"), which sets up the entries."""
         if self._terminal_idx is None:
-            raise ValueError('the terminal row moves only with mpc.braking_rule = "tangent"')
+            raise ValueError("the terminal row moves only with mpc.terminal_braking = true")
         data = self._Acon.data
         data[self._terminal_idx] = (w_v, w_a)
         self._AconT = self._Acon.T.tocsr()

@@ -45,7 +45,7 @@ from rlmpc_sumo.control.ego_controllers import (
     SMEgoConfig,
     check_action,
 )
-from rlmpc_sumo.control.mpc import MPCConfig
+from rlmpc_sumo.control.mpc import MPCConfig, check_braking_rule
 from rlmpc_sumo.env.observation import (
     ObservationConfig,
     action_mask,
@@ -115,6 +115,8 @@ def validate_config(cfg: EnvConfig) -> None:
         )
     if cfg.infeasible_mask and cfg.controller != "mpc":
         raise ConfigError("infeasible_mask needs the MPC ego (controller = 'mpc')")
+    if cfg.controller == "mpc":  # the SM ego never runs the MPC: its mpc settings are a record
+        check_braking_rule(cfg.mpc)
     if cfg.infeasible_fallback not in INFEASIBLE_FALLBACKS:
         raise ConfigError(
             f"unknown infeasible_fallback {cfg.infeasible_fallback!r}; choose from "

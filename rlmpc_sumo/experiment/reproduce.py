@@ -30,6 +30,7 @@ import pandas as pd  # noqa: E402
 
 from rlmpc_sumo.agent.dqn import read_checkpoint  # noqa: E402
 from rlmpc_sumo.config import differences, from_dict, to_dict  # noqa: E402
+from rlmpc_sumo.control.mpc import check_braking_rule  # noqa: E402
 from rlmpc_sumo.env.intersection_env import ACTION_NAMES  # noqa: E402
 from rlmpc_sumo.errors import ConfigError  # noqa: E402
 from rlmpc_sumo.rollout.simulate import run_action_batch  # noqa: E402
@@ -86,6 +87,8 @@ def prepare_reproduction(cfg: ReproduceConfig, out: Path) -> None:
     out = Path(out)
     for scenario in cfg.scenarios:  # an unknown scenario fails here, before any file exists
         load_scenarios(scenario)
+    if "mpc" in cfg.controllers:  # a retired braking rule, before any run starts
+        check_braking_rule(cfg.train.env.mpc)
     _check_same_config(cfg, out)
     (out / "runs").mkdir(parents=True, exist_ok=True)
     write_run_info(out, cfg, cfg.seeds[0])
