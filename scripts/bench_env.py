@@ -7,9 +7,8 @@ and always take way. Reports the median over episodes of control steps per wall 
 the MPC's solve-time median/p99 and the share of its control steps solved more than once.
 Four egos: SM; the MPC with the paper's give way (`mpc`); the MPC of `train` / `reproduce`
 (`mpc-safe`: the safe give way, whose braking terminal condition puts the bound at N on a
-tangent plane of the shortest stop, braking rule "tangent"; docs/design.md, "MPC give way");
-the same with the braking rules before it (`mpc-safe-grow`: "grow", up to 3 solves per step
-while the plan needs more than its guessed charge; `mpc-safe-fp`: "fixed_point"); and
+tangent plane of the shortest stop, braking rule "tangent"; docs/design.md, "MPC give way";
+the egos of the braking rules before it, retired, run at 71f6c18); and
 `mpc-safe-mask`, `mpc-safe` with `infeasible_mask` (its what-if solves of every allowed action
 at each decision count in steps/s, not in the solve times, which are the driving solves).
 `--egos` picks a subset (the SM ego always runs: the ratio needs it).
@@ -25,18 +24,14 @@ import numpy as np
 from rlmpc_sumo.env import EnvConfig, IntersectionEnv
 from rlmpc_sumo.train.trainer import chosen_env
 
-EGOS = ("sm", "mpc", "mpc-safe", "mpc-safe-grow", "mpc-safe-fp", "mpc-safe-mask")
-RULES = {"mpc-safe-grow": "grow", "mpc-safe-fp": "fixed_point"}
+EGOS = ("sm", "mpc", "mpc-safe", "mpc-safe-mask")
 
 
 def env_config(ego: str, scenario: str) -> EnvConfig:
     """sm, mpc: the paper's env; mpc-safe: the MPC with the train/reproduce defaults;
-    mpc-safe-grow / mpc-safe-fp: the same with an earlier braking rule (`mpc.braking_rule`);
     mpc-safe-mask: the same with `infeasible_mask`."""
     if ego.startswith("mpc-safe"):
         cfg = replace(chosen_env(), scenario=scenario, controller="mpc")
-        if ego in RULES:
-            cfg = replace(cfg, mpc=replace(cfg.mpc, braking_rule=RULES[ego]))
         return replace(cfg, infeasible_mask=ego == "mpc-safe-mask")
     return EnvConfig(scenario=scenario, controller=ego)
 

@@ -2,7 +2,10 @@
 
 The variants (docs/design.md, "MPC give way"): the paper's rule, the held give way
 (`give_way_until_passed`), its creep prediction (`creep_speed_mps`), the braking terminal
-condition (`mpc.terminal_braking`), and both. For each: success, collision and timeout rates
+condition (`mpc.terminal_braking`, braking rule "tangent"), and both. In results/give_way_study
+the braking rows ran the retired rules "grow" (held_braking, held_creep_braking) and
+"fixed_point" (`git checkout 71f6c18` reproduces them); its held_creep_braking_tangent rows are
+what held_creep_braking runs now. For each: success, collision and timeout rates
 of the fixed give-way action, and the share of collisions whose first decision already had
 p_crash = 1 (the hard problem was infeasible from the start: give way was the wrong action).
 
@@ -24,23 +27,15 @@ from rlmpc_sumo.train.metrics import wilson
 
 HELD = {"give_way_until_passed": True}
 CREEP = {"creep_speed_mps": 3.0, "creep_brake_mps2": 5.0}
-BRAKING = {"terminal_braking": True, "braking_rule": "grow"}
+# the bound at N on a tangent plane of the shortest stop (mpc.py, `_solve_tangent`); the rule
+# is named because a --config may record another (e.g. "fixed_point" with terminal_braking off)
+BRAKING = {"terminal_braking": True, "braking_rule": "tangent"}
 VARIANTS = {
     "paper": {},
     "held": {"constraints": HELD},
     "held_creep": {"constraints": {**HELD, **CREEP}},
     "held_braking": {"constraints": HELD, "mpc": BRAKING},
     "held_creep_braking": {"constraints": {**HELD, **CREEP}, "mpc": BRAKING},
-    # the braking charge's rule before "grow" (mpc.py, `_solve_rule`)
-    "held_creep_braking_fixed_point": {
-        "constraints": {**HELD, **CREEP},
-        "mpc": {**BRAKING, "braking_rule": "fixed_point"},
-    },
-    # the bound at N on a tangent plane of the shortest stop (`_solve_tangent`)
-    "held_creep_braking_tangent": {
-        "constraints": {**HELD, **CREEP},
-        "mpc": {**BRAKING, "braking_rule": "tangent"},
-    },
 }
 
 

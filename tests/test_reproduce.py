@@ -16,6 +16,7 @@ from rlmpc_sumo.errors import CheckpointError, ConfigError
 from rlmpc_sumo.experiment.reproduce import (
     ReproduceConfig,
     _check_same_config,
+    prepare_reproduction,
     run_all,
     summarise,
     table,
@@ -293,8 +294,9 @@ def test_the_mpc_confirmation_config_uses_the_chosen_learner():
 @pytest.mark.parametrize(
     "config, folder", [("mpc_exact_e10000", "mpc_exact_e10000"), ("protocol_v2", "protocol_v2")]
 )
-def test_committed_run_configs_still_describe_their_results(config, folder):
-    """A later default (e.g. mpc.braking_rule) must not make a committed run unresumable."""
+def test_committed_run_configs_still_describe_their_results(config, folder, tmp_path):
+    """A later default (e.g. mpc.braking_rule) must not make a committed run unresumable;
+    a retired rule (protocol v2's MPC runs: "fixed_point") does, with the commit that ran it."""
     from pathlib import Path
 
     from rlmpc_sumo.config import load_toml, with_overrides
@@ -303,6 +305,11 @@ def test_committed_run_configs_still_describe_their_results(config, folder):
     path = results / "configs" / f"{config}.toml"
     cfg = with_overrides(ReproduceConfig(), load_toml(path), str(path))
     _check_same_config(cfg, results / folder)
+    if cfg.train.env.mpc.terminal_braking:
+        with pytest.raises(ConfigError, match="'fixed_point' .*retired.*git checkout 71f6c18"):
+            prepare_reproduction(cfg, tmp_path)
+    else:  # the rule it records was never used
+        prepare_reproduction(cfg, tmp_path)
 
 
 def test_table1_puts_each_rate_with_its_interval_beside_the_paper():
@@ -335,7 +342,7 @@ def test_table1_puts_each_rate_with_its_interval_beside_the_paper():
     )
 
 
-def test_the_switch_cost_mpc_confirmation_config_resolves():
+def test_the_switch_cost_mpc_confirmation_config_resolves(tmp_path):
     from pathlib import Path
 
     from rlmpc_sumo.config import load_toml, with_overrides
@@ -345,10 +352,12 @@ def test_the_switch_cost_mpc_confirmation_config_resolves():
     env = cfg.train.env
     assert (cfg.controllers, cfg.scenarios, cfg.episodes) == (("mpc",), ("single",), 10_000)
     assert env.reward.switch_cost == 0.02 and env.observation.previous_action
-    assert env.mpc.terminal_braking and env.mpc.braking_rule == "grow"  # the safe give way
+    assert env.mpc.terminal_braking and env.mpc.braking_rule == "grow"  # as run: retired
+    with pytest.raises(ConfigError, match="'grow' .*retired.*git checkout 71f6c18"):
+        prepare_reproduction(cfg, tmp_path)
 
 
-def test_the_ensemble_mpc_confirmation_config_resolves():
+def test_the_ensemble_mpc_confirmation_config_resolves(tmp_path):
     from pathlib import Path
 
     from rlmpc_sumo.config import load_toml, with_overrides
@@ -359,7 +368,9 @@ def test_the_ensemble_mpc_confirmation_config_resolves():
     assert (cfg.controllers, cfg.scenarios, cfg.episodes) == (("mpc",), ("single",), 10_000)
     assert cfg.train.net.ensemble_size == 3 and env.reward.switch_cost == 0.0
     assert env.observation.time_to_cross and env.observation.conflict_gaps  # the default learner
-    assert env.mpc.terminal_braking and env.mpc.braking_rule == "grow"  # the safe give way
+    assert env.mpc.terminal_braking and env.mpc.braking_rule == "grow"  # as run: retired
+    with pytest.raises(ConfigError, match="'grow' .*retired.*git checkout 71f6c18"):
+        prepare_reproduction(cfg, tmp_path)
 
 
 def test_the_protocol_v3_config_pins_the_ensemble_learner_and_the_safe_give_way():

@@ -284,11 +284,9 @@ def test_compare_agents_pairs_the_same_test_episodes(tmp_path):
         study.compare_against(tmp_path, tmp_path / "other", "sm", "single", "final")
 
 
-def test_env_benchmark_runs_each_braking_rule_and_counts_its_re_solves():
+def test_env_benchmark_runs_the_safe_give_way_and_counts_its_re_solves():
     bench = _script("bench_env")
     assert bench.env_config("mpc-safe", "single").mpc.braking_rule == "tangent"  # the default
-    assert bench.env_config("mpc-safe-grow", "single").mpc.braking_rule == "grow"
-    assert bench.env_config("mpc-safe-fp", "single").mpc.braking_rule == "fixed_point"
     assert bench.env_config("mpc-safe-mask", "single").infeasible_mask
     assert not bench.env_config("mpc-safe", "single").infeasible_mask
     r = bench.run("mpc-safe", "single", 1, "random")
