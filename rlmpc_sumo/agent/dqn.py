@@ -120,13 +120,20 @@ class DQNConfig:
     margin of the best allowed Q (hysteresis against dithering on tiny action gaps); 0 = the
     plain greedy policy. Applies to greedy steps, in training and evaluation."""
 
-    # configs saved before these fields existed ran with these values (config.from_dict)
+    # configs saved before these fields existed ran with these values (config.from_dict); each
+    # entry is kept for the committed runs whose saved config lacks the key
     LEGACY_VALUES: ClassVar[dict] = {
+        # gamma per decision, Huber loss, uniform replay, no terminal share: the first results
+        # (full_e10000, reduced_s123_e1500, crossing_reading_e10000)
         "gamma_horizon_s": 0.0,
-        "lr_decay_episodes": 0,
         "loss": "huber",
         "replay": "uniform",
         "terminal_share": 0.0,
+        # a constant lr: those, mpc_exact_e10000, confirm_mpc_single and the learner ablations
+        # without "lrdecay" in their name
+        "lr_decay_episodes": 0,
+        # plain greedy acting: the first results and ablations base, combined, horizon60,
+        # prioritized, ttc
         "switch_margin": 0.0,
     }
 

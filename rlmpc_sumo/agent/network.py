@@ -66,8 +66,14 @@ class QNetConfig:
     """Independent Q-networks trained on the same replay, acting on their mean Q (beyond the
     paper, `QEnsemble`); 1 = the paper's single network."""
 
-    # configs saved before these fields existed ran with these values (config.from_dict)
-    LEGACY_VALUES: ClassVar[dict] = {"dueling": False, "ensemble_size": 1}
+    # configs saved before these fields existed ran with these values (config.from_dict); each
+    # entry is kept for the committed runs whose saved config lacks the key
+    LEGACY_VALUES: ClassVar[dict] = {
+        "dueling": False,  # the first results (full_e10000, reduced_s123_e1500, crossing_reading)
+        # one network: every run without an ensemble (protocol_v2, mpc_exact_e10000,
+        # confirm_mpc_single, the learner ablations without "ensemble3" in their name)
+        "ensemble_size": 1,
+    }
 
     def __post_init__(self) -> None:
         for name in ("n_slots", "n_features", "hidden_1", "hidden_2", "hidden_3"):

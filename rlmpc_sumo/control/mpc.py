@@ -144,16 +144,20 @@ class MPCConfig:
     inaccurate_tol: float = 1e-4  # "osqp", last resort before the fallback: an unpolished OSQP
     # plan whose rollout breaks the hard limits by at most this (if clarabel fails too)
 
-    # what configs saved before these fields existed ran (config.from_dict)
+    # configs saved before these fields existed ran with these values (config.from_dict); each
+    # entry is kept for the committed runs whose saved config lacks the key
     LEGACY_VALUES: ClassVar[dict] = {
-        # OSQP + clarabel and the slack p_crash: full_e10000, confirm_mpc_single, the learner
-        # ablations up to ttc3_gaps_e10000 (both still run, for them)
+        # OSQP + clarabel and the slack p_crash (both kept for these): the first results
+        # (full_e10000, reduced_s123_e1500, crossing_reading_e10000), confirm_mpc_single and
+        # most learner ablations (base ... ttc3_gaps_e10000)
         "backend": "osqp",
         "p_crash_rule": "slack",
-        # the paper-derived stop point only: the same folders, mpc_exact_e10000, ttc3_gaps_*
+        # the paper-derived stop point only: those, mpc_exact_e10000 and the ablations
+        # ttc3_gaps_batch128_e10000, ttc3_gaps_e20000, ttc3_gaps_lrdecay_e10000
         "terminal_braking": False,
-        # the rule before "grow": with terminal_braking (protocol_v2's MPC runs) a retired rule,
-        # so those fail in check_braking_rule instead of becoming "tangent"; without it a record
+        # the rule before "grow": with terminal_braking (protocol_v2) a retired rule, so such a
+        # run fails in check_braking_rule instead of becoming "tangent"; without it (all the
+        # above) a record of a rule that was never used
         "braking_rule": "fixed_point",
     }
     # fields removed with the retired braking rules (nothing live read them): a saved config's

@@ -94,8 +94,15 @@ class EnvConfig:
     constraints: ConstraintConfig = field(default_factory=ConstraintConfig)  # MPC bounds
     sm_ego: SMEgoConfig = field(default_factory=SMEgoConfig)  # SM ego (baseline)
 
-    # configs saved before these fields existed ran with these values (config.from_dict)
-    LEGACY_VALUES: ClassVar[dict] = {"timeout_terminal": False, "invalid_action": "raise"}
+    # configs saved before these fields existed ran with these values (config.from_dict); each
+    # entry is kept for the committed runs whose saved config lacks the key
+    LEGACY_VALUES: ClassVar[dict] = {
+        # a timeout truncates: the first results (full_e10000, reduced_s123_e1500,
+        # crossing_reading_e10000)
+        "timeout_terminal": False,
+        # those and the early learner ablations (base ... ttc3, ttc3_period05)
+        "invalid_action": "raise",
+    }
 
 
 INVALID_ACTION_MODES = ("take_way", "raise")

@@ -62,11 +62,18 @@ class ObservationConfig:
     reveal_intentions: bool = False  # diagnostic: add car n's true intention (one-hot)
     previous_action: bool = False  # beyond the paper: add the previous executed action (one-hot)
 
-    # configs saved before these fields existed ran with these values (config.from_dict)
+    # configs saved before these fields existed ran with these values (config.from_dict); each
+    # entry is kept for the committed runs whose saved config lacks the key (the features
+    # change the network's input, so their checkpoints need them)
     LEGACY_VALUES: ClassVar[dict] = {
+        # the first results (full_e10000, reduced_s123_e1500, crossing_reading_e10000)
         "time_to_cross": False,
+        # those, confirm_mpc_single and the learner ablations without "gaps" in their name
+        # (reveal_intentions: most of them, base ... ttc3_period05)
         "conflict_gaps": False,
         "reveal_intentions": False,
+        # every run before the switch-cost ablations (protocol_v2, mpc_exact_e10000,
+        # confirm_mpc_single, the learner ablations up to ttc3_gaps_lrdecay_e10000)
         "previous_action": False,
     }
 
