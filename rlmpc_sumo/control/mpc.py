@@ -127,8 +127,8 @@ class MPCConfig:
     kkt_tol: float = 1e-7  # accept a polished OSQP plan if its dual residual / max|q| <= this
     active_tol: float = 1e-6  # [row units] a row counts as active this close to its bound
     terminal_stop_distance: bool = True  # upper bound at N on p_N + v_N / c (see docstring)
-    terminal_braking: bool = False  # the bound at N also charges the braking distance above
-    # the viability line (braking.py), guessed from the previous plan (beyond the paper)
+    terminal_braking: bool = False  # the bound at N also charges the shortest stop beyond the
+    # stop point (braking.py), on a tangent plane at the plan's end (beyond the paper)
     braking_tol_m: float = 0.01  # [m] terminal_braking: the bound at N's extra charge, the
     # tolerance it counts as met within, and how far the plan's stop may pass its tangent's
     braking_rule: str = "tangent"  # terminal_braking: the bound at N on a tangent plane of the
