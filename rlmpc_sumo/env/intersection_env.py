@@ -45,7 +45,7 @@ from rlmpc_sumo.control.ego_controllers import (
     SMEgoConfig,
     check_action,
 )
-from rlmpc_sumo.control.mpc import MPCConfig
+from rlmpc_sumo.control.mpc import MPCConfig, check_braking_rule
 from rlmpc_sumo.env.observation import (
     ObservationConfig,
     action_mask,
@@ -94,8 +94,15 @@ class EnvConfig:
     constraints: ConstraintConfig = field(default_factory=ConstraintConfig)  # MPC bounds
     sm_ego: SMEgoConfig = field(default_factory=SMEgoConfig)  # SM ego (baseline)
 
-    # configs saved before these fields existed ran with these values (config.from_dict)
-    LEGACY_VALUES: ClassVar[dict] = {"timeout_terminal": False, "invalid_action": "raise"}
+    # configs saved before these fields existed ran with these values (config.from_dict); each
+    # entry is kept for the committed runs whose saved config lacks the key
+    LEGACY_VALUES: ClassVar[dict] = {
+        # a timeout truncates: the first results (full_e10000, reduced_s123_e1500,
+        # crossing_reading_e10000)
+        "timeout_terminal": False,
+        # those and the early learner ablations (base ... ttc3, ttc3_period05)
+        "invalid_action": "raise",
+    }
 
 
 INVALID_ACTION_MODES = ("take_way", "raise")
@@ -115,6 +122,8 @@ def validate_config(cfg: EnvConfig) -> None:
         )
     if cfg.infeasible_mask and cfg.controller != "mpc":
         raise ConfigError("infeasible_mask needs the MPC ego (controller = 'mpc')")
+    if cfg.controller == "mpc":  # the SM ego never runs the MPC: its mpc settings are a record
+        check_braking_rule(cfg.mpc)
     if cfg.infeasible_fallback not in INFEASIBLE_FALLBACKS:
         raise ConfigError(
             f"unknown infeasible_fallback {cfg.infeasible_fallback!r}; choose from "

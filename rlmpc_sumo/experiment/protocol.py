@@ -14,6 +14,7 @@ from pathlib import Path
 
 from rlmpc_sumo.agent.dqn import read_checkpoint
 from rlmpc_sumo.config import differences, from_dict, to_dict
+from rlmpc_sumo.control.mpc import check_braking_rule
 from rlmpc_sumo.env.intersection_env import ACTION_NAMES
 from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.rundir import write_run_info
@@ -79,6 +80,8 @@ def prepare_reproduction(cfg: ReproduceConfig, out: Path) -> None:
     out = Path(out)
     for scenario in cfg.scenarios:  # an unknown scenario fails here, before any file exists
         load_scenarios(scenario)
+    if "mpc" in cfg.controllers:  # a retired braking rule, before any run starts
+        check_braking_rule(cfg.train.env.mpc)
     check_same_config(cfg, out)
     (out / "runs").mkdir(parents=True, exist_ok=True)
     write_run_info(out, cfg, cfg.seeds[0])
