@@ -33,11 +33,18 @@ from rlmpc_sumo.agent.buffer import EpisodeReplay
 from rlmpc_sumo.agent.dqn import DQNAgent, DQNConfig, epsilon_at, lr_at
 from rlmpc_sumo.agent.network import QNetConfig
 from rlmpc_sumo.config import from_dict, to_dict
-from rlmpc_sumo.control.constraints import ConstraintConfig
-from rlmpc_sumo.control.mpc import MPCConfig
 from rlmpc_sumo.env.intersection_env import ACTION_NAMES, EnvConfig, validate_config
-from rlmpc_sumo.env.observation import ObservationConfig, n_features
+from rlmpc_sumo.env.observation import n_features
 from rlmpc_sumo.errors import CheckpointError, ConfigError, announce
+from rlmpc_sumo.presets import (  # noqa: F401 (chosen_*: their old home, for older imports)
+    DEFAULT_PRESET,
+    chosen_dqn,
+    chosen_env,
+    chosen_net,
+    dqn_config,
+    env_config,
+    net_config,
+)
 from rlmpc_sumo.record.records import CsvAppender
 from rlmpc_sumo.rollout.diagnostics import DIAGNOSTIC_COLUMNS, evaluation_diagnostics
 from rlmpc_sumo.rollout.episodes import EpisodeResult, episode_seed
@@ -78,41 +85,6 @@ EVAL_COLUMNS = [
 ]
 
 
-def chosen_dqn() -> DQNConfig:
-    """The learner `train` and `reproduce` use by default: the "ttc3_gaps_lrdecay_e10000"
-    variant of the SM ablation (docs/learner.md, results/ablations/): the stand-in learner with
-    target syncs every 1,000 updates, 3-step targets and Adam's lr decayed 5e-4 -> 5e-5 over
-    10,000 episodes (0.940 over 3 seeds against 0.917 at a constant lr). `DQNConfig()` itself
-    keeps the stand-in values of the paper-literal learner (results/configs/paper_literal.toml)."""
-    return DQNConfig(target_update_every=1000, n_step=3, lr_decay_episodes=10000, lr_end=5e-5)
-
-
-def chosen_net() -> QNetConfig:
-    """The paper's network, three of them: the ablation's "ttc3_gaps_lrdecay_ensemble3_e10000"
-    variant trains three Q-networks on one replay and acts on their mean Q (SM single crossing,
-    3 seeds x 10,000 episodes: 0.968 against 0.940 for one network; the MPC confirmation,
-    results/confirm_mpc_ensemble: 0.961 against 0.937; docs/learner.md, seventh round).
-    `QNetConfig()` itself
-    keeps the paper's single network."""
-    return QNetConfig(ensemble_size=3)
-
-
-def chosen_env() -> EnvConfig:
-    """The paper's env plus measured choices beyond it: the time-to-cross features on a 3 s
-    scale (the ablation's "ttc3" variant: 0.871 over 3 seeds against 0.801 without them) and
-    the conflict-order margins ("ttc3_gaps": 0.881 against 0.871; with the lr decay 0.940),
-    and the safe MPC give way (held while a car may still be before its crossing, creep
-    prediction, braking terminal condition: always give way collides in 9.3 % of the single
-    crossing's test episodes instead of 22.7 %, results/give_way_study) with the braking rule
-    "tangent" (the same outcomes as "grow", 0.5 % of the steps re-solved instead of 4.8 %:
-    solve median 0.28 ms, p99 0.93 ms with random actions, scripts/bench_env.py)."""
-    return EnvConfig(
-        observation=ObservationConfig(time_to_cross=True, time_scale_s=3.0, conflict_gaps=True),
-        constraints=ConstraintConfig(give_way_until_passed=True, creep_speed_mps=3.0),
-        mpc=MPCConfig(terminal_braking=True, braking_rule="tangent"),
-    )
-
-
 @dataclass
 class TrainConfig:
     """A training run."""
@@ -127,9 +99,9 @@ class TrainConfig:
     checkpoint_every: int = 100  # episodes between latest.pt checkpoints
     eval_fixed_actions: tuple[str, ...] = ACTION_NAMES  # fixed actions run once on the
     # evaluation episodes for the hindsight diagnostics (a follow of an absent car gives way)
-    env: EnvConfig = field(default_factory=chosen_env)  # scenario, controller, env settings
-    dqn: DQNConfig = field(default_factory=chosen_dqn)  # learning hyperparameters
-    net: QNetConfig = field(default_factory=chosen_net)  # network widths
+    env: EnvConfig = field(default_factory=env_config)  # scenario, controller, env settings
+    dqn: DQNConfig = field(default_factory=dqn_config)  # learning hyperparameters
+    net: QNetConfig = field(default_factory=net_config)  # network widths
 
     def n_workers(self) -> int:
         return self.workers if self.workers > 0 else max(1, os.cpu_count() or 1)
@@ -137,6 +109,12 @@ class TrainConfig:
     def decision_period_s(self) -> float:
         """[s] time between two decisions (the discount's time step)."""
         return self.env.decision_steps * self.env.sumo.step_length_s
+
+
+def train_config(preset: str = DEFAULT_PRESET) -> TrainConfig:
+    """A TrainConfig with the env, learner and network of a named preset (rlmpc_sumo/presets.py);
+    `TrainConfig()` is the "default" preset's."""
+    return TrainConfig(env=env_config(preset), dqn=dqn_config(preset), net=net_config(preset))
 
 
 def resolved(cfg: TrainConfig) -> TrainConfig:
