@@ -23,12 +23,13 @@ process: a second running env in the same process runs over TraCI, the same simu
 several times slower (a RuntimeWarning says so once); for speed use one env per process.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, is_dataclass
 from typing import ClassVar
 
 import gymnasium as gym
 import numpy as np
 
+from rlmpc_sumo.config import to_dict, with_overrides
 from rlmpc_sumo.control.constraints import (
     FOLLOW_0,
     N_ACTIONS,
@@ -154,6 +155,14 @@ def _check_spawn_fits(spec, cfg: EnvConfig) -> None:
             )
 
 
+def _with_keywords(cfg: EnvConfig, overrides: dict) -> EnvConfig:
+    """`cfg` with keyword overrides; an unknown key or a bad value is a ConfigError naming it."""
+    if not overrides:
+        return cfg
+    plain = {k: to_dict(v) if is_dataclass(v) else v for k, v in overrides.items()}
+    return with_overrides(cfg, plain, "IntersectionEnv keywords")
+
+
 class IntersectionEnv(gym.Env):
     """Decide when to drive: Discrete(6) actions over four observed cars."""
 
@@ -163,7 +172,10 @@ class IntersectionEnv(gym.Env):
     def __init__(
         self, config: EnvConfig | None = None, render_mode: str | None = None, **overrides
     ):
-        self.cfg = config or EnvConfig(**overrides)
+        """`config` (default `EnvConfig()`; `gym.make` starts from a preset instead,
+        presets.make_env) with the keyword `overrides` on top: nested settings as dicts of
+        their keys (``observation={"time_to_cross": True}``) or as dataclasses."""
+        self.cfg = _with_keywords(config or EnvConfig(), overrides)
         validate_config(self.cfg)
         self.render_mode = check_render_mode(render_mode)
         self.show_intentions = True  # render: colour background cars by their true intention
