@@ -7,23 +7,12 @@ from pathlib import Path
 import click
 
 from rlmpc_sumo import __version__
+from rlmpc_sumo.cli_config import config_options, options_given, resolve
 from rlmpc_sumo.errors import RlmpcError
 
 # rollout processes per run: each holds a SUMO and a torch copy (~0.5 GB); beyond this a typo
 # (--workers 1000) would spawn processes until memory runs out
 MAX_WORKERS = 64
-
-
-def config_option(config_name: str, tables: str):
-    """--config FILE: TOML overrides of a config dataclass (stored as config_file)."""
-    return click.option(
-        "--config",
-        "config_file",
-        type=click.Path(path_type=Path),
-        default=None,
-        help=f"TOML file of {config_name} overrides (e.g. {tables} tables); options given on "
-        "the command line win.",
-    )
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -92,19 +81,28 @@ def scenarios_list() -> None:
     show_default=True,
     help="For --ego mpc|sm: take_way, give_way, follow_1..follow_4 or random.",
 )
+@config_options("SimulateConfig", "[sumo], [traffic], [episode] tables", "traffic.n_cars=3")
 @click.option("--out", type=click.Path(path_type=Path), required=True, help="Run folder.")
-def simulate(
-    scenario: str, episodes: int, seed: int, ego_policy: str, action: str, out: Path
-) -> None:
+@click.pass_context
+def simulate(ctx, config_file, sets, out: Path, **options) -> None:
     """Headless batch simulation; writes episodes.csv and trips.csv into OUT."""
     from rlmpc_sumo.rollout.simulate import SimulateConfig
     from rlmpc_sumo.rollout.simulate import simulate as run
 
-    cfg = SimulateConfig(
-        scenario=scenario, episodes=episodes, seed=seed, ego_policy=ego_policy, action=action
-    )
+    given = options_given(ctx, options, SIMULATE_OPTIONS)
+    cfg, _ = resolve(SimulateConfig(), config_file, given, sets)
     counts = run(cfg, out)
     click.echo(f"wrote {out}/episodes.csv and trips.csv: {counts}")
+
+
+# command-line option -> its place in SimulateConfig
+SIMULATE_OPTIONS = {
+    "scenario": ("scenario",),
+    "episodes": ("episodes",),
+    "seed": ("seed",),
+    "ego_policy": ("ego_policy",),
+    "action": ("action",),
+}
 
 
 @cli.command()
@@ -151,28 +149,27 @@ def simulate(
     help="Comma-separated fixed actions run once on the evaluation episodes for the hindsight "
     "diagnostics ('' = none; default: all six).",
 )
-@config_option("TrainConfig", "[dqn], [env], [net]")
+@config_options("TrainConfig", "[dqn], [env], [net] tables", "dqn.lr=1e-4", preset=True)
 @click.option("--out", type=click.Path(path_type=Path), required=True, help="Run folder.")
 @click.option("--resume", is_flag=True, help="Continue the run in OUT from its latest checkpoint.")
 @click.pass_context
-def train(ctx, config_file, out, resume, **options) -> None:
+def train(ctx, config_file, preset, sets, out, resume, **options) -> None:
     """Train a DQN decision policy headless; writes a run folder with CSVs and checkpoints."""
     from dataclasses import replace
 
-    from rlmpc_sumo.config import load_toml, with_overrides
-    from rlmpc_sumo.train.trainer import TrainConfig, load_run_config
+    from rlmpc_sumo.presets import DEFAULT_PRESET
+    from rlmpc_sumo.train.trainer import load_run_config, resolved, train_config
     from rlmpc_sumo.train.trainer import train as run
 
     if options["eval_fixed_actions"] is not None:
         names = options["eval_fixed_actions"].split(",")
         options["eval_fixed_actions"] = [n.strip() for n in names if n.strip()]
-    cfg = load_run_config(out) if resume else TrainConfig()
-    saved = cfg
-    if config_file is not None:
-        cfg = with_overrides(cfg, load_toml(config_file), str(config_file))
-    cfg = with_overrides(cfg, _given(ctx, options, TRAIN_OPTIONS), "command line")
-    if resume:
-        _refuse_changes_on_resume(saved, replace(cfg, episodes=saved.episodes), out)
+    saved = load_run_config(out) if resume else None
+    base = saved if saved is not None and preset is None else train_config(preset or DEFAULT_PRESET)
+    given = options_given(ctx, options, TRAIN_OPTIONS)
+    cfg, _ = resolve(base, config_file, given, sets)
+    if saved is not None:
+        _refuse_changes_on_resume(saved, resolved(replace(cfg, episodes=saved.episodes)), out)
     run(cfg, out, resume=resume)
     click.echo(f"wrote {out}: train_episodes.csv, evals.csv, checkpoints/latest.pt, best.pt")
 
@@ -204,19 +201,6 @@ def _refuse_changes_on_resume(saved, wanted, out: Path) -> None:
             f"change; these options would change it: {'; '.join(changed)}. Drop them, or "
             "train into a new --out folder."
         )
-
-
-def _given(ctx: click.Context, options: dict, places: dict) -> dict:
-    """The options typed on the command line, as a nested override dict."""
-    out: dict = {}
-    for name, path in places.items():
-        if ctx.get_parameter_source(name) != click.core.ParameterSource.COMMANDLINE:
-            continue
-        node = out
-        for key in path[:-1]:
-            node = node.setdefault(key, {})
-        node[path[-1]] = options[name]
-    return out
 
 
 @cli.command()
@@ -258,36 +242,44 @@ def _given(ctx: click.Context, options: dict, places: dict) -> dict:
     help="With the infeasible mask, when every action is infeasible: allow them all, or only "
     "the least_violation one (EnvConfig.infeasible_fallback). Default: the checkpoint's.",
 )
+@config_options(
+    "EvaluateConfig (episodes, seed, workers, and the checkpoint's env and dqn)",
+    "[env], [dqn] tables",
+    "env.observation.sight_range_m=80",
+)
 @click.option("--out", type=click.Path(path_type=Path), required=True)
-def evaluate(
-    checkpoint,
-    scenario,
-    controller,
-    episodes,
-    seed,
-    workers,
-    switch_margin,
-    infeasible_mask,
-    infeasible_fallback,
-    out,
-) -> None:
-    """Greedy evaluation of a checkpoint; writes episodes.csv, trips.csv, summary.json."""
+@click.pass_context
+def evaluate(ctx, checkpoint, config_file, sets, out, **options) -> None:
+    """Greedy evaluation of a checkpoint; writes episodes.csv, trips.csv, summary.json.
+    Its env and learner are the checkpoint's, with the command's overrides (each announced)."""
+    from rlmpc_sumo.train.evaluate import checkpoint_evaluation, format_summary
     from rlmpc_sumo.train.evaluate import evaluate as run
-    from rlmpc_sumo.train.evaluate import format_summary
 
+    given = options_given(ctx, options, EVALUATE_OPTIONS)
+    cfg, _ = resolve(checkpoint_evaluation(checkpoint), config_file, given, sets)
     summary = run(
         checkpoint,
         out,
-        scenario,
-        episodes,
-        seed,
-        workers,
-        controller,
-        switch_margin=switch_margin,
-        infeasible_mask=infeasible_mask,
-        infeasible_fallback=infeasible_fallback,
+        episodes=cfg.episodes,
+        seed=cfg.seed,
+        workers=cfg.workers,
+        env=cfg.env,
+        dqn=cfg.dqn,
     )
     click.echo(format_summary(summary))
+
+
+# command-line option -> its place in EvaluateConfig
+EVALUATE_OPTIONS = {
+    "scenario": ("env", "scenario"),
+    "controller": ("env", "controller"),
+    "episodes": ("episodes",),
+    "seed": ("seed",),
+    "workers": ("workers",),
+    "switch_margin": ("dqn", "switch_margin"),
+    "infeasible_mask": ("env", "infeasible_mask"),
+    "infeasible_fallback": ("env", "infeasible_fallback"),
+}
 
 
 @cli.command()
@@ -308,7 +300,9 @@ def evaluate(
 @click.option("--controllers", default="sm,mpc", show_default=True)
 @click.option("--scenarios", default="single,double", show_default=True)
 @click.option("--epsilon-decay-episodes", type=click.IntRange(min=1), default=None)
-@config_option("ReproduceConfig", "[train.dqn], [train.env]")
+@config_options(
+    "ReproduceConfig", "[train.dqn], [train.env] tables", "train.dqn.lr=1e-4", preset=True
+)
 @click.option("--summary-only", is_flag=True, help="Only rebuild the tables and the figure.")
 @click.option(
     "--backend",
@@ -326,12 +320,15 @@ def evaluate(
     help="Local backend: runs side by side (each with --workers rollout workers).",
 )
 @click.pass_context
-def reproduce(ctx, out, config_file, summary_only, backend, address, parallel, **options) -> None:
+def reproduce(
+    ctx, out, config_file, preset, sets, summary_only, backend, address, parallel, **options
+) -> None:
     """Train and evaluate SM and MPC agents on single and double crossings (paper, Table I).
     Re-running the same command resumes: finished runs and evaluations are skipped."""
-    from rlmpc_sumo.config import load_toml, with_overrides
     from rlmpc_sumo.errors import ConfigError
     from rlmpc_sumo.experiment.reproduce import ReproduceConfig, run_all, summarise
+    from rlmpc_sumo.presets import DEFAULT_PRESET
+    from rlmpc_sumo.train.trainer import train_config
 
     for name in ("seeds", "controllers", "scenarios"):
         options[name] = [v.strip() for v in options[name].split(",") if v.strip()]
@@ -343,13 +340,11 @@ def reproduce(ctx, out, config_file, summary_only, backend, address, parallel, *
         ) from None
     if not options["seeds"] or min(options["seeds"]) < 0:
         raise ConfigError("--seeds needs at least one seed, each >= 0 (e.g. --seeds 1,2,3)")
-    given = _given(ctx, options, REPRODUCE_OPTIONS)
+    given = options_given(ctx, options, REPRODUCE_OPTIONS)
     if "eval_episodes" in given:  # the same number for the training evaluations
         given.setdefault("train", {})["eval_episodes"] = given["eval_episodes"]
-    cfg = ReproduceConfig()
-    if config_file is not None:
-        cfg = with_overrides(cfg, load_toml(config_file), str(config_file))
-    cfg = with_overrides(cfg, given, "command line")
+    base = ReproduceConfig(train=train_config(preset or DEFAULT_PRESET))
+    cfg, _ = resolve(base, config_file, given, sets)
     for c in cfg.controllers:
         if c not in ("sm", "mpc"):
             raise ConfigError(f"unknown controller {c!r} in --controllers; use sm and/or mpc")
@@ -381,14 +376,24 @@ def reproduce(ctx, out, config_file, summary_only, backend, address, parallel, *
 )
 @click.option("--variants", default="", help="Comma-separated subset of the variants, in order.")
 @click.option("--summary-only", is_flag=True, help="Only rebuild the tables and the figures.")
-def sweep(config_file, out, backend, address, parallel, variants, summary_only) -> None:
+@config_options(
+    "ReproduceConfig (of every variant)", "", "episodes=600", preset=True, config_file=False
+)
+def sweep(config_file, out, backend, address, parallel, variants, summary_only, preset, sets):
     """Run every variant x seed of a sweep file as independent tasks; one table across them.
-    Re-running the same command resumes: finished runs and evaluations are skipped."""
+    Re-running the same command resumes: finished runs and evaluations are skipped.
+    Precedence: --preset < the file's [common] < its variant's table < --set."""
     from rlmpc_sumo.experiment.ablation import variant_configs
+    from rlmpc_sumo.experiment.reproduce import ReproduceConfig
     from rlmpc_sumo.experiment.sweep import select_variants, summarise_sweep
     from rlmpc_sumo.experiment.sweep import sweep as run
+    from rlmpc_sumo.presets import DEFAULT_PRESET
+    from rlmpc_sumo.train.trainer import train_config
 
-    chosen = select_variants(variant_configs(config_file), variants, config_file)
+    base = ReproduceConfig(train=train_config(preset or DEFAULT_PRESET))
+    configs = variant_configs(config_file, base)
+    configs = {name: resolve(cfg, sets=sets)[0] for name, cfg in configs.items()}
+    chosen = select_variants(configs, variants, config_file)
     if summary_only:
         summarise_sweep(chosen, out)
     else:
@@ -478,20 +483,54 @@ def plot_curve(run_dirs, out: Path) -> None:
     show_default=True,
     help="GIF frames (decisions) per second.",
 )
+@config_options(
+    "ReplayConfig (seed, episode, action, fps, and the env)",
+    "[env] tables",
+    "env.observation.sight_range_m=80",
+    preset=True,
+)
 @click.option("--out", type=click.Path(path_type=Path), required=True)
+@click.pass_context
 def replay(
-    checkpoint, scenario, controller, action, seed, episode, gui, hide_intentions, fps, out
+    ctx, checkpoint, gui, hide_intentions, config_file, preset, sets, out, **options
 ) -> None:
-    """Re-simulate one evaluation episode: episode.gif, space_time.png, episode.csv."""
+    """Re-simulate one evaluation episode: episode.gif, space_time.png, episode.csv.
+    The env is the checkpoint's, or without one the preset's, with the command's overrides."""
     from rlmpc_sumo.episode_replay import replay as run
+    from rlmpc_sumo.episode_replay import replay_config
 
+    given = options_given(ctx, options, REPLAY_OPTIONS)
+    cfg, overrides = resolve(replay_config(checkpoint, preset), config_file, given, sets)
+    chosen = "controller" in overrides.get("env", {})  # no default ego without a checkpoint
     row = run(
-        out, seed, episode, checkpoint, scenario, controller, action, gui, hide_intentions, fps
+        out,
+        cfg.seed,
+        cfg.episode,
+        checkpoint,
+        None,
+        cfg.env.controller if chosen else None,
+        cfg.action,
+        gui,
+        hide_intentions,
+        cfg.fps,
+        env=cfg.env,
     )
+    episode, seed = cfg.episode, cfg.seed
     click.echo(
         f"episode {episode} (seed {seed}): {row['outcome']} after {row['episode_time_s']:.2f} s, "
         f"actions {row['action_sequence']}; wrote {out}/episode.gif, space_time.png, episode.csv"
     )
+
+
+# command-line option -> its place in ReplayConfig
+REPLAY_OPTIONS = {
+    "scenario": ("env", "scenario"),
+    "controller": ("env", "controller"),
+    "action": ("action",),
+    "seed": ("seed",),
+    "episode": ("episode",),
+    "fps": ("fps",),
+}
 
 
 def _check_parent(path: Path) -> None:

@@ -114,7 +114,7 @@ def load_toml(path) -> dict:
 def with_overrides(cfg, overrides: dict, where: str = "config"):
     """A copy of dataclass `cfg` with the (nested) keys of `overrides` replaced; unknown keys
     and bad values are a ConfigError that names them (`where` says where they came from)."""
-    return from_dict(type(cfg), _merge(to_dict(cfg), overrides), where)
+    return from_dict(type(cfg), merge(to_dict(cfg), overrides), where)
 
 
 def with_env_of(env_cfg, path):
@@ -123,23 +123,29 @@ def with_env_of(env_cfg, path):
     return with_overrides(env_cfg, load_toml(path).get("train", {}).get("env", {}), str(path))
 
 
-def _merge(base: dict, new: dict) -> dict:
+def merge(base: dict, new: dict) -> dict:
+    """`base` with the (nested) keys of `new` replaced; neither is changed."""
     out = dict(base)
     for key, value in new.items():
         if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merge(out[key], value)
+            out[key] = merge(out[key], value)
         else:
             out[key] = value
     return out
 
 
-def differences(old: dict, new: dict, prefix: str = "") -> list[str]:
-    """'key: old -> new' for every leaf that differs between two nested dicts."""
+def changed_leaves(old: dict, new: dict, prefix: str = "") -> list[tuple[str, object, object]]:
+    """(dotted key, old value, new value) for every leaf that differs between two nested dicts."""
     out = []
     for key in sorted(set(old) | set(new)):
         a, b = old.get(key), new.get(key)
         if isinstance(a, dict) and isinstance(b, dict):
-            out += differences(a, b, f"{prefix}{key}.")
+            out += changed_leaves(a, b, f"{prefix}{key}.")
         elif a != b:
-            out.append(f"{prefix}{key}: {a!r} -> {b!r}")
+            out.append((f"{prefix}{key}", a, b))
     return out
+
+
+def differences(old: dict, new: dict, prefix: str = "") -> list[str]:
+    """'key: old -> new' for every leaf that differs between two nested dicts."""
+    return [f"{key}: {a!r} -> {b!r}" for key, a, b in changed_leaves(old, new, prefix)]

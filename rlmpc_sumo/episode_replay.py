@@ -11,19 +11,47 @@ view/trace.py) and OUT/summary.json (the episode's row of episodes.csv).
 """
 
 import json
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from rlmpc_sumo.env.intersection_env import EnvConfig
 from rlmpc_sumo.errors import ConfigError
+from rlmpc_sumo.presets import DEFAULT_PRESET, env_config
 from rlmpc_sumo.rundir import prepare_run_dir, write_run_info
 from rlmpc_sumo.view.frame import has_display
 
 
-def _setup(checkpoint, scenario, controller, action, seed, episode):
+@dataclass
+class ReplayConfig:
+    """What `rlmpc-sumo replay` re-runs: episode `episode` of the evaluation with seed `seed`,
+    in `env` (a checkpoint's, or for a fixed action a preset's), drawn at `fps`."""
+
+    seed: int = 2019  # the evaluation's seed (a reproduction's test set: 7)
+    episode: int = 0  # episode index within that evaluation
+    action: str | None = None  # without a checkpoint: the fixed action replayed
+    fps: float = 5.0  # GIF frames (decisions) per second
+    env: EnvConfig = field(default_factory=env_config)  # the env the episode runs in
+
+
+def replay_config(checkpoint: Path | None = None, preset: str | None = None) -> ReplayConfig:
+    """The ReplayConfig before the command's overrides: the checkpoint's env, or the preset's
+    (for a fixed action)."""
+    if checkpoint is None:
+        return ReplayConfig(env=env_config(preset or DEFAULT_PRESET))
+    if preset is not None:
+        raise ConfigError(
+            "--preset chooses the env of a fixed-action replay; a checkpoint replays in its own "
+            "(leave out --preset, or change a setting with --set env.KEY=VALUE)"
+        )
+    from rlmpc_sumo.train.evaluate import load_policy
+
+    return ReplayConfig(env=load_policy(Path(checkpoint))[1].env)
+
+
+def _setup(checkpoint, scenario, controller, action, seed, episode, env):
     """(env config, policy factory, policy name) for the replayed episode."""
     from rlmpc_sumo.rollout.episodes import FixedPolicy, episode_rng, episode_seed
     from rlmpc_sumo.rollout.workers import Job, job_policy
-    from rlmpc_sumo.train.trainer import chosen_env
 
     if checkpoint is not None:
         if action is not None:
@@ -31,16 +59,18 @@ def _setup(checkpoint, scenario, controller, action, seed, episode):
         from rlmpc_sumo.train.evaluate import load_policy
 
         agent, train_cfg = load_policy(Path(checkpoint))
+        base = env or train_cfg.env
         env_cfg = replace(
-            train_cfg.env,
-            scenario=scenario or train_cfg.env.scenario,
-            controller=controller or train_cfg.env.controller,
+            base,
+            scenario=scenario or base.scenario,
+            controller=controller or base.controller,
         )
         job = Job(episode, episode_seed(seed, episode), 0.0, "dqn_greedy", seed)
         return env_cfg, lambda: job_policy(agent, job), "dqn_greedy"
     if controller is None or action is None:
         raise ConfigError("give --checkpoint, or --ego (mpc or sm) and --action")
-    env_cfg = replace(chosen_env(), scenario=scenario or "single", controller=controller)
+    base = env or env_config()
+    env_cfg = replace(base, scenario=scenario or base.scenario, controller=controller)
     policy = FixedPolicy(action, episode_rng(seed, episode))  # validates the action name
     return env_cfg, lambda: policy, f"{controller}:{action}"
 
@@ -56,7 +86,10 @@ def replay(
     gui: bool = False,
     hide_intentions: bool = False,
     fps: float = 5.0,
+    env: EnvConfig | None = None,
 ) -> dict:
+    """Replay the episode into `out`; `env` replaces the checkpoint's env (or, for a fixed
+    action, the default preset's); `scenario` and `controller` override it."""
     from PIL import Image
 
     from rlmpc_sumo.env.intersection_env import IntersectionEnv
@@ -73,7 +106,9 @@ def replay(
             "--gui needs a display (neither DISPLAY nor WAYLAND_DISPLAY is set); leave it "
             "out to write the GIF and the space-time diagram instead"
         )
-    env_cfg, make_policy, name = _setup(checkpoint, scenario, controller, action, seed, episode)
+    env_cfg, make_policy, name = _setup(
+        checkpoint, scenario, controller, action, seed, episode, env
+    )
     if gui:
         env_cfg = replace(env_cfg, sumo=replace(env_cfg.sumo, gui=True, backend="traci"))
     out = prepare_run_dir(Path(out))

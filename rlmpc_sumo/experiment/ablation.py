@@ -71,16 +71,18 @@ def grid_variants(grid: dict, path: Path) -> dict[str, dict]:
     return variants
 
 
-def variant_configs(path: Path) -> dict[str, ReproduceConfig]:
-    """The variants of a sweep / ablation spec, each a complete ReproduceConfig: `[common]`
-    plus each `[variants.NAME]` table, and one variant per combination of `[grid]`."""
+def variant_configs(path: Path, base: ReproduceConfig | None = None) -> dict[str, ReproduceConfig]:
+    """The variants of a sweep / ablation spec, each a complete ReproduceConfig: `base`
+    (default `ReproduceConfig()`) with `[common]` plus each `[variants.NAME]` table over it, and
+    one variant per combination of `[grid]`."""
     spec = load_toml(path)
     unknown = sorted(set(spec) - {"common", "variants", "grid"})
     if unknown or not (spec.get("variants") or spec.get("grid")):
         raise ConfigError(
             f"{path}: needs [common] and [variants.NAME] or [grid] tables (unknown: {unknown})"
         )
-    common = with_overrides(ReproduceConfig(), spec.get("common", {}), f"{path} [common]")
+    base = base if base is not None else ReproduceConfig()
+    common = with_overrides(base, spec.get("common", {}), f"{path} [common]")
     variants = dict(spec.get("variants", {}))
     for name, overrides in grid_variants(spec.get("grid", {}), path).items():
         if name in variants:

@@ -2,7 +2,7 @@
 summary with 95% confidence intervals (Wilson) for success, collision, timeout rate and CTR."""
 
 import json
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -10,9 +10,11 @@ import pandas as pd
 from tqdm import tqdm
 
 from rlmpc_sumo.agent.dqn import DQNAgent, DQNConfig, read_checkpoint
-from rlmpc_sumo.config import from_dict, to_dict
+from rlmpc_sumo.config import changed_leaves, from_dict, to_dict
 from rlmpc_sumo.env.intersection_env import EnvConfig, validate_config
+from rlmpc_sumo.env.observation import n_features
 from rlmpc_sumo.errors import CheckpointError, ConfigError, announce
+from rlmpc_sumo.presets import dqn_config, env_config
 from rlmpc_sumo.record.records import EPISODE_COLUMNS, TRIP_COLUMNS, CsvAppender
 from rlmpc_sumo.rollout.episodes import DECISION_COLUMNS, episode_seed
 from rlmpc_sumo.rollout.workers import Job, WorkerPool
@@ -20,6 +22,25 @@ from rlmpc_sumo.rundir import prepare_run_dir, write_run_info
 from rlmpc_sumo.scenario.catalog import load_scenarios
 from rlmpc_sumo.train.metrics import outcome_summary
 from rlmpc_sumo.train.trainer import TrainConfig
+
+
+@dataclass
+class EvaluateConfig:
+    """An evaluation (`rlmpc-sumo evaluate`): its greedy episodes, and the env and learner
+    settings it acts with: the checkpoint's (`checkpoint_evaluation`) with the command's
+    overrides (`--scenario`, `--set env.KEY=...`, `--set dqn.switch_margin=...`)."""
+
+    episodes: int = 300  # greedy episodes
+    seed: int = 2019  # evaluation seed set (2019: the training runs' evaluations)
+    workers: int = 0  # rollout processes; 0: the checkpoint's run's (TrainConfig.n_workers)
+    env: EnvConfig = field(default_factory=env_config)  # the checkpoint's, as a rule
+    dqn: DQNConfig = field(default_factory=dqn_config)  # the checkpoint's (switch_margin)
+
+
+def checkpoint_evaluation(checkpoint: Path) -> EvaluateConfig:
+    """The EvaluateConfig of a checkpoint: its training env and learner."""
+    train_cfg = load_policy(Path(checkpoint))[1]
+    return EvaluateConfig(env=train_cfg.env, dqn=train_cfg.dqn)
 
 
 def load_policy(checkpoint: Path) -> tuple[DQNAgent, TrainConfig]:
@@ -45,16 +66,28 @@ def evaluate(
     switch_margin: float | None = None,
     infeasible_mask: bool | None = None,
     infeasible_fallback: str | None = None,
+    env: EnvConfig | None = None,
+    dqn: DQNConfig | None = None,
 ) -> dict:
-    """Run `episodes` greedy episodes (episode i has seed episode_seed(seed, i)); a
-    `switch_margin` replaces the checkpoint's acting hysteresis (DQNConfig.switch_margin),
-    an `infeasible_mask` / `infeasible_fallback` its env's (EnvConfig); turning the mask off
-    also turns its fallback back to "all"."""
+    """Run `episodes` greedy episodes (episode i has seed episode_seed(seed, i)); `env` and
+    `dqn` replace the checkpoint's configs (`EvaluateConfig`), and over them a
+    `switch_margin` replaces the acting hysteresis (DQNConfig.switch_margin), an
+    `infeasible_mask` / `infeasible_fallback` the env's (EnvConfig); turning the mask off also
+    turns the checkpoint's fallback back to "all"."""
     if episodes < 1:
         raise ConfigError(f"--episodes must be >= 1, got {episodes}")
+    if workers < 0:
+        raise ConfigError(f"--workers must be >= 0, got {workers}")
     agent, train_cfg = load_policy(Path(checkpoint))
     env_cfg, dqn_cfg = _evaluation_configs(
-        train_cfg, scenario, controller, switch_margin, infeasible_mask, infeasible_fallback
+        train_cfg,
+        scenario,
+        controller,
+        switch_margin,
+        infeasible_mask,
+        infeasible_fallback,
+        env or train_cfg.env,
+        dqn or train_cfg.dqn,
     )
     validate_config(env_cfg)
     load_scenarios(env_cfg.scenario)
@@ -115,31 +148,48 @@ def _evaluation_configs(
     switch_margin: float | None,
     infeasible_mask: bool | None,
     infeasible_fallback: str | None,
+    env: EnvConfig,
+    dqn: DQNConfig,
 ) -> tuple[EnvConfig, DQNConfig]:
-    """The checkpoint's env and DQN configs with evaluate's overrides; says each one that
-    differs from training."""
-    dqn_cfg = train_cfg.dqn
+    """`env` and `dqn` (the checkpoint's, or given) with evaluate's keyword overrides; says
+    each setting that differs from training."""
+    dqn_cfg = dqn
     if switch_margin is not None:
         dqn_cfg = replace(dqn_cfg, switch_margin=switch_margin)
     env_cfg = replace(
-        train_cfg.env,
-        scenario=scenario or train_cfg.env.scenario,
-        controller=controller or train_cfg.env.controller,
+        env,
+        scenario=scenario or env.scenario,
+        controller=controller or env.controller,
     )
     if infeasible_mask is not None:
         env_cfg = replace(env_cfg, infeasible_mask=infeasible_mask)
     if infeasible_fallback is not None or infeasible_mask is False:
         env_cfg = replace(env_cfg, infeasible_fallback=infeasible_fallback or "all")
-    for what, now, then in [
-        ("scenario", env_cfg.scenario, train_cfg.env.scenario),
-        ("controller", env_cfg.controller, train_cfg.env.controller),
-        ("switch margin", dqn_cfg.switch_margin, train_cfg.dqn.switch_margin),
-        ("infeasible mask", env_cfg.infeasible_mask, train_cfg.env.infeasible_mask),
-        ("fallback", env_cfg.infeasible_fallback, train_cfg.env.infeasible_fallback),
-    ]:
-        if now != then:
-            announce(f"evaluating with {what} {now}; the checkpoint was trained with {then}")
+    elif not env_cfg.infeasible_mask and env_cfg.infeasible_fallback != "all":
+        if env_cfg.infeasible_fallback == train_cfg.env.infeasible_fallback:  # mask turned off
+            env_cfg = replace(env_cfg, infeasible_fallback="all")
+    width = n_features(env_cfg.observation)
+    if width != train_cfg.net.n_features:
+        raise ConfigError(
+            f"the checkpoint's network reads {train_cfg.net.n_features} features per car and "
+            f"env.observation gives {width}: evaluate with the observation it was trained on"
+        )
+    then = {"env": to_dict(train_cfg.env), "dqn": to_dict(train_cfg.dqn)}
+    now = {"env": to_dict(env_cfg), "dqn": to_dict(dqn_cfg)}
+    for key, old, new in changed_leaves(then, now):
+        what = _ANNOUNCED.get(key, key)
+        announce(f"evaluating with {what} {new}; the checkpoint was trained with {old}")
     return env_cfg, dqn_cfg
+
+
+# the settings announced by name (the others by their dotted key)
+_ANNOUNCED = {
+    "env.scenario": "scenario",
+    "env.controller": "controller",
+    "dqn.switch_margin": "switch margin",
+    "env.infeasible_mask": "infeasible mask",
+    "env.infeasible_fallback": "fallback",
+}
 
 
 def trained_episodes(checkpoint: Path) -> int | None:
