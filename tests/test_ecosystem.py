@@ -130,7 +130,7 @@ def test_vector_envs_sync_and_async_give_the_same_episodes():
         sync.close()
     asyn = gym.vector.AsyncVectorEnv([_make_sm_env, _make_sm_env], context="spawn")
     a_obs, info = asyn.reset(seed=[3, 4])
-    assert a_obs.shape == (2, 4, 8) and info["action_mask"].shape == (2, 6)
+    assert a_obs.shape == (2, 4, 12) and info["action_mask"].shape == (2, 6)  # train's env
     a_step = asyn.step(np.array([1, 1]))
     asyn.close()
     assert np.array_equal(s_obs, a_obs)

@@ -50,7 +50,7 @@ def test_registered_id():
     env = gym.make(ENV_ID, scenario="single", controller="sm")
     try:
         obs, _ = env.reset(seed=1)
-        assert obs.shape == (4, 8)
+        assert obs.shape == (4, 12)  # the default preset's features, as train trains on
     finally:
         env.close()
 
