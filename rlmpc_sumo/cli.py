@@ -81,7 +81,7 @@ def scenarios_list() -> None:
     show_default=True,
     help="For --ego mpc|sm: take_way, give_way, follow_1..follow_4 or random.",
 )
-@config_options("SimulateConfig", "[sumo], [traffic], [episode] tables", "traffic.n_cars=3")
+@config_options("SimulateConfig", "[sumo], [traffic], [episode] tables", "traffic.max_cars=2")
 @click.option("--out", type=click.Path(path_type=Path), required=True, help="Run folder.")
 @click.pass_context
 def simulate(ctx, config_file, sets, out: Path, **options) -> None:
