@@ -66,11 +66,11 @@ def test_the_paper_preset_is_the_paper_literal_file():
     assert to_dict(train_config("paper")) == to_dict(with_overrides(TrainConfig(), file["train"]))
     reproduction = with_overrides(ReproduceConfig(), file, str(PAPER_TOML))
     assert to_dict(ReproduceConfig(train=train_config("paper"))) == to_dict(reproduction)
-    # the dataclass defaults, but for two settings only the default preset's choices read
+    # the dataclass defaults, but for one setting only the default preset's choices read
     assert dqn_config("paper") == DQNConfig() and net_config("paper") == QNetConfig()
     paper = env_config("paper")
     assert paper.observation.time_scale_s == 3.0 and paper.mpc.braking_rule == "tangent"
-    unread = {"observation": {"time_scale_s": 10.0}, "mpc": {"braking_rule": "grow"}}
+    unread = {"observation": {"time_scale_s": 10.0}}
     assert to_dict(with_overrides(paper, unread)) == to_dict(EnvConfig())
     assert n_features(paper.observation) == 8 and n_features(env_config().observation) == 12
 
