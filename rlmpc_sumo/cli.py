@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from rlmpc_sumo import __version__
+from rlmpc_sumo.analysis.cli import analyze
 from rlmpc_sumo.errors import RlmpcError
 
 # rollout processes per run: each holds a SUMO and a torch copy (~0.5 GB); beyond this a typo
@@ -494,6 +495,9 @@ def replay(
         f"episode {episode} (seed {seed}): {row['outcome']} after {row['episode_time_s']:.2f} s, "
         f"actions {row['action_sequence']}; wrote {out}/episode.gif, space_time.png, episode.csv"
     )
+
+
+cli.add_command(analyze)
 
 
 def _check_parent(path: Path) -> None:

@@ -3,7 +3,7 @@
 Each checkpoint keeps its own recurrent state; at every decision the ensemble takes the allowed
 action with the highest Q averaged over the checkpoints (beyond the paper; a diagnostic, not a
 learner: K seeds are K times the training). If the seeds fail on different test episodes
-(`scripts/compare_agents.py`), their average may fail on fewer. One checkpoint alone gives its
+(`rlmpc-sumo analyze compare`), their average may fail on fewer. One checkpoint alone gives its
 own greedy evaluation, episode for episode (tested).
 
     python scripts/ensemble_study.py --out results/protocol_v2/ensemble/sm_single \

@@ -8,8 +8,9 @@ checkpoint on the folder's test episodes (its config.json: test_seed, eval_episo
 mask, beside the same checkpoint without it (the folder's evals/) and the SM agent, with the
 paired differences on the same episodes (`rlmpc_sumo.experiment.statistics.paired_difference`).
 
-    python scripts/mask_study.py --results results/protocol_v3 [--which final] [--workers 1]
-        [--trained-with-mask results/confirm_mpc_mask]
+    rlmpc-sumo analyze mask --results results/protocol_v3 [--which final] [--workers 1]
+        [--trained-with-mask results/confirm_mpc_mask] [--fallback least_violation]
+        [--out FOLDER] [--force]
 
 Also scores `BASELINES` (random over the allowed actions with and without the mask, take way
 unless the mask forbids it) on the same episodes: what the mask alone achieves. With
@@ -19,13 +20,23 @@ with the mask add anything? With `--fallback least_violation` (EnvConfig.infeasi
 when every action is infeasible only the one of least violation stays allowed) the masked
 evaluations and baselines go to infeasible_mask_least_violation/ instead.
 
-Writes <results>/infeasible_mask/: evals/<run>_<which>/ (one `rlmpc-sumo evaluate
---infeasible-mask` each), baselines/, table_<which>.csv and .md. Resumable: an evaluation with
-a summary.json, a baseline with all its episodes, is read, not re-run. For the double
-crossing also dcross_<which>.csv: success per d_cross of every agent and baseline.
+Reads the results folder's config.json, runs/ (the checkpoints), evals/ (the agents without
+the mask) and the study folder <results>/infeasible_mask/ (infeasible_mask_<fallback>/ with a
+fallback): evals/<run>_<which>/ (one `rlmpc-sumo evaluate --infeasible-mask` each) and
+baselines/. Prints the tables: table_<which> (per scenario: every agent and baseline, the
+paired differences) and, for the double crossing, dcross_<which> (success per d_cross of every
+agent and baseline).
+
+Where it writes: without `--out`, nothing; the tables come from the evaluations on disk, and
+a missing one is an error that says how to run it. With `--out FOLDER` the study folder is
+FOLDER/infeasible_mask[_<fallback>]/: the masked evaluations and baselines the results folder
+already has are copied there (none when FOLDER is the results folder), the missing ones run
+there, and table_<which>.csv, table_<which>.md and dcross_<which>.csv are written there (a
+table whose content would change needs `--force`; the evaluations are kept either way).
+Resumable: an evaluation with a summary.json, a baseline with all its episodes, is read, not
+re-run. A `--trained-with-mask` folder is only read.
 """
 
-import argparse
 import json
 import shutil
 from dataclasses import replace
@@ -35,7 +46,7 @@ import numpy as np
 import pandas as pd
 
 from rlmpc_sumo.config import from_dict, to_dict
-from rlmpc_sumo.errors import ConfigError, RlmpcError
+from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.experiment.protocol import ReproduceConfig, run_name
 from rlmpc_sumo.experiment.statistics import (
     SAME_EPISODE_COLUMNS,
@@ -76,21 +87,33 @@ def mask_root(results: Path, fallback: str = "all") -> Path:
     return results / (SUBFOLDER if fallback == "all" else f"{SUBFOLDER}_{fallback}")
 
 
-def masked_evaluations(results: Path, which: str, workers: int, fallback: str = "all") -> list:
-    """Evaluate every MPC run's `which` checkpoint with the mask (skipping finished ones)."""
+def _evaluations(results: Path, which: str, fallback: str, study_dir: Path) -> list:
+    """(checkpoint, its masked evaluation's folder under `study_dir`) of every MPC run of
+    `results` with a `which` checkpoint."""
     cfg = reproduce_config(results)
-    done = []
+    out = []
     for scenario in cfg.scenarios:
         for seed in seeds_on_disk(results):
             run = run_name("mpc", scenario, seed)
             ckpt = results / "runs" / run / "checkpoints" / f"{which}.pt"
-            if not ckpt.is_file():
-                continue  # not trained yet: the table shows the seeds that are
-            folder = mask_root(results, fallback) / "evals" / f"{run}_{which}"
-            if not (folder / "summary.json").is_file():
-                evaluate(ckpt, folder, None, cfg.eval_episodes, cfg.test_seed, workers,
-                         infeasible_mask=True, infeasible_fallback=fallback)  # fmt: skip
-            done.append(folder)
+            if ckpt.is_file():  # not trained yet: the table shows the seeds that are
+                out.append((ckpt, mask_root(study_dir, fallback) / "evals" / f"{run}_{which}"))
+    return out
+
+
+def masked_evaluations(
+    results: Path, which: str, workers: int, fallback: str = "all", study_dir: Path | None = None
+) -> list:
+    """Evaluate every MPC run's `which` checkpoint with the mask (skipping finished ones) into
+    the study folder under `study_dir` (default: `results`)."""
+    cfg = reproduce_config(results)
+    study_dir = results if study_dir is None else study_dir
+    done = []
+    for ckpt, folder in _evaluations(results, which, fallback, study_dir):
+        if not (folder / "summary.json").is_file():
+            evaluate(ckpt, folder, None, cfg.eval_episodes, cfg.test_seed, workers,
+                     infeasible_mask=True, infeasible_fallback=fallback)  # fmt: skip
+        done.append(folder)
     return done
 
 
@@ -101,17 +124,33 @@ def baseline_folder(results: Path, scenario: str, name: str, fallback: str = "al
     return root / "baselines" / f"mpc_{scenario}_{action}{'' if masked else '_nomask'}"
 
 
-def masked_baselines(results: Path, show_progress: bool = True, fallback: str = "all") -> None:
-    """Run `BASELINES` on the test episodes of every scenario with an MPC run (resumable)."""
+def _baselines(results: Path, fallback: str, study_dir: Path) -> list:
+    """(scenario, name, folder under `study_dir`) of `BASELINES` for every scenario with an
+    MPC run in `results`."""
     cfg = reproduce_config(results)
-    for scenario in cfg.scenarios:
-        if not any((results / "runs").glob(f"mpc_{scenario}_s*")):
-            continue
-        for name, (action, masked) in BASELINES.items():
-            dest = baseline_folder(results, scenario, name, fallback)
-            episodes = dest / "episodes.csv"
-            if episodes.is_file() and len(pd.read_csv(episodes)) == cfg.eval_episodes:
-                continue
+    return [
+        (scenario, name, baseline_folder(study_dir, scenario, name, fallback))
+        for scenario in cfg.scenarios
+        if any((results / "runs").glob(f"mpc_{scenario}_s*"))
+        for name in BASELINES
+    ]
+
+
+def _complete(baseline: Path, episodes: int) -> bool:
+    path = baseline / "episodes.csv"
+    return path.is_file() and len(pd.read_csv(path)) == episodes
+
+
+def masked_baselines(
+    results: Path, show_progress: bool = True, fallback: str = "all", study_dir: Path | None = None
+) -> None:
+    """Run `BASELINES` on the test episodes of every scenario with an MPC run (resumable),
+    into the study folders under `study_dir` (default: `results`)."""
+    cfg = reproduce_config(results)
+    study_dir = results if study_dir is None else study_dir
+    for scenario, name, dest in _baselines(results, fallback, study_dir):
+        action, masked = BASELINES[name]
+        if not _complete(dest, cfg.eval_episodes):
             shutil.rmtree(dest, ignore_errors=True)  # an interrupted batch starts over
             env = replace(
                 cfg.train.env,
@@ -157,10 +196,11 @@ def _add_paired(row: dict, outcomes: pd.DataFrame, base: pd.DataFrame, name: str
 
 
 def _baseline_outcomes(
-    results: Path, scenario: str, name: str, index: pd.Index, fallback: str
+    study_dir: Path, scenario: str, name: str, index: pd.Index, fallback: str
 ) -> pd.DataFrame:
-    """Baseline `name`'s outcomes on `index` (one column); no baseline yet: empty."""
-    path = baseline_folder(results, scenario, name, fallback) / "episodes.csv"
+    """Baseline `name`'s outcomes on `index` (one column; from the study folders under
+    `study_dir`); no baseline yet: empty."""
+    path = baseline_folder(study_dir, scenario, name, fallback) / "episodes.csv"
     if not path.is_file():
         return pd.DataFrame()
     frame = pd.read_csv(path).set_index(list(SAME_EPISODE_COLUMNS))[["outcome"]]
@@ -191,16 +231,22 @@ def _eval_fallback(folder: Path, scenario: str, which: str) -> str:
 
 
 def table(
-    results: Path, which: str, trained_with_mask: Path | None = None, fallback: str = "all"
+    results: Path,
+    which: str,
+    trained_with_mask: Path | None = None,
+    fallback: str = "all",
+    study_dir: Path | None = None,
 ) -> pd.DataFrame:
     """Per scenario: SM, MPC and MPC with the mask (rates, 95% intervals), the paired
     differences of the masked agent against the unmasked one, SM, `RULE` and `CHANCE`, and
     how many (seed, episode) pairs the mask turns from a failure into a success and back.
     `trained_with_mask`: a `reproduce` folder of MPC agents trained with the mask on the same
     test episodes; adds their row, paired against the agent masked at evaluation only.
-    `fallback`: the study of `mask_root(results, fallback)`."""
+    `fallback`: the study of `mask_root(study_dir, fallback)`; `study_dir`: the folder that
+    holds the study folders (default: `results`)."""
     cfg, seeds = reproduce_config(results), seeds_on_disk(results)
-    masked_root = mask_root(results, fallback)
+    study_dir = results if study_dir is None else study_dir
+    masked_root = mask_root(study_dir, fallback)
     rows = []
     for scenario in cfg.scenarios:
         masked = load_evals(masked_root, "mpc", scenario, seeds, which)
@@ -214,9 +260,9 @@ def table(
         with_mask = episode_outcomes(masked_root, "mpc", scenario, which)
         bases = {name: episode_outcomes(results, name, scenario, which) for name in ("mpc", "sm")}
         for key, name in (("rule", RULE), ("random", CHANCE)):
-            bases[key] = _baseline_outcomes(results, scenario, name, with_mask.index, fallback)
+            bases[key] = _baseline_outcomes(study_dir, scenario, name, with_mask.index, fallback)
         if fallback != "all":  # what the fallback adds: the same checkpoints without it
-            bases["no_fallback"] = episode_outcomes(mask_root(results), "mpc", scenario, which)
+            bases["no_fallback"] = episode_outcomes(mask_root(study_dir), "mpc", scenario, which)
         for name, base in bases.items():
             if not base.empty:
                 _add_paired(row, with_mask, base, name)
@@ -230,7 +276,7 @@ def table(
             if trained:
                 rows.append(trained)
         for name in BASELINES:
-            episodes = baseline_folder(results, scenario, name, fallback) / "episodes.csv"
+            episodes = baseline_folder(study_dir, scenario, name, fallback) / "episodes.csv"
             if episodes.is_file():
                 rows.append(_agent_row([pd.read_csv(episodes)], name, scenario))
     return pd.DataFrame(rows)
@@ -255,11 +301,17 @@ def _trained_with_mask_row(
 
 
 def dcross_table(
-    results: Path, which: str, trained_with_mask: Path | None = None, fallback: str = "all"
+    results: Path,
+    which: str,
+    trained_with_mask: Path | None = None,
+    fallback: str = "all",
+    study_dir: Path | None = None,
 ) -> pd.DataFrame:
     """Double crossing: success per d_cross [m] (rows) of every agent and baseline (columns),
-    pooled over seeds, where the crossings' spacing decides most (the paper does not give it)."""
-    seeds, masked_root = seeds_on_disk(results), mask_root(results, fallback)
+    pooled over seeds, where the crossings' spacing decides most (the paper does not give it).
+    `study_dir`: where the study folders are (default `results`)."""
+    study_dir = results if study_dir is None else study_dir
+    seeds, masked_root = seeds_on_disk(results), mask_root(study_dir, fallback)
     agents = {
         "SM": load_evals(results, "sm", "double", seeds, which),
         "MPC": load_evals(results, "mpc", "double", seeds, which),
@@ -270,7 +322,7 @@ def dcross_table(
             trained_with_mask, "mpc", "double", seeds_on_disk(trained_with_mask), which
         )
     for name in BASELINES:
-        episodes = baseline_folder(results, "double", name, fallback) / "episodes.csv"
+        episodes = baseline_folder(study_dir, "double", name, fallback) / "episodes.csv"
         agents[name] = [pd.read_csv(episodes)] if episodes.is_file() else []
     columns = {
         agent: pd.concat(frames)
@@ -334,44 +386,88 @@ def markdown(tab: pd.DataFrame) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--results", type=Path, required=True, help="a `reproduce` output folder")
-    ap.add_argument("--which", default="final", choices=("final", "best"))
-    ap.add_argument("--workers", type=int, default=1)
-    ap.add_argument("--no-baselines", action="store_true", help="skip `BASELINES` (1 process)")
-    ap.add_argument(
-        "--fallback",
-        default="all",
-        choices=("all", "least_violation"),
-        help="EnvConfig.infeasible_fallback; not 'all': written to infeasible_mask_<fallback>/",
-    )
-    ap.add_argument(
-        "--trained-with-mask",
-        type=Path,
-        metavar="FOLDER",
-        help="a `reproduce` folder of MPC agents trained with the mask, on the same test episodes",
-    )
-    args = ap.parse_args()
-    try:
-        masked_evaluations(args.results, args.which, args.workers, args.fallback)
-        if not args.no_baselines:
-            masked_baselines(args.results, fallback=args.fallback)
-        if args.trained_with_mask is not None:
-            reproduce_config(args.trained_with_mask)  # a clear error for a wrong folder
-        tab = table(args.results, args.which, args.trained_with_mask, args.fallback)
-    except RlmpcError as err:
-        raise SystemExit(f"error: {err}") from None
-    out = mask_root(args.results, args.fallback)
-    out.mkdir(parents=True, exist_ok=True)
-    tab.to_csv(out / f"table_{args.which}.csv", index=False, float_format="%.4f")
-    (out / f"table_{args.which}.md").write_text(markdown(tab))
-    per_dcross = dcross_table(args.results, args.which, args.trained_with_mask, args.fallback)
+def copy_inputs(results: Path, out: Path, which: str, fallback: str = "all") -> list[Path]:
+    """Copy into the study folders under `out` the masked evaluations (`which`) and baselines
+    that the study with `fallback` reads and `results` already has (the evaluations without
+    the fallback and the unmasked baselines too, with a fallback); those `out` has stay."""
+    sources = [(mask_root(results, fallback), mask_root(out, fallback), "*")]
+    if fallback != "all":
+        sources.append((mask_root(results), mask_root(out), "*_nomask"))
+    copied = []
+    for src_root, dst_root, baselines in sources:
+        for kind, pattern in (("evals", f"*_{which}"), ("baselines", baselines)):
+            for src in sorted((src_root / kind).glob(pattern)):
+                dst = dst_root / kind / src.name
+                if src.is_dir() and not dst.exists():
+                    shutil.copytree(src, dst)
+                    copied.append(dst)
+    return copied
+
+
+def pending(
+    results: Path,
+    which: str,
+    fallback: str = "all",
+    baselines: bool = True,
+    study_dir: Path | None = None,
+) -> list[str]:
+    """The masked evaluations (and with `baselines`, the baselines) that the study still has
+    to run into the study folders under `study_dir` (default: `results`), as paths relative
+    to `study_dir`."""
+    study_dir = results if study_dir is None else study_dir
+    cfg = reproduce_config(results)
+    todo = [f for _, f in _evaluations(results, which, fallback, study_dir)]
+    todo = [f for f in todo if not (f / "summary.json").is_file()]
+    if baselines:
+        done = (d for _, _, d in _baselines(results, fallback, study_dir))
+        todo += [d for d in done if not _complete(d, cfg.eval_episodes)]
+    return [str(f.relative_to(study_dir)) for f in todo]
+
+
+def study(
+    results: Path,
+    which: str = "final",
+    workers: int = 1,
+    fallback: str = "all",
+    trained_with_mask: Path | None = None,
+    baselines: bool = True,
+    out: Path | None = None,
+) -> tuple[str, dict[str, str]]:
+    """The whole study: run what is missing into the study folders under `out` (without
+    `out`: nothing may be missing), then the tables. Returns the text to print and the table
+    files to write under `out` ({path relative to it: text}; `write_files`)."""
+    reproduce_config(results)  # a clear error for a wrong folder
+    if trained_with_mask is not None:
+        reproduce_config(trained_with_mask)
+    study_dir = results if out is None else Path(out)
+    if out is not None and study_dir.resolve() != Path(results).resolve():
+        copy_inputs(results, study_dir, which, fallback)
+    todo = pending(results, which, fallback, baselines, study_dir)
+    if todo and out is None:
+        baselines_left = any(t.split("/")[1] == "baselines" for t in todo)
+        skip = ", or --no-baselines to go without the baselines" if baselines_left else ""
+        raise ConfigError(
+            f"{len(todo)} masked evaluations or baselines are not in {results} yet "
+            f"({', '.join(todo[:3])}{', ...' if len(todo) > 3 else ''}): give --out FOLDER to "
+            f"run them there (--out {results} adds them to the results folder){skip}"
+        )
+    if todo:
+        masked_evaluations(results, which, workers, fallback, study_dir)
+        if baselines:
+            masked_baselines(results, fallback=fallback, study_dir=study_dir)
+    tab = table(results, which, trained_with_mask, fallback, study_dir)
+    if tab.empty:
+        raise ConfigError(f"{results}: no MPC run with a {which}.pt checkpoint to score")
+    sub = mask_root(Path(), fallback)
+    files = {
+        str(sub / f"table_{which}.csv"): tab.to_csv(index=False, float_format="%.4f"),
+        str(sub / f"table_{which}.md"): markdown(tab),
+    }
+    text = files[str(sub / f"table_{which}.md")]
+    per_dcross = dcross_table(results, which, trained_with_mask, fallback, study_dir)
     if per_dcross is not None:
-        per_dcross.to_csv(out / f"dcross_{args.which}.csv", index=False, float_format="%.4f")
-        print(per_dcross.to_string(index=False, float_format="%.3f"))
-    print(markdown(tab))
-
-
-if __name__ == "__main__":
-    main()
+        files[str(sub / f"dcross_{which}.csv")] = per_dcross.to_csv(
+            index=False, float_format="%.4f"
+        )
+        text = per_dcross.to_string(index=False, float_format="%.3f") + "\n\n" + text
+    return text, files

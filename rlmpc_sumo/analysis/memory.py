@@ -1,6 +1,11 @@
 """Memory of training runs: resident set size after warm-up, from each run's memory.csv.
 
-    python scripts/memory_report.py RUN [RUN ...] [--warmup EPISODES]
+    rlmpc-sumo analyze memory --results RUN [--results RUN ...] [--warmup EPISODES]
+
+Prints one row per run (writes nothing): the episodes after warm-up, and for the learner and
+the largest worker their RSS at the start and end of them (medians of the first and last fifth
+of the records, `rlmpc_sumo.train.memory.growth_after_warmup`), its range, the growth in % and
+in MB per 1,000 episodes.
 
 The warm-up defaults to twice the run's replay capacity (config.json:
 dqn.replay_capacity_episodes): RSS grows while the replay fills, and the allocator settles
@@ -9,19 +14,20 @@ flat from 3,000 with a 2,000-episode replay); after that it must stay flat (issu
 reliability, "within 5 %").
 """
 
-import argparse
 import json
-import sys
 from pathlib import Path
 
 import pandas as pd
 
+from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.train.memory import growth_after_warmup
 
 
 def report(run: Path, warmup: int | None = None) -> dict:
     memory = pd.read_csv(run / "memory.csv")
     if warmup is None:
+        if not (run / "config.json").is_file():
+            raise ConfigError(f"{run} has no config.json: give --warmup EPISODES")
         capacity = json.loads((run / "config.json").read_text())["dqn"]["replay_capacity_episodes"]
         warmup = 2 * capacity
     after = memory[memory["episode"] >= warmup]
@@ -37,19 +43,10 @@ def report(run: Path, warmup: int | None = None) -> dict:
     return row
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("runs", nargs="+", type=Path)
-    parser.add_argument("--warmup", type=int, default=None, help="episodes (default: 2 x replay)")
-    args = parser.parse_args(argv)
-    missing = [str(r) for r in args.runs if not (r / "memory.csv").is_file()]
+def table(runs: list[Path], warmup: int | None = None) -> str:
+    """The printed table, one row per run (`report`)."""
+    missing = [str(r) for r in runs if not (Path(r) / "memory.csv").is_file()]
     if missing:
-        print(f"error: no memory.csv in {', '.join(missing)}", file=sys.stderr)
-        return 2
-    rows = [report(r, args.warmup) for r in args.runs]
-    print(pd.DataFrame(rows).to_string(index=False, float_format=lambda x: f"{x:.1f}"))
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+        raise ConfigError(f"no memory.csv in {', '.join(missing)}: give training run folders")
+    rows = [report(Path(r), warmup) for r in runs]
+    return pd.DataFrame(rows).to_string(index=False, float_format=lambda x: f"{x:.1f}") + "\n"

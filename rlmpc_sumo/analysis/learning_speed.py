@@ -9,19 +9,20 @@ curve), pooled over the finished seeds, and MPC minus SM. The 95 % intervals com
 parametric two-level bootstrap (resample the seeds, then each evaluation's successes as
 binomial(n, rate)): evals.csv keeps rates, not episodes, so the two agents are not paired.
 
-    python scripts/learning_speed.py --results results/protocol_v3 [--budgets 500,1000,2000,5000]
+    rlmpc-sumo analyze learning-speed --results results/protocol_v3 [--budgets 500,1000,2000,5000]
 
-Writes learning_speed.csv and learning_speed.md into the results folder and prints the markdown.
+Reads config.json (the runs' episodes) and runs/<run>/evals.csv. Prints the markdown table;
+with `--out FOLDER` also writes it as FOLDER/learning_speed.md and FOLDER/learning_speed.csv.
 """
 
-import argparse
 import json
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from rlmpc_sumo.errors import ConfigError, RlmpcError
+from rlmpc_sumo.analysis.output import require_folder
+from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.experiment.protocol import run_name
 from rlmpc_sumo.experiment.summaries import markdown_table
 
@@ -87,34 +88,20 @@ def _label(budget: int | None, last: int) -> str:
     return f"{budget:,}" if budget is not None else f"mean of the evaluations up to {last:,}"
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--results", type=Path, required=True, help="a `reproduce` output folder")
-    ap.add_argument(
-        "--budgets", default="500,1000,2000,5000", help="training episodes, comma-separated"
-    )
-    args = ap.parse_args()
+def parse_budgets(text: str) -> list[int]:
+    """'500,1000' -> [500, 1000] (sorted)."""
     try:
-        budgets = sorted(int(b) for b in args.budgets.split(","))
+        return sorted(int(b) for b in text.split(","))
     except ValueError:
-        raise SystemExit(
-            f"error: --budgets must be integers like 500,1000, got {args.budgets}"
-        ) from None
-    try:
-        if not (args.results / "config.json").is_file():
-            raise ConfigError(
-                f"{args.results} has no config.json: give a `reproduce` output folder"
-            )
-        table = rows(args.results, budgets)
-        if not table:
-            raise ConfigError(f"{args.results}: no scenario has finished MPC and SM runs")
-    except RlmpcError as err:
-        raise SystemExit(f"error: {err}") from None
-    pd.DataFrame(table).to_csv(args.results / "learning_speed.csv", index=False)
+        raise ConfigError(f"--budgets must be integers like 500,1000, got {text}") from None
+
+
+def analyse(results: Path, budgets: list[int]) -> tuple[str, dict[str, str]]:
+    """The markdown table and the files it makes (learning_speed.md and .csv)."""
+    require_folder(results, "a `reproduce` output folder", ("config.json",))
+    table = rows(results, budgets)
+    if not table:
+        raise ConfigError(f"{results}: no scenario has finished MPC and SM runs")
     text = markdown_table(table)
-    (args.results / "learning_speed.md").write_text(text)
-    print(text, end="")
-
-
-if __name__ == "__main__":
-    main()
+    csv = pd.DataFrame(table).to_csv(index=False)
+    return text, {"learning_speed.csv": csv, "learning_speed.md": text}

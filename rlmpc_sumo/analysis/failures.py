@@ -1,15 +1,30 @@
 """Which situations do the failures come from? Reads the evaluation folders of a reproduction
-(results/NAME/evals/*_final), or its fixed-action baselines (results/NAME/baselines/*), and
-prints failure rates by ego spawn distance and speed, by the number of cars, by whether a
-take-way car was present, and by d_cross.
+(results/NAME/evals/*_final: episodes.csv and trips.csv), or its fixed-action baselines
+(results/NAME/baselines/*), and prints the outcome shares by scenario, by whether the ego could
+stop from its spawn, by ego spawn distance and speed, by the number of cars, by whether a
+take-way car was present and by d_cross, and the intention of the car the ego collided with.
 
-    python scripts/failure_analysis.py results/NAME [--which final|best|baselines]
+    rlmpc-sumo analyze failures --results results/NAME [--which final|best|baselines]
+
+Writes nothing (redirect the output to keep it).
 """
 
-import argparse
 from pathlib import Path
 
 import pandas as pd
+
+from rlmpc_sumo.analysis.output import require_folder
+from rlmpc_sumo.errors import ConfigError
+
+GROUPINGS = (
+    "scenario",
+    "can_stop",
+    "spawn_distance",
+    "spawn_speed",
+    "n_cars",
+    "take_way_car",
+    "d_cross_m",
+)
 
 
 def folders(results: Path, which: str) -> list[tuple[str, Path]]:
@@ -24,6 +39,9 @@ def folders(results: Path, which: str) -> list[tuple[str, Path]]:
 def load(results: Path, which: str) -> pd.DataFrame:
     frames = []
     for label, folder in folders(results, which):
+        for name in ("episodes.csv", "trips.csv"):
+            if not (folder / name).is_file():
+                raise ConfigError(f"{folder} has no {name}: an unfinished evaluation?")
         ep = pd.read_csv(folder / "episodes.csv").assign(controller=label)
         trips = pd.read_csv(folder / "trips.csv")
         ego = trips[(trips.role == "ego") & (trips.crossing == 0)].set_index("episode")
@@ -31,7 +49,7 @@ def load(results: Path, which: str) -> pd.DataFrame:
         ep["run"] = folder.name
         frames.append(ep.reset_index())
     if not frames:
-        raise SystemExit(f"no evaluation folders for --which {which} under {results}")
+        raise ConfigError(f"no evaluation folders for --which {which} under {results}")
     df = pd.concat(frames)
     df["take_way_car"] = df["intentions"].str.contains("take_way")
     # time the ego needs to stop from its spawn speed at 5 m/s^2, vs its distance
@@ -57,30 +75,17 @@ def rates(df: pd.DataFrame, by) -> pd.DataFrame:
     return out.round(3)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("results", type=Path)
-    ap.add_argument("--which", default="final", choices=["final", "best", "baselines"])
-    args = ap.parse_args()
-    df = load(args.results, args.which)
+def report(results: Path, which: str = "final") -> str:
+    """The printed report: one table per grouping, then the colliders' intentions."""
+    require_folder(results, "a `rlmpc-sumo reproduce` output folder")
+    df = load(results, which)
     # thirds of the observed ranges (the spawn reading decides the distances: 10-55 or 45-90 m)
     df["spawn_distance"] = pd.cut(df["spawn_distance_m"], 3, precision=0)
     df["spawn_speed"] = pd.cut(df["spawn_speed_mps"], 3, precision=0)
-    pd.set_option("display.width", 120)
-    for by in (
-        "scenario",
-        "can_stop",
-        "spawn_distance",
-        "spawn_speed",
-        "n_cars",
-        "take_way_car",
-        "d_cross_m",
-    ):
-        print(f"\n== outcome shares by {by} ==")
-        print(rates(df, by).to_string())
-    print("\n== intention of the car the ego collided with ==")
-    print(colliders(args.results, args.which).to_string())
-
-
-if __name__ == "__main__":
-    main()
+    parts = []
+    with pd.option_context("display.width", 120):
+        for by in GROUPINGS:
+            parts.append(f"\n== outcome shares by {by} ==\n{rates(df, by).to_string()}\n")
+        parts.append("\n== intention of the car the ego collided with ==\n")
+        parts.append(colliders(results, which).to_string() + "\n")
+    return "".join(parts)

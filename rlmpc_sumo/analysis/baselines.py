@@ -1,21 +1,25 @@
 """What do the trained policies do, and where do they beat the fixed actions? Reads the
 evaluations (results/NAME/evals/*) and baselines (results/NAME/baselines/*) of a reproduction,
-which share their test episodes, and prints per evaluation: the share of each action over all
-decisions, action switches per episode (mean and median, from the `switches` column), and the
-episodes won/lost against each fixed action.
+which share their test episodes (their episodes.csv), and prints per evaluation: the share of
+each action over all decisions, action switches per episode (mean and median, from the
+`switches` column), the success rate, and the episodes won/lost against each fixed action.
 
-    python scripts/policy_vs_baselines.py results/NAME
+    rlmpc-sumo analyze baselines --results results/NAME
+
+Writes nothing (redirect the output to keep it).
 
 Evaluations written before the `switches` column existed report no switches ("-"): their
 `actions` column holds per-action totals, not the sequence, so switches cannot be recovered
 from it (re-run the evaluation to get them).
 """
 
-import argparse
 from collections import Counter
 from pathlib import Path
 
 import pandas as pd
+
+from rlmpc_sumo.analysis.output import require_folder
+from rlmpc_sumo.errors import ConfigError
 
 
 def action_counts(actions: str) -> list[tuple[str, int]]:
@@ -39,18 +43,24 @@ def describe(ep: pd.DataFrame) -> dict:
     return row
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("results", type=Path)
-    args = ap.parse_args()
+def _episodes(folder: Path) -> pd.DataFrame:
+    path = folder / "episodes.csv"
+    if not path.is_file():
+        raise ConfigError(f"{folder} has no episodes.csv: an unfinished evaluation?")
+    return pd.read_csv(path).sort_values("episode")
+
+
+def report(results: Path) -> str:
+    """The printed table: one column per evaluation, one row per quantity."""
+    require_folder(results, "a `rlmpc-sumo reproduce` output folder")
     rows = []
-    for folder in sorted((args.results / "evals").glob("*_*_s*_*")):
+    for folder in sorted((results / "evals").glob("*_*_s*_*")):
         controller, scenario = folder.name.split("_")[:2]
-        ep = pd.read_csv(folder / "episodes.csv").sort_values("episode")
+        ep = _episodes(folder)
         row = {"evaluation": folder.name, **describe(ep)}
         won = (ep["outcome"] == "success").to_numpy()
-        for base in sorted((args.results / "baselines").glob(f"{controller}_{scenario}_*")):
-            other = pd.read_csv(base / "episodes.csv").sort_values("episode")
+        for base in sorted((results / "baselines").glob(f"{controller}_{scenario}_*")):
+            other = _episodes(base)
             if len(other) != len(ep) or (other["seed"].to_numpy() != ep["seed"].to_numpy()).any():
                 continue  # not the same test episodes
             action = base.name.split("_", 2)[2]
@@ -59,11 +69,7 @@ def main() -> None:
             row[f"losses_vs_{action}"] = int((~won & base_won).sum())
         rows.append(row)
     if not rows:
-        raise SystemExit(f"no evaluation folders under {args.results}/evals")
-    pd.set_option("display.width", 160)
+        raise ConfigError(f"no evaluation folders under {results}/evals")
     table = pd.DataFrame(rows).set_index("evaluation").round(3).astype(object)
-    print(table.fillna("-").T.to_string())
-
-
-if __name__ == "__main__":
-    main()
+    with pd.option_context("display.width", 160):
+        return table.fillna("-").T.to_string() + "\n"

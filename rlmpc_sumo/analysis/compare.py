@@ -11,19 +11,20 @@ With `--against FOLDER` (another `reproduce` folder scored on the same test epis
 compares each agent with itself instead: this folder's checkpoints minus FOLDER's, per agent
 and scenario (e.g. what protocol v3 changed against protocol v2).
 
-    python scripts/compare_agents.py --results results/protocol_v2 [--which final]
-    python scripts/compare_agents.py --results results/protocol_v3 --against results/protocol_v2
+    rlmpc-sumo analyze compare --results results/protocol_v2 [--which final] [--out FOLDER]
+    rlmpc-sumo analyze compare --results results/protocol_v3 --against results/protocol_v2
 
-Writes `compare_agents.md` (`compare_against_<FOLDER name>.md`) into the results folder and
-prints it.
+Reads each folder's evals/<run>_<which>/episodes.csv. Prints the markdown table; with `--out
+FOLDER` also writes it as FOLDER/compare_agents.md (with `--against`:
+compare_against_<its folder name>.md).
 """
 
-import argparse
 from pathlib import Path
 
 import numpy as np
 
-from rlmpc_sumo.errors import ConfigError, RlmpcError
+from rlmpc_sumo.analysis.output import require_folder
+from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.experiment.statistics import episode_outcomes, paired_difference
 from rlmpc_sumo.experiment.summaries import markdown_table
 
@@ -84,38 +85,23 @@ def _differences(a, b, label: str, n: int) -> dict:
     return out
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--results", type=Path, required=True, help="a `reproduce` output folder")
-    ap.add_argument("--which", default="final", choices=("final", "best"))
-    ap.add_argument(
-        "--against", type=Path, help="another `reproduce` folder: per-agent differences"
-    )
-    args = ap.parse_args()
-    try:
-        for folder in (args.results, args.against):
-            if folder is not None and not (folder / "evals").is_dir():
-                raise ConfigError(f"{folder} has no evals/: give a `reproduce` output folder")
-        scenarios = ("single", "double")
-        if args.against is None:
-            rows = [r for s in scenarios if (r := compare(args.results, s, args.which))]
-            out = args.results / "compare_agents.md"
-        else:
-            pairs = [(a, s) for s in scenarios for a in ("sm", "mpc")]
-            rows = [
-                r
-                for a, s in pairs
-                if (r := compare_against(args.results, args.against, a, s, args.which))
-            ]
-            out = args.results / f"compare_against_{args.against.resolve().name}.md"
-        if not rows:
-            raise ConfigError(f"{args.results}: nothing to compare (no agent evaluated in both)")
-    except RlmpcError as err:
-        raise SystemExit(f"error: {err}") from None
+def analyse(
+    results: Path, which: str = "final", against: Path | None = None
+) -> tuple[str, dict[str, str]]:
+    """The markdown table (MPC - SM per scenario; with `against`, each agent minus itself in
+    `against`) and the file it makes ({name: text})."""
+    for folder in (results, against):
+        if folder is not None:
+            require_folder(folder, "a `rlmpc-sumo reproduce` output folder", ("evals/",))
+    scenarios = ("single", "double")
+    if against is None:
+        rows = [r for s in scenarios if (r := compare(results, s, which))]
+        name = "compare_agents.md"
+    else:
+        pairs = [(a, s) for s in scenarios for a in ("sm", "mpc")]
+        rows = [r for a, s in pairs if (r := compare_against(results, against, a, s, which))]
+        name = f"compare_against_{Path(against).resolve().name}.md"
+    if not rows:
+        raise ConfigError(f"{results}: nothing to compare (no agent evaluated in both)")
     text = markdown_table(rows)
-    out.write_text(text)
-    print(text, end="")
-
-
-if __name__ == "__main__":
-    main()
+    return text, {name: text}

@@ -1,31 +1,36 @@
 """Table I of a reproduction beside the paper's, with the infeasible mask's rows: one markdown
 table from a results folder's committed CSVs (README, "How the results compare with the paper").
 
-    python scripts/table1.py --results results/protocol_v3 [--out FILE]
+    rlmpc-sumo analyze table1 --results results/protocol_v3 [--out FOLDER]
 
-Rows per scenario: the SM and MPC agents (`rlmpc-sumo reproduce`'s table.csv, final checkpoints
-pooled over the seeds, and convergence.csv), then, where `scripts/mask_study.py` has run, the
-same MPC checkpoints with the infeasible mask (infeasible_mask/table_final.csv), with the
+Reads: `rlmpc-sumo reproduce`'s table.csv (final checkpoints pooled over the seeds),
+convergence.csv and config.json, and where `rlmpc-sumo analyze mask` has run, the same MPC
+checkpoints with the infeasible mask (infeasible_mask/table_final.csv), with the
 least-violation fallback (infeasible_mask_least_violation/), the agents trained with the mask
 (`--trained-with-mask`), and the policies without a DQN that use the mask with the same fallback
 (take way unless masked; random among the allowed actions). Nothing is recomputed: each cell is
 copied from the CSV that the named command wrote, so the table changes only with them.
+
+Prints the table; with `--out FOLDER` also writes it as FOLDER/table1_full.md.
 """
 
-import argparse
 import json
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from rlmpc_sumo.analysis.output import require_folder
+from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.experiment.summaries import format_ci, format_number
 
-FALLBACKS = {  # mask_study's folder per fallback, and how its rows are labelled here
+OUTPUT = "table1_full.md"
+
+FALLBACKS = {  # the mask study's folder per fallback, and how its rows are labelled here
     "infeasible_mask": "",
     "infeasible_mask_least_violation": " + least-violation fallback",
 }
-MASK_ROWS = {  # mask_study's agent name -> the label here (before the fallback's suffix)
+MASK_ROWS = {  # the mask study's agent name -> the label here (before the fallback's suffix)
     "MPC + infeasible mask": "MPC + infeasible mask (evaluation only)",
     "MPC trained with the mask": "MPC trained with the mask",
     "take way (else give way), masked": "no DQN: take way unless masked, then give way",
@@ -108,22 +113,14 @@ def markdown(table_rows: list[dict]) -> str:
     return head + "".join("| " + " | ".join(r[k] for k in keys) + " |\n" for r in table_rows)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--results", type=Path, required=True, help="a `reproduce` folder")
-    ap.add_argument("--out", type=Path, help="write the table here (default: print it)")
-    args = ap.parse_args()
-    if not (args.results / "table.csv").exists():
-        raise SystemExit(
-            f"{args.results}/table.csv not found: make it first with `rlmpc-sumo reproduce "
-            f"--out {args.results} --summary-only`"
-        )
-    text = markdown(rows(args.results))
-    if args.out:
-        args.out.write_text(text)
-    else:
-        print(text, end="")
-
-
-if __name__ == "__main__":
-    main()
+def analyse(results: Path) -> tuple[str, dict[str, str]]:
+    """The table's markdown, and the file it makes ({OUTPUT: text})."""
+    require_folder(results, "a `rlmpc-sumo reproduce` folder")
+    for name in ("table.csv", "config.json"):
+        if not (results / name).is_file():
+            raise ConfigError(
+                f"{results}/{name} not found: make it first with `rlmpc-sumo reproduce "
+                f"--out {results} --summary-only`"
+            )
+    text = markdown(rows(results))
+    return text, {OUTPUT: text}

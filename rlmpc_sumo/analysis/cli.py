@@ -1,0 +1,246 @@
+"""`rlmpc-sumo analyze ...`: one subcommand per analysis module of this package (added to the
+main command line in rlmpc_sumo/cli.py). The modules are imported when their command runs."""
+
+from pathlib import Path
+
+import click
+
+from rlmpc_sumo.errors import ConfigError
+
+# rollout processes for the mask study's evaluations (as rlmpc_sumo.cli.MAX_WORKERS, which
+# imports this module)
+MAX_WORKERS = 64
+
+
+def results_option(what: str = "A `rlmpc-sumo reproduce` output folder."):
+    return click.option(
+        "--results",
+        type=click.Path(path_type=Path),
+        required=True,
+        metavar="FOLDER",
+        help=what,
+    )
+
+
+def out_option(files: str):
+    return click.option(
+        "--out",
+        type=click.Path(path_type=Path),
+        default=None,
+        metavar="FOLDER",
+        help=f"Also write {files} into this folder (created if missing). Default: print only.",
+    )
+
+
+force_option = click.option(
+    "--force",
+    is_flag=True,
+    help="Overwrite files in --out whose content would change (without it: refused, and "
+    "nothing is written).",
+)
+which_option = click.option(
+    "--which",
+    type=click.Choice(["final", "best"]),
+    default="final",
+    show_default=True,
+    help="Which checkpoints' evaluations.",
+)
+
+
+class AnalysisGroup(click.Group):
+    """A missing input file (an evaluation without its episodes.csv, ...) is one message."""
+
+    def invoke(self, ctx: click.Context):
+        try:
+            return super().invoke(ctx)
+        except FileNotFoundError as exc:
+            raise ConfigError(
+                f"{exc.filename} not found: the folder lacks a file this analysis reads (an "
+                "unfinished run or evaluation?)"
+            ) from None
+
+
+@click.group(cls=AnalysisGroup)
+def analyze() -> None:
+    """Analyses of finished results folders: tables and reports from their CSVs.
+
+    Each reads the folder given with --results and prints its result; failures, baselines
+    and memory only print. The others write files only with --out FOLDER, into FOLDER
+    (created if missing; mask also runs its missing evaluations there): a file already there
+    with the same content is left alone, one whose content would change is refused (nothing
+    is written) unless --force is given. So a committed table is re-made with --out naming
+    its results folder, and is never rewritten by default.
+    """
+
+
+def _emit(text: str, files: dict[str, str], out: Path | None, force: bool) -> None:
+    """Print `text`; with `out`, write `files` there and name them on stderr."""
+    from rlmpc_sumo.analysis.output import write_files
+
+    if out is not None:
+        written = write_files(out, files, force)
+        for name in files:
+            state = "wrote" if out / name in written else "unchanged"
+            click.echo(f"{state} {out / name}", err=True)
+    click.echo(text, nl=False)
+
+
+@analyze.command(short_help="Table I beside the paper's, with the mask's rows.")
+@results_option()
+@out_option("table1_full.md")
+@force_option
+def table1(results: Path, out: Path | None, force: bool) -> None:
+    """Table I of a reproduction beside the paper's, with the infeasible mask's rows, each
+    cell copied from the CSV that made it (table.csv, convergence.csv and the mask study's
+    infeasible_mask*/table_final.csv)."""
+    from rlmpc_sumo.analysis import table1 as analysis
+
+    _emit(*analysis.analyse(results), out, force)
+
+
+@analyze.command(short_help="MPC against SM (or against --against), paired.")
+@results_option()
+@which_option
+@click.option(
+    "--against",
+    type=click.Path(path_type=Path),
+    default=None,
+    metavar="FOLDER",
+    help="Another `reproduce` folder on the same test episodes: each agent minus itself there.",
+)
+@out_option("compare_agents.md (with --against: compare_against_<its name>.md)")
+@force_option
+def compare(results: Path, which: str, against: Path | None, out: Path | None, force) -> None:
+    """MPC minus SM success and collision rate, paired on the same test episodes (bootstrap
+    over the episodes and each agent's seeds), and the episodes every seed fails. With
+    --against: each agent's checkpoints here minus those in the other folder."""
+    from rlmpc_sumo.analysis import compare as analysis
+
+    _emit(*analysis.analyse(results, which, against), out, force)
+
+
+@analyze.command("learning-speed", short_help="Learning curves read at fixed budgets.")
+@results_option()
+@click.option(
+    "--budgets",
+    default="500,1000,2000,5000",
+    show_default=True,
+    help="Training episodes, comma-separated.",
+)
+@out_option("learning_speed.md and learning_speed.csv")
+@force_option
+def learning_speed(results: Path, budgets: str, out: Path | None, force: bool) -> None:
+    """Success of the training evaluations after each budget of episodes, and their mean up
+    to the last, per scenario and agent, pooled over the finished seeds, and MPC minus SM."""
+    from rlmpc_sumo.analysis import learning_speed as analysis
+
+    _emit(*analysis.analyse(results, analysis.parse_budgets(budgets)), out, force)
+
+
+@analyze.command(short_help="Failure rates by situation (prints).")
+@results_option()
+@click.option(
+    "--which",
+    type=click.Choice(["final", "best", "baselines"]),
+    default="final",
+    show_default=True,
+    help="The checkpoints' evaluations, or the fixed-action baselines.",
+)
+def failures(results: Path, which: str) -> None:
+    """Outcome shares by spawn distance and speed, number of cars, take-way car present and
+    d_cross, and the intention of the car hit. Writes nothing."""
+    from rlmpc_sumo.analysis import failures as analysis
+
+    click.echo(analysis.report(results, which), nl=False)
+
+
+@analyze.command(short_help="Policies' actions and wins against fixed ones (prints).")
+@results_option()
+def baselines(results: Path) -> None:
+    """Per evaluation: the share of each action, switches per episode, and the test episodes
+    won and lost against each fixed-action baseline. Writes nothing."""
+    from rlmpc_sumo.analysis import baselines as analysis
+
+    click.echo(analysis.report(results), nl=False)
+
+
+@analyze.command(short_help="Memory growth of training runs (prints).")
+@click.option(
+    "--results",
+    "runs",
+    type=click.Path(path_type=Path),
+    metavar="RUN",
+    multiple=True,
+    required=True,
+    help="A training run folder (with memory.csv); repeat for several. Only read.",
+)
+@click.option(
+    "--warmup",
+    type=click.IntRange(min=0),
+    default=None,
+    help="Episodes to skip (default: 2 x the run's replay capacity).",
+)
+def memory(runs: tuple[Path, ...], warmup: int | None) -> None:
+    """Learner and worker RSS after warm-up per run: start, end, range, growth. Writes
+    nothing."""
+    from rlmpc_sumo.analysis import memory as analysis
+
+    click.echo(analysis.table(list(runs), warmup), nl=False)
+
+
+@analyze.command(short_help="The infeasible mask study (runs evaluations).")
+@click.option(
+    "--results",
+    type=click.Path(path_type=Path),
+    required=True,
+    metavar="FOLDER",
+    help="A `rlmpc-sumo reproduce` output folder: its MPC checkpoints are scored with the "
+    "mask. Written to only when --out names it.",
+)
+@which_option
+@click.option(
+    "--workers",
+    type=click.IntRange(min=0, max=MAX_WORKERS),
+    default=1,
+    show_default=True,
+    help="Rollout processes per evaluation (0: one per CPU core).",
+)
+@click.option("--no-baselines", is_flag=True, help="Skip the baselines without a DQN.")
+@click.option(
+    "--fallback",
+    type=click.Choice(["all", "least_violation"]),
+    default="all",
+    show_default=True,
+    help="EnvConfig.infeasible_fallback; not 'all': the study folder is "
+    "infeasible_mask_<fallback>/.",
+)
+@click.option(
+    "--trained-with-mask",
+    type=click.Path(path_type=Path),
+    default=None,
+    metavar="FOLDER",
+    help="A `reproduce` folder of MPC agents trained with the mask, on the same test "
+    "episodes (only read).",
+)
+@click.option(
+    "--out",
+    type=click.Path(path_type=Path),
+    default=None,
+    metavar="FOLDER",
+    help="Run the missing evaluations and baselines into FOLDER/infeasible_mask[_<fallback>]/ "
+    "(those --results has are copied there first, unless FOLDER is --results) and write the "
+    "tables there. Default: print the tables from what is on disk; write nothing.",
+)
+@force_option
+def mask(results, which, workers, no_baselines, fallback, trained_with_mask, out, force) -> None:
+    """Score every MPC checkpoint with the infeasible mask on the test episodes, beside the
+    same checkpoints without it, the SM agent and the baselines without a DQN, with paired
+    differences (table_<which>.md / .csv, dcross_<which>.csv)."""
+    from rlmpc_sumo.analysis import mask as analysis
+    from rlmpc_sumo.analysis.output import require_folder
+
+    require_folder(results, "a `rlmpc-sumo reproduce` output folder")
+    text, files = analysis.study(
+        results, which, workers, fallback, trained_with_mask, not no_baselines, out
+    )
+    _emit(text, files, out, force)
