@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from rlmpc_sumo import __version__
+from rlmpc_sumo.analysis.cli import analyze
 from rlmpc_sumo.cli_config import config_options, options_given, resolve
 from rlmpc_sumo.errors import RlmpcError
 
@@ -533,6 +534,7 @@ REPLAY_OPTIONS = {
     "episode": ("episode",),
     "fps": ("fps",),
 }
+cli.add_command(analyze)
 
 
 def _check_parent(path: Path) -> None:
