@@ -18,8 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from bench_mpc import record_env_problems  # noqa: E402 (scripts/ is on the path)
+ROOT = Path(__file__).resolve().parents[1]
+sys.path[:0] = [str(ROOT / "tests"), str(ROOT / "scripts" / "bench")]
+from bench_mpc import record_env_problems  # noqa: E402
 from mpc_reference import clarabel_solve  # noqa: E402
 
 from rlmpc_sumo.control.mpc import MPCConfig  # noqa: E402

@@ -98,7 +98,7 @@ def test_mpc_fixture_script_stores_consistent_references(tmp_path, monkeypatch):
 
     import numpy as np
 
-    monkeypatch.syspath_prepend(str(ROOT / "scripts"))
+    monkeypatch.syspath_prepend(str(ROOT / "scripts" / "bench"))
     out = tmp_path / "fixture.npz"
     monkeypatch.setattr(
         sys,
