@@ -1,6 +1,7 @@
 """`rlmpc-sumo analyze ...`: one subcommand per analysis module of this package (added to the
 main command line in rlmpc_sumo/cli.py). The modules are imported when their command runs."""
 
+import sys
 from pathlib import Path
 
 import click
@@ -244,3 +245,26 @@ def mask(results, which, workers, no_baselines, fallback, trained_with_mask, out
         results, which, workers, fallback, trained_with_mask, not no_baselines, out
     )
     _emit(text, files, out, force)
+
+
+@analyze.command(short_help="The main job's table: brief agent, committed agent, baseline.")
+@click.option(
+    "--run",
+    type=click.Path(path_type=Path),
+    default=Path("runs/quickstart"),
+    show_default=True,
+    metavar="FOLDER",
+    help="The main job's output folder (bash scripts/main.sh).",
+)
+@results_option("The committed reproduction the agent comes from.")
+def quickstart(run: Path, results: Path) -> None:
+    """The brief agent the main job trained and the committed protocol-v3 MPC agent (with the
+    infeasible mask and the least-violation fallback) on the same test episodes, beside always
+    take way and the paper; checks that the committed agent's episodes re-ran exactly (exit
+    code 1 if not)."""
+    from rlmpc_sumo.analysis import quickstart as analysis
+
+    text, reproduced = analysis.analyse(run, results)
+    click.echo(text, nl=False)
+    if not reproduced:
+        sys.exit(1)

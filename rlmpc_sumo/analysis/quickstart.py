@@ -1,0 +1,98 @@
+"""The main job's table: the brief agent it trained, the committed agent it re-evaluated, the
+fixed action "always take way" and the paper, on the same held-out test episodes.
+
+    rlmpc-sumo analyze quickstart --run runs/quickstart
+
+Reads RUN/brief_eval/episodes.csv and RUN/committed_eval/episodes.csv (both `rlmpc-sumo
+evaluate --seed 7`, the reproduction's test set, so episode k is the same episode everywhere),
+and from the committed reproduction (--results, default results/protocol_v3): the same
+agent's evaluation on all 300 test episodes and the take-way baseline. Every rate of this run
+is on its first N test episodes (N = the evaluations' length) and says so; the committed rates
+are on all 300. It also checks that the committed agent's episodes re-ran exactly: the
+outcome and the decision sequence of each of the N episodes equal the committed record's.
+Writes nothing (main.sh saves the printout as RUN/table.md).
+"""
+
+from pathlib import Path
+
+import pandas as pd
+
+from rlmpc_sumo.analysis.output import require_folder
+from rlmpc_sumo.errors import ConfigError
+from rlmpc_sumo.experiment.protocol import PAPER
+
+# the committed agent: protocol v3's MPC agent (single crossing, seed 1, final checkpoint)
+# evaluated with the infeasible mask and the least-violation fallback
+COMMITTED_EVAL = "infeasible_mask_least_violation/evals/mpc_single_s1_final"
+TAKE_WAY = "baselines/mpc_single_take_way"
+SAME_EPISODE = ["episode", "n_cars", "intentions", "outcome", "action_sequence"]
+
+
+def _episodes(folder: Path) -> pd.DataFrame:
+    path = folder / "episodes.csv"
+    if not path.is_file():
+        raise ConfigError(f"{path} not found: run the main job (bash scripts/main.sh) first")
+    return pd.read_csv(path)
+
+
+def _rates(frame: pd.DataFrame) -> str:
+    """'0.980 / 0.020 / 0.000' (success / collision / timeout)."""
+    return " / ".join(
+        f"{(frame.outcome == o).mean():.3f}" for o in ("success", "collision", "timeout")
+    )
+
+
+def reproduced(mine: pd.DataFrame, committed: pd.DataFrame) -> int:
+    """How many of `mine`'s episodes equal the committed record's (outcome and decisions)."""
+    theirs = committed.set_index("episode").loc[mine["episode"]].reset_index()
+    same = mine[SAME_EPISODE].astype(str).to_numpy() == theirs[SAME_EPISODE].astype(str).to_numpy()
+    return int(same.all(axis=1).sum())
+
+
+def analyse(run: Path, results: Path) -> tuple[str, bool]:
+    """The markdown table of a main-job folder with the reproduction check, and whether every
+    episode of the committed agent re-ran exactly."""
+    require_folder(run, "a main-job folder (bash scripts/main.sh)")
+    require_folder(results, "a `rlmpc-sumo reproduce` folder")
+    brief, mine = _episodes(run / "brief_eval"), _episodes(run / "committed_eval")
+    committed, take_way = _episodes(results / COMMITTED_EVAL), _episodes(results / TAKE_WAY)
+    n = len(mine)
+    first = take_way[take_way.episode < n]
+    trained = _trained_episodes(run)
+    rows = [
+        ("brief MPC agent, trained here", f"{trained:,} episodes", _rates(brief), "-"),
+        (
+            "committed MPC agent + infeasible mask + least-violation fallback",
+            "protocol v3, seed 1, 10,000 episodes",
+            _rates(mine),
+            _rates(committed),
+        ),
+        ("always take way (MPC ego)", "no learning", _rates(first), _rates(take_way)),
+        (
+            "the paper's MPC agent (Table I)",
+            "its own test set",
+            "-",
+            f"{PAPER[('mpc', 'single')]['success_rate']:.3f} / - / -",
+        ),
+    ]
+    head = (
+        f"Single crossing, held-out test episodes (seed 7). Rates: success / collision / "
+        f"timeout.\n\n| agent | training | first {n} test episodes, this run | all 300 test "
+        "episodes, committed |\n|---|---|---|---|\n"
+    )
+    table = "".join(f"| {' | '.join(r)} |\n" for r in rows)
+    same = reproduced(mine, committed)
+    check = (
+        f"\nThe committed agent re-ran {same} of its {n} episodes exactly as committed "
+        f"(outcome and every decision; {results / COMMITTED_EVAL}/episodes.csv)."
+        + ("" if same == n else " MISMATCH: this machine or code does not reproduce the record.")
+        + "\n"
+    )
+    return head + table + check, same == n
+
+
+def _trained_episodes(run: Path) -> int:
+    path = run / "train" / "train_episodes.csv"
+    if not path.is_file():
+        raise ConfigError(f"{path} not found: run the main job (bash scripts/main.sh) first")
+    return len(pd.read_csv(path))
