@@ -1,0 +1,83 @@
+"""The main job's table (`rlmpc-sumo analyze quickstart`) on hand-made main-job folders built
+from the committed protocol-v3 records: its rates, and its check that the committed agent's
+episodes re-ran exactly."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from rlmpc_sumo.analysis import quickstart
+from rlmpc_sumo.errors import ConfigError
+
+ROOT = Path(__file__).resolve().parents[2]
+RESULTS = ROOT / "results" / "protocol_v3"
+
+
+def _main_job(folder: Path, n: int) -> pd.DataFrame:
+    """A main-job folder whose committed-agent evaluation is the committed record's first n
+    episodes and whose brief agent is the take-way baseline's."""
+    committed = pd.read_csv(RESULTS / quickstart.COMMITTED_EVAL / "episodes.csv").head(n)
+    for name, frame in (
+        ("committed_eval", committed),
+        ("brief_eval", pd.read_csv(RESULTS / quickstart.TAKE_WAY / "episodes.csv").head(n)),
+        ("train", pd.DataFrame({"episode": range(7)})),
+    ):
+        (folder / name).mkdir(parents=True)
+        frame.to_csv(folder / name / ("train_episodes.csv" if name == "train" else "episodes.csv"))
+    return committed
+
+
+def test_the_table_reports_each_agent_on_the_same_episodes_and_the_exact_rerun(tmp_path):
+    committed = _main_job(tmp_path, 20)
+    text, reproduced = quickstart.analyse(tmp_path, RESULTS)
+    assert reproduced and "re-ran 20 of its 20 episodes exactly" in text
+    rows = {line.split(" | ")[0].strip("| "): line for line in text.splitlines() if "|" in line}
+    success = (committed.outcome == "success").mean()
+    assert (
+        f"| {success:.3f} / "
+        in rows["committed MPC agent + infeasible mask + least-violation fallback"]
+    )
+    assert (
+        "| 0.990 / 0.007 / 0.003 |"
+        in rows["committed MPC agent + infeasible mask + least-violation fallback"]
+    )
+    assert "| 7 episodes |" in rows["brief MPC agent, trained here"]
+    assert "0.820 / 0.180 / 0.000 |" in rows["always take way (MPC ego)"]  # all 300, committed
+    assert "0.973" in rows["the paper's MPC agent (Table I)"]
+
+
+def test_a_changed_decision_fails_the_check_and_the_command(tmp_path):
+    committed = _main_job(tmp_path, 10)
+    path = tmp_path / "committed_eval" / "episodes.csv"
+    changed = committed.copy()
+    changed.loc[3, "action_sequence"] += "T"  # one more decision than committed
+    changed.to_csv(path)
+    text, reproduced = quickstart.analyse(tmp_path, RESULTS)
+    assert not reproduced and "re-ran 9 of its 10" in text and "MISMATCH" in text
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "rlmpc_sumo.cli",
+            "analyze",
+            "quickstart",
+            "--run",
+            str(tmp_path),
+            "--results",
+            str(RESULTS),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert run.returncode == 1 and "MISMATCH" in run.stdout
+
+
+def test_a_missing_main_job_is_one_clear_message(tmp_path):
+    with pytest.raises(ConfigError, match="does not exist"):
+        quickstart.analyse(tmp_path / "nope", RESULTS)
+    (tmp_path / "brief_eval").mkdir()
+    with pytest.raises(ConfigError, match="run the main job"):
+        quickstart.analyse(tmp_path, RESULTS)
