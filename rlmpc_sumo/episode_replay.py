@@ -14,11 +14,16 @@ import json
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from rlmpc_sumo.env.intersection_env import EnvConfig
+from rlmpc_sumo.env.intersection_env import EnvConfig, IntersectionEnv
 from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.presets import DEFAULT_PRESET, env_config
+from rlmpc_sumo.rollout.episodes import FixedPolicy, episode_rng, episode_seed, run_episode
+from rlmpc_sumo.rollout.workers import Job, job_policy
 from rlmpc_sumo.rundir import prepare_run_dir, relative_path, write_run_info
+from rlmpc_sumo.train.evaluate import load_policy
 from rlmpc_sumo.view.frame import has_display
+from rlmpc_sumo.view.space_time import draw_space_time
+from rlmpc_sumo.view.trace import trace_frame
 
 
 @dataclass
@@ -43,21 +48,14 @@ def replay_config(checkpoint: Path | None = None, preset: str | None = None) -> 
             "--preset chooses the env of a fixed-action replay; a checkpoint replays in its own "
             "(leave out --preset, or change a setting with --set env.KEY=VALUE)"
         )
-    from rlmpc_sumo.train.evaluate import load_policy
-
     return ReplayConfig(env=load_policy(Path(checkpoint))[1].env)
 
 
 def _setup(checkpoint, scenario, controller, action, seed, episode, env):
     """(env config, policy factory, policy name) for the replayed episode."""
-    from rlmpc_sumo.rollout.episodes import FixedPolicy, episode_rng, episode_seed
-    from rlmpc_sumo.rollout.workers import Job, job_policy
-
     if checkpoint is not None:
         if action is not None:
             raise ConfigError("--action replays a fixed action; leave out --checkpoint")
-        from rlmpc_sumo.train.evaluate import load_policy
-
         agent, train_cfg = load_policy(Path(checkpoint))
         base = env or train_cfg.env
         env_cfg = replace(
@@ -91,11 +89,6 @@ def replay(
     """Replay the episode into `out`; `env` replaces the checkpoint's env (or, for a fixed
     action, the default preset's); `scenario` and `controller` override it."""
     from PIL import Image
-
-    from rlmpc_sumo.env.intersection_env import IntersectionEnv
-    from rlmpc_sumo.rollout.episodes import episode_seed, run_episode
-    from rlmpc_sumo.view.space_time import draw_space_time
-    from rlmpc_sumo.view.trace import trace_frame
 
     if episode < 0 or seed < 0:
         raise ConfigError("--seed and --episode must be >= 0")

@@ -11,6 +11,7 @@ import numpy as np
 from tqdm import tqdm
 
 from rlmpc_sumo.control.scripted import SCRIPTED_PROFILES, ScriptedConfig, ScriptedEgo
+from rlmpc_sumo.env.intersection_env import EnvConfig, IntersectionEnv
 from rlmpc_sumo.errors import ConfigError, announce
 from rlmpc_sumo.record.records import (
     EPISODE_COLUMNS,
@@ -71,8 +72,6 @@ def run_scripted_episode(sim: CoSimulation, scenarios, cfg: SimulateConfig, epis
 
 def simulate_controller(cfg: SimulateConfig, out: Path, show_progress: bool) -> dict[str, int]:
     """The batch with the MPC or SM ego under a fixed or random action policy."""
-    from rlmpc_sumo.env.intersection_env import EnvConfig
-
     env_cfg = EnvConfig(
         scenario=cfg.scenario,
         controller=cfg.ego_policy,
@@ -89,8 +88,6 @@ def run_action_batch(
 ) -> dict[str, int]:
     """`episodes` episodes of the env under one fixed action (or random) into `out`; episode k
     has seed episode_seed(seed, k), as in a DQN evaluation. `info` is written as config.json."""
-    from rlmpc_sumo.env.intersection_env import IntersectionEnv
-
     FixedPolicy(action, np.random.default_rng(0))  # validate before starting anything
     env = IntersectionEnv(env_cfg)
     counts = {o.value: 0 for o in Outcome if o is not Outcome.RUNNING}

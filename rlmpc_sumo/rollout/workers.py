@@ -18,6 +18,8 @@ import numpy as np
 import torch
 
 from rlmpc_sumo.errors import RlmpcError
+from rlmpc_sumo.rollout.diagnostics import episode_diagnostics
+from rlmpc_sumo.rollout.episodes import FixedPolicy, run_episode
 
 
 @dataclass
@@ -42,9 +44,6 @@ def job_policy(agent, job: Job):
 
 
 def _run_job(env, agent, job: Job):
-    from rlmpc_sumo.rollout.diagnostics import episode_diagnostics
-    from rlmpc_sumo.rollout.episodes import FixedPolicy, run_episode
-
     if job.fixed_action:
         policy = FixedPolicy(job.fixed_action, np.random.default_rng(0))
         return run_episode(env, policy, job.index, job.seed, job.policy_name, job.base_seed)
