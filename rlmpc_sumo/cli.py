@@ -15,6 +15,40 @@ from rlmpc_sumo.errors import RlmpcError
 # (--workers 1000) would spawn processes until memory runs out
 MAX_WORKERS = 64
 
+# what `main` says on Ctrl-C: the running command's advice (set as it starts, `_on_interrupt`)
+_INTERRUPT = {"advice": lambda: "interrupted"}
+
+
+def _on_interrupt(advice) -> None:
+    """`advice()`: the line `main` prints if this command is interrupted (read then, so it can
+    look at what is on disk)."""
+    _INTERRUPT["advice"] = advice
+
+
+def _train_interrupted(out: Path) -> str:
+    if (Path(out) / "checkpoints" / "latest.pt").is_file():
+        return (
+            "interrupted: finished episodes are on disk; continue the run with "
+            f"`rlmpc-sumo train --out {out} --resume` (and the same options)"
+        )
+    return (
+        "interrupted before the run's first checkpoint: there is nothing to continue from; "
+        "re-run the same command (without --resume) to start it over"
+    )
+
+
+def _batch_interrupted(out: Path, what: str) -> str:
+    return (
+        f"interrupted: the finished episodes are in {out}/episodes.csv and trips.csv; {what} "
+        "does not resume: re-run the command with a new --out for all of them"
+    )
+
+
+_REPEAT_INTERRUPTED = (
+    "interrupted: finished runs, evaluations and baselines are on disk; re-run the same "
+    "command to continue (each run from its last checkpoint)"
+)
+
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="rlmpc-sumo")
@@ -90,6 +124,7 @@ def simulate(ctx, config_file, sets, out: Path, **options) -> None:
     from rlmpc_sumo.rollout.simulate import SimulateConfig
     from rlmpc_sumo.rollout.simulate import simulate as run
 
+    _on_interrupt(lambda: _batch_interrupted(out, "a simulation batch"))
     given = options_given(ctx, options, SIMULATE_OPTIONS)
     cfg, _ = resolve(SimulateConfig(), config_file, given, sets)
     counts = run(cfg, out)
@@ -162,6 +197,7 @@ def train(ctx, config_file, preset, sets, out, resume, **options) -> None:
     from rlmpc_sumo.train.trainer import load_run_config, resolved, train_config
     from rlmpc_sumo.train.trainer import train as run
 
+    _on_interrupt(lambda: _train_interrupted(out))
     if options["eval_fixed_actions"] is not None:
         names = options["eval_fixed_actions"].split(",")
         options["eval_fixed_actions"] = [n.strip() for n in names if n.strip()]
@@ -172,7 +208,13 @@ def train(ctx, config_file, preset, sets, out, resume, **options) -> None:
     if saved is not None:
         _refuse_changes_on_resume(saved, resolved(replace(cfg, episodes=saved.episodes)), out)
     run(cfg, out, resume=resume)
-    click.echo(f"wrote {out}: train_episodes.csv, evals.csv, checkpoints/latest.pt, best.pt")
+    files = [
+        name
+        for name in ("train_episodes.csv", "evals.csv", "eval_fixed_actions.csv", "timing.json")
+        if (out / name).is_file()
+    ]
+    ckpts = [p.name for p in sorted((out / "checkpoints").glob("*.pt"))]
+    click.echo(f"wrote {out}: {', '.join(files)}; checkpoints/ {', '.join(ckpts)}")
 
 
 # command-line option -> its place in TrainConfig
@@ -256,6 +298,7 @@ def evaluate(ctx, checkpoint, config_file, sets, out, **options) -> None:
     from rlmpc_sumo.train.evaluate import checkpoint_evaluation, format_summary
     from rlmpc_sumo.train.evaluate import evaluate as run
 
+    _on_interrupt(lambda: _batch_interrupted(out, "an evaluation"))
     given = options_given(ctx, options, EVALUATE_OPTIONS)
     cfg, _ = resolve(checkpoint_evaluation(checkpoint), config_file, given, sets)
     summary = run(
@@ -333,6 +376,7 @@ def reproduce(
     from rlmpc_sumo.presets import DEFAULT_PRESET
     from rlmpc_sumo.train.trainer import train_config
 
+    _on_interrupt(lambda: _REPEAT_INTERRUPTED)
     for name in ("seeds", "controllers", "scenarios"):
         options[name] = [v.strip() for v in options[name].split(",") if v.strip()]
     try:
@@ -393,6 +437,7 @@ def sweep(config_file, out, backend, address, parallel, variants, summary_only, 
     from rlmpc_sumo.presets import DEFAULT_PRESET
     from rlmpc_sumo.train.trainer import train_config
 
+    _on_interrupt(lambda: _REPEAT_INTERRUPTED)
     base = ReproduceConfig(train=train_config(preset or DEFAULT_PRESET))
     configs = variant_configs(config_file, base)
     configs = {name: resolve(cfg, sets=sets)[0] for name, cfg in configs.items()}
@@ -568,11 +613,7 @@ def main() -> None:
         )
         sys.exit(2)
     except (KeyboardInterrupt, click.exceptions.Abort):
-        click.echo(
-            "interrupted: finished episodes are on disk; a training run continues with "
-            "`rlmpc-sumo train --out DIR --resume`, a reproduction by re-running it",
-            err=True,
-        )
+        click.echo(_INTERRUPT["advice"](), err=True)
         sys.exit(130)
     sys.exit(code if isinstance(code, int) else 0)
 

@@ -19,7 +19,7 @@ from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.presets import DEFAULT_PRESET, env_config
 from rlmpc_sumo.rollout.episodes import FixedPolicy, episode_rng, episode_seed, run_episode
 from rlmpc_sumo.rollout.workers import Job, job_policy
-from rlmpc_sumo.rundir import prepare_run_dir, relative_path, write_run_info
+from rlmpc_sumo.rundir import prepare_run_dir, relative_path, strict_json, write_run_info
 from rlmpc_sumo.train.evaluate import load_policy
 from rlmpc_sumo.view.frame import has_display
 from rlmpc_sumo.view.space_time import draw_space_time
@@ -139,7 +139,7 @@ def replay(
         loop=0,
     )
     row = dict(result.episode_row)
-    (out / "summary.json").write_text(json.dumps(row, indent=2, default=str) + "\n")
+    (out / "summary.json").write_text(strict_json(row, indent=2, default=str) + "\n")
     return row
 
 

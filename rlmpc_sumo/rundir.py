@@ -3,6 +3,7 @@ results, so any number in a CSV can be traced back to the exact code and setting
 
 import dataclasses
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -46,6 +47,22 @@ def prepare_run_dir(path: Path, resume: bool = False) -> Path:
             + (" or pass --resume" if (path / "checkpoints").exists() else "")
         )
     return path
+
+
+def strict_json(data, **kwargs) -> str:
+    """`json.dumps(data, **kwargs)` that strict JSON readers accept: a float that is NaN or
+    infinite (a rate with no episode behind it, d_cross_m of a single crossing) is null."""
+    return json.dumps(_finite_or_none(data), allow_nan=False, **kwargs)
+
+
+def _finite_or_none(value):
+    if isinstance(value, float):  # numpy's float64 too
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {key: _finite_or_none(v) for key, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite_or_none(v) for v in value]
+    return value
 
 
 def relative_path(path) -> str:

@@ -23,12 +23,14 @@ same seeds (tested).
 
 import os
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
 from pathlib import Path
 
-from rlmpc_sumo.errors import ConfigError, RlmpcError
+from rlmpc_sumo.errors import ConfigError, RlmpcError, announce
 from rlmpc_sumo.experiment.protocol import ReproduceConfig, prepare_reproduction
 from rlmpc_sumo.experiment.summaries import summarise, summarise_sweep
 from rlmpc_sumo.experiment.tasks import Task, execute, reproduction_tasks
+from rlmpc_sumo.train.trainer import short_run_note
 
 BACKENDS = ("local", "ray")
 
@@ -96,6 +98,17 @@ def _run_ray(tasks: list[Task], address: str | None) -> None:
         )
 
 
+def announce_short_runs(cfg: ReproduceConfig, options: str, who: str = "") -> None:
+    """One line up front when the reproduction's runs are too short to start learning: then
+    every run scores its untrained network, and any such --episodes gives the same tables."""
+    note = short_run_note(replace(cfg.train, episodes=cfg.episodes), options=options)
+    if note:
+        announce(
+            f"{who}each run: {note}; every run this short gives the same tables, those of "
+            "the untrained networks"
+        )
+
+
 def reproduce(
     cfg: ReproduceConfig,
     out: Path,
@@ -107,6 +120,7 @@ def reproduce(
     """Every run and baseline of the protocol (as tasks), then the tables (`reproduce`)."""
     out = Path(out)
     prepare_reproduction(cfg, out)
+    announce_short_runs(cfg, "raise --episodes, or lower --set train.dqn.learning_starts=N")
     # seed-major order: an unfinished reproduction already compares every cell on some seeds
     run_tasks(reproduction_tasks(cfg, out), backend, parallel, address, show_progress)
     return summarise(cfg, out)
@@ -125,6 +139,8 @@ def sweep(
     tasks = []
     for name, cfg in configs.items():
         prepare_reproduction(cfg, out / name)
+        options = "raise its episodes, or lower its train.dqn.learning_starts"
+        announce_short_runs(cfg, options, f"variant {name}, ")
         tasks += reproduction_tasks(cfg, out / name)
     run_tasks(tasks, backend, parallel, address, show_progress and parallel == 1)
     return summarise_sweep(configs, out)

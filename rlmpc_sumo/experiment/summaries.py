@@ -20,6 +20,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from rlmpc_sumo.experiment.protocol import (  # noqa: E402
     PAPER,
@@ -38,9 +39,9 @@ from rlmpc_sumo.experiment.statistics import (  # noqa: E402
 
 def table(cfg: ReproduceConfig, out: Path) -> pd.DataFrame:
     """One row per controller, scenario and checkpoint (final, best), then the fixed-action
-    baselines (checkpoint 'always <action>', seeds = 0: no training behind them). Every row
-    carries the hindsight ceiling of its cell (the share of test episodes some fixed action
-    solves) and its success as a fraction of it."""
+    baselines (checkpoint 'always <action>', seeds = 0: no training behind them; no paper
+    figures either). Every row carries the hindsight ceiling of its cell (the share of test
+    episodes some fixed action solves) and its success as a fraction of it."""
     rows = []
     for controller in cfg.controllers:
         for scenario in cfg.scenarios:
@@ -73,8 +74,11 @@ def table(cfg: ReproduceConfig, out: Path) -> pd.DataFrame:
                         if ceiling > 0
                         else np.nan,
                         "switches_median": switches_median(frames),
-                        "paper_success_rate": paper.get("success_rate", np.nan),
-                        "paper_ctr": paper.get("ctr", np.nan),
+                        # the paper scored its agents, not the fixed-action baselines
+                        "paper_success_rate": paper.get("success_rate", np.nan)
+                        if seeds
+                        else np.nan,
+                        "paper_ctr": paper.get("ctr", np.nan) if seeds else np.nan,
                     }
                 )
     return pd.DataFrame(rows)
@@ -135,16 +139,20 @@ def dcross(cfg: ReproduceConfig, out: Path) -> pd.DataFrame:
 
 
 def curves(cfg: ReproduceConfig, out: Path) -> Path:
+    """Success rate of the training evaluations (the eval_seed set, not the test episodes)
+    against training episodes: mean and min-max over the finished seeds."""
     fig, axes = plt.subplots(
         1, len(cfg.scenarios), figsize=(5 * len(cfg.scenarios), 3.5), squeeze=False
     )
     for ax, scenario in zip(axes[0], cfg.scenarios, strict=True):
+        sizes = set()
         for controller in cfg.controllers:
             seeds = finished_seeds(cfg, out, controller, scenario)
             if not seeds:
                 continue
             runs = [out / "runs" / run_name(controller, scenario, s) for s in seeds]
             evs = [pd.read_csv(r / "evals.csv").set_index("after_episodes") for r in runs]
+            sizes |= {int(n) for ev in evs for n in ev["n_episodes"]}
             frame = pd.concat([ev["success_rate"] for ev in evs], axis=1)
             x = frame.index.to_numpy()
             label = f"{controller.upper()} agent ({len(seeds)} seed{'s' * (len(seeds) > 1)})"
@@ -153,14 +161,21 @@ def curves(cfg: ReproduceConfig, out: Path) -> Path:
         ax.set(
             title=f"{scenario} crossing",
             xlabel="training episodes",
-            ylabel="success rate",
+            ylabel=f"success rate ({'/'.join(f'{n:,}' for n in sorted(sizes)) or 'the'} "
+            "evaluation episodes)",
             ylim=(0, 1.02),
         )
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.grid(alpha=0.3)
         if ax.lines:
             ax.legend()
         else:
             ax.text(0.5, 0.5, "no finished runs yet", ha="center", transform=ax.transAxes)
+    fig.suptitle(
+        f"Greedy evaluations during training (seed {cfg.eval_seed}; mean, min-max over seeds), "
+        f"not the test episodes (seed {cfg.test_seed}) of table.md",
+        fontsize=9,
+    )
     fig.tight_layout()
     path = out / "curves.png"
     fig.savefig(path, dpi=120)
@@ -184,8 +199,8 @@ def table_markdown(tab: pd.DataFrame) -> str:
             "| "
             + "".join(f"{r[k]} | " for k in lead)
             + f"{r.controller} | {r.scenario} | {r.checkpoint} | {format_ci(r, 'success_rate')} | "
-            f"{r.paper_success_rate:.3f} | {r.collision_rate:.3f} | {r.timeout_rate:.3f} | "
-            f"{format_ci(r, 'ctr')} | {r.paper_ctr:.2f} | "
+            f"{format_number(r.paper_success_rate)} | {r.collision_rate:.3f} | "
+            f"{r.timeout_rate:.3f} | {format_ci(r, 'ctr')} | {format_number(r.paper_ctr, 2)} | "
             f"{format_number(r.ceiling)} | {format_number(r.success_of_ceiling)} | "
             f"{format_number(r.switches_median, 1)} | "
             f"{r.seeds if r.seeds else 'fixed'} x {r.episodes // max(r.seeds, 1)} |"
@@ -300,20 +315,32 @@ def sweep_table(configs: dict[str, ReproduceConfig], out: Path) -> pd.DataFrame:
 def sweep_curves(configs: dict[str, ReproduceConfig], out: Path) -> Path:
     """Success rate and Q before collisions of the training evaluations, mean over seeds."""
     fig, axes = plt.subplots(1, 2, figsize=(12, 4))
+    lowest, sizes, seeds = 1.0, set(), set()
     for name, cfg in configs.items():
         evs = variant_evals(cfg, out / name) if (out / name).is_dir() else []
         if not evs:
             continue
+        sizes |= {int(n) for ev in evs for n in ev["n_episodes"]}
+        seeds.add(cfg.eval_seed)
         label = f"{name} ({len(evs)} seed{'s' * (len(evs) > 1)})"
         for ax, column in zip(axes, ("success_rate", "q_last_collision"), strict=True):
             frame = pd.concat([ev.set_index("after_episodes")[column] for ev in evs], axis=1)
             ax.plot(frame.index, frame.mean(axis=1), marker=".", label=label)
-    axes[0].set(ylabel="success rate (100 evaluation episodes)", ylim=(0.4, 1.0))
+            if column == "success_rate" and frame.notna().any().any():
+                lowest = min(lowest, float(frame.mean(axis=1).min()))
+    episodes = "/".join(f"{n:,}" for n in sorted(sizes)) or "the"
+    seed_text = f", seed {'/'.join(map(str, sorted(seeds)))}" if seeds else ""
+    axes[0].set(
+        ylabel=f"success rate ({episodes} evaluation episodes{seed_text})",
+        # from 0.4 unless a curve goes lower: then from the tenth below it
+        ylim=(max(0.0, min(0.4, np.floor((lowest - 0.02) * 10) / 10)), 1.0),
+    )
     axes[1].set(ylabel="mean Q at the last decision before a collision")
     axes[1].axhline(-1.0, color="grey", lw=0.8)
     axes[1].annotate("collision reward", (0.01, -1.0), xycoords=("axes fraction", "data"))
     for ax in axes:
         ax.set(xlabel="training episodes")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
     fig.tight_layout()

@@ -39,7 +39,8 @@ def train_one(cfg, out, controller, scenario, seed, show_progress) -> None:
         )
     if not resume and run.exists():  # started but never checkpointed: start over
         shutil.rmtree(run)
-    train(tcfg, run, resume=resume, show_progress=show_progress)
+    # the reproduction said up front if its runs are too short to learn (runners.py)
+    train(tcfg, run, resume=resume, show_progress=show_progress, short_run_options=None)
 
 
 def evaluate_one(cfg, out, controller, scenario, seed, which, show_progress) -> None:

@@ -5,13 +5,18 @@ weights and gets finished episodes back, in job order, so results do not depend 
 A worker that dies (killed, SUMO crashing the process, or a libsumo error) is replaced by a
 fresh one and its episode is run again: an episode is fully determined by its seed and the
 weights, so the run's results are those of an uninterrupted run. `WorkerPool.restarts` counts
-the replacements. Workers ignore Ctrl-C: the learner handles it (and saves what is finished).
+the replacements. Workers ignore Ctrl-C from their first instruction on (they start with
+SIGINT ignored, so not even their imports see it): the learner handles it (and saves what is
+finished), and a worker whose learner has gone ends without a word.
 """
 
 import multiprocessing as mp
 import multiprocessing.connection as mp_connection
 import signal
+import threading
 import traceback
+from collections.abc import Callable
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -77,6 +82,27 @@ def error_kind(exc: Exception) -> str:
 MAX_TRIES_PER_JOB = 3  # a job whose worker dies this often is an error, not bad luck
 
 
+# what a worker's pipe raises once the learner process has gone
+PARENT_GONE = (EOFError, BrokenPipeError, ConnectionResetError)
+
+
+@contextmanager
+def _sigint_ignored_by_children():
+    """Processes started inside begin with SIGINT ignored (inherited through exec; Python then
+    installs no KeyboardInterrupt handler), so a Ctrl-C while they import is no traceback;
+    this process's own Ctrl-C is held back (blocked) meanwhile and arrives right after."""
+    if threading.current_thread() is not threading.main_thread():
+        yield  # signal handlers are the main thread's (a worker pool inside a thread)
+        return
+    old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    old_handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old_handler)
+        signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
+
+
 def _worker_main(conn, env_cfg, dqn_cfg, net_cfg) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the learner's to handle
     torch.set_num_threads(1)
@@ -96,8 +122,13 @@ def _worker_main(conn, env_cfg, dqn_cfg, net_cfg) -> None:
                 agent.set_weights(payload)
                 continue
             conn.send(("done", [_run_job(env, agent, job) for job in payload]))
+    except PARENT_GONE:  # the learner ended (Ctrl-C, an error): nobody to answer
+        pass
     except Exception as exc:  # forwarded to the learner, which raises it there
-        conn.send(("error", (error_kind(exc), str(exc), traceback.format_exc())))
+        try:
+            conn.send(("error", (error_kind(exc), str(exc), traceback.format_exc())))
+        except PARENT_GONE:
+            pass
     finally:
         if env is not None:
             env.close()
@@ -118,20 +149,25 @@ class WorkerPool:
         self._args = (env_cfg, dqn_cfg, net_cfg)
         self._conns, self._procs = [], []
         self.restarts = 0  # workers replaced after dying
-        for _ in range(max(1, n_workers)):
-            self._start_worker()
+        try:
+            for _ in range(max(1, n_workers)):
+                self._start_worker()
+        except BaseException:  # Ctrl-C or an error while they start: none is left behind
+            self._terminate()
+            raise
 
     def _start_worker(self, slot: int | None = None) -> None:
         """Start a worker (in `slot`, replacing a dead one) and wait until it is ready."""
         parent, child = self._ctx.Pipe()
         proc = self._ctx.Process(target=_worker_main, args=(child, *self._args), daemon=True)
-        proc.start()
+        with _sigint_ignored_by_children():  # a Ctrl-C meanwhile arrives once it is listed
+            proc.start()
+            if slot is None:
+                self._conns.append(parent)
+                self._procs.append(proc)
+            else:
+                self._conns[slot], self._procs[slot] = parent, proc
         child.close()  # only the worker holds it: its death then reads as EOF here
-        if slot is None:
-            self._conns.append(parent)
-            self._procs.append(proc)
-        else:
-            self._conns[slot], self._procs[slot] = parent, proc
         self._receive(parent)
 
     @property
@@ -142,10 +178,11 @@ class WorkerPool:
     def pids(self) -> list[int]:
         return [proc.pid for proc in self._procs]
 
-    def run(self, weights, jobs: list[Job]) -> list:
+    def run(self, weights, jobs: list[Job], on_result: Callable[[], object] | None = None) -> list:
         """Run jobs on whichever worker is free; all jobs of a call use the same weights and
         each episode is fully determined by its own seed, so the assignment of jobs to
-        workers does not change any result (results are returned in index order)."""
+        workers does not change any result (results are returned in index order).
+        `on_result()` is called as each episode comes back (a progress bar's update)."""
         for conn in list(self._conns):  # new weights first, then one job at a time
             self._send(conn, ("weights", weights), weights)
         pending = list(reversed(jobs))
@@ -163,7 +200,7 @@ class WorkerPool:
             for conn in mp_connection.wait(list(running)):
                 job = running.pop(conn)
                 try:
-                    results.extend(self._receive(conn))
+                    done = self._receive(conn)
                 except WorkerDied as died:
                     tries[job.index] = tries.get(job.index, 0) + 1
                     if tries[job.index] >= MAX_TRIES_PER_JOB:
@@ -173,6 +210,11 @@ class WorkerPool:
                         ) from None
                     self._replace(conn, weights)
                     pending.append(job)  # run it again, first
+                    continue
+                results.extend(done)
+                if on_result is not None:
+                    for _ in done:
+                        on_result()
         return sorted(results, key=lambda r: r.index)
 
     def _send(self, conn, message, weights) -> bool:
@@ -203,6 +245,14 @@ class WorkerPool:
             raise RlmpcError(text if kind == "user" else f"rollout worker failed:\n{trace}")
         return payload
 
+    def _terminate(self) -> None:
+        """End every worker now (SIGTERM: no traceback, whatever it was doing)."""
+        for proc in self._procs:
+            if proc.is_alive():
+                proc.terminate()
+        for proc in self._procs:
+            proc.join(timeout=5)
+
     def close(self) -> None:
         for conn in self._conns:
             try:
@@ -217,5 +267,8 @@ class WorkerPool:
     def __enter__(self):
         return self
 
-    def __exit__(self, *exc):
-        self.close()
+    def __exit__(self, exc_type, *exc):
+        if exc_type is not None and issubclass(exc_type, KeyboardInterrupt):
+            self._terminate()  # mid-episode workers would only answer after it
+        else:
+            self.close()

@@ -1,7 +1,6 @@
 """Evaluate a checkpoint: greedy episodes on a fixed seed set -> episodes.csv, trips.csv and a
 summary with 95% confidence intervals (Wilson) for success, collision, timeout rate and CTR."""
 
-import json
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -18,7 +17,7 @@ from rlmpc_sumo.presets import dqn_config, env_config
 from rlmpc_sumo.record.records import EPISODE_COLUMNS, TRIP_COLUMNS, CsvAppender
 from rlmpc_sumo.rollout.episodes import DECISION_COLUMNS, episode_seed
 from rlmpc_sumo.rollout.workers import Job, WorkerPool
-from rlmpc_sumo.rundir import prepare_run_dir, write_run_info
+from rlmpc_sumo.rundir import prepare_run_dir, strict_json, write_run_info
 from rlmpc_sumo.scenario.catalog import load_scenarios
 from rlmpc_sumo.train.metrics import outcome_summary
 from rlmpc_sumo.train.trainer import TrainConfig
@@ -139,7 +138,7 @@ def evaluate(
             "switches_mean": float(np.mean(switches)),
         }
     )
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    (out / "summary.json").write_text(strict_json(summary, indent=2) + "\n")  # NaN: null
     return summary
 
 
@@ -212,7 +211,8 @@ def format_summary(s: dict) -> str:
         ("timeout_rate", "timeout rate"),
         ("ctr", "CTR"),
     ]:
-        if s[key] != s[key]:  # nan: CTR needs at least one episode that crossed
+        if s[key] is None or s[key] != s[key]:  # nan (null in summary.json): CTR needs at
+            # least one episode that crossed
             lines.append(f"{label:16s} {'n/a':>7s}   (no episode crossed the intersection)")
             continue
         lines.append(f"{label:16s} {s[key]:7.3f}   [{s[key + '_lo']:.3f}, {s[key + '_hi']:.3f}]")

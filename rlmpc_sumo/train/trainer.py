@@ -19,6 +19,7 @@ continues exactly where the checkpoint left it.
 import csv
 import json
 import os
+import sys
 import time
 from collections import deque
 from dataclasses import dataclass, field, replace
@@ -111,6 +112,48 @@ class TrainConfig:
         return self.env.decision_steps * self.env.sumo.step_length_s
 
 
+# [decisions] a training episode's typical length at decision_steps = 6, early in a run
+# (epsilon high): 13.6-20.4 over the first 300 episodes of each committed run of
+# results/reduced_s123_e1500 (fewer on the single crossing); the longest is the timeout's
+TYPICAL_DECISIONS_PER_EPISODE = 15.0
+TYPICAL_DECISION_STEPS = 6
+
+
+def expected_transitions(cfg: TrainConfig, episodes: int) -> tuple[int, int]:
+    """(typical, most) transitions `episodes` training episodes store in the replay: at the
+    typical episode length, and with every episode running into the timeout."""
+    typical = TYPICAL_DECISIONS_PER_EPISODE * TYPICAL_DECISION_STEPS / cfg.env.decision_steps
+    most = int(cfg.env.episode.timeout_s / cfg.decision_period_s()) + 1
+    return round(episodes * typical), episodes * most
+
+
+def short_run_note(
+    cfg: TrainConfig,
+    done: int = 0,
+    stored: int = 0,
+    options: str = "raise --episodes, or lower --learning-starts",
+) -> str | None:
+    """One line when the run's episodes after the first `done` will not fill the replay (which
+    holds `stored` transitions) to dqn.learning_starts: the run then makes no learner update
+    and its checkpoints hold the untrained network; `options` says what to change. None when
+    learning will start (or has started)."""
+    start = max(cfg.dqn.learning_starts, 1)
+    episodes = max(cfg.episodes - done, 0)
+    typical, most = expected_transitions(cfg, episodes)
+    if stored + typical >= start:
+        return None
+    per_episode = expected_transitions(cfg, 1000)[0] / 1000
+    need = done + int(np.ceil((start - stored) / per_episode))
+    likely = "" if stored + most < start else "likely "
+    collected = f"{episodes:,} training episodes" + (f" (after {done:,})" if done else "")
+    return (
+        f"{collected} collect about {typical:,} transitions (~{per_episode:.0f} an episode), "
+        f"and learning starts once the replay holds {start:,} (dqn.learning_starts): this run "
+        f"will {likely}make no learner update and its checkpoints will hold the untrained "
+        f"network; learning needs about {need:,} episodes in all ({options})"
+    )
+
+
 def train_config(preset: str = DEFAULT_PRESET) -> TrainConfig:
     """A TrainConfig with the env, learner and network of a named preset (rlmpc_sumo/presets.py);
     `TrainConfig()` is the "default" preset's."""
@@ -148,11 +191,19 @@ class Trainer:
     """Owns the learner state; `run()` trains until cfg.episodes."""
 
     def __init__(
-        self, cfg: TrainConfig, out: Path, resume: bool = False, show_progress: bool = True
+        self,
+        cfg: TrainConfig,
+        out: Path,
+        resume: bool = False,
+        show_progress: bool = True,
+        short_run_options: str | None = "raise --episodes, or lower --learning-starts",
     ):
+        """`short_run_options`: what the note of a run too short to start learning tells the
+        user to change (`short_run_note`); None: no such note (the caller gave it)."""
         _check(cfg)
         cfg = resolved(cfg)
         self.cfg, self.out, self.show_progress = cfg, Path(out), show_progress
+        self.short_run_options = short_run_options
         self.ckpt_dir = self.out / "checkpoints"
         self.agent = DQNAgent(cfg.dqn, cfg.net, cfg.seed, cfg.decision_period_s())
         prioritized = cfg.dqn.replay == "prioritized"
@@ -201,6 +252,10 @@ class Trainer:
     # --- main loop -------------------------------------------------------------------------
     def run(self) -> None:
         cfg = self.cfg
+        if self.short_run_options is not None:
+            note = short_run_note(cfg, self.next_episode, len(self.replay), self.short_run_options)
+            if note:
+                announce(note)
         bar = tqdm(
             total=cfg.episodes,
             initial=self.next_episode,
@@ -245,6 +300,13 @@ class Trainer:
         # the final policy without the replay: small enough to commit and share
         self.agent.save(self.ckpt_dir / "final.pt", self._checkpoint_extra(with_replay=False))
         (self.out / "timing.json").write_text(json.dumps(self.timing, indent=2) + "\n")
+        if self.agent.n_updates == 0:
+            announce(
+                f"{self.out} made no learner update in its {cfg.episodes:,} episodes: the replay "
+                f"holds {len(self.replay):,} transitions and learning starts at "
+                f"{max(cfg.dqn.learning_starts, 1):,} (dqn.learning_starts); its checkpoints "
+                "hold the untrained network"
+            )
 
     def _round_end(self) -> int:
         cfg = self.cfg
@@ -299,16 +361,35 @@ class Trainer:
             ]
         )
 
+    def _progress(self, total: int, desc: str) -> tqdm:
+        """A bar under the training bar for `total` evaluation episodes (gone when done)."""
+        return tqdm(total=total, desc=desc, unit="ep", leave=False, disable=not self.show_progress)
+
     def _evaluate(self, pool: WorkerPool) -> None:
         cfg = self.cfg
         t0 = time.perf_counter()
+        fixed_due = self.fixed_wins is None and cfg.eval_fixed_actions
+        fixed_due = fixed_due and not (self.out / "eval_fixed_actions.csv").is_file()
+        if self.show_progress:  # what the wait is for: these episodes do not train
+            extra = len(cfg.eval_fixed_actions)
+            tqdm.write(
+                f"evaluating after {self.next_episode:,} training episodes: "
+                f"{cfg.eval_episodes:,} greedy episodes"
+                + (
+                    f" + {extra} x {cfg.eval_episodes:,} fixed-action episodes (once a run)"
+                    if fixed_due
+                    else ""
+                ),
+                file=sys.stderr,
+            )
         if self.fixed_wins is None and cfg.eval_fixed_actions:
             self.fixed_wins = self._fixed_action_wins(pool)
         jobs = [
             Job(i, episode_seed(cfg.eval_seed, i), 0.0, "dqn_greedy", cfg.eval_seed, diagnose=True)
             for i in range(cfg.eval_episodes)
         ]
-        results = pool.run(self.agent.get_weights(), jobs)
+        with self._progress(len(jobs), "evaluating (greedy)") as bar:
+            results = pool.run(self.agent.get_weights(), jobs, on_result=bar.update)
         self.timing["eval_s"] += time.perf_counter() - t0
         summary = outcome_summary(pd.Series([r.outcome for r in results]))
         best = summary["success_rate"] > self.best_success
@@ -338,12 +419,15 @@ class Trainer:
         else:
             t0 = time.perf_counter()
             table = pd.DataFrame({"episode": range(cfg.eval_episodes)})
-            for action in cfg.eval_fixed_actions:
-                jobs = [
-                    Job(i, episode_seed(cfg.eval_seed, i), 0.0, action, cfg.eval_seed, action)
-                    for i in range(cfg.eval_episodes)
-                ]
-                table[action] = [r.outcome for r in pool.run(self.agent.get_weights(), jobs)]
+            total = len(cfg.eval_fixed_actions) * cfg.eval_episodes
+            with self._progress(total, "evaluating (fixed actions)") as bar:
+                for action in cfg.eval_fixed_actions:
+                    jobs = [
+                        Job(i, episode_seed(cfg.eval_seed, i), 0.0, action, cfg.eval_seed, action)
+                        for i in range(cfg.eval_episodes)
+                    ]
+                    results = pool.run(self.agent.get_weights(), jobs, on_result=bar.update)
+                    table[action] = [r.outcome for r in results]
             table.to_csv(path, index=False, lineterminator="\n")
             self.timing["eval_s"] += time.perf_counter() - t0
         return (table[list(cfg.eval_fixed_actions)] == "success").any(axis=1).to_numpy()
@@ -381,6 +465,12 @@ class Trainer:
     def _restore(self) -> None:
         path = self.ckpt_dir / "latest.pt"
         if not path.is_file():
+            if (self.out / "config.json").is_file() and not any(self.ckpt_dir.glob("*.pt")):
+                raise CheckpointError(
+                    f"cannot resume {self.out}: it has no checkpoint yet (it stopped before its "
+                    f"first, written every {self.cfg.checkpoint_every} episodes), so nothing is "
+                    "lost: re-run the command without --resume to start it over"
+                )
             raise CheckpointError(
                 f"cannot resume: {path} does not exist (was the run started with --out {self.out}?)"
             )
@@ -457,8 +547,15 @@ def _clear_run(out: Path) -> None:
         extra.unlink()
 
 
-def train(cfg: TrainConfig, out: Path, resume: bool = False, show_progress: bool = True):
+def train(
+    cfg: TrainConfig,
+    out: Path,
+    resume: bool = False,
+    show_progress: bool = True,
+    short_run_options: str | None = "raise --episodes, or lower --learning-starts",
+):
+    """Train (or, with `resume`, continue) the run in `out`; `short_run_options`: see Trainer."""
     torch.set_num_threads(1)
-    trainer = Trainer(cfg, out, resume, show_progress)
+    trainer = Trainer(cfg, out, resume, show_progress, short_run_options)
     trainer.run()
     return trainer

@@ -7,7 +7,10 @@ import matplotlib
 matplotlib.use("Agg")  # headless: never open a window
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.backend_bases import FigureCanvasBase  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
+from rlmpc_sumo.errors import ConfigError  # noqa: E402
 from rlmpc_sumo.scenario.geometry import CrossingGeometry  # noqa: E402
 from rlmpc_sumo.sim.traffic import (  # noqa: E402
     BackgroundCar,
@@ -52,12 +55,22 @@ def intention_profiles(
 
 
 def png_path(out: Path) -> Path:
-    """The file matplotlib writes: OUT as given, or OUT.png when OUT has no suffix."""
+    """The file matplotlib writes: OUT as given, or OUT.png when OUT has no suffix; a suffix
+    matplotlib cannot write (a typo: .jpgg) is a ConfigError naming the ones it can."""
     out = Path(out)
-    return out if out.suffix else out.with_name(out.name + ".png")
+    if not out.suffix:
+        return out.with_name(out.name + ".png")
+    formats = FigureCanvasBase.get_supported_filetypes()
+    if out.suffix[1:].lower() not in formats:
+        raise ConfigError(
+            f"--out {out}: cannot write {out.suffix} figures; end the name in one of "
+            f"{', '.join('.' + f for f in sorted(formats))} (no suffix: .png)"
+        )
+    return out
 
 
 def plot_intentions(out: Path, cfg: TrafficConfig | None = None, ego_passes_s: float = 9.0) -> Path:
+    out = png_path(out)
     profiles = intention_profiles(cfg or TrafficConfig(), ego_passes_s=ego_passes_s)
     fig, ax = plt.subplots(figsize=(6, 3.5))
     for name, (t, v) in profiles.items():
@@ -73,27 +86,42 @@ def plot_intentions(out: Path, cfg: TrafficConfig | None = None, ego_passes_s: f
     return Path(out)
 
 
-DIAGNOSTIC_PANELS = [  # (title, y label, [(evals.csv column, line style)])
+DIAGNOSTIC_PANELS = [  # (title, y label, [(evals.csv column, line style, marker)])
     (
         "Q calibration (last decision)",
         "mean Q of the chosen action",
-        [("q_last_success", "-"), ("q_last_collision", "--"), ("q_last_timeout", ":")],
+        [
+            ("q_last_success", "-", "o"),
+            ("q_last_collision", "--", "x"),
+            ("q_last_timeout", ":", "^"),
+        ],
     ),
-    ("Action gap", "median best - second Q", [("action_gap_median", "-")]),
+    ("Action gap", "median best - second Q", [("action_gap_median", "-", ".")]),
     (
         "Action switches",
         "per episode (mean; median dashed)",
         [
-            ("switches_mean", "-"),
-            ("switches_median", "--"),
+            ("switches_mean", "-", "."),
+            ("switches_median", "--", "."),
         ],
     ),
     (
         "Hindsight",
         "share of evaluation episodes",
-        [("lost_to_fixed", "-"), ("fixed_ceiling", ":")],
+        [("lost_to_fixed", "-", "."), ("fixed_ceiling", ":", "s")],
     ),
 ]
+# the legend's words for the evals.csv columns
+COLUMN_LABELS = {
+    "q_last_success": "ending in success",
+    "q_last_collision": "ending in collision",
+    "q_last_timeout": "ending in timeout",
+    "action_gap_median": "median gap",
+    "switches_mean": "mean",
+    "switches_median": "median",
+    "lost_to_fixed": "lost, a fixed action wins",
+    "fixed_ceiling": "some fixed action wins (ceiling)",
+}
 TERMINAL_REWARDS = {"success": 1.0, "collision": -1.0, "timeout": 0.5}  # drawn as grey lines
 
 
@@ -101,22 +129,25 @@ def plot_training_curves(run_dirs: list[Path], out: Path) -> Path:
     """Per run: success rate (95% CI band) and the learning diagnostics of its evaluations
     (Q calibration beside the terminal rewards, action gap, switches, episodes lost that a
     fixed action wins) against training episodes. Panels without data say so."""
-    fig, axes = plt.subplots(1, 1 + len(DIAGNOSTIC_PANELS), figsize=(22, 3.8))
-    for run in map(Path, run_dirs):
+    out = png_path(out)
+    runs = list(map(Path, run_dirs))
+    fig, axes = plt.subplots(1, 1 + len(DIAGNOSTIC_PANELS), figsize=(22, 3.8), sharex=True)
+    for run in runs:
         ev, label = _run_evals(run)
         x = ev["after_episodes"]
         line = axes[0].plot(x, ev["success_rate"], marker="o", label=label)[0]
         axes[0].fill_between(x, ev["success_rate_lo"], ev["success_rate_hi"], alpha=0.2)
         for ax, (_, _, columns) in zip(axes[1:], DIAGNOSTIC_PANELS, strict=True):
-            for column, style in columns:
+            for column, style, marker in columns:
                 if column in ev and ev[column].notna().any():
+                    words = COLUMN_LABELS.get(column, column)
                     ax.plot(
                         x,
                         ev[column],
                         style,
-                        marker=".",
+                        marker=marker,
                         color=line.get_color(),
-                        label=f"{column} ({run.name})",
+                        label=words if len(runs) == 1 else f"{words} ({run.name})",
                     )
     _label_panels(axes)
     fig.tight_layout()
@@ -131,8 +162,6 @@ def _run_evals(run: Path):
     import json
 
     import pandas as pd
-
-    from rlmpc_sumo.errors import ConfigError
 
     path = run / "evals.csv"
     if not path.is_file():
@@ -176,6 +205,7 @@ def _label_panels(axes) -> None:
             ax.text(0.5, 0.5, "not in evals.csv\n(older run)", ha="center", transform=ax.transAxes)
     for ax in axes:
         ax.grid(alpha=0.3)
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))  # episodes are whole
 
 
 __all__ = ["intention_profiles", "plot_intentions", "plot_training_curves"]

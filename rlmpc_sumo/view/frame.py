@@ -165,6 +165,15 @@ def draw_frame(env) -> np.ndarray:
         for name, colour in INTENTION_COLOURS.items():
             ax.plot([], [], "s", color=colour, label=name.replace("_", " "))
     ax.legend(loc="upper left", fontsize=7, ncol=2)
+    ax.text(  # the numbers are the observation's slots: spawn order, kept for the episode
+        0.01,
+        0.01,
+        "car j: the car of 'follow car j'\n(in order of appearance,\nnot by distance)",
+        transform=ax.transAxes,
+        fontsize=7,
+        color="0.3",
+        va="bottom",
+    )
     canvas.draw()
     return np.asarray(canvas.buffer_rgba())[:, :, :3].copy()
 

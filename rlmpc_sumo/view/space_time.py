@@ -18,7 +18,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
-from matplotlib.patches import Rectangle  # noqa: E402
+from matplotlib.patches import Patch, Rectangle  # noqa: E402
 
 from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M  # noqa: E402
 from rlmpc_sumo.view.frame import ACTION_LABELS, INTENTION_COLOURS  # noqa: E402
@@ -89,8 +89,9 @@ def draw_space_time(trace: pd.DataFrame, env, episode_label: str, out: Path) -> 
                 fontsize=8,
             )
         _predicted_windows(ax, trace, j, c, colour)
-    for c in sim.geometry.crossings:
-        ax.axhline(c.p_cross_ego_m - c.delta_ego_m, color="0.6", lw=0.8, ls="--")
+    for i, c in enumerate(sim.geometry.crossings):
+        label = "ego front enters the intersection" if i == 0 else None
+        ax.axhline(c.p_cross_ego_m - c.delta_ego_m, color="0.6", lw=0.8, ls="--", label=label)
     ax.plot(t, trace.ego_position_m, color="tab:blue", lw=2, label="ego front")
     if trace.lower_next_m.notna().any() or trace.upper_next_m.notna().any():
         ax.plot(t, trace.lower_next_m, color="tab:green", lw=1, label="MPC lower bound (next step)")
@@ -98,8 +99,19 @@ def draw_space_time(trace: pd.DataFrame, env, episode_label: str, out: Path) -> 
     crash = trace.p_crash > 0
     if crash.any():
         ax.plot(t[crash], trace.ego_position_m[crash], "x", color="k", ms=4, label="p_crash = 1")
-    ax.plot([], [], color="0.5", alpha=0.45, lw=6, label="crossing occupied (actual)")
-    ax.plot([], [], color="0.5", lw=0, marker="s", mfc="none", label="predicted (each decision)")
+    handles, _ = ax.get_legend_handles_labels()
+    for intention in sorted({car.intention.value for car in sim.cars}):
+        colour, words = INTENTION_COLOURS[intention], intention.replace("_", " ")
+        handles.append(Patch(color=colour, alpha=0.45, lw=0, label=f"occupied by a {words} car"))
+    handles.append(
+        Patch(
+            fill=False,
+            hatch="///",
+            edgecolor="0.4",
+            lw=0.6,
+            label="its occupancy predicted at each decision (constant speed)",
+        )
+    )
     p = trace.ego_position_m
     first = sim.geometry.crossings[0]
     ax.set_ylim(
@@ -109,7 +121,7 @@ def draw_space_time(trace: pd.DataFrame, env, episode_label: str, out: Path) -> 
     ax.set_xlim(0.0, sim.time_s + 0.3)
     ax.set_ylabel("ego front position along its route [m]")
     ax.set_title(f"{episode_label}: {sim.outcome.value} after {sim.time_s:.2f} s")
-    ax.legend(loc="upper left", fontsize=7)
+    ax.legend(handles=handles, loc="upper left", fontsize=7)
     ax.grid(alpha=0.3)
     for _, g in trace.groupby("decision"):
         a = int(g.action.iloc[0])

@@ -18,7 +18,6 @@ Writes episodes.csv (the columns of `rlmpc-sumo evaluate`), summary.json and run
 """
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +30,7 @@ from rlmpc_sumo.errors import ConfigError, RlmpcError
 from rlmpc_sumo.experiment.statistics import bootstrap_rate
 from rlmpc_sumo.record.records import EPISODE_COLUMNS, CsvAppender
 from rlmpc_sumo.rollout.episodes import DECISION_COLUMNS, episode_seed, run_episode
-from rlmpc_sumo.rundir import prepare_run_dir, write_run_info
+from rlmpc_sumo.rundir import prepare_run_dir, strict_json, write_run_info
 from rlmpc_sumo.train.evaluate import load_policy
 from rlmpc_sumo.train.metrics import outcome_summary
 
@@ -87,7 +86,7 @@ def run(checkpoints: list[Path], out: Path, episodes: int, seed: int) -> dict:
             "switches_median": float(np.median(switches)),
         }
     )
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    (out / "summary.json").write_text(strict_json(summary, indent=2) + "\n")  # NaN: null
     return summary
 
 
