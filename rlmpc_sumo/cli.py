@@ -87,11 +87,14 @@ def scenarios_generate(specs: tuple[str, ...], out: Path | None) -> None:
 
 @scenarios.command("list")
 def scenarios_list() -> None:
-    """List the committed scenarios."""
+    """List the committed scenarios and the families (--scenario NAME takes either)."""
+    from rlmpc_sumo.scenario.catalog import FAMILIES
     from rlmpc_sumo.scenario.spec import available_scenarios, resolve_spec
 
     for name in available_scenarios():
         click.echo(f"{name:12s} {resolve_spec(name).description}")
+    for name, members in FAMILIES.items():
+        click.echo(f"{name:12s} Family: one of {', '.join(members)}, drawn per episode.")
 
 
 @cli.command()

@@ -1,6 +1,7 @@
 """Dataclass configs <-> plain dicts (JSON), with errors that name the offending key."""
 
 import dataclasses
+import difflib
 import math
 import types
 import typing
@@ -27,7 +28,7 @@ def from_dict(cls, data: dict, where: str = "config"):
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - names)
     if unknown:
-        raise ConfigError(f"{where}: unknown key(s) {unknown}")
+        raise ConfigError(f"{where}: unknown key(s) {unknown}; {_suggest(unknown, cls)}")
     legacy = getattr(cls, "LEGACY_VALUES", {})
     values = {name: value for name, value in legacy.items() if name not in data}
     for name, value in data.items():
@@ -43,6 +44,17 @@ def from_dict(cls, data: dict, where: str = "config"):
         return cls(**values)
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"{where}: {exc}") from None
+
+
+def _suggest(unknown: list[str], cls) -> str:
+    """'did you mean lr?' for keys close to a field of `cls`; else the fields' names."""
+    names = [f.name for f in dataclasses.fields(cls)]
+    close = {k: m[0] for k in unknown if (m := difflib.get_close_matches(k, names, n=1))}
+    if not close:
+        return f"{cls.__name__} keys: {', '.join(names)}"
+    if list(close) == unknown and len(unknown) == 1:
+        return f"did you mean {close[unknown[0]]}?"
+    return "did you mean " + ", ".join(f"{m} for {k}" for k, m in close.items()) + "?"
 
 
 def _key(where: str, name: str) -> str:

@@ -16,7 +16,7 @@ from sumolib.geomhelper import intersectsAtLengths2D
 from rlmpc_sumo.config import differences
 from rlmpc_sumo.errors import ScenarioError
 from rlmpc_sumo.scenario.names import crossing_edges, ego_edges, scenario_files
-from rlmpc_sumo.scenario.spec import ScenarioSpec, spec_record
+from rlmpc_sumo.scenario.spec import SCENARIO_DIR, ScenarioSpec, spec_record
 
 
 @dataclass(frozen=True)
@@ -78,9 +78,20 @@ def _junction_start(lanes, starts, junction_id: str) -> float:
     raise ScenarioError(f"no internal lane of junction {junction_id} on the route")
 
 
-def _check_not_stale(spec: ScenarioSpec, files: dict[str, Path]) -> None:
+def _generate_hint(spec: ScenarioSpec, folder: Path) -> str:
+    """The command that regenerates the network in `folder`: by name for a committed spec,
+    else by the path of the spec next to it (a user's own spec has no name to look up)."""
+    if Path(folder).resolve().parent == SCENARIO_DIR.resolve():
+        return f"run `rlmpc-sumo scenarios generate {spec.name}`"
+    toml = Path(folder).parent / f"{spec.name}.toml"
+    if toml.is_absolute() and toml.is_relative_to(Path.cwd()):
+        toml = toml.relative_to(Path.cwd())
+    return f"run `rlmpc-sumo scenarios generate {toml}`"
+
+
+def _check_not_stale(spec: ScenarioSpec, files: dict[str, Path], folder: Path) -> None:
     """The network must come from this spec: refuse one generated from an edited spec."""
-    fix = f"run `rlmpc-sumo scenarios generate {spec.name}` (or the spec's .toml path)"
+    fix = _generate_hint(spec, folder)
     if not files["net.xml"].is_file():
         raise ScenarioError(f"network {files['net.xml']} is missing; {fix}")
     try:
@@ -102,7 +113,7 @@ def measure_geometry(spec: ScenarioSpec, folder: Path) -> ScenarioGeometry:
     """Geometry of `spec` from the network in `folder` (no cache); the network must have been
     generated from this very spec."""
     files = scenario_files(spec.name, Path(folder))
-    _check_not_stale(spec, files)
+    _check_not_stale(spec, files, Path(folder))
     net = sumolib.net.readNet(str(files["net.xml"]), withInternal=True)
     ego_lanes = _route_lanes(net, ego_edges(spec))
     ego_shape, ego_starts = _polyline_and_starts(ego_lanes)

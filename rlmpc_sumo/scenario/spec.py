@@ -20,6 +20,7 @@ Every crossing field except offset_m has a default (see CrossingSpec).
 """
 
 import math
+import re
 import tomllib
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
@@ -215,9 +216,14 @@ def load_spec(path: Path) -> ScenarioSpec:
     return spec
 
 
+def natural_key(name: str) -> list:
+    """Sort key with the numbers in a name compared as numbers (double_d4 before double_d12)."""
+    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", name)]
+
+
 def available_scenarios(scenario_dir: Path = SCENARIO_DIR) -> list[str]:
-    """Names of the committed scenario specs."""
-    return sorted(p.stem for p in Path(scenario_dir).glob("*.toml"))
+    """Names of the committed scenario specs, in natural order."""
+    return sorted((p.stem for p in Path(scenario_dir).glob("*.toml")), key=natural_key)
 
 
 def resolve_spec(name_or_path: str, scenario_dir: Path = SCENARIO_DIR) -> ScenarioSpec:
