@@ -138,6 +138,11 @@ def dcross(cfg: ReproduceConfig, out: Path) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def _evaluation_sizes(evs: list[pd.DataFrame]) -> set[int]:
+    """The episodes per evaluation of some evals.csv frames (their n_episodes column)."""
+    return {int(n) for ev in evs if "n_episodes" in ev for n in ev["n_episodes"].dropna()}
+
+
 def curves(cfg: ReproduceConfig, out: Path) -> Path:
     """Success rate of the training evaluations (the eval_seed set, not the test episodes)
     against training episodes: mean and min-max over the finished seeds."""
@@ -152,7 +157,7 @@ def curves(cfg: ReproduceConfig, out: Path) -> Path:
                 continue
             runs = [out / "runs" / run_name(controller, scenario, s) for s in seeds]
             evs = [pd.read_csv(r / "evals.csv").set_index("after_episodes") for r in runs]
-            sizes |= {int(n) for ev in evs for n in ev["n_episodes"]}
+            sizes |= _evaluation_sizes(evs)
             frame = pd.concat([ev["success_rate"] for ev in evs], axis=1)
             x = frame.index.to_numpy()
             label = f"{controller.upper()} agent ({len(seeds)} seed{'s' * (len(seeds) > 1)})"
@@ -320,7 +325,7 @@ def sweep_curves(configs: dict[str, ReproduceConfig], out: Path) -> Path:
         evs = variant_evals(cfg, out / name) if (out / name).is_dir() else []
         if not evs:
             continue
-        sizes |= {int(n) for ev in evs for n in ev["n_episodes"]}
+        sizes |= _evaluation_sizes(evs)
         seeds.add(cfg.eval_seed)
         label = f"{name} ({len(evs)} seed{'s' * (len(evs) > 1)})"
         for ax, column in zip(axes, ("success_rate", "q_last_collision"), strict=True):

@@ -265,37 +265,39 @@ class Trainer:
         )
         self._wall_since = (time.perf_counter(), self.timing["wall_s"])
         self._restarts_since = self.timing["worker_restarts"]
-        with WorkerPool(cfg.n_workers(), cfg.env, cfg.dqn, cfg.net) as pool:
-            self._pool = pool
-            while self.next_episode < cfg.episodes:
-                due = self.next_episode % cfg.eval_every == 0 and self.next_episode > 0
-                if due and self.last_eval_at != self.next_episode:
+        try:  # the bar ends before any message of an interruption
+            with WorkerPool(cfg.n_workers(), cfg.env, cfg.dqn, cfg.net) as pool:
+                self._pool = pool
+                while self.next_episode < cfg.episodes:
+                    due = self.next_episode % cfg.eval_every == 0 and self.next_episode > 0
+                    if due and self.last_eval_at != self.next_episode:
+                        self._evaluate(pool)
+                    end = self._round_end()
+                    jobs = [
+                        Job(k, episode_seed(cfg.seed, k), epsilon_at(k, cfg.dqn), "dqn", cfg.seed)
+                        for k in range(self.next_episode, end)
+                    ]
+                    self.agent.set_lr(lr_at(self.next_episode, cfg.dqn))
+                    t0 = time.perf_counter()
+                    results = pool.run(self.agent.get_weights(), jobs)
+                    t1 = time.perf_counter()
+                    for result in results:
+                        self._learn(result)
+                    self.timing["rollout_s"] += t1 - t0
+                    self.timing["learn_s"] += time.perf_counter() - t1
+                    self.next_episode = end
+                    bar.update(len(jobs))
+                    bar.set_postfix(
+                        success=f"{np.mean(self.recent):.2f}",
+                        eps=f"{epsilon_at(end, cfg.dqn):.2f}",
+                        refresh=False,
+                    )
+                    if end % cfg.checkpoint_every == 0 or end == cfg.episodes:
+                        self._save_latest()
+                if self.last_eval_at != self.next_episode:
                     self._evaluate(pool)
-                end = self._round_end()
-                jobs = [
-                    Job(k, episode_seed(cfg.seed, k), epsilon_at(k, cfg.dqn), "dqn", cfg.seed)
-                    for k in range(self.next_episode, end)
-                ]
-                self.agent.set_lr(lr_at(self.next_episode, cfg.dqn))
-                t0 = time.perf_counter()
-                results = pool.run(self.agent.get_weights(), jobs)
-                t1 = time.perf_counter()
-                for result in results:
-                    self._learn(result)
-                self.timing["rollout_s"] += t1 - t0
-                self.timing["learn_s"] += time.perf_counter() - t1
-                self.next_episode = end
-                bar.update(len(jobs))
-                bar.set_postfix(
-                    success=f"{np.mean(self.recent):.2f}",
-                    eps=f"{epsilon_at(end, cfg.dqn):.2f}",
-                    refresh=False,
-                )
-                if end % cfg.checkpoint_every == 0 or end == cfg.episodes:
-                    self._save_latest()
-            if self.last_eval_at != self.next_episode:
-                self._evaluate(pool)
-        bar.close()
+        finally:
+            bar.close()
         self._tick_wall()
         # the final policy without the replay: small enough to commit and share
         self.agent.save(self.ckpt_dir / "final.pt", self._checkpoint_extra(with_replay=False))
@@ -467,9 +469,9 @@ class Trainer:
         if not path.is_file():
             if (self.out / "config.json").is_file() and not any(self.ckpt_dir.glob("*.pt")):
                 raise CheckpointError(
-                    f"cannot resume {self.out}: it has no checkpoint yet (it stopped before its "
-                    f"first, written every {self.cfg.checkpoint_every} episodes), so nothing is "
-                    "lost: re-run the command without --resume to start it over"
+                    f"cannot resume {self.out}: it stopped before its first checkpoint, so "
+                    "there is nothing to continue from (and nothing to lose): re-run the "
+                    "command without --resume to start it over"
                 )
             raise CheckpointError(
                 f"cannot resume: {path} does not exist (was the run started with --out {self.out}?)"
