@@ -42,8 +42,10 @@ def _window_rect(ax, t0, t1, crossing, colour, **kw) -> None:
     ax.fill_between([t0, t1], lo, hi, color=colour, lw=0, **kw)
 
 
-def _predicted_windows(ax, trace, car_j, crossing, colour) -> None:
-    """At each decision: enter/leave times of car j under constant speed (as the MPC assumes)."""
+def _predicted_windows(ax, trace, car_j, crossing, colour, t_end: float = np.inf) -> bool:
+    """At each decision: enter/leave times of car j under constant speed (as the MPC assumes);
+    whether any starts before `t_end` (the diagram's end)."""
+    drawn = False
     starts = trace.groupby("decision").head(1)
     for _, row in starts.iterrows():
         d, v = row[f"car{car_j}_dist_m"], row[f"car{car_j}_speed_mps"]
@@ -66,6 +68,8 @@ def _predicted_windows(ax, trace, car_j, crossing, colour) -> None:
                 alpha=0.5,
             )
         )
+        drawn |= t_in <= t_end
+    return drawn
 
 
 def draw_space_time(trace: pd.DataFrame, env, episode_label: str, out: Path) -> None:
@@ -75,6 +79,7 @@ def draw_space_time(trace: pd.DataFrame, env, episode_label: str, out: Path) -> 
         2, 1, figsize=(10, 6.5), sharex=True, gridspec_kw={"height_ratios": [12, 1]}
     )
     t = trace.time_s.to_numpy()
+    shown = set()  # the intentions of the cars drawn (the legend's colours)
     for j, car in enumerate(sim.cars):
         c = car.crossing
         colour = INTENTION_COLOURS[car.intention.value]
@@ -88,7 +93,8 @@ def draw_space_time(trace: pd.DataFrame, env, episode_label: str, out: Path) -> 
                 f"car {j + 1} ({car.intention.value.replace('_', ' ')})",
                 fontsize=8,
             )
-        _predicted_windows(ax, trace, j, c, colour)
+        if _predicted_windows(ax, trace, j, c, colour, sim.time_s) or occ.any():
+            shown.add(car.intention.value)
     for i, c in enumerate(sim.geometry.crossings):
         label = "ego front enters the intersection" if i == 0 else None
         ax.axhline(c.p_cross_ego_m - c.delta_ego_m, color="0.6", lw=0.8, ls="--", label=label)
@@ -100,7 +106,7 @@ def draw_space_time(trace: pd.DataFrame, env, episode_label: str, out: Path) -> 
     if crash.any():
         ax.plot(t[crash], trace.ego_position_m[crash], "x", color="k", ms=4, label="p_crash = 1")
     handles, _ = ax.get_legend_handles_labels()
-    for intention in sorted({car.intention.value for car in sim.cars}):
+    for intention in sorted(shown):
         colour, words = INTENTION_COLOURS[intention], intention.replace("_", " ")
         handles.append(Patch(color=colour, alpha=0.45, lw=0, label=f"occupied by a {words} car"))
     handles.append(
@@ -121,7 +127,7 @@ def draw_space_time(trace: pd.DataFrame, env, episode_label: str, out: Path) -> 
     ax.set_xlim(0.0, sim.time_s + 0.3)
     ax.set_ylabel("ego front position along its route [m]")
     ax.set_title(f"{episode_label}: {sim.outcome.value} after {sim.time_s:.2f} s")
-    ax.legend(handles=handles, loc="upper left", fontsize=7)
+    ax.legend(handles=handles, loc="lower right", fontsize=7)  # the ego climbs from lower left
     ax.grid(alpha=0.3)
     for _, g in trace.groupby("decision"):
         a = int(g.action.iloc[0])
