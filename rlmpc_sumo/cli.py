@@ -14,6 +14,8 @@ from rlmpc_sumo.errors import RlmpcError
 # rollout processes per run: each holds a SUMO and a torch copy (~0.5 GB); beyond this a typo
 # (--workers 1000) would spawn processes until memory runs out
 MAX_WORKERS = 64
+# DQNConfig.learning_starts of both presets, for the help (importing it would load torch)
+LEARNING_STARTS = 5000
 
 # what `main` says on Ctrl-C: the running command's advice (set as it starts, `_on_interrupt`)
 _INTERRUPT = {"advice": lambda: "interrupted"}
@@ -161,8 +163,21 @@ SIMULATE_OPTIONS = {
     show_default=True,
     help="Rollout processes (0: one per CPU core).",
 )
-@click.option("--eval-every", type=click.IntRange(min=1), default=300, show_default=True)
-@click.option("--eval-episodes", type=click.IntRange(min=1), default=300, show_default=True)
+@click.option(
+    "--eval-every",
+    type=click.IntRange(min=1),
+    default=300,
+    show_default=True,
+    help="Training episodes between evaluations (and one at the end).",
+)
+@click.option(
+    "--eval-episodes",
+    type=click.IntRange(min=1),
+    default=300,
+    show_default=True,
+    help="Greedy episodes per evaluation; the first also runs each --eval-fixed-actions "
+    "action on them once.",
+)
 @click.option(
     "--decision-steps",
     type=click.IntRange(min=1),
@@ -180,7 +195,9 @@ SIMULATE_OPTIONS = {
     "--learning-starts",
     type=click.IntRange(min=0),
     default=None,
-    help="Transitions in the replay before learning starts (default: config).",
+    help="Transitions in the replay before learning starts (default: the preset's, "
+    f"{LEARNING_STARTS:,}; at ~15 a training episode, learning starts after ~"
+    f"{LEARNING_STARTS // 15:,} episodes).",
 )
 @click.option(
     "--eval-fixed-actions",

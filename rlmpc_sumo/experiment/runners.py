@@ -22,6 +22,7 @@ same seeds (tested).
 """
 
 import os
+import signal
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
@@ -30,6 +31,7 @@ from rlmpc_sumo.errors import ConfigError, RlmpcError, announce
 from rlmpc_sumo.experiment.protocol import ReproduceConfig, prepare_reproduction
 from rlmpc_sumo.experiment.summaries import summarise, summarise_sweep
 from rlmpc_sumo.experiment.tasks import Task, execute, reproduction_tasks
+from rlmpc_sumo.rollout.workers import sigint_ignored_by_children
 from rlmpc_sumo.train.trainer import short_run_note
 
 BACKENDS = ("local", "ray")
@@ -56,9 +58,34 @@ def run_tasks(
         for task in tasks:
             execute(task, show_progress)
     else:
-        with ProcessPoolExecutor(parallel) as pool:
-            for done in [pool.submit(execute, t) for t in tasks]:
+        pool = ProcessPoolExecutor(parallel, initializer=_leave_ctrl_c_to_the_parent)
+        try:
+            with sigint_ignored_by_children():  # the task processes start now
+                futures = [pool.submit(execute, t) for t in tasks]
+            for done in futures:
                 print(f"finished {done.result()}", flush=True)
+        except KeyboardInterrupt:  # stop now: the queued tasks would otherwise all run
+            _stop(pool)
+            raise
+        finally:
+            pool.shutdown()  # after a failure: once the running and queued tasks are done
+
+
+def _leave_ctrl_c_to_the_parent() -> None:
+    """A task process ignores Ctrl-C: `run_tasks` ends it (its finished work is on disk, its
+    checkpoints written atomically), and a task that saw it would only fail and let the
+    pool start the next one."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _stop(pool: ProcessPoolExecutor) -> None:
+    """Cancel the queued tasks and end the running ones (their rollout workers follow)."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())  # shutdown drops them
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in processes:
+        proc.terminate()
+    for proc in processes:
+        proc.join(timeout=10)
 
 
 def _import_ray():

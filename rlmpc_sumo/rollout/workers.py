@@ -87,7 +87,7 @@ PARENT_GONE = (EOFError, BrokenPipeError, ConnectionResetError)
 
 
 @contextmanager
-def _sigint_ignored_by_children():
+def sigint_ignored_by_children():
     """Processes started inside begin with SIGINT ignored (inherited through exec; Python then
     installs no KeyboardInterrupt handler), so a Ctrl-C while they import is no traceback;
     this process's own Ctrl-C is held back (blocked) meanwhile and arrives right after."""
@@ -160,7 +160,7 @@ class WorkerPool:
         """Start a worker (in `slot`, replacing a dead one) and wait until it is ready."""
         parent, child = self._ctx.Pipe()
         proc = self._ctx.Process(target=_worker_main, args=(child, *self._args), daemon=True)
-        with _sigint_ignored_by_children():  # a Ctrl-C meanwhile arrives once it is listed
+        with sigint_ignored_by_children():  # a Ctrl-C meanwhile arrives once it is listed
             proc.start()
             if slot is None:
                 self._conns.append(parent)

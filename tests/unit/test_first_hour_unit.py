@@ -3,6 +3,7 @@ short to learn, config keys' did-you-mean, strict summary.json, the figures' lab
 tables' paper column, scenario listing and hints, and the Ctrl-C advice."""
 
 import json
+import os
 import subprocess
 import sys
 from dataclasses import replace
@@ -307,3 +308,49 @@ def test_the_stale_network_hint_names_a_users_spec_by_its_path(tmp_path, monkeyp
 
     with pytest.raises(ScenarioError, match=r"scenarios generate specs/fresh\.toml`"):
         load_scenario(str(spec))
+
+
+PARALLEL_CTRL_C = """
+import multiprocessing, os, signal, sys, threading, time
+from rlmpc_sumo.experiment import runners
+
+def slow(task, show_progress=False):  # a task that would run for a while
+    time.sleep(60)
+    return str(task)
+
+runners.execute = slow
+threading.Thread(target=lambda: (time.sleep(2), os.kill(os.getpid(), signal.SIGINT))).start()
+t0 = time.time()
+try:
+    runners.run_tasks([1, 2, 3, 4], parallel=2)
+except KeyboardInterrupt:
+    alive = len(multiprocessing.active_children())
+    print(f"stopped after {time.time() - t0:.0f} s; alive: {alive}")
+"""
+
+
+def test_ctrl_c_stops_a_parallel_reproduction_now(tmp_path):
+    """Before: the task processes got the Ctrl-C, failed, and the pool ran every queued task
+    (whole training runs) before the command could end."""
+    r = subprocess.run(
+        [sys.executable, "-c", PARALLEL_CTRL_C],
+        capture_output=True,
+        text=True,
+        timeout=50,
+        cwd=tmp_path,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr[-2000:]
+    seconds, alive = r.stdout.split("stopped after ")[1].split(" s; alive: ")
+    assert int(seconds) < 10 and int(alive) == 0
+
+
+def test_the_help_gives_the_presets_learning_starts():
+    from rlmpc_sumo.presets import dqn_config
+    from rlmpc_sumo.train import trainer
+
+    assert cli_mod.LEARNING_STARTS == dqn_config("default").learning_starts
+    assert cli_mod.LEARNING_STARTS == dqn_config("paper").learning_starts
+    assert trainer.TYPICAL_DECISIONS_PER_EPISODE == 15  # the help's "~15 a training episode"
+    text = CliRunner().invoke(cli_mod.cli, ["train", "--help"]).output
+    assert "5,000; at ~15 a training episode" in " ".join(text.split())
