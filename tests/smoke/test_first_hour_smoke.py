@@ -117,3 +117,41 @@ def test_bench_train_makes_no_estimate_from_a_run_without_updates(tmp_path):
     assert row[:2] == ["1", "1"] and row[5] == "0" and row[6] == "-" and row[-1] == "-"
     assert "no 10k-episode estimate for 1 worker(s), 1 Q-net(s)" in r.stdout
     assert "made no learner update" in r.stdout
+
+
+def test_a_local_parallel_reproduction_gives_the_serial_files(tmp_path):
+    """run_tasks' parallel pool now starts its processes with Ctrl-C ignored and ends them on
+    Ctrl-C; uninterrupted, it gives the files of a serial run."""
+    from rlmpc_sumo.agent.dqn import DQNConfig
+    from rlmpc_sumo.experiment.protocol import ReproduceConfig
+    from rlmpc_sumo.experiment.runners import reproduce
+    from rlmpc_sumo.train.trainer import TrainConfig
+
+    train = TrainConfig(
+        eval_every=4,
+        eval_episodes=2,
+        checkpoint_every=4,
+        eval_fixed_actions=(),
+        dqn=DQNConfig(learning_starts=20, epsilon_decay_episodes=4),
+    )
+    cfg = ReproduceConfig(
+        seeds=(1, 2),
+        episodes=4,
+        eval_episodes=2,
+        workers=1,
+        controllers=("sm",),
+        scenarios=("single",),
+        train=train,
+        bootstrap_samples=50,
+        baseline_actions=("take_way",),
+    )
+    reproduce(cfg, tmp_path / "serial", show_progress=False)
+    reproduce(cfg, tmp_path / "parallel", show_progress=False, parallel=2)
+    names = sorted(p.relative_to(tmp_path / "serial") for p in (tmp_path / "serial").rglob("*.csv"))
+    assert len(names) > 5
+    for name in names:
+        if name.name == "memory.csv":  # measured memory
+            continue
+        assert (tmp_path / "serial" / name).read_bytes() == (
+            tmp_path / "parallel" / name
+        ).read_bytes()
