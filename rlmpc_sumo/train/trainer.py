@@ -266,36 +266,7 @@ class Trainer:
         self._wall_since = (time.perf_counter(), self.timing["wall_s"])
         self._restarts_since = self.timing["worker_restarts"]
         try:  # the bar ends before any message of an interruption
-            with WorkerPool(cfg.n_workers(), cfg.env, cfg.dqn, cfg.net) as pool:
-                self._pool = pool
-                while self.next_episode < cfg.episodes:
-                    due = self.next_episode % cfg.eval_every == 0 and self.next_episode > 0
-                    if due and self.last_eval_at != self.next_episode:
-                        self._evaluate(pool)
-                    end = self._round_end()
-                    jobs = [
-                        Job(k, episode_seed(cfg.seed, k), epsilon_at(k, cfg.dqn), "dqn", cfg.seed)
-                        for k in range(self.next_episode, end)
-                    ]
-                    self.agent.set_lr(lr_at(self.next_episode, cfg.dqn))
-                    t0 = time.perf_counter()
-                    results = pool.run(self.agent.get_weights(), jobs)
-                    t1 = time.perf_counter()
-                    for result in results:
-                        self._learn(result)
-                    self.timing["rollout_s"] += t1 - t0
-                    self.timing["learn_s"] += time.perf_counter() - t1
-                    self.next_episode = end
-                    bar.update(len(jobs))
-                    bar.set_postfix(
-                        success=f"{np.mean(self.recent):.2f}",
-                        eps=f"{epsilon_at(end, cfg.dqn):.2f}",
-                        refresh=False,
-                    )
-                    if end % cfg.checkpoint_every == 0 or end == cfg.episodes:
-                        self._save_latest()
-                if self.last_eval_at != self.next_episode:
-                    self._evaluate(pool)
+            self._rounds(bar)
         finally:
             bar.close()
         self._tick_wall()
@@ -309,6 +280,40 @@ class Trainer:
                 f"{max(cfg.dqn.learning_starts, 1):,} (dqn.learning_starts); its checkpoints "
                 "hold the untrained network"
             )
+
+    def _rounds(self, bar: tqdm) -> None:
+        """The rounds until cfg.episodes, the evaluations among them and the last one."""
+        cfg = self.cfg
+        with WorkerPool(cfg.n_workers(), cfg.env, cfg.dqn, cfg.net) as pool:
+            self._pool = pool
+            while self.next_episode < cfg.episodes:
+                due = self.next_episode % cfg.eval_every == 0 and self.next_episode > 0
+                if due and self.last_eval_at != self.next_episode:
+                    self._evaluate(pool)
+                end = self._round_end()
+                jobs = [
+                    Job(k, episode_seed(cfg.seed, k), epsilon_at(k, cfg.dqn), "dqn", cfg.seed)
+                    for k in range(self.next_episode, end)
+                ]
+                self.agent.set_lr(lr_at(self.next_episode, cfg.dqn))
+                t0 = time.perf_counter()
+                results = pool.run(self.agent.get_weights(), jobs)
+                t1 = time.perf_counter()
+                for result in results:
+                    self._learn(result)
+                self.timing["rollout_s"] += t1 - t0
+                self.timing["learn_s"] += time.perf_counter() - t1
+                self.next_episode = end
+                bar.update(len(jobs))
+                bar.set_postfix(
+                    success=f"{np.mean(self.recent):.2f}",
+                    eps=f"{epsilon_at(end, cfg.dqn):.2f}",
+                    refresh=False,
+                )
+                if end % cfg.checkpoint_every == 0 or end == cfg.episodes:
+                    self._save_latest()
+            if self.last_eval_at != self.next_episode:
+                self._evaluate(pool)
 
     def _round_end(self) -> int:
         cfg = self.cfg
