@@ -1,10 +1,41 @@
-"""Shared fixtures. libsumo holds one simulation per process: every fixture closes its session."""
+"""Shared fixtures, and the tiers. libsumo holds one simulation per process: every fixture closes
+its session.
+
+The tests are in three folders, each a marker of the same name (set here, by folder), so that
+`pytest -m unit` runs the fast tier alone:
+- tests/unit/: no SUMO process and no training run (the MPC, braking, constraints, configs,
+  networks, the replay buffer, analyses on hand-made or committed CSVs, run records);
+- tests/sumo/: a SUMO simulation, no training run (co-simulation, traffic, scenarios, the env,
+  controllers in the loop, simulate, replay, studies on real episodes);
+- tests/smoke/: end to end (training runs, evaluate, reproduce, sweep, the command line, faults,
+  packaging, the SB3 ecosystem, the scripts that train).
+A test file outside these folders is marked smoke. `slow` (long versions of smoke tests) stays
+deselected by pyproject's addopts in every tier; `pytest -m slow` runs those.
+"""
+
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from rlmpc_sumo.scenario.catalog import load_scenario
 from rlmpc_sumo.sim.cosim import CoSimulation
+
+TESTS = Path(__file__).resolve().parent
+TIERS = ("unit", "sumo", "smoke")
+# tests/mpc_reference.py is imported as `mpc_reference` by the tiers' tests (and by
+# scripts/make_mpc_fixture.py, which puts tests/ on sys.path itself)
+if str(TESTS) not in sys.path:
+    sys.path.insert(0, str(TESTS))
+
+
+@pytest.hookimpl(tryfirst=True)  # before -m deselects by marker
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        path = Path(item.path).resolve()
+        folder = path.relative_to(TESTS).parts[0] if path.is_relative_to(TESTS) else ""
+        item.add_marker(folder if folder in TIERS else "smoke")
 
 
 @pytest.fixture

@@ -1,7 +1,8 @@
 """An independent formulation of the MPC's QPs (not the controller's matrices), solved by clarabel.
 
-Used by tests/test_mpc.py and by scripts/make_mpc_fixture.py for the reference answers of the
-recorded problems in tests/data/mpc_fixture.npz.
+Used by tests/unit/test_mpc.py, tests/unit/test_mpc_fixture.py (imported as `mpc_reference`:
+tests/ is on sys.path as conftest.py's folder) and by scripts/make_mpc_fixture.py for the
+reference answers of the recorded problems in tests/data/mpc_fixture.npz.
 """
 
 import clarabel

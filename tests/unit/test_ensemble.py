@@ -1,20 +1,17 @@
-"""The Q-ensemble (QNetConfig.ensemble_size): its Q is the members' mean, its members learn
-exactly as separate agents on the same batches would, and it trains, saves and evaluates
-through the normal pipeline."""
+"""The Q-ensemble (QNetConfig.ensemble_size): its Q is the members' mean, and its members learn
+exactly as separate agents on the same batches would (through the training pipeline:
+tests/smoke/test_ensemble_pipeline.py)."""
 
 from dataclasses import replace
 
 import numpy as np
-import pandas as pd
 import pytest
 import torch
 
 from rlmpc_sumo.agent.buffer import EpisodeReplay
 from rlmpc_sumo.agent.dqn import DQNAgent, DQNConfig
 from rlmpc_sumo.agent.network import QEnsemble, QNetConfig, QNetwork
-from rlmpc_sumo.errors import CheckpointError, ConfigError
-from rlmpc_sumo.train.evaluate import evaluate
-from rlmpc_sumo.train.trainer import TrainConfig, chosen_dqn, chosen_env, train
+from rlmpc_sumo.errors import ConfigError
 
 torch.set_num_threads(1)
 SMALL = QNetConfig(hidden_1=16, hidden_2=16, hidden_3=16, lstm_size=16)
@@ -82,32 +79,3 @@ def test_members_learn_as_separate_agents_on_the_same_batches():
     assert not torch.allclose(
         ensemble.online.members[0].head.weight, ensemble.online.members[1].head.weight
     )
-
-
-def test_an_ensemble_trains_saves_and_evaluates_through_the_pipeline(tmp_path):
-    cfg = TrainConfig(
-        episodes=8,
-        seed=3,
-        workers=1,
-        episodes_per_worker=2,
-        eval_every=8,
-        eval_episodes=2,
-        checkpoint_every=4,
-        env=replace(chosen_env(), scenario="single", controller="sm"),
-        dqn=replace(chosen_dqn(), learning_starts=20, epsilon_decay_episodes=6),
-        net=replace(SMALL, ensemble_size=2),
-    )
-    trainer = train(cfg, tmp_path / "run", show_progress=False)
-    assert trainer.agent.n_updates > 0
-    agent, _ = DQNAgent.from_checkpoint(tmp_path / "run" / "checkpoints" / "final.pt")
-    assert isinstance(agent.online, QEnsemble) and len(agent.online.members) == 2
-    with pytest.raises(CheckpointError, match="ensemble_size"):
-        DQNAgent(cfg.dqn, SMALL).load(tmp_path / "run" / "checkpoints" / "final.pt")
-    summary = evaluate(
-        tmp_path / "run" / "checkpoints" / "final.pt",
-        tmp_path / "eval",
-        episodes=3,
-        show_progress=False,
-    )
-    rows = pd.read_csv(tmp_path / "eval" / "episodes.csv")
-    assert len(rows) == 3 and 0.0 <= summary["success_rate"] <= 1.0

@@ -14,7 +14,7 @@ import pytest
 
 from rlmpc_sumo.control.mpc import BACKENDS, MPCConfig, MPCController
 
-FIXTURE = np.load(Path(__file__).parent / "data" / "mpc_fixture.npz")
+FIXTURE = np.load(Path(__file__).resolve().parents[1] / "data" / "mpc_fixture.npz")
 CFG = MPCConfig()
 WIDENED_COST_TOL = {"ipm": 1e-6, "osqp": 1e-4}  # see the last assertion below
 

@@ -11,7 +11,7 @@ import pytest
 
 from rlmpc_sumo.rundir import relative_path, write_run_info
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 # an absolute path into a build machine's work, tmp, root, home or opt folder
 MACHINE_PATH = re.compile(r"(?<![\w.~-])/(?:work|tmp|root|home|opt)/")
 

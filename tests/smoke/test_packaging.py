@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pandas as pd
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def test_wheel_install_outside_the_repo_finds_the_scenarios(tmp_path):

@@ -8,11 +8,10 @@ import torch
 from rlmpc_sumo.agent.buffer import EpisodeReplay
 from rlmpc_sumo.agent.dqn import DQNAgent, DQNConfig
 from rlmpc_sumo.agent.network import QNetConfig, QNetwork
-from rlmpc_sumo.env.intersection_env import EnvConfig, IntersectionEnv
+from rlmpc_sumo.env.intersection_env import EnvConfig
 from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.rollout.diagnostics import episode_diagnostics, evaluation_diagnostics
-from rlmpc_sumo.rollout.episodes import EpisodeResult, run_episode
-from rlmpc_sumo.sim.cosim import EpisodeConfig
+from rlmpc_sumo.rollout.episodes import EpisodeResult
 
 torch.set_num_threads(1)
 SMALL_NET = QNetConfig(hidden_1=16, hidden_2=16, hidden_3=16, lstm_size=16)
@@ -34,26 +33,6 @@ def _with_q(agent: DQNAgent, value: float) -> DQNAgent:
                 p.zero_()
             net.head.bias.fill_(value)
     return agent
-
-
-def test_a_real_timeout_is_terminal_and_its_target_is_the_timeout_reward():
-    """The 2018-style truncation bootstrapped a timeout: with every Q = 0.7 its target was
-    0.5 + 0.99 * 0.7 = 1.193, above the success reward. The paper's terminal timeout: 0.5."""
-    env = IntersectionEnv(
-        EnvConfig(scenario="single", controller="sm", episode=EpisodeConfig(timeout_s=3.0))
-    )
-    try:
-        r = run_episode(env, lambda obs, mask: 1, 0, 5, "give_way", 0)  # give way: waits
-    finally:
-        env.close()
-    assert r.outcome == "timeout" and r.terminated
-    replay = EpisodeReplay(4)
-    replay.add_episode(r.obs, r.masks, r.actions, r.rewards, r.terminated, r.outcome)
-    batch = replay.sample(1, 1, 0, np.random.default_rng(0), terminal_share=1.0)
-    agent = _with_q(DQNAgent(DQNConfig(), QNetConfig()), 0.7)
-    _, targets, valid = agent.compute_td(batch)
-    assert valid.item() == 1.0 and batch.ends.item() == 1.0
-    assert targets.item() == pytest.approx(0.5, abs=1e-6)
 
 
 def test_discount_as_a_time_constant_keeps_the_horizon_across_decision_periods():

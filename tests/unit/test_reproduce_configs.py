@@ -1,102 +1,21 @@
-"""The reproduction pipeline on a tiny budget: tables, figure, resume-by-skipping."""
+"""The reproduction's configs and tables without running it: the committed configs still
+describe their results, a folder refuses other settings, the tables from hand-made episodes
+(tests/smoke/test_reproduce.py runs a tiny reproduction)."""
 
 import json
-import shutil
-import subprocess
-import sys
 from dataclasses import replace
 
 import numpy as np
 import pandas as pd
 import pytest
 
-from rlmpc_sumo.agent.dqn import DQNConfig
 from rlmpc_sumo.config import to_dict
-from rlmpc_sumo.errors import CheckpointError, ConfigError
+from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.experiment.protocol import ReproduceConfig, prepare_reproduction
 from rlmpc_sumo.experiment.protocol import check_same_config as _check_same_config
 from rlmpc_sumo.experiment.runners import reproduce as run_all
-from rlmpc_sumo.experiment.summaries import summarise, table
+from rlmpc_sumo.experiment.summaries import table
 from rlmpc_sumo.train.trainer import TrainConfig
-
-
-def test_tiny_reproduction_writes_tables_and_resumes_by_skipping(tmp_path):
-    train = TrainConfig(
-        eval_every=4,
-        eval_episodes=3,
-        checkpoint_every=4,
-        dqn=DQNConfig(learning_starts=20, epsilon_decay_episodes=4),
-    )
-    cfg = ReproduceConfig(
-        seeds=(1, 2),
-        episodes=8,
-        eval_episodes=3,
-        workers=1,
-        controllers=("sm",),
-        scenarios=("single", "double"),
-        train=train,
-        bootstrap_samples=200,
-        baseline_actions=("take_way",),
-    )
-    out = tmp_path / "rep"
-    run_all(cfg, out, show_progress=False)
-    table = pd.read_csv(out / "table.csv")
-    assert len(table) == 6  # single/double x final/best/always take_way
-    assert set(table["checkpoint"]) == {"final", "best", "always take_way"}
-    baseline = table[table["checkpoint"] == "always take_way"]
-    assert (baseline["seeds"] == 0).all() and (baseline["episodes"] == 3).all()
-    assert (baseline["timeout_rate"] == 0).all()  # a take-way ego never waits
-    ep = pd.read_csv(out / "baselines" / "sm_single_take_way" / "episodes.csv")
-    assert (ep["seed"] == cfg.test_seed).all() and set(ep["actions"].str[:8]) == {"take_way"}
-    for name in ("success_rate", "collision_rate", "timeout_rate"):
-        assert ((table[f"{name}_lo"] <= table[name]) & (table[name] <= table[f"{name}_hi"])).all()
-    sums = table[["success_rate", "collision_rate", "timeout_rate"]].sum(axis=1)
-    assert (sums - 1).abs().max() < 1e-9
-    assert (table["paper_success_rate"] > 0.9).all()
-    conv = pd.read_csv(out / "convergence.csv")
-    assert len(conv) == 4 and conv["episodes_to_convergence"].isin([4, 8]).all()
-    assert set(pd.read_csv(out / "dcross.csv")["d_cross_m"]) <= {4, 8, 12, 25, 30, 40}
-    assert (out / "curves.png").stat().st_size > 0 and (out / "table.md").exists()
-    # test episodes use their own seed set, not the training evaluations' set
-    ep = pd.read_csv(out / "evals" / "sm_single_s1_final" / "episodes.csv")
-    assert (ep["seed"] == cfg.test_seed).all()
-
-    files = [
-        out / "runs" / "sm_single_s1" / "train_episodes.csv",
-        out / "evals" / "sm_single_s1_final" / "episodes.csv",
-        out / "baselines" / "sm_single_take_way" / "episodes.csv",
-    ]
-    stamps = [f.stat().st_mtime_ns for f in files]
-    run_all(replace(cfg), out, show_progress=False)  # everything finished: nothing re-run
-    assert [f.stat().st_mtime_ns for f in files] == stamps
-
-    # runs that have not trained all their episodes have no plateau: left out of convergence
-    summarise(replace(cfg, episodes=12), out)
-    assert len(pd.read_csv(out / "convergence.csv")) == 0
-    summarise(cfg, out)
-
-    # a fresh clone has final.pt but not latest.pt (with the replay): no silent restart
-    (out / "runs" / "sm_single_s1" / "checkpoints" / "latest.pt").unlink()
-    run_all(cfg, out, show_progress=False)  # finished runs still count as finished
-    with pytest.raises(ConfigError, match="finished with fewer episodes than 12"):
-        run_all(replace(cfg, episodes=12), out, show_progress=False)
-    assert files[0].stat().st_mtime_ns == stamps[0]
-
-    # a best.pt lost with an uncommitted folder keeps the evaluation that scored it
-    best = out / "evals" / "sm_double_s2_best" / "summary.json"
-    stamp = best.stat().st_mtime_ns
-    (out / "runs" / "sm_double_s2" / "checkpoints" / "best.pt").unlink()
-    run_all(cfg, out, show_progress=False)
-    assert best.stat().st_mtime_ns == stamp
-    shutil.rmtree(best.parent)  # with neither, the error names the missing checkpoint
-    with pytest.raises(CheckpointError, match="best.pt: file not found"):
-        run_all(cfg, out, show_progress=False)
-
-
-def cli(*args):
-    return subprocess.run(
-        [sys.executable, "-m", "rlmpc_sumo.cli", *args], capture_output=True, text=True
-    )
 
 
 def test_reproduce_refuses_to_mix_settings_into_an_existing_folder(tmp_path):
@@ -130,41 +49,6 @@ def test_a_failed_command_leaves_nothing_that_blocks_the_corrected_one(tmp_path)
     prepare_reproduction(cfg, tmp_path / "rep")  # accepted: the new settings replace it
     saved = json.loads((tmp_path / "rep" / "config.json").read_text())
     assert saved["eval_episodes"] == cfg.eval_episodes == 300
-
-
-def test_config_file_overrides_and_command_line_wins(tmp_path):
-    toml = tmp_path / "tuned.toml"
-    toml.write_text(
-        "episodes = 4\n[dqn]\nn_step = 3\ntarget_update_every = 7\n[env]\ncontroller = 'sm'\n"
-    )
-    run = tmp_path / "run"
-    result = cli(
-        "train", "--config", str(toml), "--episodes", "2", "--eval-every", "2",
-        "--eval-episodes", "1", "--workers", "1", "--out", str(run),
-    )  # fmt: skip
-    assert result.returncode == 0, result.stderr
-    saved = json.loads((run / "config.json").read_text())
-    assert saved["dqn"]["n_step"] == 3 and saved["dqn"]["target_update_every"] == 7
-    assert saved["env"]["controller"] == "sm" and saved["episodes"] == 2  # option beats file
-    assert saved["dqn"]["lr"] == DQNConfig().lr  # untouched keys keep their defaults
-
-
-@pytest.mark.parametrize(
-    "text, message",
-    [
-        ("[dqn]\nn_stepp = 3\n", "unknown key(s) ['n_stepp']"),
-        ("[dqn]\nn_step = 0\n", "n_step=0"),
-        ("[dqn\n", "is not valid TOML"),
-    ],
-)
-def test_bad_config_file_is_one_clear_error(tmp_path, text, message):
-    toml = tmp_path / "bad.toml"
-    for command, header in (("train", "[dqn"), ("reproduce", "[train.dqn")):
-        toml.write_text(text.replace("[dqn", header))  # reproduce nests TrainConfig in [train]
-        result = cli(command, "--config", str(toml), "--out", str(tmp_path / command))
-        assert result.returncode == 2, result.stderr
-        assert message in result.stderr and "Traceback" not in result.stderr
-        assert not (tmp_path / command).exists()
 
 
 def test_command_line_defaults_are_the_config_defaults():
@@ -230,7 +114,7 @@ def test_the_committed_protocol_config_resolves():
 
     from rlmpc_sumo.config import load_toml, with_overrides
 
-    path = Path(__file__).resolve().parents[1] / "results/configs/protocol_e10000.toml"
+    path = Path(__file__).resolve().parents[2] / "results/configs/protocol_e10000.toml"
     cfg = with_overrides(ReproduceConfig(), load_toml(path), str(path))
     assert (cfg.episodes, cfg.seeds, cfg.eval_episodes) == (10_000, (1, 2, 3), 300)
     assert cfg.train.env.episode.spawn_measured_from == "route_start"
@@ -247,7 +131,7 @@ def test_the_paper_literal_config_is_the_stand_in_learner_and_the_default_is_not
     from rlmpc_sumo.agent.network import QNetConfig
     from rlmpc_sumo.config import load_toml, with_overrides
 
-    path = Path(__file__).resolve().parents[1] / "results/configs/paper_literal.toml"
+    path = Path(__file__).resolve().parents[2] / "results/configs/paper_literal.toml"
     cfg = with_overrides(ReproduceConfig(), load_toml(path), str(path))
     assert cfg.train.dqn == DQNConfig() and cfg.train.net == QNetConfig()  # stand-in values
     obs, env = cfg.train.env.observation, cfg.train.env
@@ -270,7 +154,7 @@ def test_the_mpc_confirmation_config_uses_the_chosen_learner():
     from rlmpc_sumo.config import load_toml, with_overrides
     from rlmpc_sumo.train.trainer import chosen_dqn, chosen_env, chosen_net
 
-    path = Path(__file__).resolve().parents[1] / "results/configs/confirm_mpc_single.toml"
+    path = Path(__file__).resolve().parents[2] / "results/configs/confirm_mpc_single.toml"
     cfg = with_overrides(ReproduceConfig(), load_toml(path), str(path))
     assert cfg.controllers == ("mpc",) and cfg.scenarios == ("single",) and len(cfg.seeds) == 3
     # the learner chosen when it ran ("ttc3"): today's default without the lr decay and margins
@@ -297,7 +181,7 @@ def test_committed_run_configs_still_describe_their_results(config, folder, tmp_
 
     from rlmpc_sumo.config import load_toml, with_overrides
 
-    results = Path(__file__).resolve().parents[1] / "results"
+    results = Path(__file__).resolve().parents[2] / "results"
     path = results / "configs" / f"{config}.toml"
     cfg = with_overrides(ReproduceConfig(), load_toml(path), str(path))
     _check_same_config(cfg, results / folder)
@@ -343,7 +227,7 @@ def test_the_switch_cost_mpc_confirmation_config_resolves(tmp_path):
 
     from rlmpc_sumo.config import load_toml, with_overrides
 
-    path = Path(__file__).resolve().parents[1] / "results/configs/confirm_mpc_switch.toml"
+    path = Path(__file__).resolve().parents[2] / "results/configs/confirm_mpc_switch.toml"
     cfg = with_overrides(ReproduceConfig(), load_toml(path), str(path))
     env = cfg.train.env
     assert (cfg.controllers, cfg.scenarios, cfg.episodes) == (("mpc",), ("single",), 10_000)
@@ -358,7 +242,7 @@ def test_the_ensemble_mpc_confirmation_config_resolves(tmp_path):
 
     from rlmpc_sumo.config import load_toml, with_overrides
 
-    path = Path(__file__).resolve().parents[1] / "results/configs/confirm_mpc_ensemble.toml"
+    path = Path(__file__).resolve().parents[2] / "results/configs/confirm_mpc_ensemble.toml"
     cfg = with_overrides(ReproduceConfig(), load_toml(path), str(path))
     env = cfg.train.env
     assert (cfg.controllers, cfg.scenarios, cfg.episodes) == (("mpc",), ("single",), 10_000)
@@ -374,7 +258,7 @@ def test_the_protocol_v3_config_pins_the_ensemble_learner_and_the_safe_give_way(
 
     from rlmpc_sumo.config import load_toml, with_overrides
 
-    path = Path(__file__).resolve().parents[1] / "results/configs/protocol_v3.toml"
+    path = Path(__file__).resolve().parents[2] / "results/configs/protocol_v3.toml"
     cfg = with_overrides(ReproduceConfig(), load_toml(path), str(path))
     train, env = cfg.train, cfg.train.env
     assert set(cfg.controllers) == {"sm", "mpc"} and set(cfg.scenarios) == {"single", "double"}
@@ -396,7 +280,7 @@ def test_the_mask_confirmation_differs_from_protocol_v3_by_the_mask_only():
 
     from rlmpc_sumo.config import load_toml, with_overrides
 
-    configs = Path(__file__).resolve().parents[1] / "results/configs"
+    configs = Path(__file__).resolve().parents[2] / "results/configs"
     v3, mask = (
         with_overrides(ReproduceConfig(), load_toml(configs / f"{n}.toml"), n)
         for n in ("protocol_v3", "confirm_mpc_mask")

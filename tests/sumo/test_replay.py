@@ -16,7 +16,7 @@ from rlmpc_sumo.episode_replay import replay
 from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.view.trace import TRACE_COLUMNS
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 RUN = REPO / "results/ablations/ttc3"
 CHECKPOINT = RUN / "runs/sm_single_s1/checkpoints/final.pt"
 EVALUATION = RUN / "evals/sm_single_s1_final/episodes.csv"  # test set: seed 7

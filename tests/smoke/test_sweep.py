@@ -80,7 +80,7 @@ def test_grid_makes_one_variant_per_combination(tmp_path):
     with pytest.raises(ConfigError, match="non-empty list"):
         grid_variants({"train.dqn.lr": 0.1}, spec)
     assert grid_variants({}, spec) == {}  # no grid: only the [variants] tables
-    ablation = Path(__file__).resolve().parents[1] / "results/configs/ablation_sm_single.toml"
+    ablation = Path(__file__).resolve().parents[2] / "results/configs/ablation_sm_single.toml"
     assert "" not in variant_configs(ablation) and "base" in variant_configs(ablation)
     example = variant_configs(ablation.parent / "sweep_example.toml")
     assert len(example) == 4 and all(c.seeds == (1, 2) for c in example.values())
@@ -151,7 +151,7 @@ def test_the_committed_ablation_folders_match_their_sweep_file():
     # so that re-running the sweep command resumes them (adds seeds) instead of refusing
     from rlmpc_sumo.experiment.protocol import check_same_config as _check_same_config
 
-    repo = Path(__file__).resolve().parents[1]
+    repo = Path(__file__).resolve().parents[2]
     configs = variant_configs(repo / "results/configs/ablation_sm_single.toml")
     folders = [n for n in configs if (repo / "results/ablations" / n).is_dir()]
     assert len(folders) >= 10

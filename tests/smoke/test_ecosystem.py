@@ -108,7 +108,7 @@ def test_sb3_client_example_trains_and_evaluates(tmp_path, algo):
     pytest.importorskip("sb3_contrib")
     import json
 
-    script = Path(__file__).resolve().parents[1] / "scripts" / "examples" / "train_sb3.py"
+    script = Path(__file__).resolve().parents[2] / "scripts" / "examples" / "train_sb3.py"
     out = tmp_path / algo
     args = ["--algo", algo, "--timesteps", "300", "--envs", "2", "--eval-episodes", "2"]
     subprocess.run([sys.executable, script, *args, "--out", out], check=True, cwd=tmp_path)

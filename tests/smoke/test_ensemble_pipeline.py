@@ -1,0 +1,44 @@
+"""The Q-ensemble through the normal pipeline: it trains, saves and evaluates
+(tests/unit/test_ensemble.py has its Q and its learning on hand-made batches)."""
+
+from dataclasses import replace
+
+import pandas as pd
+import pytest
+
+from rlmpc_sumo.agent.dqn import DQNAgent
+from rlmpc_sumo.agent.network import QEnsemble, QNetConfig
+from rlmpc_sumo.errors import CheckpointError
+from rlmpc_sumo.train.evaluate import evaluate
+from rlmpc_sumo.train.trainer import TrainConfig, chosen_dqn, chosen_env, train
+
+SMALL = QNetConfig(hidden_1=16, hidden_2=16, hidden_3=16, lstm_size=16)
+
+
+def test_an_ensemble_trains_saves_and_evaluates_through_the_pipeline(tmp_path):
+    cfg = TrainConfig(
+        episodes=8,
+        seed=3,
+        workers=1,
+        episodes_per_worker=2,
+        eval_every=8,
+        eval_episodes=2,
+        checkpoint_every=4,
+        env=replace(chosen_env(), scenario="single", controller="sm"),
+        dqn=replace(chosen_dqn(), learning_starts=20, epsilon_decay_episodes=6),
+        net=replace(SMALL, ensemble_size=2),
+    )
+    trainer = train(cfg, tmp_path / "run", show_progress=False)
+    assert trainer.agent.n_updates > 0
+    agent, _ = DQNAgent.from_checkpoint(tmp_path / "run" / "checkpoints" / "final.pt")
+    assert isinstance(agent.online, QEnsemble) and len(agent.online.members) == 2
+    with pytest.raises(CheckpointError, match="ensemble_size"):
+        DQNAgent(cfg.dqn, SMALL).load(tmp_path / "run" / "checkpoints" / "final.pt")
+    summary = evaluate(
+        tmp_path / "run" / "checkpoints" / "final.pt",
+        tmp_path / "eval",
+        episodes=3,
+        show_progress=False,
+    )
+    rows = pd.read_csv(tmp_path / "eval" / "episodes.csv")
+    assert len(rows) == 3 and 0.0 <= summary["success_rate"] <= 1.0
