@@ -13,6 +13,7 @@ import time
 from dataclasses import replace
 
 import pandas as pd
+import pytest
 
 from rlmpc_sumo.train.trainer import TrainConfig, _truncate_csv, chosen_dqn, chosen_env, train
 
@@ -125,26 +126,50 @@ def test_resume_drops_a_row_cut_short_by_a_failed_write(tmp_path):
     assert path.read_text() == "episode,x\n0,1.5\n"
 
 
-def test_memory_stays_flat_once_the_replay_is_full(tmp_path):
-    """The short guard of the long measurement in the README: 800 SM episodes with a 100-episode
-    replay (full after 100); RSS is recorded at every checkpoint (memory.csv)."""
+def _memory_growth(out, episodes: int, every: int, capacity: int) -> dict:
+    """Train `episodes` SM episodes with a `capacity`-episode replay (one network: the replay
+    grows, not the nets), a checkpoint (and RSS record, memory.csv) every `every` episodes; the
+    growth after warm-up (twice the capacity) in MB per 1,000 episodes."""
     from rlmpc_sumo.train.memory import MEMORY_COLUMNS, growth_after_warmup
 
     cfg = replace(
-        small_cfg(episodes=800),
-        eval_every=800,
+        small_cfg(episodes=episodes),
+        eval_every=episodes,
         eval_episodes=2,
-        checkpoint_every=50,
+        checkpoint_every=every,
         episodes_per_worker=10,
     )
-    cfg = replace(cfg, dqn=replace(cfg.dqn, learning_starts=500, replay_capacity_episodes=100))
-    cfg = replace(cfg, net=replace(cfg.net, ensemble_size=1))  # the replay grows, not the nets
-    train(cfg, tmp_path / "r", show_progress=False)
-    memory = pd.read_csv(tmp_path / "r" / "memory.csv")
+    dqn = replace(cfg.dqn, learning_starts=500, replay_capacity_episodes=capacity)
+    cfg = replace(cfg, dqn=dqn, net=replace(cfg.net, ensemble_size=1))
+    train(cfg, out, show_progress=False)
+    memory = pd.read_csv(out / "memory.csv")
     assert list(memory.columns) == MEMORY_COLUMNS
-    assert memory["episode"].tolist() == list(range(50, 801, 50))  # one row per checkpoint
+    assert memory["episode"].tolist() == list(range(every, episodes + 1, every))  # per checkpoint
     assert (memory["learner_rss_mb"] > 50).all() and (memory["worker_rss_mb_max"] > 50).all()
-    g = growth_after_warmup(memory, warmup_episodes=200)
+    assert memory["replay_episodes"].iloc[-1] == capacity  # full, and rotating since
+    updates = pd.read_csv(out / "train_episodes.csv")["updates"]
+    assert updates.iloc[-1] > updates.iloc[2 * capacity]  # the learner learns while measured
+    return growth_after_warmup(memory, warmup_episodes=2 * capacity)
+
+
+def test_memory_stays_flat_once_a_small_replay_is_full(tmp_path):
+    """CI's small guard of the leak rate: 300 SM episodes with a 50-episode replay (full after
+    50), RSS at every 20th episode, the slope over episodes 100-300 (11 records). Measured
+    (2 cores, 2026-12-18): learner 0.4-1.0 and worker 0.1-0.6 MB per 1,000 episodes (of ~510
+    MB), each record within 0.2 MB of the others; a leak of 10 kB per episode in the learner
+    (one episode's arrays, injected by hand) read 11.6. So it catches a leak of about 5 kB
+    (learner) or 3 kB (worker) per episode and more, with 5x the measured noise to spare; the
+    800-episode version below (`-m slow`) resolves leaks about 3x smaller."""
+    g = _memory_growth(tmp_path / "r", episodes=300, every=20, capacity=50)
+    assert g["learner_rss_mb_mb_per_1000_episodes"] < 5.0, g
+    assert g["worker_rss_mb_max_mb_per_1000_episodes"] < 3.0, g
+
+
+@pytest.mark.slow
+def test_memory_stays_flat_once_the_replay_is_full(tmp_path):
+    """The long guard of the long measurement in the README: 800 SM episodes with a 100-episode
+    replay (full after 100); RSS is recorded at every checkpoint (memory.csv)."""
+    g = _memory_growth(tmp_path / "r", episodes=800, every=50, capacity=100)
     # measured 3.0 and 0.6 MB per 1,000 episodes (of ~470 MB); a leak of 10 kB per episode
     # (one episode's arrays) would read 10
     assert g["learner_rss_mb_mb_per_1000_episodes"] < 8.0, g

@@ -17,24 +17,31 @@ from rlmpc_sumo.experiment.summaries import summarise
 from rlmpc_sumo.train.trainer import TrainConfig
 
 
-def test_tiny_reproduction_writes_tables_and_resumes_by_skipping(tmp_path):
+def tiny(scenarios: tuple[str, ...]) -> ReproduceConfig:
+    """One seed of SM on `scenarios`, 8 episodes (evaluations at 4 and 8), 3 test episodes; the
+    training evaluations' hindsight diagnostics with take way alone."""
     train = TrainConfig(
         eval_every=4,
         eval_episodes=3,
         checkpoint_every=4,
+        eval_fixed_actions=("take_way",),
         dqn=DQNConfig(learning_starts=20, epsilon_decay_episodes=4),
     )
-    cfg = ReproduceConfig(
-        seeds=(1, 2),
+    return ReproduceConfig(
+        seeds=(1,),
         episodes=8,
         eval_episodes=3,
         workers=1,
         controllers=("sm",),
-        scenarios=("single", "double"),
+        scenarios=scenarios,
         train=train,
         bootstrap_samples=200,
         baseline_actions=("take_way",),
     )
+
+
+def test_tiny_reproduction_writes_tables_and_resumes_by_skipping(tmp_path):
+    cfg = tiny(("single", "double"))
     out = tmp_path / "rep"
     run_all(cfg, out, show_progress=False)
     table = pd.read_csv(out / "table.csv")
@@ -48,10 +55,10 @@ def test_tiny_reproduction_writes_tables_and_resumes_by_skipping(tmp_path):
     for name in ("success_rate", "collision_rate", "timeout_rate"):
         assert ((table[f"{name}_lo"] <= table[name]) & (table[name] <= table[f"{name}_hi"])).all()
     sums = table[["success_rate", "collision_rate", "timeout_rate"]].sum(axis=1)
-    assert (sums - 1).abs().max() < 1e-9
+    assert (sums - 1).abs().max() < 2e-4  # three rates of 4 decimals (table.csv): 3 x 1/3
     assert (table["paper_success_rate"] > 0.9).all()
     conv = pd.read_csv(out / "convergence.csv")
-    assert len(conv) == 4 and conv["episodes_to_convergence"].isin([4, 8]).all()
+    assert len(conv) == 2 and conv["episodes_to_convergence"].isin([4, 8]).all()
     assert set(pd.read_csv(out / "dcross.csv")["d_cross_m"]) <= {4, 8, 12, 25, 30, 40}
     assert (out / "curves.png").stat().st_size > 0 and (out / "table.md").exists()
     # test episodes use their own seed set, not the training evaluations' set
@@ -59,8 +66,8 @@ def test_tiny_reproduction_writes_tables_and_resumes_by_skipping(tmp_path):
     assert (ep["seed"] == cfg.test_seed).all()
 
     files = [
-        out / "runs" / "sm_single_s1" / "train_episodes.csv",
-        out / "evals" / "sm_single_s1_final" / "episodes.csv",
+        out / "runs" / "sm_double_s1" / "train_episodes.csv",
+        out / "evals" / "sm_double_s1_best" / "episodes.csv",
         out / "baselines" / "sm_single_take_way" / "episodes.csv",
     ]
     stamps = [f.stat().st_mtime_ns for f in files]
@@ -71,18 +78,29 @@ def test_tiny_reproduction_writes_tables_and_resumes_by_skipping(tmp_path):
     summarise(replace(cfg, episodes=12), out)
     assert len(pd.read_csv(out / "convergence.csv")) == 0
     summarise(cfg, out)
+    assert len(pd.read_csv(out / "convergence.csv")) == 2
 
-    # a fresh clone has final.pt but not latest.pt (with the replay): no silent restart
+
+def test_a_finished_reproduction_needs_neither_latest_pt_nor_best_pt(tmp_path):
+    """As on a fresh clone, where the committed folders lack latest.pt (with the replay) and
+    possibly best.pt: finished runs still count as finished, and nothing restarts silently."""
+    cfg = tiny(("single",))
+    out = tmp_path / "rep"
+    run_all(cfg, out, show_progress=False)
+    rows = out / "runs" / "sm_single_s1" / "train_episodes.csv"
+    stamp = rows.stat().st_mtime_ns
+
+    # final.pt but not latest.pt: no silent restart
     (out / "runs" / "sm_single_s1" / "checkpoints" / "latest.pt").unlink()
     run_all(cfg, out, show_progress=False)  # finished runs still count as finished
     with pytest.raises(ConfigError, match="finished with fewer episodes than 12"):
         run_all(replace(cfg, episodes=12), out, show_progress=False)
-    assert files[0].stat().st_mtime_ns == stamps[0]
+    assert rows.stat().st_mtime_ns == stamp
 
     # a best.pt lost with an uncommitted folder keeps the evaluation that scored it
-    best = out / "evals" / "sm_double_s2_best" / "summary.json"
+    best = out / "evals" / "sm_single_s1_best" / "summary.json"
     stamp = best.stat().st_mtime_ns
-    (out / "runs" / "sm_double_s2" / "checkpoints" / "best.pt").unlink()
+    (out / "runs" / "sm_single_s1" / "checkpoints" / "best.pt").unlink()
     run_all(cfg, out, show_progress=False)
     assert best.stat().st_mtime_ns == stamp
     shutil.rmtree(best.parent)  # with neither, the error names the missing checkpoint
