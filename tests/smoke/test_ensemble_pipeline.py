@@ -27,6 +27,7 @@ def test_an_ensemble_trains_saves_and_evaluates_through_the_pipeline(tmp_path):
         env=replace(chosen_env(), scenario="single", controller="sm"),
         dqn=replace(chosen_dqn(), learning_starts=20, epsilon_decay_episodes=6),
         net=replace(SMALL, ensemble_size=2),
+        eval_fixed_actions=(),  # the hindsight diagnostics: tests/smoke/test_training.py
     )
     trainer = train(cfg, tmp_path / "run", show_progress=False)
     assert trainer.agent.n_updates > 0

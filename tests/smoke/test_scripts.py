@@ -21,11 +21,26 @@ def _script(name: str):
     return module
 
 
-def test_hysteresis_study_pools_runs_per_margin_and_resumes(tmp_path):
+@pytest.fixture(scope="module")
+def checkpoints(tmp_path_factory) -> list[Path]:
+    """latest.pt of two 6-episode SM runs (seeds 1 and 2), shared by the tests of this file
+    (which only read them; `xdist_group`: one worker trains them, once)."""
     from dataclasses import replace
 
     from rlmpc_sumo.train.trainer import TrainConfig, chosen_dqn, chosen_env, train
 
+    folder = tmp_path_factory.mktemp("runs")
+    env = replace(chosen_env(), scenario="single", controller="sm")
+    dqn = replace(chosen_dqn(), learning_starts=20, epsilon_decay_episodes=4)
+    for seed in (1, 2):
+        cfg = TrainConfig(episodes=6, workers=1, eval_every=6, eval_episodes=2, env=env, dqn=dqn)
+        cfg = replace(cfg, seed=seed, eval_fixed_actions=())
+        train(cfg, folder / f"r{seed}", show_progress=False)
+    return [folder / f"r{seed}" / "checkpoints" / "latest.pt" for seed in (1, 2)]
+
+
+@pytest.mark.xdist_group("script_checkpoints")
+def test_hysteresis_study_pools_runs_per_margin_and_resumes(tmp_path, checkpoints):
     study = _script("hysteresis_study")
     frame = pd.DataFrame(
         {
@@ -47,46 +62,34 @@ def test_hysteresis_study_pools_runs_per_margin_and_resumes(tmp_path):
         study.parse_margins("0,-1")
 
     # real evaluations: a margin larger than any Q difference never switches by choice
-    env = replace(chosen_env(), scenario="single", controller="sm")
-    dqn = replace(chosen_dqn(), learning_starts=20, epsilon_decay_episodes=4)
-    cfg = TrainConfig(episodes=6, workers=1, eval_every=6, eval_episodes=2, env=env, dqn=dqn)
-    train(cfg, tmp_path / "r", show_progress=False)
-    ckpt = tmp_path / "r" / "checkpoints" / "latest.pt"
+    ckpt = checkpoints[0]
     eps = study.evaluations([ckpt], [0.0, 10.0], tmp_path / "h", episodes=3, seed=7, workers=1)
-    assert len(eps) == 6 and set(eps["run"]) == {"r_latest"}
-    summary = tmp_path / "h" / "r_latest_m10" / "summary.json"
+    assert len(eps) == 6 and set(eps["run"]) == {"r1_latest"}
+    summary = tmp_path / "h" / "r1_latest_m10" / "summary.json"
     before = summary.stat().st_mtime_ns
     again = study.evaluations([ckpt], [0.0, 10.0], tmp_path / "h", episodes=3, seed=7, workers=1)
     assert summary.stat().st_mtime_ns == before and again.equals(eps)  # read, not re-run
 
 
-def test_ensemble_of_one_checkpoint_is_its_own_greedy_evaluation(tmp_path):
-    from dataclasses import replace
-
+@pytest.mark.xdist_group("script_checkpoints")
+def test_ensemble_of_one_checkpoint_is_its_own_greedy_evaluation(tmp_path, checkpoints):
+    from rlmpc_sumo.agent.dqn import DQNAgent
     from rlmpc_sumo.train.evaluate import evaluate
-    from rlmpc_sumo.train.trainer import TrainConfig, chosen_dqn, chosen_env, train
 
     study = _script("ensemble_study")
-    env = replace(chosen_env(), scenario="single", controller="sm")
-    dqn = replace(chosen_dqn(), learning_starts=20, epsilon_decay_episodes=4)
-    for seed in (1, 2):
-        cfg = TrainConfig(
-            episodes=6, workers=1, eval_every=6, eval_episodes=2, env=env, dqn=dqn, seed=seed
-        )
-        train(cfg, tmp_path / f"r{seed}", show_progress=False)
-    ckpts = [tmp_path / f"r{s}" / "checkpoints" / "latest.pt" for s in (1, 2)]
-    evaluate(ckpts[0], tmp_path / "greedy", None, 4, 7, 1, show_progress=False)
-    study.run(ckpts[:1], tmp_path / "one", episodes=4, seed=7)
+    evaluate(checkpoints[0], tmp_path / "greedy", None, 4, 7, 1, show_progress=False)
+    study.run(checkpoints[:1], tmp_path / "one", episodes=4, seed=7)
     greedy, one = (pd.read_csv(tmp_path / d / "episodes.csv") for d in ("greedy", "one"))
     same = ["outcome", "action_sequence", "episode_time_s", "min_gap_m"]
     assert greedy[same].equals(one[same])
 
-    two = study.run(ckpts, tmp_path / "two", episodes=4, seed=7)
+    two = study.run(checkpoints, tmp_path / "two", episodes=4, seed=7)
     assert two["n_episodes"] == 4 and 0.0 <= two["success_rate"] <= 1.0
     rate = (greedy.outcome == "success").mean()
     assert study.pooled([tmp_path / "one"] * 2).startswith(f"2 x 4 episodes: success {rate:.3f} [")
-    with pytest.raises(RlmpcError, match="another env"):
-        other = replace(env, controller="mpc")
-        cfg = TrainConfig(episodes=2, workers=1, eval_every=2, eval_episodes=1, env=other, dqn=dqn)
-        train(cfg, tmp_path / "mpc", show_progress=False)
-        study.load_ensemble([ckpts[0], tmp_path / "mpc" / "checkpoints" / "latest.pt"])
+    # a checkpoint of the same network that records another env (the MPC ego)
+    agent, extra = DQNAgent.from_checkpoint(checkpoints[1])
+    extra["train_config"]["env"]["controller"] = "mpc"
+    agent.save(tmp_path / "mpc.pt", extra)
+    with pytest.raises(RlmpcError, match="mpc.pt was trained in another env"):
+        study.load_ensemble([checkpoints[0], tmp_path / "mpc.pt"])

@@ -42,15 +42,34 @@ def small_cfg(controller="sm", episodes=12, **kw):
     )
 
 
+@pytest.fixture(scope="module")
+def straight(tmp_path_factory):
+    """small_cfg() trained without interruption: the documented files, and what an interrupted
+    and resumed run must equal. Shared by the tests of the `straight_run` xdist group (one
+    worker trains it, once); they only read it."""
+    out = tmp_path_factory.mktemp("straight") / "run"
+    train(small_cfg(), out, show_progress=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def six(tmp_path_factory):
+    """small_cfg(episodes=6) trained: the checkpoint the evaluation and checkpoint tests read
+    (the `six_episodes` xdist group; a resume refused names its reason before it writes)."""
+    out = tmp_path_factory.mktemp("six") / "r"
+    train(small_cfg(episodes=6), out, show_progress=False)
+    return out
+
+
 def check_rates(evals: pd.DataFrame):
     rates = evals[["success_rate", "collision_rate", "timeout_rate"]]
     assert ((rates >= 0) & (rates <= 1)).all().all()
     assert (rates.sum(axis=1) - 1.0).abs().max() < 1e-5
 
 
-def test_training_smoke_run_writes_the_documented_files(tmp_path):
-    out = tmp_path / "run"
-    train(small_cfg(), out, show_progress=False)
+@pytest.mark.xdist_group("straight_run")
+def test_training_smoke_run_writes_the_documented_files(tmp_path, straight):
+    out = straight
     rows = pd.read_csv(out / "train_episodes.csv")
     evals = pd.read_csv(out / "evals.csv")
     assert list(rows.columns) == TRAIN_COLUMNS and list(evals.columns) == EVAL_COLUMNS
@@ -92,9 +111,10 @@ def test_plot_curve_of_a_run_without_evaluations_is_a_clear_error(tmp_path):
         plot_training_curves([tmp_path / "run"], tmp_path / "c.png")
 
 
-def test_resume_after_interruption_continues_without_gaps_or_duplicates(tmp_path, monkeypatch):
-    train(small_cfg(), tmp_path / "straight", show_progress=False)
-
+@pytest.mark.xdist_group("straight_run")
+def test_resume_after_interruption_continues_without_gaps_or_duplicates(
+    tmp_path, monkeypatch, straight
+):
     real_learn = Trainer._learn
 
     def crash_at_9(self, result):
@@ -110,10 +130,10 @@ def test_resume_after_interruption_continues_without_gaps_or_duplicates(tmp_path
     train(small_cfg(), tmp_path / "broken", resume=True, show_progress=False)
 
     resumed = pd.read_csv(tmp_path / "broken" / "train_episodes.csv")
-    straight = pd.read_csv(tmp_path / "straight" / "train_episodes.csv")
+    uninterrupted = pd.read_csv(straight / "train_episodes.csv")
     assert resumed["episode"].tolist() == list(range(12))
-    pd.testing.assert_frame_equal(resumed, straight)  # exactly the uninterrupted run
-    memory = [pd.read_csv(tmp_path / r / "memory.csv")["episode"] for r in ("broken", "straight")]
+    pd.testing.assert_frame_equal(resumed, uninterrupted)  # exactly the uninterrupted run
+    memory = [pd.read_csv(r / "memory.csv")["episode"] for r in (tmp_path / "broken", straight)]
     assert memory[0].tolist() == memory[1].tolist() == [6, 12]  # one RSS row per checkpoint
     evals = pd.read_csv(tmp_path / "broken" / "evals.csv")
     assert evals["after_episodes"].tolist() == [6, 12]
@@ -121,25 +141,25 @@ def test_resume_after_interruption_continues_without_gaps_or_duplicates(tmp_path
     assert (tmp_path / "broken" / "run_resumed_at_6.json").is_file()
     # timing covers the whole run: the checkpointed first part plus the resumed part
     timing = json.loads((tmp_path / "broken" / "timing.json").read_text())
-    whole = json.loads((tmp_path / "straight" / "timing.json").read_text())
+    whole = json.loads((straight / "timing.json").read_text())
     assert timing["episodes"] == whole["episodes"] == 12
     assert timing["control_steps"] == whole["control_steps"]
     assert timing["wall_s"] >= timing["rollout_s"] + timing["learn_s"] > 0
 
 
-def test_resume_refuses_a_different_config(tmp_path):
-    train(small_cfg(episodes=6), tmp_path / "r", show_progress=False)
+@pytest.mark.xdist_group("six_episodes")
+def test_resume_refuses_a_different_config(tmp_path, six):
     other = replace(small_cfg(episodes=12), seed=4)
     with pytest.raises(CheckpointError, match="configuration differs"):
-        Trainer(other, tmp_path / "r", resume=True, show_progress=False)
+        Trainer(other, six, resume=True, show_progress=False)
     with pytest.raises(CheckpointError, match="does not exist"):
         Trainer(small_cfg(), tmp_path / "nothing", resume=True, show_progress=False)
 
 
-def test_evaluate_writes_csvs_and_summary(tmp_path, capsys):
-    train(small_cfg(episodes=6), tmp_path / "r", show_progress=False)
+@pytest.mark.xdist_group("six_episodes")
+def test_evaluate_writes_csvs_and_summary(tmp_path, capsys, six):
     summary = evaluate(
-        tmp_path / "r" / "checkpoints" / "latest.pt",
+        six / "checkpoints" / "latest.pt",
         tmp_path / "ev",
         scenario="single",
         episodes=6,
@@ -160,7 +180,7 @@ def test_evaluate_writes_csvs_and_summary(tmp_path, capsys):
     # the infeasible mask asks the MPC: an SM checkpoint with it is a clear error, no run dir
     with pytest.raises(ConfigError, match="infeasible_mask needs the MPC ego"):
         evaluate(
-            tmp_path / "r" / "checkpoints" / "latest.pt",
+            six / "checkpoints" / "latest.pt",
             tmp_path / "ev2",
             episodes=2,
             infeasible_mask=True,
@@ -169,22 +189,23 @@ def test_evaluate_writes_csvs_and_summary(tmp_path, capsys):
     assert not (tmp_path / "ev2").exists()
 
 
-def test_corrupt_and_mismatched_checkpoints_name_the_file(tmp_path):
+@pytest.mark.xdist_group("six_episodes")
+def test_corrupt_and_mismatched_checkpoints_name_the_file(tmp_path, six):
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match="bad.pt"):
         evaluate(bad, tmp_path / "ev", episodes=2, show_progress=False)
     assert not (tmp_path / "ev").exists()
-    train(small_cfg(episodes=6), tmp_path / "r", show_progress=False)
     wide = replace(small_cfg(episodes=12), net=QNetConfig(hidden_1=32))
     with pytest.raises(CheckpointError, match="latest.pt.*hidden_1"):
-        Trainer(wide, tmp_path / "r", resume=True, show_progress=False)
+        Trainer(wide, six, resume=True, show_progress=False)
 
 
 def test_small_real_mpc_training_run(tmp_path):
     """CI's small version of the slow MPC training run below."""
     out = tmp_path / "mpc"
-    train(small_cfg("mpc", episodes=6), out, show_progress=False)
+    # the hindsight diagnostics' fixed actions (24 MPC episodes) are the smoke run's to check
+    train(small_cfg("mpc", episodes=6, eval_fixed_actions=()), out, show_progress=False)
     rows = pd.read_csv(out / "train_episodes.csv")
     assert len(rows) == 6 and (rows["n_decisions"] > 0).all()
     check_rates(pd.read_csv(out / "evals.csv"))
@@ -236,9 +257,11 @@ def test_unknown_fixed_action_for_the_diagnostics_is_named(tmp_path):
     assert not (tmp_path / "r").exists()
 
 
+@pytest.mark.xdist_group("straight_run")
 @pytest.mark.parametrize("resume", [False, True])
-def test_a_run_interrupted_before_its_first_checkpoint_starts_over(tmp_path, monkeypatch, resume):
-    train(small_cfg(), tmp_path / "straight", show_progress=False)
+def test_a_run_interrupted_before_its_first_checkpoint_starts_over(
+    tmp_path, monkeypatch, resume, straight
+):
     real_learn = Trainer._learn
 
     def crash_at_3(self, result):
@@ -254,12 +277,12 @@ def test_a_run_interrupted_before_its_first_checkpoint_starts_over(tmp_path, mon
     train(small_cfg(), tmp_path / "broken", resume=resume, show_progress=False)  # no refusal
     pd.testing.assert_frame_equal(
         pd.read_csv(tmp_path / "broken" / "train_episodes.csv"),
-        pd.read_csv(tmp_path / "straight" / "train_episodes.csv"),
+        pd.read_csv(straight / "train_episodes.csv"),
     )
 
 
 def test_training_follows_the_lr_decay(tmp_path):
-    cfg = small_cfg()
+    cfg = small_cfg(eval_fixed_actions=())
     cfg = replace(cfg, dqn=replace(cfg.dqn, lr=1e-3, lr_end=2e-4, lr_decay_episodes=10))
     trainer = train(cfg, tmp_path / "run", show_progress=False)
     # the last round starts at episode 10 (rounds of 2 episodes): the decay is complete
