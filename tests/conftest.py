@@ -13,6 +13,10 @@ A test file outside these folders is marked smoke. `slow` (long versions of smok
 deselected by pyproject's addopts in every tier; `pytest -m slow` runs those.
 """
 
+import contextlib
+import io
+import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -36,6 +40,36 @@ def pytest_collection_modifyitems(config, items):
         path = Path(item.path).resolve()
         folder = path.relative_to(TESTS).parts[0] if path.is_relative_to(TESTS) else ""
         item.add_marker(folder if folder in TIERS else "smoke")
+
+
+@pytest.fixture(scope="session")
+def rlmpc_main():
+    """`rlmpc-sumo ARGS` run in this process, as the console script runs it (`cli.main`, its
+    exit code, its stdout and stderr) -> a CompletedProcess like subprocess.run's. It spares
+    the ~3 s of a fresh interpreter's imports per call; an exception that main() does not turn
+    into a message fails the test with its traceback. The tests of the process itself (the
+    entry point, Ctrl-C, a file-size limit, a wheel) run real subprocesses."""
+    from rlmpc_sumo.cli import main
+
+    def run(*args, cwd=None) -> subprocess.CompletedProcess:
+        argv = ["rlmpc-sumo", *map(str, args)]
+        out, err = io.StringIO(), io.StringIO()
+        saved, here = sys.argv, os.getcwd()
+        code = 0
+        try:
+            sys.argv = argv
+            if cwd is not None:
+                os.chdir(cwd)
+            with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+                main()  # always ends in sys.exit
+        except SystemExit as end:
+            code = end.code if isinstance(end.code, int) else int(end.code is not None)
+        finally:
+            sys.argv = saved
+            os.chdir(here)
+        return subprocess.CompletedProcess(argv, code, out.getvalue(), err.getvalue())
+
+    return run
 
 
 @pytest.fixture

@@ -1,4 +1,6 @@
-"""Bad command-line input ends in one clear message and exit code 2, never a traceback."""
+"""Bad command-line input ends in one clear message and exit code 2, never a traceback. The
+entry point runs as a subprocess (`rlmpc`) where the process is what is checked, else in this
+process (the `rlmpc_main` fixture, tests/conftest.py)."""
 
 import subprocess
 import sys
@@ -25,8 +27,8 @@ def rlmpc(*args, cwd=None):
         (["reproduce", "--seeds", "1,-2", "--out", "x"], "at least one seed"),
     ],
 )
-def test_bad_values_are_one_message_and_leave_nothing(tmp_path, args, message):
-    r = rlmpc(*args, cwd=tmp_path)
+def test_bad_values_are_one_message_and_leave_nothing(tmp_path, args, message, rlmpc_main):
+    r = rlmpc_main(*args, cwd=tmp_path)
     assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "x").exists()  # nothing that would block the corrected command
 
@@ -75,9 +77,9 @@ def test_one_episode_summary_reads_well():
         ("[env]\nscenario = 3\n", "env.scenario: expected a string, got 3"),
     ],
 )
-def test_wrong_value_types_in_a_config_name_the_key(tmp_path, toml, message):
+def test_wrong_value_types_in_a_config_name_the_key(tmp_path, toml, message, rlmpc_main):
     (tmp_path / "c.toml").write_text(toml)
-    r = rlmpc("train", "--config", "c.toml", "--episodes", "2", "--out", "x", cwd=tmp_path)
+    r = rlmpc_main("train", "--config", "c.toml", "--episodes", "2", "--out", "x", cwd=tmp_path)
     assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "x").exists()
 
@@ -107,29 +109,29 @@ def test_type_check_rules():
             check_type(hint, value, "k")
 
 
-def test_resume_refuses_changed_options_and_accepts_more_episodes(tmp_path):
+def test_resume_refuses_changed_options_and_accepts_more_episodes(tmp_path, rlmpc_main):
     first = ["train", "--controller", "sm", "--episodes", "2", "--workers", "1"]
     first += ["--eval-every", "2", "--eval-episodes", "1", "--eval-fixed-actions", "", "--out", "r"]
-    assert rlmpc(*first, cwd=tmp_path).returncode == 0
-    r = rlmpc("train", "--out", "r", "--resume", "--controller", "mpc", cwd=tmp_path)
+    assert rlmpc_main(*first, cwd=tmp_path).returncode == 0
+    r = rlmpc_main("train", "--out", "r", "--resume", "--controller", "mpc", cwd=tmp_path)
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert "only --episodes may change" in r.stderr and "env.controller: 'sm' -> 'mpc'" in r.stderr
     rows = (tmp_path / "r" / "train_episodes.csv").read_text().splitlines()
     assert len(rows) == 3  # header + 2 episodes: the refused command changed nothing
     more = ["--controller", "sm", "--episodes", "3"]  # the same controller, more episodes
-    r = rlmpc("train", "--out", "r", "--resume", *more, cwd=tmp_path)
+    r = rlmpc_main("train", "--out", "r", "--resume", *more, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert len((tmp_path / "r" / "train_episodes.csv").read_text().splitlines()) == 4
 
 
-def test_action_needs_a_controller_ego(tmp_path):
-    r = rlmpc("simulate", "--ego", "stop", "--action", "take_way", "--out", "x", cwd=tmp_path)
+def test_action_needs_a_controller_ego(tmp_path, rlmpc_main):
+    r = rlmpc_main("simulate", "--ego", "stop", "--action", "take_way", "--out", "x", cwd=tmp_path)
     assert r.returncode == 2 and "--action take_way needs --ego mpc or --ego sm" in r.stderr
     assert not (tmp_path / "x").exists()
 
 
-def test_following_an_absent_car_is_announced(tmp_path):
-    r = rlmpc("simulate", "--ego", "sm", "--action", "follow_4", "--scenario", "single",
+def test_following_an_absent_car_is_announced(tmp_path, rlmpc_main):
+    r = rlmpc_main("simulate", "--ego", "sm", "--action", "follow_4", "--scenario", "single",
               "--episodes", "2", "--out", "x", cwd=tmp_path)  # fmt: skip
     assert r.returncode == 0, r.stderr
     assert "note: follow_4: masked at" in r.stderr and "(the followed car was absent)" in r.stderr

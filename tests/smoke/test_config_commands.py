@@ -1,34 +1,23 @@
 """The one config path end to end: `train`, `evaluate`, `simulate` and every command taking
-a preset, `--config` and `--set` in that order (tests/unit/test_config_path.py has the
-resolution itself)."""
+a preset, `--config` and `--set` in that order, each command run in this process (the
+`rlmpc_main` fixture; tests/unit/test_config_path.py has the resolution itself)."""
 
 import json
-import subprocess
-import sys
 
 import pandas as pd
 import pytest
 
 
-def rlmpc(*args, cwd):
-    return subprocess.run(
-        [sys.executable, "-m", "rlmpc_sumo.cli", *map(str, args)],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-    )
-
-
 # --- commands end to end ------------------------------------------------------------------
 @pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory):
+def tiny_run(tmp_path_factory, rlmpc_main):
     """A 2-episode SM run through `train --preset paper --config ... --set ...`."""
     folder = tmp_path_factory.mktemp("tiny")
     (folder / "c.toml").write_text(
         'episodes = 5\n[dqn]\nn_step = 2\ngamma = 0.9\n[env]\ncontroller = "mpc"\n'
         'scenario = "double"\n'
     )
-    r = rlmpc(
+    r = rlmpc_main(
         "train", "--preset", "paper", "--config", "c.toml", "--controller", "sm",
         "--episodes", "2", "--eval-every", "2", "--eval-episodes", "1", "--workers", "1",
         "--eval-fixed-actions", "", "--set", "dqn.gamma=0.97",
@@ -38,6 +27,7 @@ def tiny_run(tmp_path_factory):
     return folder
 
 
+@pytest.mark.xdist_group("tiny_run")
 def test_train_resolves_preset_file_options_and_set_in_order(tiny_run):
     saved = json.loads((tiny_run / "run" / "config.json").read_text())
     assert saved["dqn"]["target_update_every"] == 5000  # the paper preset
@@ -48,8 +38,9 @@ def test_train_resolves_preset_file_options_and_set_in_order(tiny_run):
     assert len(pd.read_csv(tiny_run / "run" / "train_episodes.csv")) == 2
 
 
-def test_evaluate_set_overrides_the_checkpoints_config_and_says_so(tiny_run):
-    r = rlmpc(
+@pytest.mark.xdist_group("tiny_run")
+def test_evaluate_set_overrides_the_checkpoints_config_and_says_so(tiny_run, rlmpc_main):
+    r = rlmpc_main(
         "evaluate", "--checkpoint", "run/checkpoints/final.pt", "--workers", "1",
         "--episodes", "3", "--set", "episodes=2", "--set", "env.scenario=single",
         "--set", "dqn.switch_margin=0.05", "--out", "ev", cwd=tiny_run,
@@ -65,17 +56,17 @@ def test_evaluate_set_overrides_the_checkpoints_config_and_says_so(tiny_run):
     assert len(pd.read_csv(tiny_run / "ev" / "episodes.csv")) == 2
     # a file too, and an observation the network cannot read is refused before any file
     (tiny_run / "e.toml").write_text("[env.observation]\ntime_to_cross = true\n")
-    r = rlmpc("evaluate", "--checkpoint", "run/checkpoints/final.pt", "--config", "e.toml",
+    r = rlmpc_main("evaluate", "--checkpoint", "run/checkpoints/final.pt", "--config", "e.toml",
               "--out", "ev2", cwd=tiny_run)  # fmt: skip
     assert r.returncode == 2 and "reads 8 features per car" in r.stderr, r.stderr
     assert not (tiny_run / "ev2").exists()
 
 
-def test_simulate_takes_a_config_file_and_set(tmp_path):
+def test_simulate_takes_a_config_file_and_set(tmp_path, rlmpc_main):
     (tmp_path / "s.toml").write_text(
         'scenario = "double_d8"\nepisodes = 5\nseed = 2\n[traffic]\nmax_cars = 2\n'
     )
-    r = rlmpc("simulate", "--config", "s.toml", "--episodes", "3", "--set", "seed=6",
+    r = rlmpc_main("simulate", "--config", "s.toml", "--episodes", "3", "--set", "seed=6",
               "--out", "sim", cwd=tmp_path)  # fmt: skip
     assert r.returncode == 0, r.stderr
     saved = json.loads((tmp_path / "sim" / "config.json").read_text())
@@ -98,8 +89,8 @@ def test_simulate_takes_a_config_file_and_set(tmp_path):
          "--set episode: unknown key of ReproduceConfig; did you mean episodes"),
     ],
 )  # fmt: skip
-def test_every_command_names_a_bad_key_in_one_message(tmp_path, args, message):
+def test_every_command_names_a_bad_key_in_one_message(tmp_path, args, message, rlmpc_main):
     (tmp_path / "sweep.toml").write_text("[variants.a]\n")
-    r = rlmpc(*args, "--out", "x", cwd=tmp_path)
+    r = rlmpc_main(*args, "--out", "x", cwd=tmp_path)
     assert r.returncode == 2 and message in r.stderr, r.stderr
     assert "Traceback" not in r.stderr and not (tmp_path / "x").exists()

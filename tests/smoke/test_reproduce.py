@@ -2,8 +2,6 @@
 
 import json
 import shutil
-import subprocess
-import sys
 from dataclasses import replace
 
 import pandas as pd
@@ -108,21 +106,16 @@ def test_a_finished_reproduction_needs_neither_latest_pt_nor_best_pt(tmp_path):
         run_all(cfg, out, show_progress=False)
 
 
-def cli(*args):
-    return subprocess.run(
-        [sys.executable, "-m", "rlmpc_sumo.cli", *args], capture_output=True, text=True
-    )
-
-
-def test_config_file_overrides_and_command_line_wins(tmp_path):
+def test_config_file_overrides_and_command_line_wins(tmp_path, rlmpc_main):
     toml = tmp_path / "tuned.toml"
     toml.write_text(
         "episodes = 4\n[dqn]\nn_step = 3\ntarget_update_every = 7\n[env]\ncontroller = 'sm'\n"
     )
     run = tmp_path / "run"
-    result = cli(
+    result = rlmpc_main(
         "train", "--config", str(toml), "--episodes", "2", "--eval-every", "2",
-        "--eval-episodes", "1", "--workers", "1", "--out", str(run),
+        "--eval-episodes", "1", "--workers", "1", "--eval-fixed-actions", "",
+        "--out", str(run),
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
     saved = json.loads((run / "config.json").read_text())
@@ -139,11 +132,11 @@ def test_config_file_overrides_and_command_line_wins(tmp_path):
         ("[dqn\n", "is not valid TOML"),
     ],
 )
-def test_bad_config_file_is_one_clear_error(tmp_path, text, message):
+def test_bad_config_file_is_one_clear_error(tmp_path, text, message, rlmpc_main):
     toml = tmp_path / "bad.toml"
     for command, header in (("train", "[dqn"), ("reproduce", "[train.dqn")):
         toml.write_text(text.replace("[dqn", header))  # reproduce nests TrainConfig in [train]
-        result = cli(command, "--config", str(toml), "--out", str(tmp_path / command))
+        result = rlmpc_main(command, "--config", str(toml), "--out", str(tmp_path / command))
         assert result.returncode == 2, result.stderr
         assert message in result.stderr and "Traceback" not in result.stderr
         assert not (tmp_path / command).exists()
