@@ -59,7 +59,8 @@ def test_mask_study_pairs_the_masked_agent_with_the_unmasked_one_and_sm(tmp_path
         if run.startswith("infeasible_mask"):
             frame = frame.assign(infeasible_masked=[0, 5, 10, 5])
         frame.to_csv(folder / "episodes.csv", index=False)
-    tab = study.table(tmp_path, "final").set_index("agent")
+    first = study.table(tmp_path, "final")
+    tab = first.set_index("agent")
     assert tab.loc["MPC", "success_rate"] == 5 / 8 and tab.loc["SM", "success_rate"] == 1 / 8
     masked = tab.loc["MPC + infeasible mask"]
     assert masked["success_rate"] == 6 / 8 and masked["timeout_rate"] == 1 / 8
@@ -72,7 +73,7 @@ def test_mask_study_pairs_the_masked_agent_with_the_unmasked_one_and_sm(tmp_path
     assert (masked["collisions_left"], masked["collisions_unmasked"]) == (1, 0)  # s2 ep 2: 10
     for key in ("success_minus_mpc", "collision_minus_sm"):
         assert masked[f"{key}_lo"] <= masked[key] <= masked[f"{key}_hi"]
-    text = study.markdown(study.table(tmp_path, "final"))
+    text = study.markdown(first)
     assert "| MPC + infeasible mask | single | 2 | 0.750 [" in text and "| -0.750 [" in text
     lost = tmp_path / "infeasible_mask/evals/mpc_single_s2_final/episodes.csv"
     pd.read_csv(lost).assign(outcome=["timeout", "success", "collision", "success"]).to_csv(

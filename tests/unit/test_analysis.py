@@ -136,20 +136,18 @@ def test_mask_study_pairs_agents_trained_with_the_mask_with_those_masked_at_eval
             f"evals/mpc_{scenario}_s2_final": [s, s, s, s],
         })  # fmt: skip
     base, trained = tmp_path / "single" / "base", tmp_path / "single" / "trained"
-    assert "MPC trained with the mask" not in set(study.table(base, "final")["agent"])
-    row = study.table(base, "final", trained).set_index("agent").loc["MPC trained with the mask"]
+    plain, with_trained = study.table(base, "final"), study.table(base, "final", trained)
+    assert "MPC trained with the mask" not in set(plain["agent"])
+    row = with_trained.set_index("agent").loc["MPC trained with the mask"]
     assert row["seeds"] == 2 and row["success_rate"] == 7 / 8
     assert row["success_minus_masked"] == 7 / 8 - 2 / 4
     assert row["success_minus_sm"] == 7 / 8 and row["success_minus_rule"] == 7 / 8 - 2 / 4
     assert row["success_minus_masked_lo"] <= row["success_minus_masked"]
     assert row["success_minus_random"] == 7 / 8 - 3 / 4
-    masked = study.table(base, "final").set_index("agent").loc["MPC + infeasible mask"]
+    masked = plain.set_index("agent").loc["MPC + infeasible mask"]
     assert masked["success_minus_random"] == 2 / 4 - 3 / 4
     assert (row["collisions_left"], row["collisions_unmasked"]) == (1, 0)  # episode 3: masked 5
-    assert "| MPC trained with the mask | single | 2 | 0.875 [" in study.markdown(
-        study.table(base, "final", trained)
-    )
-    masked = study.table(base, "final").set_index("agent").loc["MPC + infeasible mask"]
+    assert "| MPC trained with the mask | single | 2 | 0.875 [" in study.markdown(with_trained)
     assert (masked["collisions_left"], masked["collisions_unmasked"]) == (2, 1)  # episode 2
     shutil.copytree(base / "infeasible_mask", study.mask_root(base, "least_violation"))
     masked = study.table(base, "final", fallback="least_violation").set_index("agent")
