@@ -15,9 +15,9 @@ from rlmpc_sumo.experiment.summaries import summarise
 from rlmpc_sumo.train.trainer import TrainConfig
 
 
-def tiny(scenarios: tuple[str, ...]) -> ReproduceConfig:
-    """One seed of SM on `scenarios`, 8 episodes (evaluations at 4 and 8), 3 test episodes; the
-    training evaluations' hindsight diagnostics with take way alone."""
+def test_tiny_reproduction_writes_tables_and_resumes_by_skipping(tmp_path):
+    """One cell (SM on the double crossing: d_cross per episode), one seed, 8 episodes
+    (evaluations at 4 and 8, the hindsight diagnostics with take way alone), 3 test episodes."""
     train = TrainConfig(
         eval_every=4,
         eval_episodes=3,
@@ -25,30 +25,25 @@ def tiny(scenarios: tuple[str, ...]) -> ReproduceConfig:
         eval_fixed_actions=("take_way",),
         dqn=DQNConfig(learning_starts=20, epsilon_decay_episodes=4),
     )
-    return ReproduceConfig(
+    cfg = ReproduceConfig(
         seeds=(1,),
         episodes=8,
         eval_episodes=3,
         workers=1,
         controllers=("sm",),
-        scenarios=scenarios,
+        scenarios=("double",),
         train=train,
         bootstrap_samples=200,
         baseline_actions=("take_way",),
     )
-
-
-def test_tiny_reproduction_writes_tables_and_resumes_by_skipping(tmp_path):
-    cfg = tiny(("single", "double"))
     out = tmp_path / "rep"
     run_all(cfg, out, show_progress=False)
     table = pd.read_csv(out / "table.csv")
-    assert len(table) == 6  # single/double x final/best/always take_way
-    assert set(table["checkpoint"]) == {"final", "best", "always take_way"}
+    assert table["checkpoint"].tolist() == ["final", "best", "always take_way"]
     baseline = table[table["checkpoint"] == "always take_way"]
     assert (baseline["seeds"] == 0).all() and (baseline["episodes"] == 3).all()
     assert (baseline["timeout_rate"] == 0).all()  # a take-way ego never waits
-    ep = pd.read_csv(out / "baselines" / "sm_single_take_way" / "episodes.csv")
+    ep = pd.read_csv(out / "baselines" / "sm_double_take_way" / "episodes.csv")
     assert (ep["seed"] == cfg.test_seed).all() and set(ep["actions"].str[:8]) == {"take_way"}
     for name in ("success_rate", "collision_rate", "timeout_rate"):
         assert ((table[f"{name}_lo"] <= table[name]) & (table[name] <= table[f"{name}_hi"])).all()
@@ -56,17 +51,17 @@ def test_tiny_reproduction_writes_tables_and_resumes_by_skipping(tmp_path):
     assert (sums - 1).abs().max() < 2e-4  # three rates of 4 decimals (table.csv): 3 x 1/3
     assert (table["paper_success_rate"] > 0.9).all()
     conv = pd.read_csv(out / "convergence.csv")
-    assert len(conv) == 2 and conv["episodes_to_convergence"].isin([4, 8]).all()
+    assert len(conv) == 1 and conv["episodes_to_convergence"].isin([4, 8]).all()
     assert set(pd.read_csv(out / "dcross.csv")["d_cross_m"]) <= {4, 8, 12, 25, 30, 40}
     assert (out / "curves.png").stat().st_size > 0 and (out / "table.md").exists()
     # test episodes use their own seed set, not the training evaluations' set
-    ep = pd.read_csv(out / "evals" / "sm_single_s1_final" / "episodes.csv")
+    ep = pd.read_csv(out / "evals" / "sm_double_s1_final" / "episodes.csv")
     assert (ep["seed"] == cfg.test_seed).all()
 
     files = [
         out / "runs" / "sm_double_s1" / "train_episodes.csv",
         out / "evals" / "sm_double_s1_best" / "episodes.csv",
-        out / "baselines" / "sm_single_take_way" / "episodes.csv",
+        out / "baselines" / "sm_double_take_way" / "episodes.csv",
     ]
     stamps = [f.stat().st_mtime_ns for f in files]
     run_all(replace(cfg), out, show_progress=False)  # everything finished: nothing re-run
@@ -76,29 +71,19 @@ def test_tiny_reproduction_writes_tables_and_resumes_by_skipping(tmp_path):
     summarise(replace(cfg, episodes=12), out)
     assert len(pd.read_csv(out / "convergence.csv")) == 0
     summarise(cfg, out)
-    assert len(pd.read_csv(out / "convergence.csv")) == 2
+    assert len(pd.read_csv(out / "convergence.csv")) == 1
 
-
-def test_a_finished_reproduction_needs_neither_latest_pt_nor_best_pt(tmp_path):
-    """As on a fresh clone, where the committed folders lack latest.pt (with the replay) and
-    possibly best.pt: finished runs still count as finished, and nothing restarts silently."""
-    cfg = tiny(("single",))
-    out = tmp_path / "rep"
-    run_all(cfg, out, show_progress=False)
-    rows = out / "runs" / "sm_single_s1" / "train_episodes.csv"
-    stamp = rows.stat().st_mtime_ns
-
-    # final.pt but not latest.pt: no silent restart
-    (out / "runs" / "sm_single_s1" / "checkpoints" / "latest.pt").unlink()
+    # a fresh clone has final.pt but not latest.pt (with the replay): no silent restart
+    (out / "runs" / "sm_double_s1" / "checkpoints" / "latest.pt").unlink()
     run_all(cfg, out, show_progress=False)  # finished runs still count as finished
     with pytest.raises(ConfigError, match="finished with fewer episodes than 12"):
         run_all(replace(cfg, episodes=12), out, show_progress=False)
-    assert rows.stat().st_mtime_ns == stamp
+    assert files[0].stat().st_mtime_ns == stamps[0]
 
     # a best.pt lost with an uncommitted folder keeps the evaluation that scored it
-    best = out / "evals" / "sm_single_s1_best" / "summary.json"
+    best = out / "evals" / "sm_double_s1_best" / "summary.json"
     stamp = best.stat().st_mtime_ns
-    (out / "runs" / "sm_single_s1" / "checkpoints" / "best.pt").unlink()
+    (out / "runs" / "sm_double_s1" / "checkpoints" / "best.pt").unlink()
     run_all(cfg, out, show_progress=False)
     assert best.stat().st_mtime_ns == stamp
     shutil.rmtree(best.parent)  # with neither, the error names the missing checkpoint

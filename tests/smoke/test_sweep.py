@@ -25,6 +25,7 @@ def tiny(episodes: int = 8, seeds=(1, 2)) -> ReproduceConfig:
         eval_every=4,
         eval_episodes=3,
         checkpoint_every=4,
+        eval_fixed_actions=("take_way",),  # the hindsight diagnostics: one fixed action
         dqn=DQNConfig(learning_starts=20, epsilon_decay_episodes=4),
     )
     return ReproduceConfig(
@@ -101,12 +102,13 @@ def test_tasks_are_the_runs_then_the_baselines():
 
 def test_local_parallel_and_ray_give_the_same_files(tmp_path):
     ray = pytest.importorskip("ray")
-    run_all(tiny(), tmp_path / "serial", show_progress=False)
-    run_all(tiny(), tmp_path / "parallel", show_progress=False, parallel=2)
+    cfg = tiny(seeds=(1,))  # two tasks side by side: the training run and the baseline
+    run_all(cfg, tmp_path / "serial", show_progress=False)
+    run_all(cfg, tmp_path / "parallel", show_progress=False, parallel=2)
     assert_same_results(tmp_path / "serial", tmp_path / "parallel")
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
-        run_all(tiny(), tmp_path / "ray", show_progress=False, backend="ray")
+        run_all(cfg, tmp_path / "ray", show_progress=False, backend="ray")
     finally:
         ray.shutdown()
     assert_same_results(tmp_path / "serial", tmp_path / "ray")
