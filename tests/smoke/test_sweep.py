@@ -25,6 +25,7 @@ def tiny(episodes: int = 8, seeds=(1, 2)) -> ReproduceConfig:
         eval_every=4,
         eval_episodes=3,
         checkpoint_every=4,
+        eval_fixed_actions=("take_way",),  # the hindsight diagnostics: one fixed action
         dqn=DQNConfig(learning_starts=20, epsilon_decay_episodes=4),
     )
     return ReproduceConfig(
@@ -80,7 +81,7 @@ def test_grid_makes_one_variant_per_combination(tmp_path):
     with pytest.raises(ConfigError, match="non-empty list"):
         grid_variants({"train.dqn.lr": 0.1}, spec)
     assert grid_variants({}, spec) == {}  # no grid: only the [variants] tables
-    ablation = Path(__file__).resolve().parents[1] / "results/configs/ablation_sm_single.toml"
+    ablation = Path(__file__).resolve().parents[2] / "results/configs/ablation_sm_single.toml"
     assert "" not in variant_configs(ablation) and "base" in variant_configs(ablation)
     example = variant_configs(ablation.parent / "sweep_example.toml")
     assert len(example) == 4 and all(c.seeds == (1, 2) for c in example.values())
@@ -101,12 +102,13 @@ def test_tasks_are_the_runs_then_the_baselines():
 
 def test_local_parallel_and_ray_give_the_same_files(tmp_path):
     ray = pytest.importorskip("ray")
-    run_all(tiny(), tmp_path / "serial", show_progress=False)
-    run_all(tiny(), tmp_path / "parallel", show_progress=False, parallel=2)
+    cfg = tiny(seeds=(1,))  # two tasks side by side: the training run and the baseline
+    run_all(cfg, tmp_path / "serial", show_progress=False)
+    run_all(cfg, tmp_path / "parallel", show_progress=False, parallel=2)
     assert_same_results(tmp_path / "serial", tmp_path / "parallel")
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
-        run_all(tiny(), tmp_path / "ray", show_progress=False, backend="ray")
+        run_all(cfg, tmp_path / "ray", show_progress=False, backend="ray")
     finally:
         ray.shutdown()
     assert_same_results(tmp_path / "serial", tmp_path / "ray")
@@ -151,7 +153,7 @@ def test_the_committed_ablation_folders_match_their_sweep_file():
     # so that re-running the sweep command resumes them (adds seeds) instead of refusing
     from rlmpc_sumo.experiment.protocol import check_same_config as _check_same_config
 
-    repo = Path(__file__).resolve().parents[1]
+    repo = Path(__file__).resolve().parents[2]
     configs = variant_configs(repo / "results/configs/ablation_sm_single.toml")
     folders = [n for n in configs if (repo / "results/ablations" / n).is_dir()]
     assert len(folders) >= 10
