@@ -8,5 +8,7 @@ bash scripts/setup.sh
 .venv/bin/python -m pip install -q --disable-pip-version-check -e ".[dev,sb3,ray]"
 .venv/bin/ruff check rlmpc_sumo tests scripts
 .venv/bin/ruff format --check rlmpc_sumo tests scripts
-# two test processes (pytest-xdist): the suite is mostly single-process work, 2 cores here
-.venv/bin/python -m pytest -q -n 2 "$@"
+# tiers: tests/unit (no SUMO), tests/sumo (a simulation), tests/smoke (end to end); all run
+# here (`-m unit` alone is the fast tier). Two test processes (pytest-xdist), one per core;
+# loadgroup keeps the tests that share a module's trained runs (xdist_group) on one worker
+.venv/bin/python -m pytest -q -n 2 --dist loadgroup "$@"

@@ -247,7 +247,7 @@ def mask(results, which, workers, no_baselines, fallback, trained_with_mask, out
     _emit(text, files, out, force)
 
 
-@analyze.command(short_help="The main job's table: brief agent, committed agent, baseline.")
+@analyze.command(short_help="The main job's table (brief and committed agent).")
 @click.option(
     "--run",
     type=click.Path(path_type=Path),

@@ -49,7 +49,9 @@ def test_tiny_reproduction_writes_tables_and_resumes_by_skipping(tmp_path):
         assert ((table[f"{name}_lo"] <= table[name]) & (table[name] <= table[f"{name}_hi"])).all()
     sums = table[["success_rate", "collision_rate", "timeout_rate"]].sum(axis=1)
     assert (sums - 1).abs().max() < 2e-4  # three rates of 4 decimals (table.csv): 3 x 1/3
-    assert (table["paper_success_rate"] > 0.9).all()
+    agents = table["seeds"] > 0  # the paper scored agents, not fixed actions
+    assert (table.loc[agents, "paper_success_rate"] > 0.9).all()
+    assert table.loc[~agents, "paper_success_rate"].isna().all()
     conv = pd.read_csv(out / "convergence.csv")
     assert len(conv) == 1 and conv["episodes_to_convergence"].isin([4, 8]).all()
     assert set(pd.read_csv(out / "dcross.csv")["d_cross_m"]) <= {4, 8, 12, 25, 30, 40}

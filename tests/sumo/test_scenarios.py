@@ -16,7 +16,9 @@ COMMITTED = available_scenarios()
 
 
 def test_committed_scenarios_are_the_papers():
-    assert COMMITTED == sorted(["single"] + [f"double_d{d}" for d in (4, 8, 12, 25, 30, 40)])
+    assert sorted(COMMITTED) == sorted(
+        ["single"] + [f"double_d{d}" for d in (4, 8, 12, 25, 30, 40)]
+    )
     assert [s.d_cross_m for s, _ in load_scenarios("double")] == [4, 8, 12, 25, 30, 40]
 
 

@@ -229,10 +229,19 @@ def test_learning_speed_reads_finished_curves_at_the_budgets(tmp_path):
         study.rows(tmp_path, [700], n=10)
 
 
-SUBCOMMANDS = ("baselines", "compare", "failures", "learning-speed", "mask", "memory", "table1")
+SUBCOMMANDS = (
+    "baselines",
+    "compare",
+    "failures",
+    "learning-speed",
+    "mask",
+    "memory",
+    "quickstart",
+    "table1",
+)
 
 
-def test_analyze_help_lists_the_seven_analyses(monkeypatch, capsys):
+def test_analyze_help_lists_every_analysis(monkeypatch, capsys):
     code, out, _ = analyze(monkeypatch, capsys, "--help")
     commands = out.split("Commands:\n", 1)[1].splitlines()
     assert code == 0 and [line.split()[0] for line in commands] == list(SUBCOMMANDS)
