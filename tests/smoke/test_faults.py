@@ -76,7 +76,6 @@ def _cli(args, cwd, **kwargs):
 
 
 TRAIN = ["train", "--controller", "sm", "--workers", "1", "--eval-fixed-actions", ""]
-TRAIN += ["--set", "checkpoint_every=20"]  # the first latest.pt after 20 episodes, not 100
 
 
 def test_ctrl_c_is_one_clean_line_and_the_run_resumes(tmp_path):
@@ -99,7 +98,7 @@ def test_ctrl_c_is_one_clean_line_and_the_run_resumes(tmp_path):
     assert "interrupted: finished episodes are on disk" in err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err  # workers too
     rows = len(pd.read_csv(tmp_path / "r" / "train_episodes.csv"))
-    assert rows >= 20
+    assert rows >= 100
 
 
 def _limit_file_size():
@@ -114,7 +113,7 @@ def test_a_full_disk_is_one_message_and_keeps_every_finished_episode(tmp_path):
     assert proc.returncode == 2 and "Traceback" not in err, err
     assert "error: cannot write r/checkpoints/latest.pt: File too large" in err
     rows = pd.read_csv(tmp_path / "r" / "train_episodes.csv")  # the checkpoint (with the replay)
-    assert rows["episode"].tolist() == list(range(20))  # was too large; the rows are intact
+    assert rows["episode"].tolist() == list(range(100))  # was too large; the rows are intact
     assert not list((tmp_path / "r" / "checkpoints").glob("*.tmp"))
 
 
