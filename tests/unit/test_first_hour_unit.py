@@ -311,16 +311,23 @@ def test_the_stale_network_hint_names_a_users_spec_by_its_path(tmp_path, monkeyp
 
 
 PARALLEL_CTRL_C = """
-import multiprocessing, os, signal, sys, threading, time
+import glob, multiprocessing, os, signal, sys, threading, time
 from rlmpc_sumo.experiment import runners
 
 def slow(task, show_progress=False):  # a task that would run for a while
+    open(f"started_{task}", "w").close()
     time.sleep(60)
     return str(task)
 
+def ctrl_c_once_two_tasks_run():  # a loaded machine may take seconds to start them
+    while len(glob.glob("started_*")) < 2:
+        time.sleep(0.05)
+    global t0
+    t0 = time.time()
+    os.kill(os.getpid(), signal.SIGINT)
+
 runners.execute = slow
-threading.Thread(target=lambda: (time.sleep(2), os.kill(os.getpid(), signal.SIGINT))).start()
-t0 = time.time()
+threading.Thread(target=ctrl_c_once_two_tasks_run, daemon=True).start()
 try:
     runners.run_tasks([1, 2, 3, 4], parallel=2)
 except KeyboardInterrupt:
