@@ -52,7 +52,8 @@ def reproduced(mine: pd.DataFrame, committed: pd.DataFrame) -> int:
 def analyse(run: Path, results: Path) -> tuple[str, bool]:
     """The markdown table of a main-job folder with the reproduction check, and whether every
     episode of the committed agent re-ran exactly."""
-    require_folder(results, "a `rlmpc-sumo reproduce` folder")
+    needs = (f"{COMMITTED_EVAL}/episodes.csv", f"{TAKE_WAY}/episodes.csv")
+    require_folder(results, "the committed reproduction (results/protocol_v3)", needs)
     require_folder(run, "a main-job folder (bash scripts/main.sh)")
     brief, mine = _episodes(run / "brief_eval"), _episodes(run / "committed_eval")
     committed, take_way = _episodes(results / COMMITTED_EVAL), _episodes(results / TAKE_WAY)

@@ -320,6 +320,9 @@ def slow(task, show_progress=False):  # a task that would run for a while
     return str(task)
 
 def ctrl_c_once_two_tasks_run():  # a loaded machine may take seconds to start them
+    # as a terminal's Ctrl-C reaches a one-threaded command: this helper thread must not be the
+    # one the process-directed signal is delivered to
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     while len(glob.glob("started_*")) < 2:
         time.sleep(0.05)
     global t0
