@@ -13,6 +13,7 @@ finished), and a worker whose learner has gone ends without a word.
 import multiprocessing as mp
 import multiprocessing.connection as mp_connection
 import signal
+import sys
 import threading
 import traceback
 from collections.abc import Callable
@@ -264,11 +265,25 @@ class WorkerPool:
             if proc.is_alive():
                 proc.terminate()
 
+    def _terminate_quietly(self) -> None:
+        """Ctrl-C: end the workers now. A worker ended while it still fetches a pipe end from
+        this process makes multiprocessing's resource-sharer thread print a traceback (EOFError,
+        ConnectionResetError) that says nothing the interrupt message does not: it is held back
+        until that thread has stopped."""
+        from multiprocessing import resource_sharer
+
+        hook, sys.excepthook = sys.excepthook, lambda *exc: None
+        try:
+            self._terminate()
+            resource_sharer.stop(timeout=2)
+        finally:
+            sys.excepthook = hook
+
     def __enter__(self):
         return self
 
     def __exit__(self, exc_type, *exc):
         if exc_type is not None and issubclass(exc_type, KeyboardInterrupt):
-            self._terminate()  # mid-episode workers would only answer after it
+            self._terminate_quietly()  # mid-episode workers would only answer after it
         else:
             self.close()
