@@ -5,8 +5,9 @@ d18, d35), or a path to a .toml spec."""
 from pathlib import Path
 
 from rlmpc_sumo.errors import ScenarioError
+from rlmpc_sumo.scenario.conflicts import read_own_geometry
 from rlmpc_sumo.scenario.geometry import ScenarioGeometry, read_geometry
-from rlmpc_sumo.scenario.spec import SCENARIO_DIR, ScenarioSpec, resolve_spec
+from rlmpc_sumo.scenario.spec import SCENARIO_DIR, NetworkScenarioSpec, ScenarioSpec, resolve_spec
 
 D_CROSS_LIST_M = (4, 8, 12, 25, 30, 40)  # [m] paper's double-crossing spacings
 D_BETWEEN_M = (6, 18, 35)  # [m] spacings between the paper's: an out-of-distribution test set
@@ -25,7 +26,8 @@ def scenario_folder(spec: ScenarioSpec, name_or_path: str) -> Path:
 
 def load_scenario(name_or_path: str) -> tuple[ScenarioSpec, ScenarioGeometry]:
     spec = resolve_spec(name_or_path)
-    return spec, read_geometry(spec, scenario_folder(spec, name_or_path))
+    read = read_own_geometry if isinstance(spec, NetworkScenarioSpec) else read_geometry
+    return spec, read(spec, scenario_folder(spec, name_or_path))
 
 
 def load_scenarios(name_or_path: str) -> list[tuple[ScenarioSpec, ScenarioGeometry]]:

@@ -3,6 +3,11 @@
 For every crossing road i: where its path crosses the ego path, measured along the ego route
 and along the crossing road's own route, and the paper's delta for each car: the distance from
 the crossing point back to where the intersection (the junction) starts on that car's route.
+
+Each crossing is a conflict zone: the front-bumper positions, along each car's route, at which
+its body can touch the other car's path. On the generated right-angle roads that is the crossing
+point minus W/2 to plus W/2 + L on both routes (the defaults below); on a network of one's own
+(`NetworkScenarioSpec`) scenario/conflicts.py measures it from the lane geometry.
 """
 
 import json
@@ -16,7 +21,9 @@ from sumolib.geomhelper import intersectsAtLengths2D
 from rlmpc_sumo.config import differences
 from rlmpc_sumo.errors import ScenarioError
 from rlmpc_sumo.scenario.names import crossing_edges, ego_edges, scenario_files
+from rlmpc_sumo.scenario.paths import RoutePath
 from rlmpc_sumo.scenario.spec import SCENARIO_DIR, ScenarioSpec, spec_record
+from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M, CAR_WIDTH_M
 
 
 @dataclass(frozen=True)
@@ -31,6 +38,31 @@ class CrossingGeometry:
     route_length_m: float  # [m] length of the crossing road's route
     route_edges: tuple[str, ...]  # edge ids of the crossing route
     width_m: float  # [m] lane width of the crossing road
+    ego_enter_m: float = CAR_WIDTH_M / 2  # [m] the ego's front enters the zone this far
+    # before p_cross_ego_m ...
+    ego_clear_m: float = CAR_WIDTH_M / 2 + CAR_LENGTH_M  # [m] ... and its rear has left it
+    # with the front this far past it
+    own_enter_m: float = CAR_WIDTH_M / 2  # [m] the same two along the crossing car's route
+    own_clear_m: float = CAR_WIDTH_M / 2 + CAR_LENGTH_M  # [m]
+    delta_exit_ego_m: float | None = None  # [m] junction end minus crossing point on the ego
+    # route (None: delta_ego_m, a symmetric junction)
+    delta_exit_own_m: float | None = None  # [m] the same on the crossing route
+    path: RoutePath | None = None  # the crossing route's lanes (own networks: car poses)
+    start_lane: int = 0  # lane index the crossing route starts on
+
+    @property
+    def junction_end_ego_m(self) -> float:
+        """[m] ego route position where the junction of this crossing ends."""
+        return self.p_cross_ego_m + (
+            self.delta_ego_m if self.delta_exit_ego_m is None else self.delta_exit_ego_m
+        )
+
+    @property
+    def junction_end_own_m(self) -> float:
+        """[m] crossing route position where the junction ends."""
+        return self.p_cross_own_m + (
+            self.delta_own_m if self.delta_exit_own_m is None else self.delta_exit_own_m
+        )
 
 
 @dataclass(frozen=True)
@@ -44,6 +76,14 @@ class ScenarioGeometry:
     crossings: tuple[CrossingGeometry, ...]
     net_file: Path
     sumocfg_file: Path
+    ego_path: RoutePath | None = None  # own networks: the ego's lanes (poses, any-angle checks)
+    ego_start_lane: int = 0  # lane index the ego route starts on
+    traffic_lights: tuple[str, ...] = ()  # signalised junctions, run with their lights off
+
+    @property
+    def any_angle(self) -> bool:
+        """True for a network of one's own: poses and collisions from the lane geometry."""
+        return self.ego_path is not None
 
 
 def _route_lanes(net, edge_ids: list[str]) -> list:
@@ -89,7 +129,7 @@ def _generate_hint(spec: ScenarioSpec, folder: Path) -> str:
     return f"run `rlmpc-sumo scenarios generate {toml}`"
 
 
-def _check_not_stale(spec: ScenarioSpec, files: dict[str, Path], folder: Path) -> None:
+def check_not_stale(spec: ScenarioSpec, files: dict[str, Path], folder: Path) -> None:
     """The network must come from this spec: refuse one generated from an edited spec."""
     fix = _generate_hint(spec, folder)
     if not files["net.xml"].is_file():
@@ -113,7 +153,7 @@ def measure_geometry(spec: ScenarioSpec, folder: Path) -> ScenarioGeometry:
     """Geometry of `spec` from the network in `folder` (no cache); the network must have been
     generated from this very spec."""
     files = scenario_files(spec.name, Path(folder))
-    _check_not_stale(spec, files, Path(folder))
+    check_not_stale(spec, files, Path(folder))
     net = sumolib.net.readNet(str(files["net.xml"]), withInternal=True)
     ego_lanes = _route_lanes(net, ego_edges(spec))
     ego_shape, ego_starts = _polyline_and_starts(ego_lanes)

@@ -69,21 +69,23 @@ def _connections_xml(spec: ScenarioSpec) -> str:
     return "<connections>\n" + "\n".join(rows) + "\n</connections>\n"
 
 
-def _routes_xml(spec: ScenarioSpec) -> str:
-    # High limits: the vType must never cap the speeds Python commands.
+def routes_xml(ego: list[str], crossings: list[list[str]], box_shape: bool = False) -> str:
+    """The vehicle type, `ego_route` and one `x{i}_route` per crossing road (edge ids).
+    `box_shape`: SUMO's collision polygon is the car's rectangle (own networks; see below)."""
+    # High limits: the vType must never cap the speeds Python commands. SUMO's default
+    # passenger shape cuts the corners of its junction collision polygon (an octagon); a shape
+    # outside the passenger family makes it the 4 x 2 m rectangle the Python check uses.
+    shape = ' guiShape="evehicle"' if box_shape else ""
     rows = [
         f'  <vType id="{VTYPE_ID}" length="{CAR_LENGTH_M}" width="{CAR_WIDTH_M}" '
-        'minGap="0.0" maxSpeed="60" accel="50" decel="50" emergencyDecel="50" sigma="0"/>',
-        f'  <route id="ego_route" edges="{" ".join(ego_edges(spec))}"/>',
+        f'minGap="0.0" maxSpeed="60" accel="50" decel="50" emergencyDecel="50" sigma="0"{shape}/>',
+        f'  <route id="ego_route" edges="{" ".join(ego)}"/>',
     ]
-    rows += [
-        f'  <route id="x{i}_route" edges="{" ".join(crossing_edges(i))}"/>'
-        for i in range(len(spec.crossings))
-    ]
+    rows += [f'  <route id="x{i}_route" edges="{" ".join(e)}"/>' for i, e in enumerate(crossings)]
     return "<routes>\n" + "\n".join(rows) + "\n</routes>\n"
 
 
-def _sumocfg_xml(name: str) -> str:
+def sumocfg_xml(name: str) -> str:
     return f"""<configuration>
   <input>
     <net-file value="{name}.net.xml"/>
@@ -110,8 +112,9 @@ def generate_network(spec: ScenarioSpec, folder: Path) -> dict[str, Path]:
         files["nod.xml"].write_text(_nodes_xml(spec))
         files["edg.xml"].write_text(_edges_xml(spec))
         files["con.xml"].write_text(_connections_xml(spec))
-        files["rou.xml"].write_text(_routes_xml(spec))
-        files["sumocfg"].write_text(_sumocfg_xml(spec.name))
+        crossings = [crossing_edges(i) for i in range(len(spec.crossings))]
+        files["rou.xml"].write_text(routes_xml(ego_edges(spec), crossings))
+        files["sumocfg"].write_text(sumocfg_xml(spec.name))
         _run_netconvert(spec.name, tmp)
         files["spec.json"].write_text(json.dumps(spec_record(spec), indent=2) + "\n")
         measure_geometry(spec, tmp)  # a network SUMO built differently never replaces one

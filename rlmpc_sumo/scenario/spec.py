@@ -17,8 +17,20 @@ crossing roads at right angles to it. Example (`sumo_scenarios/double_d8.toml`):
     from_side = "left"
 
 Every crossing field except offset_m has a default (see CrossingSpec).
+
+A spec may instead name an existing SUMO network and routes through it (`NetworkScenarioSpec`,
+"your own intersection"; the conflict zones are then measured from the lane geometry):
+
+    name = "my_junction"
+    [network]
+    file = "junction.net.xml"          # relative to this spec
+    [ego]
+    route = ["edgeA", "edgeB"]         # consecutive edges; internal lanes are found by SUMO
+    [[traffic]]
+    route = ["edgeC", "edgeD"]         # one background route per table (any number)
 """
 
+import hashlib
 import math
 import re
 import tomllib
@@ -80,6 +92,40 @@ class ScenarioSpec:
         return self.crossings[1].offset_m - self.crossings[0].offset_m
 
 
+@dataclass(frozen=True)
+class OwnEgoSpec:
+    """The ego on a route through an existing network."""
+
+    route: tuple[str, ...]  # edge ids in driving order
+    speed_limit_mps: float = 30.0  # [m/s] the MPC's speed reference and v_max (the network's
+    # own lane speeds are not used: every car's speed is commanded)
+
+
+@dataclass(frozen=True)
+class TrafficRouteSpec:
+    """One route of background cars through the network."""
+
+    route: tuple[str, ...]  # edge ids in driving order
+
+
+@dataclass(frozen=True)
+class NetworkScenarioSpec:
+    """A scenario on an existing SUMO network: the ego's route and the background routes."""
+
+    name: str
+    network_file: str  # the .net.xml, relative to the spec's folder
+    ego: OwnEgoSpec
+    traffic: tuple[TrafficRouteSpec, ...]
+    description: str = ""
+    spec_dir: str = ""  # the folder of the spec file (not recorded: a machine's path)
+
+    d_cross_m = None  # no paper spacing: the episode records leave it empty
+
+    @property
+    def network_path(self) -> Path:
+        return Path(self.spec_dir) / self.network_file
+
+
 def _build(cls, table: dict, where: str):
     """Construct a spec dataclass from a TOML table, naming unknown/missing/mistyped fields."""
     if not isinstance(table, dict):
@@ -99,6 +145,15 @@ def _build(cls, table: dict, where: str):
             value = float(value)
         elif expected is str and not isinstance(value, str):
             raise ScenarioError(f"{where}.{name}: expected a string, got {value!r}")
+        elif expected == tuple[str, ...]:
+            if not isinstance(value, list) or not value or not all(
+                isinstance(v, str) and v for v in value
+            ):
+                raise ScenarioError(
+                    f"{where}.{name}: expected a list of edge ids, e.g. [\"a\", \"b\"], "
+                    f"got {value!r}"
+                )
+            value = tuple(value)
         values[name] = value
     try:
         return cls(**values)
@@ -168,20 +223,73 @@ def _validate(spec: ScenarioSpec, where: str) -> None:
         )
 
 
-def spec_record(spec: ScenarioSpec) -> dict:
-    """The spec as plain data, one entry per crossing ("crossing[0]", ...): what a generated
-    network records it was made from, so a stale one can say which field changed."""
+def spec_record(spec) -> dict:
+    """The spec as plain data, one entry per crossing ("crossing[0]", ...; "traffic[0]", ...
+    for a network spec, with the network's SHA-256): what a generated network records it was
+    made from, so a stale one can say which field changed."""
+    if isinstance(spec, NetworkScenarioSpec):
+        record = asdict(spec)
+        del record["spec_dir"]
+        routes = record.pop("traffic")
+        digest = hashlib.sha256(spec.network_path.read_bytes()).hexdigest()
+        record["network_sha256"] = digest
+        return record | {f"traffic[{i}]": r for i, r in enumerate(routes)}
     record = asdict(spec)
     crossings = record.pop("crossings")
     return record | {f"crossing[{i}]": c for i, c in enumerate(crossings)}
 
 
-def parse_spec(text: str, where: str) -> ScenarioSpec:
-    """Parse and validate spec text; `where` names the source in error messages."""
+def _parse_network_spec(data: dict, name: str, where: str, spec_dir: Path):
+    """The network form of a spec (a [network] table): keys checked, the file must exist."""
+    unknown = sorted(set(data) - {"name", "description", "network", "ego", "traffic"})
+    if unknown:
+        raise ScenarioError(
+            f"{where}: unknown top-level field(s) {unknown}; a spec with [network] allows: "
+            "name, description, [network], [ego], [[traffic]]"
+        )
+    network = data["network"]
+    if not isinstance(network, dict) or set(network) != {"file"}:
+        raise ScenarioError(f"{where}: [network] must hold exactly file = \"NAME.net.xml\"")
+    if not isinstance(network["file"], str) or not network["file"].endswith(".net.xml"):
+        raise ScenarioError(f"{where}: [network] file must name a .net.xml file")
+    if "route" not in data.get("ego", {}):
+        raise ScenarioError(f"{where}: [ego] needs route = [\"edge\", ...] (its edge ids)")
+    ego = _build(OwnEgoSpec, data["ego"], f"{where} [ego]")
+    if not 0 < ego.speed_limit_mps <= MAX_SPEED_LIMIT_MPS:
+        raise ScenarioError(
+            f"{where}: ego.speed_limit_mps must lie in (0, {MAX_SPEED_LIMIT_MPS}] m/s"
+        )
+    raw = data.get("traffic", [])
+    if not isinstance(raw, list) or not raw:
+        raise ScenarioError(f"{where}: a spec with [network] needs at least one [[traffic]] route")
+    traffic = tuple(
+        _build(TrafficRouteSpec, t, f"{where} [[traffic]] #{i}") for i, t in enumerate(raw)
+    )
+    spec = NetworkScenarioSpec(
+        name, network["file"], ego, traffic, str(data.get("description", "")), str(spec_dir)
+    )
+    if not spec.network_path.is_file():
+        raise ScenarioError(
+            f"{where}: the network {network['file']!r} does not exist (it is read relative to "
+            "the spec's folder)"
+        )
+    return spec
+
+
+def parse_spec(text: str, where: str, spec_dir: Path | None = None):
+    """Parse and validate spec text; `where` names the source in error messages, `spec_dir`
+    is the folder a [network] file is read from (the spec file's folder)."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{where}: not valid TOML: {exc}") from None
+    if "network" in data:
+        name = data.get("name")
+        if not isinstance(name, str) or not name.replace("_", "").isalnum():
+            raise ScenarioError(
+                f"{where}: 'name' must be a string of letters, digits and '_', got {name!r}"
+            )
+        return _parse_network_spec(data, name, where, spec_dir or Path.cwd())
     unknown = sorted(set(data) - {"name", "description", "ego", "crossing"})
     if unknown:
         raise ScenarioError(
@@ -210,7 +318,7 @@ def load_spec(path: Path) -> ScenarioSpec:
     path = Path(path)
     if not path.is_file():
         raise ScenarioError(f"scenario spec {path} does not exist")
-    spec = parse_spec(path.read_text(), str(path))
+    spec = parse_spec(path.read_text(), str(path), path.resolve().parent)
     if spec.name != path.stem:
         raise ScenarioError(f"{path}: name = {spec.name!r} must match the file name {path.stem!r}")
     return spec

@@ -9,6 +9,8 @@ paper's "safety boundary"); with margin 0 only true overlap counts, as in SUMO w
 
 import math
 
+import numpy as np
+
 from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M, CAR_WIDTH_M
 
 
@@ -34,3 +36,37 @@ def crossing_gap_m(
     if gap_along_ego < 0 and gap_along_car < 0:
         return max(gap_along_ego, gap_along_car)
     return math.hypot(max(gap_along_ego, 0.0), max(gap_along_car, 0.0))
+
+
+# --- any angle: oriented rectangles -------------------------------------------------------------
+def _axes(box: np.ndarray) -> np.ndarray:
+    """(2, 2) unit normals of a rectangle's edges (front-left, front-right, rear-right, ...)."""
+    edges = np.stack([box[1] - box[0], box[2] - box[1]])
+    return edges[:, ::-1] * np.array([1.0, -1.0]) / np.linalg.norm(edges, axis=1, keepdims=True)
+
+
+def _penetration(a: np.ndarray, b: np.ndarray) -> float:
+    """Separating-axis test: the shortest push along an edge normal that separates the two
+    boxes (<= 0: they are apart)."""
+    depth = math.inf
+    for axis in np.concatenate([_axes(a), _axes(b)]):
+        pa, pb = a @ axis, b @ axis
+        depth = min(depth, pa.max() - pb.min(), pb.max() - pa.min())
+    return depth
+
+
+def _vertex_edge_distance(points: np.ndarray, box: np.ndarray) -> float:
+    """[m] smallest distance from any of `points` (n, 2) to the edges of `box` (4, 2)."""
+    s0, d = box, np.roll(box, -1, axis=0) - box  # edge i runs from s0[i] along d[i]
+    rel = points[:, None, :] - s0[None]  # (n, 4, 2)
+    t = np.clip(np.einsum("nij,ij->ni", rel, d) / np.einsum("ij,ij->i", d, d), 0.0, 1.0)
+    return float(np.sqrt(((rel - t[..., None] * d) ** 2).sum(-1)).min())
+
+
+def box_gap_m(a: np.ndarray, b: np.ndarray) -> float:
+    """[m] gap between two rectangles (4, 2): their distance, or minus the penetration depth
+    when they overlap (for axis-aligned boxes the value `crossing_gap_m` gives)."""
+    depth = _penetration(a, b)
+    if depth > 0:
+        return -depth
+    return min(_vertex_edge_distance(a, b), _vertex_edge_distance(b, a))

@@ -15,7 +15,7 @@ import numpy as np
 
 from rlmpc_sumo.errors import SimulationError
 from rlmpc_sumo.scenario.geometry import ScenarioGeometry
-from rlmpc_sumo.sim.collision import crossing_gap_m
+from rlmpc_sumo.sim.collision import box_gap_m, crossing_gap_m
 from rlmpc_sumo.sim.sumo_session import SumoConfig, SumoSession
 from rlmpc_sumo.sim.traffic import (
     BackgroundCar,
@@ -140,10 +140,21 @@ class CoSimulation:
         )
         self._car_depart_m = {c.veh_id: c.position_m for c in self.cars}
         self.session.clear()
-        self.session.add_car(EGO_ID, "ego_route", ego_state.position_m, ego_state.speed_mps)
+        own = self.geometry.any_angle  # own networks: start lanes given, no lane changes
+        self.session.add_car(
+            EGO_ID,
+            "ego_route",
+            ego_state.position_m,
+            ego_state.speed_mps,
+            self.geometry.ego_start_lane if own else None,
+        )
         for car in self.cars:
             self.session.add_car(
-                car.veh_id, f"x{car.crossing.index}_route", car.position_m, car.speed_mps
+                car.veh_id,
+                f"x{car.crossing.index}_route",
+                car.position_m,
+                car.speed_mps,
+                car.crossing.start_lane if own else None,
             )
         self.session.step()  # insertion step: cars appear at their spawn spots, not moved
         self.session.check_inserted([EGO_ID] + [c.veh_id for c in self.cars])
@@ -160,9 +171,11 @@ class CoSimulation:
         return self.step_count * self.dt_s
 
     def ego_passed(self, crossing_index: int) -> bool:
-        """True once the ego's rear bumper is beyond the crossing car's lane."""
+        """True once the ego's rear bumper is beyond the crossing car's lane (has left the
+        conflict zone: on a right-angle crossing, beyond p_cross + W/2)."""
         c = self.geometry.crossings[crossing_index]
-        return self.ego.state.position_m - CAR_LENGTH_M > c.p_cross_ego_m + CAR_WIDTH_M / 2
+        rear_clear = c.ego_clear_m - CAR_LENGTH_M  # W/2 on a right-angle crossing
+        return self.ego.state.position_m - CAR_LENGTH_M > c.p_cross_ego_m + rear_clear
 
     def step(self, ego_jerk_mps3: float) -> Outcome:
         """Advance one control step with the given ego jerk; returns the outcome so far."""
@@ -195,25 +208,27 @@ class CoSimulation:
         for c in self.geometry.crossings:
             if c.index not in track.entered_s and ego.position_m >= c.p_cross_ego_m - c.delta_ego_m:
                 track.entered_s[c.index] = t
-            if (
-                c.index not in track.left_s
-                and ego.position_m - CAR_LENGTH_M >= c.p_cross_ego_m + c.delta_ego_m
-            ):
+            if c.index not in track.left_s and ego.position_m - CAR_LENGTH_M >= c.junction_end_ego_m:
                 track.left_s[c.index] = t
         for car in self.cars:
             if car.entered_s is None and car.position_m >= car.stop_line_m:
                 car.entered_s = t
-            if (
-                car.left_s is None
-                and car.position_m - CAR_LENGTH_M
-                >= car.crossing.p_cross_own_m + car.crossing.delta_own_m
-            ):
+            if car.left_s is None and car.position_m - CAR_LENGTH_M >= car.crossing.junction_end_own_m:
                 car.left_s = t
         track.min_gap_m = min(track.min_gap_m, min((g for _, g in gaps), default=math.inf))
 
     def _gaps(self) -> list[tuple[BackgroundCar, float]]:
-        """[m] frame gap between the ego and each background car still in the network."""
+        """[m] frame gap between the ego and each background car still in the network: on an
+        own network between oriented rectangles (each car's pose from its lanes), else in the
+        right-angle frame of each crossing (the same value, cheaper)."""
         ego_p = self.ego.state.position_m
+        if self.geometry.any_angle:
+            ego_box = self.geometry.ego_path.box(ego_p)
+            return [
+                (c, box_gap_m(ego_box, c.crossing.path.box(c.position_m)))
+                for c in self.cars
+                if c.in_network
+            ]
         return [
             (c, crossing_gap_m(c.crossing.p_cross_ego_m - ego_p, c.dist_to_cross_m))
             for c in self.cars

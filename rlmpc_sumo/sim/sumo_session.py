@@ -31,6 +31,7 @@ from rlmpc_sumo.scenario.geometry import ScenarioGeometry
 from rlmpc_sumo.scenario.names import VTYPE_ID
 
 SPEED_MODE_IGNORE_ALL = 32  # no safe speed, no accel/decel limits, no right of way
+LANE_CHANGE_MODE_NONE = 0  # a car stays on the lanes of its route (own multi-lane networks)
 
 
 @dataclass
@@ -180,6 +181,13 @@ class SumoSession:
                 f"SUMO failed to start scenario {self.geometry.name!r}: {exc}"
             ) from None
         self._started = True
+        self._lights_off()
+
+    def _lights_off(self) -> None:
+        """Run every signalised junction unsignalised: the method decides right of way, so the
+        traffic lights are switched off (scenarios generate says so when it prepares one)."""
+        for tls in self.geometry.traffic_lights:
+            self._api.trafficlight.setProgram(tls, "off")
 
     @property
     def over_traci(self) -> bool:
@@ -198,6 +206,7 @@ class SumoSession:
             self._api.load(self._args())
         except self._errors as exc:
             raise self.error(f"cannot load network: {exc}") from None
+        self._lights_off()
 
     def open_outputs(self, name: str) -> None:
         """Start a new set of SUMO output files (SumoConfig.outputs) named `name`: the
@@ -211,6 +220,7 @@ class SumoSession:
             self._api.load(self._args())
         except self._errors as exc:
             raise self.error(f"cannot load the network for SUMO outputs: {exc}") from None
+        self._lights_off()
 
     def close(self) -> None:
         if self._started:
@@ -237,8 +247,16 @@ class SumoSession:
         for veh in self._api.simulation.getPendingVehicles():
             self._api.vehicle.remove(veh)
 
-    def add_car(self, veh_id: str, route_id: str, depart_pos_m: float, speed_mps: float) -> None:
+    def add_car(
+        self,
+        veh_id: str,
+        route_id: str,
+        depart_pos_m: float,
+        speed_mps: float,
+        lane: int | None = None,
+    ) -> None:
         """Queue a car with its front at depart_pos_m on the route; inserted at the next step.
+        `lane` (own networks): the start lane's index; the car then never changes lanes.
 
         SUMO inserts it at speed 0: with its real speed, SUMO's junction insertion check refuses
         cars that could not yield to crossing traffic, which is exactly what some intentions
@@ -252,10 +270,13 @@ class SumoSession:
                 route_id,
                 typeID=VTYPE_ID,
                 depart="now",
+                departLane="first" if lane is None else str(lane),
                 departPos=f"{depart_pos_m:.9f}",
                 departSpeed="0",
             )
             self._api.vehicle.setSpeedMode(veh_id, SPEED_MODE_IGNORE_ALL)
+            if lane is not None:
+                self._api.vehicle.setLaneChangeMode(veh_id, LANE_CHANGE_MODE_NONE)
             self._api.vehicle.setSpeed(veh_id, speed_mps)
         except self._errors as exc:
             raise self.error(f"cannot add car {veh_id!r} on {route_id!r}: {exc}") from None

@@ -1,0 +1,223 @@
+"""Conflict zones on a network of one's own, measured from the lane geometry (any angle, turns).
+
+For the ego route and each traffic route: their lanes as SUMO drives them (paths.py), the point
+where the two centre lines cross, and the conflict zone around it on each route: the
+front-bumper positions at which the car's body (an oriented rectangle, placed as SUMO places
+it) overlaps the other car's body somewhere along the other path. The zone replaces the right
+angle's "crossing point -W/2 .. +W/2 + L"; on a right-angle crossing it measures exactly that
+(tests/sumo/test_own_network.py). The paper's delta is the distance from the crossing point back
+to where that junction starts on the route (the first of its internal lanes).
+
+Refused, with the routes named: a traffic route that shares a lane with the ego's (a merge, or
+a car ahead of or behind the ego: following traffic is not modelled), one whose path never
+crosses the ego's, one that crosses it more than once, and routes too short to spawn on.
+"""
+
+from dataclasses import replace
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import sumolib
+
+from rlmpc_sumo.errors import ScenarioError
+from rlmpc_sumo.scenario.geometry import (
+    CrossingGeometry,
+    ScenarioGeometry,
+    check_not_stale,
+)
+from rlmpc_sumo.scenario.names import scenario_files
+from rlmpc_sumo.scenario.paths import RoutePath, route_lanes
+from rlmpc_sumo.scenario.spec import NetworkScenarioSpec
+from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M
+
+REACH_M = 40.0  # [m] how far along a path from the crossing point a zone is looked for
+SWEEP_STEP_M = 0.02  # [m] spacing of the other car's positions along its path
+BISECT_TOL_M = 1e-6  # [m] precision of a zone's ends
+SPAWN_REACH_M = 55.0  # [m] cars spawn up to this far before their conflict point (paper's p0)
+MIN_SPAWN_M = 10.0  # [m] ... and at least this far
+
+
+def centre_crossings(a: RoutePath, b: RoutePath) -> list[tuple[float, float]]:
+    """Route positions (along a, along b) where the two centre lines cross."""
+    p0, r = a.points[:-1], np.diff(a.points, axis=0)
+    q0, d = b.points[:-1], np.diff(b.points, axis=0)
+    denom = np.cross(r[:, None], d[None])  # (na, nb)
+    qp = q0[None] - p0[:, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.cross(qp, d[None]) / denom
+        u = np.cross(qp, r[:, None]) / denom
+    hit = (denom != 0) & (t >= 0) & (t < 1) & (u >= 0) & (u < 1)
+    out = []
+    for i, j in zip(*np.nonzero(hit), strict=True):
+        sa = a.positions_m[i] + t[i, j] * (a.positions_m[i + 1] - a.positions_m[i])
+        sb = b.positions_m[j] + u[i, j] * (b.positions_m[j + 1] - b.positions_m[j])
+        if not any(abs(sa - x) < 1e-6 and abs(sb - y) < 1e-6 for x, y in out):
+            out.append((float(sa), float(sb)))
+    return sorted(out)
+
+
+def _overlaps_any(box: np.ndarray, others: np.ndarray) -> bool:
+    """Does rectangle `box` (4, 2) overlap any of `others` (n, 4, 2)? Separating axes."""
+    def axes(b):  # (..., 2, 2) unit normals of two edges
+        e = np.stack([b[..., 1, :] - b[..., 0, :], b[..., 2, :] - b[..., 1, :]], axis=-2)
+        n = np.stack([e[..., 1], -e[..., 0]], axis=-1)
+        return n / np.linalg.norm(n, axis=-1, keepdims=True)
+
+    all_axes = np.concatenate([np.broadcast_to(axes(box), (len(others), 2, 2)), axes(others)], 1)
+    pa = np.einsum("vc,nac->nav", box, all_axes)  # (n, 4 axes, 4 vertices)
+    pb = np.einsum("nvc,nac->nav", others, all_axes)
+    apart = (pa.max(-1) <= pb.min(-1)) | (pb.max(-1) <= pa.min(-1))
+    return bool((~apart.any(-1)).any())
+
+
+def zone_along(path: RoutePath, s_cross: float, other: RoutePath, u_cross: float):
+    """[m] (enter, clear): the car's front on `path` can touch a car anywhere on `other` from
+    s_cross - enter to s_cross + clear (its body over the other's swept path)."""
+    u = np.arange(u_cross - REACH_M, u_cross + REACH_M, SWEEP_STEP_M)
+    swept = other.box(u[(u >= -CAR_LENGTH_M) & (u <= other.length_m + CAR_LENGTH_M)])
+    centres = swept.mean(axis=1)
+    reach = 2 * np.linalg.norm(swept[0, 0] - centres[0])  # two half-diagonals
+
+    def touching(s: float) -> bool:
+        box = path.box(s)
+        near = np.linalg.norm(centres - box.mean(axis=0), axis=1) < reach
+        return near.any() and _overlaps_any(box, swept[near])
+
+    ends = []
+    for sign in (-1.0, 1.0):
+        inside, step = 0.0, 0.25
+        outside = step
+        while touching(s_cross + sign * outside):
+            inside, outside = outside, outside + step
+            if outside > REACH_M:
+                raise ScenarioError("a conflict zone reaches beyond 40 m: paths run side by side")
+        while outside - inside > BISECT_TOL_M:
+            mid = (inside + outside) / 2
+            inside, outside = (mid, outside) if touching(s_cross + sign * mid) else (inside, mid)
+        ends.append(round(inside, 4))
+    return ends[0], ends[1]
+
+
+def _junction_of(net, lane_id: str) -> str | None:
+    """The junction an internal lane belongs to (its id is ':JUNCTION_...')."""
+    if not lane_id.startswith(":"):
+        return None
+    names = [n.getID() for n in net.getNodes() if lane_id.startswith(f":{n.getID()}_")]
+    return max(names, key=len) if names else None
+
+
+def junction_span(net, path: RoutePath, s_cross: float, enter: float, clear: float):
+    """[m] (start, end) route positions of the junction holding the crossing point (its
+    internal lanes on this path); the conflict zone itself where the point is on no junction."""
+    k = path.lane_at(s_cross)
+    junction = _junction_of(net, path.lane_ids[k])
+    if junction is None:
+        return s_cross - enter, s_cross + clear - CAR_LENGTH_M
+    first = last = k
+    while first > 0 and _junction_of(net, path.lane_ids[first - 1]) == junction:
+        first -= 1
+    while last + 1 < len(path.lane_ids) and _junction_of(net, path.lane_ids[last + 1]) == junction:
+        last += 1
+    return path.lane_starts_m[first], path.lane_starts_m[last + 1]
+
+
+def _route_name(spec: NetworkScenarioSpec, i: int) -> str:
+    return f"traffic route {i} {list(spec.traffic[i].route)}"
+
+
+def _check_spawnable(net, path: RoutePath, s_cross: float, who: str) -> None:
+    """Cars depart on the route's first edge, 10-55 m (paper) before their conflict point."""
+    first_len = net.getEdge(path.edges[0]).getLength()
+    near, far = s_cross - MIN_SPAWN_M, s_cross - SPAWN_REACH_M
+    if far < CAR_LENGTH_M or near > first_len:
+        raise ScenarioError(
+            f"{who}: cars spawn {MIN_SPAWN_M:g}-{SPAWN_REACH_M:g} m before the conflict point, "
+            f"on the route's first edge; the conflict lies {s_cross:.1f} m into the route and "
+            f"its first edge {path.edges[0]!r} is {first_len:.1f} m long: start the route on "
+            f"an approach edge of at least {SPAWN_REACH_M + CAR_LENGTH_M:g} m that ends within "
+            f"{MIN_SPAWN_M:g} m of the junction"
+        )
+
+
+def _crossing(net, spec, i: int, ego: RoutePath, lanes) -> tuple[float, CrossingGeometry]:
+    who = _route_name(spec, i)
+    path = RoutePath(lanes, spec.traffic[i].route)
+    shared = sorted(set(path.lane_ids) & set(ego.lane_ids))
+    if shared:
+        raise ScenarioError(
+            f"{who} shares lane {shared[0]!r} with the ego route: merging into, or following "
+            "on, the ego's lanes is not supported; give it a route that crosses the ego's"
+        )
+    points = centre_crossings(ego, path)
+    if len(points) != 1:
+        what = "never meets" if not points else f"crosses {len(points)} times"
+        raise ScenarioError(f"{who} {what} the ego route; each traffic route must cross it once")
+    (s_e, s_c), = points
+    _check_spawnable(net, path, s_c, who)
+    ego_enter, ego_clear = zone_along(ego, s_e, path, s_c)
+    own_enter, own_clear = zone_along(path, s_c, ego, s_e)
+    ego_start, ego_end = junction_span(net, ego, s_e, ego_enter, ego_clear)
+    own_start, own_end = junction_span(net, path, s_c, own_enter, own_clear)
+    return s_e, CrossingGeometry(
+        index=-1,
+        p_cross_ego_m=s_e,
+        p_cross_own_m=s_c,
+        delta_ego_m=s_e - ego_start,
+        delta_own_m=s_c - own_start,
+        route_length_m=path.length_m,
+        route_edges=path.edges,
+        width_m=net.getLane(path.lane_ids[path.lane_at(s_c)]).getWidth(),
+        ego_enter_m=ego_enter,
+        ego_clear_m=ego_clear,
+        own_enter_m=own_enter,
+        own_clear_m=own_clear,
+        delta_exit_ego_m=ego_end - s_e,
+        delta_exit_own_m=own_end - s_c,
+        path=path,
+        start_lane=lanes[0].getIndex(),
+    )
+
+
+def measure_own_geometry(spec: NetworkScenarioSpec, net_file: Path, sumocfg: Path):
+    """Geometry of `spec` on the network `net_file`; crossings ordered along the ego route
+    (crossing i drives route x{i}_route)."""
+    net = sumolib.net.readNet(str(net_file), withInternal=True)
+    ego_lanes = route_lanes(net, spec.ego.route, f"ego route {list(spec.ego.route)}")
+    ego = RoutePath(ego_lanes, spec.ego.route)
+    measured = []
+    for i, t in enumerate(spec.traffic):
+        lanes = route_lanes(net, t.route, _route_name(spec, i))
+        measured.append(_crossing(net, spec, i, ego, lanes))
+    measured.sort(key=lambda m: m[0])
+    crossings = tuple(replace(c, index=k) for k, (_, c) in enumerate(measured))
+    _check_spawnable(net, ego, crossings[0].p_cross_ego_m, f"ego route {list(spec.ego.route)}")
+    return ScenarioGeometry(
+        spec.name,
+        ego.length_m,
+        ego.edges,
+        net.getLane(ego.lane_ids[0]).getWidth(),
+        crossings,
+        Path(net_file),
+        Path(sumocfg),
+        ego_path=ego,
+        ego_start_lane=ego_lanes[0].getIndex(),
+        traffic_lights=tuple(sorted(t.getID() for t in net.getTrafficLights())),
+    )
+
+
+def traffic_order(geometry: ScenarioGeometry) -> list[tuple[str, ...]]:
+    """Each route's edges by crossing index (the order routes are written to the .rou.xml)."""
+    return [c.route_edges for c in geometry.crossings]
+
+
+@lru_cache(maxsize=16)
+def _read(spec: NetworkScenarioSpec, folder: str) -> ScenarioGeometry:
+    files = scenario_files(spec.name, Path(folder))
+    check_not_stale(spec, files, Path(folder))
+    return measure_own_geometry(spec, files["net.xml"], files["sumocfg"])
+
+
+def read_own_geometry(spec: NetworkScenarioSpec, folder: Path) -> ScenarioGeometry:
+    """Geometry of a prepared network spec in `folder` (cached per process)."""
+    return _read(spec, str(Path(folder).resolve()))
