@@ -103,19 +103,43 @@ def scenarios() -> None:
     help="Folder to write into (default: next to each spec, in sumo_scenarios/).",
 )
 def scenarios_generate(specs: tuple[str, ...], out: Path | None) -> None:
-    """Regenerate SUMO files for SPECS (names or .toml paths; default: all committed)."""
+    """Regenerate SUMO files for SPECS (names or .toml paths; default: all committed). A spec
+    naming an existing network ([network] file = ...) is prepared: its routes, sumocfg and
+    measured conflict zones."""
     from rlmpc_sumo.scenario.catalog import scenario_folder
     from rlmpc_sumo.scenario.geometry import read_geometry
     from rlmpc_sumo.scenario.network import generate_network
-    from rlmpc_sumo.scenario.spec import available_scenarios, resolve_spec
+    from rlmpc_sumo.scenario.own_network import prepare_own_network
+    from rlmpc_sumo.scenario.spec import NetworkScenarioSpec, available_scenarios, resolve_spec
 
     for name in specs or available_scenarios():
         spec = resolve_spec(name)
         folder = (out / spec.name) if out else scenario_folder(spec, name)
+        if isinstance(spec, NetworkScenarioSpec):
+            geo = prepare_own_network(spec, folder)
+            _describe_own(spec, geo, folder)
+            continue
         generate_network(spec, folder)
         geo = read_geometry(spec, folder)
         points = ", ".join(f"{c.p_cross_ego_m:.2f}" for c in geo.crossings)
         click.echo(f"{spec.name}: {folder} (crossing points on the ego route [m]: {points})")
+
+
+def _describe_own(spec, geo, folder: Path) -> None:
+    """What `scenarios generate` measured on an own network, one line per conflict zone."""
+    click.echo(f"{spec.name}: {folder} (ego route {geo.ego_route_length_m:.1f} m)")
+    for c in geo.crossings:
+        click.echo(
+            f"  crossing {c.index}: route {' '.join(c.route_edges)} meets the ego at "
+            f"{c.p_cross_ego_m:.2f} m (zone {c.p_cross_ego_m - c.ego_enter_m:.2f}-"
+            f"{c.p_cross_ego_m + c.ego_clear_m:.2f} m of the ego's front; "
+            f"{c.p_cross_own_m:.2f} m along its own route)"
+        )
+    if geo.traffic_lights:
+        click.echo(
+            f"  traffic lights {', '.join(geo.traffic_lights)}: switched off in every run "
+            "(the junction runs unsignalised; the agent decides who goes first)"
+        )
 
 
 @scenarios.command("list")

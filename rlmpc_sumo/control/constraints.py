@@ -72,6 +72,10 @@ class CarPrediction:
     p_cross_ego_m: float  # [m] ego-route coordinate of the point where this car's path crosses
     dist_to_cross_m: float  # [m] this car's front bumper to that point (>0 before, <0 once past)
     speed_mps: float  # [m/s] current speed, assumed constant over the horizon (paper)
+    zone_m: tuple[float, float, float, float] | None = None  # [m] a measured conflict zone
+    # (own networks): the ego's front enters it this far before p_cross_ego_m and clears it this
+    # far past, then the same two along this car's route; None: the right-angle zone of
+    # ConstraintConfig (W/2 before, W/2 + L past, on both routes)
 
 
 @dataclass
@@ -112,6 +116,21 @@ class ConstraintBuilder:
         self.dt_s = dt_s
         self._t_s = np.arange(horizon + 1) * dt_s  # prediction times k * dt
 
+    # -- paddings: the conflict zone plus the margin --------------------------------------
+    def stop_at(self, car: CarPrediction) -> float:
+        """[m] the ego front at or before p_cross - this is clear of car's zone."""
+        return self.cfg.stop_padding_m if car.zone_m is None else car.zone_m[0] + self.cfg.margin_m
+
+    def pass_at(self, car: CarPrediction) -> float:
+        """[m] the ego front at or past p_cross + this has cleared car's zone."""
+        return self.cfg.pass_padding_m if car.zone_m is None else car.zone_m[1] + self.cfg.margin_m
+
+    def _own(self, car: CarPrediction) -> tuple[float, float]:
+        """[m] (enter, clear) paddings of the zone along the car's own route."""
+        if car.zone_m is None:
+            return self.cfg.stop_padding_m, self.cfg.pass_padding_m
+        return car.zone_m[2] + self.cfg.margin_m, car.zone_m[3] + self.cfg.margin_m
+
     # -- predictions ----------------------------------------------------------------------
     def predicted_dist(self, car: CarPrediction) -> np.ndarray:
         """[m] constant-velocity distance of the car to its crossing point at k = 0..N."""
@@ -120,13 +139,14 @@ class ConstraintBuilder:
     def occupancy(self, car: CarPrediction) -> np.ndarray:
         """Boolean mask over k = 0..N: the car is predicted in its crossing."""
         d = self.predicted_dist(car)
-        return (d >= -self.cfg.pass_padding_m) & (d <= self.cfg.stop_padding_m)
+        enter, clear = self._own(car)
+        return (d >= -clear) & (d <= enter)
 
     def not_passed(self, car: CarPrediction) -> np.ndarray:
         """Boolean mask over k = 0..N: the car has not yet left its crossing (at constant
         velocity, or with ``creep_speed_mps`` at the latest it may: braking to a creep)."""
         d = self.predicted_dist(car) if self.cfg.creep_speed_mps <= 0 else self.creep_dist(car)
-        return d >= -self.cfg.pass_padding_m
+        return d >= -self._own(car)[1]
 
     def creep_dist(self, car: CarPrediction) -> np.ndarray:
         """[m] distance to the crossing point at k = 0..N of the car braking at
@@ -141,7 +161,7 @@ class ConstraintBuilder:
 
     def _entry_key(self, car: CarPrediction) -> tuple[float, float]:
         """Sort key: who enters the crossing first (earlier entry time, then deeper in)."""
-        gap = car.dist_to_cross_m - self.cfg.stop_padding_m
+        gap = car.dist_to_cross_m - self._own(car)[0]
         if gap <= 0:
             t_enter = 0.0
         elif car.speed_mps > 0:
@@ -172,16 +192,14 @@ class ConstraintBuilder:
         n1 = self.horizon + 1
         lower = np.full(n1, -np.inf)
         upper = np.full(n1, np.inf)
-        stop = self.cfg.stop_padding_m
-        pas = self.cfg.pass_padding_m
         relevant = self._relevant(action, ego_position_m, cars)
         if action == TAKE_WAY or action == GIVE_WAY:
             if relevant:
                 any_occ = np.logical_or.reduce([occ for _, _, occ in relevant])
                 if action == TAKE_WAY:
-                    lower[any_occ] = max(c.p_cross_ego_m for _, c, _ in relevant) + pas
+                    lower[any_occ] = max(c.p_cross_ego_m + self.pass_at(c) for _, c, _ in relevant)
                 else:
-                    upper[any_occ] = min(c.p_cross_ego_m for _, c, _ in relevant) - stop
+                    upper[any_occ] = min(c.p_cross_ego_m - self.stop_at(c) for _, c, _ in relevant)
         else:
             self._follow_bounds(action - FOLLOW_0, ego_position_m, cars, relevant, lower, upper)
         lower[0] = -np.inf
@@ -195,7 +213,7 @@ class ConstraintBuilder:
         cleared and whose window is not empty."""
         relevant = []
         for slot, car in enumerate(cars):
-            if car is None or ego_position_m >= car.p_cross_ego_m + self.cfg.pass_padding_m:
+            if car is None or ego_position_m >= car.p_cross_ego_m + self.pass_at(car):
                 continue
             occ = self._window(car, action)
             if occ.any():
@@ -206,13 +224,12 @@ class ConstraintBuilder:
         """Follow car j: stay behind its crossing until it passed; every other relevant car
         at a farther crossing (or ahead of j at the same one) is an upper bound while it
         occupies its crossing, the others a lower bound. Writes into lower / upper."""
-        stop, pas = self.cfg.stop_padding_m, self.cfg.pass_padding_m
         target = cars[j]
         if target is None:
             raise ControllerError(f"action {FOLLOW_0 + j} follows car slot {j}, which is empty")
-        if ego_position_m < target.p_cross_ego_m + pas:
+        if ego_position_m < target.p_cross_ego_m + self.pass_at(target):
             mask = self.not_passed(target)
-            upper[mask] = np.minimum(upper[mask], target.p_cross_ego_m - stop)
+            upper[mask] = np.minimum(upper[mask], target.p_cross_ego_m - self.stop_at(target))
         key_j = self._entry_key(target)
         tol = self.cfg.same_crossing_tol_m
         for slot, car, occ in relevant:
@@ -224,9 +241,9 @@ class ConstraintBuilder:
             else:
                 as_upper = diff > 0
             if as_upper:
-                upper[occ] = np.minimum(upper[occ], car.p_cross_ego_m - stop)
+                upper[occ] = np.minimum(upper[occ], car.p_cross_ego_m - self.stop_at(car))
             else:
-                lower[occ] = np.maximum(lower[occ], car.p_cross_ego_m + pas)
+                lower[occ] = np.maximum(lower[occ], car.p_cross_ego_m + self.pass_at(car))
 
 
 def _check_inputs(action, ego_position_m: float, cars: Sequence[CarPrediction | None]) -> None:

@@ -147,11 +147,21 @@ def validate_config(cfg: EnvConfig) -> None:
 SPAWN_FRAMES = ("crossing", "route_start")
 
 
-def _check_spawn_fits(spec, cfg: EnvConfig) -> None:
+def _approaches(spec, geometry) -> list[float]:
+    """[m] the ego's and each crossing road's length before its crossing point: from the spec
+    of a generated scenario, measured on an own network (scenarios generate checked there
+    that the default spawn ranges lie on each route's first edge)."""
+    if geometry.any_angle:
+        return [geometry.crossings[0].p_cross_ego_m] + [c.p_cross_own_m for c in geometry.crossings]
+    return [spec.ego.approach_m] + [c.approach_m for c in spec.crossings]
+
+
+def _check_spawn_fits(spec, geometry, cfg: EnvConfig) -> None:
     """Every spawn must put a whole car on its approach road, before the crossing point."""
     ego = ("ego", cfg.episode.ego_spawn_distance_m, cfg.episode.spawn_measured_from)
     cars = ("background car", cfg.traffic.spawn_distance_m, cfg.traffic.spawn_measured_from)
-    roads = [(ego, spec.ego.approach_m)] + [(cars, c.approach_m) for c in spec.crossings]
+    ego_approach, *car_approaches = _approaches(spec, geometry)
+    roads = [(ego, ego_approach)] + [(cars, a) for a in car_approaches]
     for (who, (lo, hi), frame), approach in roads:
         if frame not in SPAWN_FRAMES:
             raise ConfigError(
@@ -194,8 +204,8 @@ class IntersectionEnv(gym.Env):
         self.last_action: int | None = None
         self.last_control = None  # the last ControlOutput (the MPC plan and bounds, for views)
         self.scenarios = load_scenarios(self.cfg.scenario)
-        for spec, _ in self.scenarios:
-            _check_spawn_fits(spec, self.cfg)
+        for spec, geometry in self.scenarios:
+            _check_spawn_fits(spec, geometry, self.cfg)
             if self.cfg.controller == "mpc" and spec.ego.speed_limit_mps > self.cfg.mpc.v_max_mps:
                 raise ConfigError(
                     f"scenario {spec.name}: speed limit {spec.ego.speed_limit_mps} "
@@ -427,13 +437,24 @@ class EpisodeStats:
         self.undecided += int(out.undecided)
 
 
+def zone(c) -> tuple[float, float, float, float]:
+    """[m] a crossing's conflict zone as CarPrediction.zone_m takes it."""
+    return (c.ego_enter_m, c.ego_clear_m, c.own_enter_m, c.own_clear_m)
+
+
 def control_input(sim: CoSimulation, slots: list) -> ControlInput:
     """The controller's view now: the ego's state, the slot cars' constant-velocity
     predictions (their current distances and speeds), the next uncleared intersection."""
+    own = sim.geometry.any_angle  # own networks: each car's measured conflict zone
     cars = [
         None
         if c is None
-        else CarPrediction(c.crossing.p_cross_ego_m, c.dist_to_cross_m, c.speed_mps)
+        else CarPrediction(
+            c.crossing.p_cross_ego_m,
+            c.dist_to_cross_m,
+            c.speed_mps,
+            zone(c.crossing) if own else None,
+        )
         for c in slots
     ]
     ahead = [c for c in sim.geometry.crossings if not sim.ego_passed(c.index)]

@@ -20,7 +20,8 @@ time margins of the two orders through the conflict area at current speeds, each
 `time_scale_s` and clipped: car n's time to enter minus the ego's time to clear ("the ego goes
 first" margin) and the ego's time to enter minus car n's time to clear ("car n goes first").
 Both negative: at constant speeds the two cars meet. The area is where the bodies can touch:
-a front within [-W/2, W/2 + L] of the crossing point (W = 2 m car width, L = 4 m length). An
+a front within [-W/2, W/2 + L] of the crossing point (W = 2 m car width, L = 4 m length) on a
+right-angle crossing; the measured conflict zone on an own network (scenario/conflicts.py). An
 empty slot reads +1 (no conflict), a car that has cleared the area reads +1 in both.
 
 Beyond the paper (`ObservationConfig.previous_action`, off by default): six more per slot, the
@@ -103,19 +104,25 @@ def n_features(cfg: ObservationConfig) -> int:
     return _offsets(cfg)["end"]
 
 
-def conflict_gaps(ego_dist_m, ego_speed_mps, car_dist_m, car_speed_mps) -> tuple[float, float]:
-    """[s] (ego-first margin, car-first margin) at current speeds; +inf once a car has
-    cleared the conflict area (front distances to the crossing point, negative past it)."""
-    near, far = CAR_WIDTH_M / 2, CAR_WIDTH_M / 2 + CAR_LENGTH_M
+RIGHT_ANGLE_ZONE_M = (CAR_WIDTH_M / 2, CAR_WIDTH_M / 2 + CAR_LENGTH_M) * 2  # [m] see below
 
-    def enter_clear(d, v):
+
+def conflict_gaps(
+    ego_dist_m, ego_speed_mps, car_dist_m, car_speed_mps, zone_m=RIGHT_ANGLE_ZONE_M
+) -> tuple[float, float]:
+    """[s] (ego-first margin, car-first margin) at current speeds; +inf once a car has
+    cleared the conflict area (front distances to the crossing point, negative past it).
+    `zone_m` [m]: where each front enters and clears the area, before / past the point (ego's
+    two, then the car's: CrossingGeometry's ego_enter_m ... own_clear_m)."""
+
+    def enter_clear(d, v, near, far):
         v = max(v, MIN_SPEED_MPS)
         if d + far < 0:
             return np.inf, -np.inf  # has cleared it
         return max(d - near, 0.0) / v, (d + far) / v
 
-    ego_in, ego_out = enter_clear(ego_dist_m, ego_speed_mps)
-    car_in, car_out = enter_clear(car_dist_m, car_speed_mps)
+    ego_in, ego_out = enter_clear(ego_dist_m, ego_speed_mps, *zone_m[:2])
+    car_in, car_out = enter_clear(car_dist_m, car_speed_mps, *zone_m[2:])
     return car_in - ego_out, ego_in - car_out
 
 
@@ -179,7 +186,8 @@ def observe(
         if cfg.time_to_cross:
             obs[j, N_FEATURES + 1] = _time_to(car.dist_to_cross_m, car.speed_mps, cfg)
         if cfg.conflict_gaps:
-            gaps = conflict_gaps(p_e, ego.speed_mps, car.dist_to_cross_m, car.speed_mps)
+            zone = (c.ego_enter_m, c.ego_clear_m, c.own_enter_m, c.own_clear_m)
+            gaps = conflict_gaps(p_e, ego.speed_mps, car.dist_to_cross_m, car.speed_mps, zone)
             at = offsets["conflict_gaps"]
             obs[j, at : at + 2] = np.divide(gaps, cfg.time_scale_s)
         if cfg.reveal_intentions:

@@ -59,6 +59,7 @@ def centre_crossings(a: RoutePath, b: RoutePath) -> list[tuple[float, float]]:
 
 def _overlaps_any(box: np.ndarray, others: np.ndarray) -> bool:
     """Does rectangle `box` (4, 2) overlap any of `others` (n, 4, 2)? Separating axes."""
+
     def axes(b):  # (..., 2, 2) unit normals of two edges
         e = np.stack([b[..., 1, :] - b[..., 0, :], b[..., 2, :] - b[..., 1, :]], axis=-2)
         n = np.stack([e[..., 1], -e[..., 0]], axis=-1)
@@ -153,7 +154,7 @@ def _crossing(net, spec, i: int, ego: RoutePath, lanes) -> tuple[float, Crossing
     if len(points) != 1:
         what = "never meets" if not points else f"crosses {len(points)} times"
         raise ScenarioError(f"{who} {what} the ego route; each traffic route must cross it once")
-    (s_e, s_c), = points
+    ((s_e, s_c),) = points
     _check_spawnable(net, path, s_c, who)
     ego_enter, ego_clear = zone_along(ego, s_e, path, s_c)
     own_enter, own_clear = zone_along(path, s_c, ego, s_e)

@@ -22,7 +22,9 @@ def prepare_own_network(spec: NetworkScenarioSpec, folder: Path) -> ScenarioGeom
     try:
         tmp.mkdir(parents=True)
     except OSError as exc:
-        raise ScenarioError(f"cannot create {tmp}: {exc.strerror}; choose a writable --out")
+        raise ScenarioError(
+            f"cannot create {tmp}: {exc.strerror}; choose a writable --out"
+        ) from None
     try:
         files = scenario_files(spec.name, tmp)
         shutil.copyfile(spec.network_path, files["net.xml"])

@@ -146,12 +146,13 @@ def _build(cls, table: dict, where: str):
         elif expected is str and not isinstance(value, str):
             raise ScenarioError(f"{where}.{name}: expected a string, got {value!r}")
         elif expected == tuple[str, ...]:
-            if not isinstance(value, list) or not value or not all(
-                isinstance(v, str) and v for v in value
+            if (
+                not isinstance(value, list)
+                or not value
+                or not all(isinstance(v, str) and v for v in value)
             ):
                 raise ScenarioError(
-                    f"{where}.{name}: expected a list of edge ids, e.g. [\"a\", \"b\"], "
-                    f"got {value!r}"
+                    f'{where}.{name}: expected a list of edge ids, e.g. ["a", "b"], got {value!r}'
                 )
             value = tuple(value)
         values[name] = value
@@ -249,11 +250,11 @@ def _parse_network_spec(data: dict, name: str, where: str, spec_dir: Path):
         )
     network = data["network"]
     if not isinstance(network, dict) or set(network) != {"file"}:
-        raise ScenarioError(f"{where}: [network] must hold exactly file = \"NAME.net.xml\"")
+        raise ScenarioError(f'{where}: [network] must hold exactly file = "NAME.net.xml"')
     if not isinstance(network["file"], str) or not network["file"].endswith(".net.xml"):
         raise ScenarioError(f"{where}: [network] file must name a .net.xml file")
     if "route" not in data.get("ego", {}):
-        raise ScenarioError(f"{where}: [ego] needs route = [\"edge\", ...] (its edge ids)")
+        raise ScenarioError(f'{where}: [ego] needs route = ["edge", ...] (its edge ids)')
     ego = _build(OwnEgoSpec, data["ego"], f"{where} [ego]")
     if not 0 < ego.speed_limit_mps <= MAX_SPEED_LIMIT_MPS:
         raise ScenarioError(

@@ -24,7 +24,7 @@ from rlmpc_sumo.sim.traffic import (
     spawn_traffic,
     traffic_accels,
 )
-from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M, CAR_WIDTH_M
+from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M
 from rlmpc_sumo.vehicle.kinematics import EgoModel, EgoState
 
 EGO_ID = "ego"
@@ -203,17 +203,19 @@ class CoSimulation:
 
     def _update_track(self, jerk: float, gaps: list[tuple[BackgroundCar, float]]) -> None:
         t, ego, track = self.time_s, self.ego.state, self.track
+        rear = ego.position_m - CAR_LENGTH_M
         track.max_abs_accel = max(track.max_abs_accel, abs(ego.accel_mps2))
         track.max_abs_jerk = max(track.max_abs_jerk, abs(jerk))
         for c in self.geometry.crossings:
             if c.index not in track.entered_s and ego.position_m >= c.p_cross_ego_m - c.delta_ego_m:
                 track.entered_s[c.index] = t
-            if c.index not in track.left_s and ego.position_m - CAR_LENGTH_M >= c.junction_end_ego_m:
+            if c.index not in track.left_s and rear >= c.junction_end_ego_m:
                 track.left_s[c.index] = t
         for car in self.cars:
             if car.entered_s is None and car.position_m >= car.stop_line_m:
                 car.entered_s = t
-            if car.left_s is None and car.position_m - CAR_LENGTH_M >= car.crossing.junction_end_own_m:
+            car_rear = car.position_m - CAR_LENGTH_M
+            if car.left_s is None and car_rear >= car.crossing.junction_end_own_m:
                 car.left_s = t
         track.min_gap_m = min(track.min_gap_m, min((g for _, g in gaps), default=math.inf))
 

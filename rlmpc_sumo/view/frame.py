@@ -11,7 +11,7 @@ a red bar and the largest lower bound (be past here) a green bar.
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
-from matplotlib.patches import Rectangle
+from matplotlib.patches import Polygon, Rectangle
 
 from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M
 
@@ -89,12 +89,63 @@ def _mpc_overlay(ax, env) -> None:
             )
 
 
+def _own_network(ax, env) -> None:
+    """An own network in its own x, y: the routes' lanes, every car's rectangle from its pose."""
+    sim, geo = env.sim, env.sim.geometry
+    for path in [geo.ego_path] + [c.path for c in geo.crossings]:
+        ax.plot(*path.points.T, color="0.85", lw=6, solid_capstyle="butt", zorder=0)
+    ego_box = geo.ego_path.box(sim.ego.state.position_m)
+    ax.add_patch(Polygon(ego_box, color="tab:blue", zorder=4, label="ego"))
+    for j, car in enumerate(sim.cars):
+        if car.in_network:
+            colour = INTENTION_COLOURS[car.intention.value] if env.show_intentions else "0.3"
+            box = car.crossing.path.box(car.position_m)
+            ax.add_patch(Polygon(box, color=colour, zorder=4))
+            ax.text(*box.mean(axis=0) + 2.5, f"car {j + 1}", fontsize=7, zorder=5)
+    centre = geo.ego_path.xy(geo.crossings[0].p_cross_ego_m)
+    ax.set_xlim(centre[0] - 60, centre[0] + 60)
+    ax.set_ylim(centre[1] - 45, centre[1] + 45)
+    ax.set_xlabel("x [m] (the network's coordinates)")
+
+
 def draw_frame(env) -> np.ndarray:
     """uint8 (600, 800, 3) picture of the env's current state."""
     sim, spec = env.sim, env.scenario_spec
     fig = Figure(figsize=(FRAME_SIZE_PX[0] / 100, FRAME_SIZE_PX[1] / 100), dpi=100)
     canvas = FigureCanvasAgg(fig)
     ax = fig.add_axes((0.07, 0.08, 0.9, 0.8))
+    if sim.geometry.any_angle:
+        _own_network(ax, env)
+    else:
+        _right_angle(ax, env, spec)
+    ax.set_aspect("equal")
+    ax.set_ylabel("[m]")
+    action = "-" if env.last_action is None else ACTION_LABELS[env.last_action]
+    ax.set_title(
+        f"{spec.name}  t = {sim.time_s:5.2f} s  ego {sim.ego.state.speed_mps:4.1f} m/s  "
+        f"action: {action}  [{sim.outcome.value}]",
+        fontsize=10,
+    )
+    if env.show_intentions:
+        for name, colour in INTENTION_COLOURS.items():
+            ax.plot([], [], "s", color=colour, label=name.replace("_", " "))
+    ax.legend(loc="upper left", fontsize=7, ncol=2)
+    ax.text(  # the numbers are the observation's slots: spawn order, kept for the episode
+        0.01,
+        0.01,
+        "car j: the car of 'follow car j'\n(in order of appearance,\nnot by distance)",
+        transform=ax.transAxes,
+        fontsize=7,
+        color="0.3",
+        va="bottom",
+    )
+    canvas.draw()
+    return np.asarray(canvas.buffer_rgba())[:, :, :3].copy()
+
+
+def _right_angle(ax, env, spec) -> None:
+    """A generated scenario along the ego route: x along it, the crossing roads vertical."""
+    sim = env.sim
     first, last = sim.geometry.crossings[0].p_cross_ego_m, sim.geometry.crossings[-1].p_cross_ego_m
     x0, x1 = first - 100.0, last + 50.0
     _roads(ax, env, x0, x1)
@@ -127,30 +178,7 @@ def draw_frame(env) -> np.ndarray:
     ax.set_xlim(x0, x1)
     reach = max(c.approach_m for c in spec.crossings)
     ax.set_ylim(-reach, reach)
-    ax.set_aspect("equal")
     ax.set_xlabel("position along the ego route [m]")
-    ax.set_ylabel("[m]")
-    action = "-" if env.last_action is None else ACTION_LABELS[env.last_action]
-    ax.set_title(
-        f"{spec.name}  t = {sim.time_s:5.2f} s  ego {ego.speed_mps:4.1f} m/s  "
-        f"action: {action}  [{sim.outcome.value}]",
-        fontsize=10,
-    )
-    if env.show_intentions:
-        for name, colour in INTENTION_COLOURS.items():
-            ax.plot([], [], "s", color=colour, label=name.replace("_", " "))
-    ax.legend(loc="upper left", fontsize=7, ncol=2)
-    ax.text(  # the numbers are the observation's slots: spawn order, kept for the episode
-        0.01,
-        0.01,
-        "car j: the car of 'follow car j'\n(in order of appearance,\nnot by distance)",
-        transform=ax.transAxes,
-        fontsize=7,
-        color="0.3",
-        va="bottom",
-    )
-    canvas.draw()
-    return np.asarray(canvas.buffer_rgba())[:, :, :3].copy()
 
 
 def show_frame(frame: np.ndarray) -> None:
