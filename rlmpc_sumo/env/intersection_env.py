@@ -149,10 +149,12 @@ SPAWN_FRAMES = ("crossing", "route_start")
 
 def _approaches(spec, geometry) -> list[float]:
     """[m] the ego's and each crossing road's length before its crossing point: from the spec
-    of a generated scenario, measured on an own network (scenarios generate checked there
-    that the default spawn ranges lie on each route's first edge)."""
-    if geometry.any_angle:
-        return [geometry.crossings[0].p_cross_ego_m] + [c.p_cross_own_m for c in geometry.crossings]
+    of a generated scenario; on an own network the route's length before the junction
+    (spawns count from there; scenarios generate checked that it lies on the first edge)."""
+    if geometry.any_angle:  # spawn distances count from each junction's start there
+        first = geometry.crossings[0]
+        ego = first.p_cross_ego_m - first.delta_ego_m
+        return [ego] + [c.p_cross_own_m - c.delta_own_m for c in geometry.crossings]
     return [spec.ego.approach_m] + [c.approach_m for c in spec.crossings]
 
 

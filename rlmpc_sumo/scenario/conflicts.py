@@ -8,9 +8,13 @@ angle's "crossing point -W/2 .. +W/2 + L"; on a right-angle crossing it measures
 (tests/sumo/test_own_network.py). The paper's delta is the distance from the crossing point back
 to where that junction starts on the route (the first of its internal lanes).
 
+Cars spawn 10-55 m (the paper's range) before the junction on their route, not before the
+crossing point: in a large junction the point lies deep inside, where no car can depart.
+
 Refused, with the routes named: a traffic route that shares a lane with the ego's (a merge, or
 a car ahead of or behind the ego: following traffic is not modelled), one whose path never
-crosses the ego's, one that crosses it more than once, and routes too short to spawn on.
+crosses the ego's, one that crosses it more than once, and routes whose first edge cannot
+hold the spawn range (cars depart on a route's first edge).
 """
 
 from dataclasses import replace
@@ -127,17 +131,17 @@ def _route_name(spec: NetworkScenarioSpec, i: int) -> str:
     return f"traffic route {i} {list(spec.traffic[i].route)}"
 
 
-def _check_spawnable(net, path: RoutePath, s_cross: float, who: str) -> None:
-    """Cars depart on the route's first edge, 10-55 m (paper) before their conflict point."""
+def _check_spawnable(net, path: RoutePath, junction_start: float, who: str) -> None:
+    """Cars depart on the route's first edge, 10-55 m (paper) before the junction."""
     first_len = net.getEdge(path.edges[0]).getLength()
-    near, far = s_cross - MIN_SPAWN_M, s_cross - SPAWN_REACH_M
+    near, far = junction_start - MIN_SPAWN_M, junction_start - SPAWN_REACH_M
     if far < CAR_LENGTH_M or near > first_len:
         raise ScenarioError(
-            f"{who}: cars spawn {MIN_SPAWN_M:g}-{SPAWN_REACH_M:g} m before the conflict point, "
-            f"on the route's first edge; the conflict lies {s_cross:.1f} m into the route and "
-            f"its first edge {path.edges[0]!r} is {first_len:.1f} m long: start the route on "
-            f"an approach edge of at least {SPAWN_REACH_M + CAR_LENGTH_M:g} m that ends within "
-            f"{MIN_SPAWN_M:g} m of the junction"
+            f"{who}: cars spawn {MIN_SPAWN_M:g}-{SPAWN_REACH_M:g} m before the junction where "
+            f"it meets the ego, on the route's first edge; that junction begins "
+            f"{junction_start:.1f} m into the route and the first edge {path.edges[0]!r} is "
+            f"{first_len:.1f} m long: start the route on the junction's approach edge, at least "
+            f"{SPAWN_REACH_M + CAR_LENGTH_M:g} m long"
         )
 
 
@@ -155,11 +159,11 @@ def _crossing(net, spec, i: int, ego: RoutePath, lanes) -> tuple[float, Crossing
         what = "never meets" if not points else f"crosses {len(points)} times"
         raise ScenarioError(f"{who} {what} the ego route; each traffic route must cross it once")
     ((s_e, s_c),) = points
-    _check_spawnable(net, path, s_c, who)
     ego_enter, ego_clear = zone_along(ego, s_e, path, s_c)
     own_enter, own_clear = zone_along(path, s_c, ego, s_e)
     ego_start, ego_end = junction_span(net, ego, s_e, ego_enter, ego_clear)
     own_start, own_end = junction_span(net, path, s_c, own_enter, own_clear)
+    _check_spawnable(net, path, own_start, who)
     return s_e, CrossingGeometry(
         index=-1,
         p_cross_ego_m=s_e,
@@ -192,7 +196,9 @@ def measure_own_geometry(spec: NetworkScenarioSpec, net_file: Path, sumocfg: Pat
         measured.append(_crossing(net, spec, i, ego, lanes))
     measured.sort(key=lambda m: m[0])
     crossings = tuple(replace(c, index=k) for k, (_, c) in enumerate(measured))
-    _check_spawnable(net, ego, crossings[0].p_cross_ego_m, f"ego route {list(spec.ego.route)}")
+    first = crossings[0]
+    ego_who = f"ego route {list(spec.ego.route)}"
+    _check_spawnable(net, ego, first.p_cross_ego_m - first.delta_ego_m, ego_who)
     return ScenarioGeometry(
         spec.name,
         ego.length_m,

@@ -51,6 +51,18 @@ class CrossingGeometry:
     start_lane: int = 0  # lane index the crossing route starts on
 
     @property
+    def spawn_lead_own_m(self) -> float:
+        """[m] spawn distances count from this far before the crossing point: 0 on a
+        generated crossing (from the point, paper), the junction's start on an own network
+        (a conflict deep inside a large junction would put cars where none can depart)."""
+        return 0.0 if self.path is None else self.delta_own_m
+
+    @property
+    def spawn_lead_ego_m(self) -> float:
+        """[m] the same for the ego's spawn before this (its first) crossing."""
+        return 0.0 if self.path is None else self.delta_ego_m
+
+    @property
     def junction_end_ego_m(self) -> float:
         """[m] ego route position where the junction of this crossing ends."""
         return self.p_cross_ego_m + (

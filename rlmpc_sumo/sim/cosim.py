@@ -46,7 +46,8 @@ class EpisodeConfig:
     ego_spawn_speed_mps: tuple[float, float] = (10.0, 30.0)  # [m/s] uniform range (paper)
     ego_spawn_distance_m: tuple[float, float] = (10.0, 55.0)  # [m] uniform range (paper's p0)
     spawn_measured_from: str = "crossing"  # what that range measures: "crossing" = front
-    # distance to the first crossing point; "route_start" = position along the route from its
+    # distance to the first crossing point (own networks: to the start of its junction);
+    # "route_start" = position along the route from its
     # start (the paper's Frenet position p0; with a 100 m approach: 45-90 m to the crossing)
     safety_margin_m: float = 0.0  # [m] Python check: gap below this is a collision
     mirror_tolerance_m: float = 1e-6  # [m] SUMO vs model position; larger is an error
@@ -123,8 +124,12 @@ class CoSimulation:
         if ego_state is None:
             v0 = float(rng.uniform(*cfg.ego_spawn_speed_mps))
             p0 = float(rng.uniform(*cfg.ego_spawn_distance_m))
-            p_cross = self.geometry.crossings[0].p_cross_ego_m
-            position = p_cross - p0 if cfg.spawn_measured_from == "crossing" else p0
+            first = self.geometry.crossings[0]
+            position = (
+                first.p_cross_ego_m - (p0 + first.spawn_lead_ego_m)
+                if cfg.spawn_measured_from == "crossing"
+                else p0
+            )
             ego_state = EgoState(position, v0, 0.0)
         self.cars = (
             cars

@@ -45,7 +45,8 @@ class TrafficConfig:
     max_cars: int = 4  # most background cars per episode (paper: up to four)
     spawn_speed_mps: tuple[float, float] = (10.0, 30.0)  # [m/s] uniform range (paper)
     spawn_distance_m: tuple[float, float] = (10.0, 55.0)  # [m] uniform range (paper's p0)
-    spawn_measured_from: str = "crossing"  # "crossing": front distance to the crossing point;
+    spawn_measured_from: str = "crossing"  # "crossing": front distance to the crossing point
+    # (on an own network: to where the junction starts on the car's route);
     # "route_start": position along the car's route from its start (Frenet p0, as the ego's)
     spawn_brake_mps2: float = 5.0  # [m/s^2] a follower must be able to stop behind its leader
     spawn_extra_gap_m: float = 2.0  # [m] bumper gap on top of that braking distance
@@ -134,6 +135,8 @@ def spawn_traffic(
             d = float(rng.uniform(*cfg.spawn_distance_m))
             if cfg.spawn_measured_from == "route_start":
                 d = cross.p_cross_own_m - d
+            else:  # own networks: from the junction's start (CrossingGeometry.spawn_lead_own_m)
+                d = d + cross.spawn_lead_own_m
             if _spawn_ok(d, v, placed[cross.index], cfg):
                 break
         else:  # lanes are full: fewer cars this episode, drawn deterministically
