@@ -52,8 +52,13 @@ class ReproduceConfig:
     train: TrainConfig = field(default_factory=TrainConfig)  # everything else of a run
 
 
+def scenario_label(scenario: str) -> str:
+    """A scenario as a folder and table name: a spec path by its file's stem."""
+    return Path(scenario).stem if scenario.endswith(".toml") else scenario
+
+
 def run_name(controller: str, scenario: str, seed: int) -> str:
-    return f"{controller}_{scenario}_s{seed}"
+    return f"{controller}_{scenario_label(scenario)}_s{seed}"
 
 
 def is_finished(run: Path, episodes: int) -> bool:
