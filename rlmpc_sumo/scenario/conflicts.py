@@ -42,15 +42,20 @@ SPAWN_REACH_M = 55.0  # [m] cars spawn up to this far before their conflict poin
 MIN_SPAWN_M = 10.0  # [m] ... and at least this far
 
 
+def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """z of the 2-D cross product, broadcast over leading axes."""
+    return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+
 def centre_crossings(a: RoutePath, b: RoutePath) -> list[tuple[float, float]]:
     """Route positions (along a, along b) where the two centre lines cross."""
     p0, r = a.points[:-1], np.diff(a.points, axis=0)
     q0, d = b.points[:-1], np.diff(b.points, axis=0)
-    denom = np.cross(r[:, None], d[None])  # (na, nb)
+    denom = _cross(r[:, None], d[None])  # (na, nb)
     qp = q0[None] - p0[:, None]
     with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.cross(qp, d[None]) / denom
-        u = np.cross(qp, r[:, None]) / denom
+        t = _cross(qp, d[None]) / denom
+        u = _cross(qp, r[:, None]) / denom
     hit = (denom != 0) & (t >= 0) & (t < 1) & (u >= 0) & (u < 1)
     out = []
     for i, j in zip(*np.nonzero(hit), strict=True):
@@ -219,12 +224,14 @@ def traffic_order(geometry: ScenarioGeometry) -> list[tuple[str, ...]]:
 
 
 @lru_cache(maxsize=16)
-def _read(spec: NetworkScenarioSpec, folder: str) -> ScenarioGeometry:
+def _read(spec: NetworkScenarioSpec, folder: str, stamp: tuple) -> ScenarioGeometry:
     files = scenario_files(spec.name, Path(folder))
     check_not_stale(spec, files, Path(folder))
     return measure_own_geometry(spec, files["net.xml"], files["sumocfg"])
 
 
 def read_own_geometry(spec: NetworkScenarioSpec, folder: Path) -> ScenarioGeometry:
-    """Geometry of a prepared network spec in `folder` (cached per process)."""
-    return _read(spec, str(Path(folder).resolve()))
+    """Geometry of a prepared network spec in `folder` (cached per process, and again once
+    the spec's network file changes, so an edited network is recognised as stale)."""
+    stat = spec.network_path.stat()
+    return _read(spec, str(Path(folder).resolve()), (stat.st_mtime_ns, stat.st_size))

@@ -316,6 +316,15 @@ class SumoSession:
     def vehicle_ids(self) -> tuple[str, ...]:
         return self._api.vehicle.getIDList()
 
+    def pose(self, veh_id: str) -> tuple[float, float, float]:
+        """([m] x, [m] y, [deg] heading counter-clockwise from the x axis) of the front bumper,
+        as SUMO has it (its angle is clockwise from north)."""
+        x, y = self._api.vehicle.getPosition(veh_id)
+        return x, y, 90.0 - self._api.vehicle.getAngle(veh_id)
+
+    def lane_id(self, veh_id: str) -> str:
+        return self._api.vehicle.getLaneID(veh_id)
+
     def distance_driven(self, veh_id: str) -> float:
         """[m] odometer since insertion; route position = depart position + this."""
         return self._api.vehicle.getDistance(veh_id)
