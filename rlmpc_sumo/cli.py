@@ -146,7 +146,7 @@ def _describe_own(spec, geo, folder: Path) -> None:
 def scenarios_list() -> None:
     """List the committed scenarios and the families (--scenario NAME takes either)."""
     from rlmpc_sumo.scenario.catalog import FAMILIES
-    from rlmpc_sumo.scenario.spec import available_scenarios, resolve_spec
+    from rlmpc_sumo.scenario.spec import SCENARIO_DIR, available_scenarios, resolve_spec
 
     names = available_scenarios()
     width = max(map(len, [*names, *FAMILIES]))
@@ -154,6 +154,12 @@ def scenarios_list() -> None:
         click.echo(f"{name:{width}s} {resolve_spec(name).description}")
     for name, members in FAMILIES.items():
         click.echo(f"{name:{width}s} Family: one of {', '.join(members)}, drawn per episode.")
+    examples = sorted((SCENARIO_DIR / "examples").glob("*.toml"))
+    if examples:
+        click.echo("Own-network examples (--scenario PATH; README, 'Your own intersection'):")
+    for path in examples:
+        shown = path.relative_to(Path.cwd()) if path.is_relative_to(Path.cwd()) else path
+        click.echo(f"  {shown}  {resolve_spec(str(path)).description}")
 
 
 @cli.command()

@@ -99,6 +99,22 @@ def test_each_example_simulates_and_trains(tmp_path, example, rlmpc_main):
         "--workers", 1, "--out", tmp_path / "run",
     )  # fmt: skip
     assert train.returncode == 0, train.stderr
+    if example == "tjunction_left":  # the trained checkpoint: evaluate and replay take it
+        checkpoint = tmp_path / "run" / "checkpoints" / "final.pt"
+        done = rlmpc_main("evaluate", "--checkpoint", checkpoint, "--episodes", 3,
+                          "--out", tmp_path / "eval")  # fmt: skip
+        assert done.returncode == 0, done.stderr
+        check_episodes(tmp_path / "eval", 3)
+        done = rlmpc_main("replay", "--checkpoint", checkpoint, "--episode", 1,
+                          "--out", tmp_path / "replay")  # fmt: skip
+        assert done.returncode == 0, done.stderr
+        assert (tmp_path / "replay" / "episode.gif").stat().st_size > 10_000
+
+
+def test_scenarios_list_names_the_examples(rlmpc_main):
+    listed = rlmpc_main("scenarios", "list").stdout
+    for example in ("tjunction_left", "skewed_60", "fourway_2lane"):
+        assert f"examples/{example}.toml" in listed
 
 
 def test_committed_examples_regenerate_unchanged(tmp_path, rlmpc_main):
