@@ -61,6 +61,11 @@ def run_name(controller: str, scenario: str, seed: int) -> str:
     return f"{controller}_{scenario_label(scenario)}_s{seed}"
 
 
+def baseline_name(controller: str, scenario: str, action: str) -> str:
+    """The folder of a fixed-action baseline in baselines/."""
+    return f"{controller}_{scenario_label(scenario)}_{action}"
+
+
 def is_finished(run: Path, episodes: int) -> bool:
     """final.pt is written once a run has trained and evaluated all its episodes; it is small
     and committed, so a finished run is recognised without its (uncommitted) latest.pt."""

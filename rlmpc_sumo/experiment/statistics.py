@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 
 from rlmpc_sumo.errors import ConfigError
-from rlmpc_sumo.experiment.protocol import ReproduceConfig, run_name
+from rlmpc_sumo.experiment.protocol import ReproduceConfig, baseline_name, run_name
 
 
 def bootstrap_rate(per_seed: list[np.ndarray], n: int, rng: np.random.Generator) -> tuple:
@@ -86,7 +86,7 @@ def hindsight_ceiling(cfg: ReproduceConfig, out: Path, controller: str, scenario
     every baseline has all its episodes)."""
     solved = None
     for action in cfg.baseline_actions:
-        path = out / "baselines" / f"{controller}_{scenario}_{action}" / "episodes.csv"
+        path = out / "baselines" / baseline_name(controller, scenario, action) / "episodes.csv"
         if not path.is_file() or len(frame := pd.read_csv(path)) != cfg.eval_episodes:
             return np.nan
         won = (frame.sort_values("episode")["outcome"] == "success").to_numpy()

@@ -26,6 +26,7 @@ from rlmpc_sumo.experiment.protocol import (  # noqa: E402
     PAPER,
     PAPER_CONVERGENCE,
     ReproduceConfig,
+    baseline_name,
     finished_seeds,
     run_name,
 )
@@ -51,7 +52,8 @@ def table(cfg: ReproduceConfig, out: Path) -> pd.DataFrame:
                 if (frames := load_evals(out, controller, scenario, cfg.seeds, which))
             ]
             for action in cfg.baseline_actions:
-                path = out / "baselines" / f"{controller}_{scenario}_{action}" / "episodes.csv"
+                folder = out / "baselines" / baseline_name(controller, scenario, action)
+                path = folder / "episodes.csv"
                 if path.is_file() and len(frame := pd.read_csv(path)) == cfg.eval_episodes:
                     cells.append((f"always {action}", 0, [frame]))  # unfinished ones wait
             paper = PAPER.get((controller, scenario), {})

@@ -13,7 +13,7 @@ import pandas as pd
 
 from rlmpc_sumo.config import to_dict
 from rlmpc_sumo.errors import ConfigError
-from rlmpc_sumo.experiment.protocol import is_finished, run_name
+from rlmpc_sumo.experiment.protocol import baseline_name, is_finished, run_name
 from rlmpc_sumo.rollout.simulate import run_action_batch
 from rlmpc_sumo.train.evaluate import evaluate, trained_episodes
 from rlmpc_sumo.train.trainer import train
@@ -71,7 +71,7 @@ def evaluate_one(cfg, out, controller, scenario, seed, which, show_progress) -> 
 
 
 def baseline_one(cfg, out, controller, scenario, action, show_progress) -> None:
-    dest = out / "baselines" / f"{controller}_{scenario}_{action}"
+    dest = out / "baselines" / baseline_name(controller, scenario, action)
     done = dest / "episodes.csv"
     if done.is_file() and len(pd.read_csv(done)) == cfg.eval_episodes:
         return
