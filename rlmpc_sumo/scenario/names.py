@@ -1,8 +1,12 @@
 """Names inside a scenario folder: its files, the ego's and the crossing roads' edges, the
 vehicle type. The network writer and the geometry reader both use them."""
 
+import shutil
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
+from rlmpc_sumo.errors import ScenarioError
 from rlmpc_sumo.scenario.spec import ScenarioSpec
 
 VTYPE_ID = "car"
@@ -24,3 +28,25 @@ def scenario_files(name: str, folder: Path) -> dict[str, Path]:
         ext: Path(folder) / f"{name}.{ext}"
         for ext in ("nod.xml", "edg.xml", "con.xml", "rou.xml", "net.xml", "sumocfg", "spec.json")
     }
+
+
+@contextmanager
+def staged_folder(folder: Path) -> Iterator[Path]:
+    """A scratch folder beside `folder` to write a scenario into; it replaces `folder` only
+    if the block completes (all or nothing: a failure leaves the old folder as it was)."""
+    folder = Path(folder)
+    tmp = folder.parent / f".{folder.name}.tmp"
+    shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        tmp.mkdir(parents=True)
+    except OSError as exc:
+        raise ScenarioError(
+            f"cannot create {tmp}: {exc.strerror}; choose a writable --out"
+        ) from None
+    try:
+        yield tmp
+        if folder.exists():
+            shutil.rmtree(folder)
+        tmp.rename(folder)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)

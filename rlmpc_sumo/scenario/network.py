@@ -11,7 +11,6 @@ timestamp line of its header comment is removed.
 
 import json
 import re
-import shutil
 import subprocess
 from pathlib import Path
 
@@ -19,7 +18,13 @@ import sumolib
 
 from rlmpc_sumo.errors import ScenarioError
 from rlmpc_sumo.scenario.geometry import measure_geometry
-from rlmpc_sumo.scenario.names import VTYPE_ID, crossing_edges, ego_edges, scenario_files
+from rlmpc_sumo.scenario.names import (
+    VTYPE_ID,
+    crossing_edges,
+    ego_edges,
+    scenario_files,
+    staged_folder,
+)
 from rlmpc_sumo.scenario.spec import ScenarioSpec, spec_record
 from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M, CAR_WIDTH_M
 
@@ -98,16 +103,7 @@ def sumocfg_xml(name: str) -> str:
 def generate_network(spec: ScenarioSpec, folder: Path) -> dict[str, Path]:
     """Write all SUMO files for `spec` into `folder` (created), and `NAME.spec.json`, the spec
     they were made from (a stale network is then recognised); atomic: all or nothing."""
-    folder = Path(folder)
-    tmp = folder.parent / f".{folder.name}.tmp"
-    shutil.rmtree(tmp, ignore_errors=True)
-    try:
-        tmp.mkdir(parents=True)
-    except OSError as exc:
-        raise ScenarioError(
-            f"cannot create {tmp}: {exc.strerror}; choose a writable --out"
-        ) from None
-    try:
+    with staged_folder(folder) as tmp:
         files = scenario_files(spec.name, tmp)
         files["nod.xml"].write_text(_nodes_xml(spec))
         files["edg.xml"].write_text(_edges_xml(spec))
@@ -118,11 +114,6 @@ def generate_network(spec: ScenarioSpec, folder: Path) -> dict[str, Path]:
         _run_netconvert(spec.name, tmp)
         files["spec.json"].write_text(json.dumps(spec_record(spec), indent=2) + "\n")
         measure_geometry(spec, tmp)  # a network SUMO built differently never replaces one
-        if folder.exists():
-            shutil.rmtree(folder)
-        tmp.rename(folder)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
     return scenario_files(spec.name, folder)
 
 

@@ -6,26 +6,16 @@ import json
 import shutil
 from pathlib import Path
 
-from rlmpc_sumo.errors import ScenarioError
 from rlmpc_sumo.scenario.conflicts import measure_own_geometry, read_own_geometry
 from rlmpc_sumo.scenario.geometry import ScenarioGeometry
-from rlmpc_sumo.scenario.names import scenario_files
+from rlmpc_sumo.scenario.names import scenario_files, staged_folder
 from rlmpc_sumo.scenario.network import routes_xml, sumocfg_xml
 from rlmpc_sumo.scenario.spec import NetworkScenarioSpec, spec_record
 
 
 def prepare_own_network(spec: NetworkScenarioSpec, folder: Path) -> ScenarioGeometry:
     """Write the scenario folder for `spec` and return its measured geometry."""
-    folder = Path(folder)
-    tmp = folder.parent / f".{folder.name}.tmp"
-    shutil.rmtree(tmp, ignore_errors=True)
-    try:
-        tmp.mkdir(parents=True)
-    except OSError as exc:
-        raise ScenarioError(
-            f"cannot create {tmp}: {exc.strerror}; choose a writable --out"
-        ) from None
-    try:
+    with staged_folder(folder) as tmp:
         files = scenario_files(spec.name, tmp)
         shutil.copyfile(spec.network_path, files["net.xml"])
         files["sumocfg"].write_text(sumocfg_xml(spec.name))
@@ -33,9 +23,4 @@ def prepare_own_network(spec: NetworkScenarioSpec, folder: Path) -> ScenarioGeom
         routes = [c.route_edges for c in geometry.crossings]
         files["rou.xml"].write_text(routes_xml(list(spec.ego.route), routes, box_shape=True))
         files["spec.json"].write_text(json.dumps(spec_record(spec), indent=2) + "\n")
-        if folder.exists():
-            shutil.rmtree(folder)
-        tmp.rename(folder)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
     return read_own_geometry(spec, folder)
