@@ -8,7 +8,9 @@ import subprocess
 import pandas as pd
 import pytest
 import sumolib
+from own_networks import forced_encounters
 
+from rlmpc_sumo.scenario.catalog import load_scenario
 from rlmpc_sumo.scenario.spec import SCENARIO_DIR
 
 EXAMPLES = SCENARIO_DIR / "examples"
@@ -77,6 +79,11 @@ def test_an_openstreetmap_junction_is_prepared_simulated_and_trained(
     assert sim.returncode == 0, sim.stderr
     ep = check_episodes(tmp_path / "sim", 12)
     assert (ep["outcome"] == "collision").any() and (ep["outcome"] == "success").any()
+    # SUMO reports no overlap the rectangles miss; on this junction it misses many they see
+    # (both cars on internal lanes: docs/design.md, "Your own intersection")
+    reports = forced_encounters(load_scenario(str(osm_spec))[1], 40)
+    assert len(reports) >= 35 and max(gap for lag, gap in reports if lag is not None) < 0.01
+    assert [lag for lag, _ in reports].count(0) >= 0.4 * len(reports)
     train = rlmpc_main(
         "train", "--scenario", osm_spec, "--episodes", 30, "--eval-every", 30,
         "--eval-episodes", 5, "--workers", 1, "--out", tmp_path / "run",
