@@ -12,7 +12,8 @@ Cars spawn 10-55 m (the paper's range) before the junction on their route, not b
 crossing point: in a large junction the point lies deep inside, where no car can depart.
 
 Refused, with the routes named: a traffic route that shares a lane with the ego's (a merge, or
-a car ahead of or behind the ego: following traffic is not modelled), one whose path never
+a car ahead of or behind the ego: following traffic is not modelled) or with another traffic
+route (cars follow only cars of their own route), one whose path never
 crosses the ego's, one that crosses it more than once, and routes whose first edge cannot
 hold the spawn range (cars depart on a route's first edge).
 """
@@ -189,16 +190,30 @@ def _crossing(net, spec, i: int, ego: RoutePath, lanes) -> tuple[float, Crossing
     )
 
 
+def _check_own_lanes(spec: NetworkScenarioSpec, paths: list[RoutePath]) -> None:
+    """Background cars follow only cars of their own route: two routes on one lane would let
+    their cars drive through each other, so that is refused."""
+    for i, a in enumerate(paths):
+        for j in range(i + 1, len(paths)):
+            shared = sorted(set(a.lane_ids) & set(paths[j].lane_ids))
+            if shared:
+                raise ScenarioError(
+                    f"{_route_name(spec, i)} and {_route_name(spec, j)} share lane "
+                    f"{shared[0]!r}: cars of different routes do not follow each other here, "
+                    "so each traffic route needs lanes of its own (e.g. start them on "
+                    "different approaches)"
+                )
+
+
 def measure_own_geometry(spec: NetworkScenarioSpec, net_file: Path, sumocfg: Path):
     """Geometry of `spec` on the network `net_file`; crossings ordered along the ego route
     (crossing i drives route x{i}_route)."""
     net = sumolib.net.readNet(str(net_file), withInternal=True)
     ego_lanes = route_lanes(net, spec.ego.route, f"ego route {list(spec.ego.route)}")
     ego = RoutePath(ego_lanes, spec.ego.route)
-    measured = []
-    for i, t in enumerate(spec.traffic):
-        lanes = route_lanes(net, t.route, _route_name(spec, i))
-        measured.append(_crossing(net, spec, i, ego, lanes))
+    lanes = [route_lanes(net, t.route, _route_name(spec, i)) for i, t in enumerate(spec.traffic)]
+    _check_own_lanes(spec, [RoutePath(ls, t.route) for ls, t in zip(lanes, spec.traffic, strict=True)])
+    measured = [_crossing(net, spec, i, ego, ls) for i, ls in enumerate(lanes)]
     measured.sort(key=lambda m: m[0])
     crossings = tuple(replace(c, index=k) for k, (_, c) in enumerate(measured))
     first = crossings[0]
