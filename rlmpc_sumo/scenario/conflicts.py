@@ -212,7 +212,8 @@ def measure_own_geometry(spec: NetworkScenarioSpec, net_file: Path, sumocfg: Pat
     ego_lanes = route_lanes(net, spec.ego.route, f"ego route {list(spec.ego.route)}")
     ego = RoutePath(ego_lanes, spec.ego.route)
     lanes = [route_lanes(net, t.route, _route_name(spec, i)) for i, t in enumerate(spec.traffic)]
-    _check_own_lanes(spec, [RoutePath(ls, t.route) for ls, t in zip(lanes, spec.traffic, strict=True)])
+    paths = [RoutePath(ls, t.route) for ls, t in zip(lanes, spec.traffic, strict=True)]
+    _check_own_lanes(spec, paths)
     measured = [_crossing(net, spec, i, ego, ls) for i, ls in enumerate(lanes)]
     measured.sort(key=lambda m: m[0])
     crossings = tuple(replace(c, index=k) for k, (_, c) in enumerate(measured))
