@@ -287,7 +287,14 @@ def test_scenarios_list_in_natural_order_with_the_family():
     names = available_scenarios()
     assert names.index("double_d4") < names.index("double_d8") < names.index("double_d12")
     assert names[-2:] == ["single", "triple_d12"]
-    out = CliRunner().invoke(cli_mod.cli, ["scenarios", "list"]).output.splitlines()
+    lines = CliRunner().invoke(cli_mod.cli, ["scenarios", "list"]).output.splitlines()
+    at = next(i for i, line in enumerate(lines) if line.startswith("Own-network examples"))
+    out, examples = lines[:at], lines[at + 1 :]
+    assert [line.split()[0].split("/")[-1] for line in examples] == [
+        "fourway_2lane.toml",
+        "skewed_60.toml",
+        "tjunction_left.toml",
+    ]
     listed = [line.split()[0] for line in out]
     assert listed == [*names, "double", "double_between"]
     assert "double_d4, double_d8, double_d12, double_d25, double_d30, double_d40" in out[-2]
