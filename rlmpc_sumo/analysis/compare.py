@@ -19,6 +19,7 @@ FOLDER` also writes it as FOLDER/compare_agents.md (with `--against`:
 compare_against_<its folder name>.md).
 """
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -85,6 +86,14 @@ def _differences(a, b, label: str, n: int) -> dict:
     return out
 
 
+def _scenarios(results: Path) -> tuple[str, ...]:
+    """The scenarios a reproduction ran (its config.json; the paper's two if it has none)."""
+    config = Path(results) / "config.json"
+    if not config.is_file():
+        return ("single", "double")
+    return tuple(json.loads(config.read_text()).get("scenarios", ("single", "double")))
+
+
 def analyse(
     results: Path, which: str = "final", against: Path | None = None
 ) -> tuple[str, dict[str, str]]:
@@ -93,7 +102,7 @@ def analyse(
     for folder in (results, against):
         if folder is not None:
             require_folder(folder, "a `rlmpc-sumo reproduce` output folder", ("evals/",))
-    scenarios = ("single", "double")
+    scenarios = _scenarios(results)
     if against is None:
         rows = [r for s in scenarios if (r := compare(results, s, which))]
         name = "compare_agents.md"

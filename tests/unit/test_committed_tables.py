@@ -1,5 +1,5 @@
-"""The committed protocol-v3 tables regenerate byte for byte from the committed CSVs (and the
-final checkpoints' episode counts): the summaries read what the runs wrote, nothing else."""
+"""The committed protocol-v3 and own-network tables regenerate byte for byte from the committed
+CSVs (and the final checkpoints' episode counts): the summaries read what the runs wrote."""
 
 import io
 import json
@@ -12,6 +12,7 @@ from rlmpc_sumo.experiment.protocol import ReproduceConfig
 from rlmpc_sumo.experiment.summaries import (
     convergence,
     dcross,
+    safety_note,
     table,
     table1_markdown,
     table_markdown,
@@ -44,3 +45,14 @@ def test_table1_convergence_and_dcross_regenerate_identically(tables):
     assert table1_markdown(tab, conv) == (RESULTS / "table1.md").read_text()
     assert _csv(conv) == (RESULTS / "convergence.csv").read_text()
     assert _csv(dcross(cfg, RESULTS), float_format="%.4f") == (RESULTS / "dcross.csv").read_text()
+
+
+def test_the_own_network_tables_regenerate_identically():
+    """results/own_tjunction (a scenario given as a spec path): table.csv and table.md."""
+    own = RESULTS.parent / "own_tjunction"
+    cfg = from_dict(ReproduceConfig, json.loads((own / "config.json").read_text()))
+    tab = table(cfg, own)
+    assert _csv(tab, float_format="%.4f") == (own / "table.csv").read_text()
+    assert table_markdown(tab) + safety_note(cfg) == (own / "table.md").read_text()
+    assert "infeasible mask" in safety_note(cfg)  # the MPC agent's default scoring layer
+    assert len(tab) == 2 * 2 + 2 * 6  # 2 agents x (final, best) + 2 x 6 fixed actions
