@@ -10,7 +10,7 @@ itself, scipy HiGHS and Kelley cuts to 1e-9 m). ``report`` compares them: p_cras
 <= 0 (a plan meets every bound: a false p_crash), p_crash = 0 where g* > 1 cm, and per 1,000
 decisions the decisions with a false p_crash.
 
-    python scripts/studies/p_crash_check.py record --seeds 0:60 --out /tmp/p/after_rec.npz
+    python scripts/studies/p_crash_check.py record --seeds 0:60 --out runs/p_crash/after_rec.npz
     python scripts/studies/p_crash_check.py resolve --problems REC.npz --out RES.npz
     python scripts/studies/p_crash_check.py reference --problems REC.npz --out REF.npz
     python scripts/studies/p_crash_check.py report --problems REC.npz --reference REF.npz \\
