@@ -132,3 +132,16 @@ def test_committed_examples_regenerate_unchanged(tmp_path, rlmpc_main):
         assert done.returncode == 0, done.stderr
         for committed in sorted((EXAMPLES / example).iterdir()):
             assert (tmp_path / example / committed.name).read_bytes() == committed.read_bytes()
+
+
+def test_reproduce_takes_a_spec_path_and_names_folders_by_its_stem(tmp_path, rlmpc_main):
+    spec = EXAMPLES / "skewed_60.toml"
+    done = rlmpc_main(
+        "reproduce", "--out", tmp_path / "r", "--controllers", "sm", "--seeds", "1",
+        "--episodes", 4, "--eval-every", 4, "--eval-episodes", 3, "--scenarios", spec,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "r" / "runs" / "sm_skewed_60_s1" / "checkpoints" / "final.pt").is_file()
+    assert (tmp_path / "r" / "baselines" / "sm_skewed_60_take_way" / "episodes.csv").is_file()
+    table = pd.read_csv(tmp_path / "r" / "table.csv")
+    assert len(table) == 2 + 6 and table["success_rate"].between(0, 1).all()
