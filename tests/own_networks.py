@@ -36,14 +36,16 @@ def forced_encounters(geo, n, seed=0):
 
 
 def _sumo_report(sim, crossing, ve, vc):
+    """(steps until SUMO reports the overlap, None beyond 29; Python's gap [m] then), driving
+    on at the same speeds after the episode's end."""
     pe, pc = sim.ego.state.position_m, sim.cars[0].position_m
-    for lag in range(30):  # drive on at the same speeds until SUMO reports the overlap
-        if lag or sim.collision_sumo:
-            if lag == 0 or sim.session.collisions():
-                gap = box_gap_m(sim.geometry.ego_path.box(pe), crossing.path.box(pc))
-                return lag, gap
+    reported = sim.collision_sumo
+    for lag in range(30):
+        if reported:
+            return lag, box_gap_m(sim.geometry.ego_path.box(pe), crossing.path.box(pc))
         pe, pc = pe + ve * sim.dt_s, pc + vc * sim.dt_s
         sim.session.set_speed("ego", ve)
         sim.session.set_speed("car0", vc)
         sim.session.step()
+        reported = bool(sim.session.collisions())
     return None, math.nan

@@ -439,11 +439,6 @@ class EpisodeStats:
         self.undecided += int(out.undecided)
 
 
-def zone(c) -> tuple[float, float, float, float]:
-    """[m] a crossing's conflict zone as CarPrediction.zone_m takes it."""
-    return (c.ego_enter_m, c.ego_clear_m, c.own_enter_m, c.own_clear_m)
-
-
 def control_input(sim: CoSimulation, slots: list) -> ControlInput:
     """The controller's view now: the ego's state, the slot cars' constant-velocity
     predictions (their current distances and speeds), the next uncleared intersection."""
@@ -455,7 +450,7 @@ def control_input(sim: CoSimulation, slots: list) -> ControlInput:
             c.crossing.p_cross_ego_m,
             c.dist_to_cross_m,
             c.speed_mps,
-            zone(c.crossing) if own else None,
+            c.crossing.zone_m if own else None,
         )
         for c in slots
     ]

@@ -186,8 +186,7 @@ def observe(
         if cfg.time_to_cross:
             obs[j, N_FEATURES + 1] = _time_to(car.dist_to_cross_m, car.speed_mps, cfg)
         if cfg.conflict_gaps:
-            zone = (c.ego_enter_m, c.ego_clear_m, c.own_enter_m, c.own_clear_m)
-            gaps = conflict_gaps(p_e, ego.speed_mps, car.dist_to_cross_m, car.speed_mps, zone)
+            gaps = conflict_gaps(p_e, ego.speed_mps, car.dist_to_cross_m, car.speed_mps, c.zone_m)
             at = offsets["conflict_gaps"]
             obs[j, at : at + 2] = np.divide(gaps, cfg.time_scale_s)
         if cfg.reveal_intentions:

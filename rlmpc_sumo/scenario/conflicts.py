@@ -151,9 +151,10 @@ def _check_spawnable(net, path: RoutePath, junction_start: float, who: str) -> N
         )
 
 
-def _crossing(net, spec, i: int, ego: RoutePath, lanes) -> tuple[float, CrossingGeometry]:
+def _crossing(
+    net, spec, i: int, ego: RoutePath, path: RoutePath, start_lane: int
+) -> tuple[float, CrossingGeometry]:
     who = _route_name(spec, i)
-    path = RoutePath(lanes, spec.traffic[i].route)
     shared = sorted(set(path.lane_ids) & set(ego.lane_ids))
     if shared:
         raise ScenarioError(
@@ -186,7 +187,7 @@ def _crossing(net, spec, i: int, ego: RoutePath, lanes) -> tuple[float, Crossing
         delta_exit_ego_m=ego_end - s_e,
         delta_exit_own_m=own_end - s_c,
         path=path,
-        start_lane=lanes[0].getIndex(),
+        start_lane=start_lane,
     )
 
 
@@ -214,7 +215,10 @@ def measure_own_geometry(spec: NetworkScenarioSpec, net_file: Path, sumocfg: Pat
     lanes = [route_lanes(net, t.route, _route_name(spec, i)) for i, t in enumerate(spec.traffic)]
     paths = [RoutePath(ls, t.route) for ls, t in zip(lanes, spec.traffic, strict=True)]
     _check_own_lanes(spec, paths)
-    measured = [_crossing(net, spec, i, ego, ls) for i, ls in enumerate(lanes)]
+    measured = [
+        _crossing(net, spec, i, ego, path, ls[0].getIndex())
+        for i, (path, ls) in enumerate(zip(paths, lanes, strict=True))
+    ]
     measured.sort(key=lambda m: m[0])
     crossings = tuple(replace(c, index=k) for k, (_, c) in enumerate(measured))
     first = crossings[0]
@@ -232,11 +236,6 @@ def measure_own_geometry(spec: NetworkScenarioSpec, net_file: Path, sumocfg: Pat
         ego_start_lane=ego_lanes[0].getIndex(),
         traffic_lights=tuple(sorted(t.getID() for t in net.getTrafficLights())),
     )
-
-
-def traffic_order(geometry: ScenarioGeometry) -> list[tuple[str, ...]]:
-    """Each route's edges by crossing index (the order routes are written to the .rou.xml)."""
-    return [c.route_edges for c in geometry.crossings]
 
 
 @lru_cache(maxsize=16)

@@ -51,6 +51,12 @@ class CrossingGeometry:
     start_lane: int = 0  # lane index the crossing route starts on
 
     @property
+    def zone_m(self) -> tuple[float, float, float, float]:
+        """[m] (ego_enter_m, ego_clear_m, own_enter_m, own_clear_m), as CarPrediction.zone_m
+        and the observation's conflict gaps take it."""
+        return (self.ego_enter_m, self.ego_clear_m, self.own_enter_m, self.own_clear_m)
+
+    @property
     def spawn_lead_own_m(self) -> float:
         """[m] spawn distances count from this far before the crossing point: 0 on a
         generated crossing (from the point, paper), the junction's start on an own network

@@ -23,7 +23,6 @@ class RoutePath:
     def __init__(self, lanes: Sequence, edges: Sequence[str]):
         self.edges = tuple(edges)
         self.lane_ids = tuple(lane.getID() for lane in lanes)
-        self.internal = tuple(lane.getEdge().getFunction() == "internal" for lane in lanes)
         starts, points, positions, at = [], [], [], 0.0
         for lane in lanes:
             shape = np.asarray(lane.getShape(), dtype=float)[:, :2]

@@ -322,9 +322,6 @@ class SumoSession:
         x, y = self._api.vehicle.getPosition(veh_id)
         return x, y, 90.0 - self._api.vehicle.getAngle(veh_id)
 
-    def lane_id(self, veh_id: str) -> str:
-        return self._api.vehicle.getLaneID(veh_id)
-
     def distance_driven(self, veh_id: str) -> float:
         """[m] odometer since insertion; route position = depart position + this."""
         return self._api.vehicle.getDistance(veh_id)
