@@ -111,9 +111,10 @@ class TrainConfig:
     eval_episodes: int = 300  # greedy episodes per evaluation (Tram 2018 protocol)
     eval_seed: int = 2019  # the fixed evaluation seed set (same for every run)
     checkpoint_every: int = 100  # episodes between latest.pt checkpoints
-    policy_lag: int = 0  # [rounds] 0: the workers roll out each round with the weights after
-    # the round before, while the learner waits; 1: with those one round older, so that the
-    # rollouts (and evaluations) overlap the learner's updates (module docstring)
+    policy_lag: int = 1  # [rounds] 1: the workers roll out each round with the weights one
+    # round older than the learner's, so that the rollouts (and evaluations) overlap its
+    # updates (module docstring; faster on a quiet 2-core machine, docs/results.md); 0: with
+    # the weights after the round before, while the learner waits (the loop before issue 33)
     eval_fixed_actions: tuple[str, ...] = ACTION_NAMES  # fixed actions run once on the
     # evaluation episodes for the hindsight diagnostics (a follow of an absent car gives way)
     tensorboard: bool = False  # also write TensorBoard scalars into the run folder (the
@@ -125,7 +126,10 @@ class TrainConfig:
     # are scored with (`rlmpc-sumo evaluate`, replay), not trained with (env/safety.py)
 
     # runs saved before `safety` existed are scored without a layer, as they were
-    LEGACY_VALUES: ClassVar[dict] = {"safety": SafetyConfig()}
+    LEGACY_VALUES: ClassVar[dict] = {
+        "safety": SafetyConfig(),
+        "policy_lag": 0,  # every run saved before the lag existed (protocol_v3 and earlier)
+    }
 
     def n_workers(self) -> int:
         return self.workers if self.workers > 0 else max(1, os.cpu_count() or 1)
@@ -390,7 +394,7 @@ class Trainer:
                 pending = self._start_round(pool, end, following)
             self.round_walls.append(time.perf_counter() - t0)
             self.next_episode, self._rollout_weights = end, following
-            self._round_done(bar, end)
+            self._round_done(bar, end, save=evaluation is not None)
 
     def _round_scalars(self, end: int, lr: float, updates: int, t_learn: float, t_round: float):
         """The round's learning rate and throughput (updates/s: learner updates over the time
@@ -422,8 +426,8 @@ class Trainer:
             for k in range(start, end)
         ]
 
-    def _round_done(self, bar: tqdm, end: int) -> None:
-        """The progress bar after a round, and latest.pt at a checkpoint."""
+    def _round_done(self, bar: tqdm, end: int, save: bool = False) -> None:
+        """The progress bar after a round, and latest.pt at a checkpoint (or when `save`)."""
         cfg = self.cfg
         bar.update(end - bar.n)
         bar.set_postfix(
@@ -431,8 +435,17 @@ class Trainer:
             eps=f"{epsilon_at(end, cfg.dqn):.2f}",
             refresh=False,
         )
-        if end % cfg.checkpoint_every == 0 or end == cfg.episodes:
+        at_checkpoint = end % cfg.checkpoint_every == 0 or end == cfg.episodes
+        if save or (at_checkpoint and not self._evaluation_follows(end)):
             self._save_latest()
+
+    def _evaluation_follows(self, end: int) -> bool:
+        """With policy lag 1 the evaluation due after episode `end` runs during the round after
+        it, so latest.pt waits for its record (as with lag 0, where `_evaluate` writes it):
+        a resumed run then never repeats an evaluation it has logged already."""
+        cfg = self.cfg
+        due = end % cfg.eval_every == 0 and self.last_eval_at != end
+        return cfg.policy_lag == 1 and due
 
     def _eval_due(self) -> bool:
         at = self.next_episode

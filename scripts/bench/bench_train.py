@@ -5,6 +5,11 @@ real training run with evaluations at the protocol's ratio, extrapolated to the 
     python scripts/bench/bench_train.py                       # learner + a 200-episode MPC run
     python scripts/bench/bench_train.py --episodes 300 --workers 1 2 3 --policy-lag 0 1
     python scripts/bench/bench_train.py --updates 400 --episodes 0   # the learner only
+    python scripts/bench/bench_train.py --config results/configs/protocol_v3_lag1.toml
+
+`--config` takes a reproduce TOML's ``[train]`` table (env, learner, network, policy lag) over
+the default preset, for the learner and the run alike: the protocol's episodes (Frenet spawns)
+are about twice as long as the default preset's, so only then is the estimate the protocol's.
 
 Learner: the default preset's learner (`train_config()`: 3-step targets, batch 32, windows of
 3 + 4 + 2 steps) on a replay of random episodes with the default observation; updates of one
@@ -34,6 +39,7 @@ import torch
 
 from rlmpc_sumo.agent.buffer import EpisodeReplay
 from rlmpc_sumo.agent.dqn import DQNAgent
+from rlmpc_sumo.config import load_toml, with_overrides
 from rlmpc_sumo.train.trainer import TrainConfig, resolved, train, train_config
 
 LEARNING_STARTS = 2000  # [transitions] learning from ~130 episodes on
@@ -58,10 +64,20 @@ def _replay(cfg: TrainConfig, rng: np.random.Generator) -> EpisodeReplay:
     return replay
 
 
-def bench_learner(updates: int, threads: int) -> dict[int, dict[str, list[float]]]:
+def base_config(config_file: Path | None) -> TrainConfig:
+    """The default preset, with the ``[train]`` table of a reproduce TOML over it."""
+    cfg = train_config()
+    if config_file is None:
+        return cfg
+    return with_overrides(cfg, load_toml(config_file).get("train", {}), str(config_file))
+
+
+def bench_learner(
+    updates: int, threads: int, base: TrainConfig
+) -> dict[int, dict[str, list[float]]]:
     """Wall and CPU time of `updates` updates for 1 and 3 networks, alternating."""
     torch.set_num_threads(threads)
-    cfg = resolved(train_config())
+    cfg = resolved(base)
     replay, dqn = _replay(cfg, np.random.default_rng(0)), cfg.dqn
     agents = {k: DQNAgent(dqn, replace(cfg.net, ensemble_size=k), seed=1) for k in (1, 3)}
     rngs = {k: np.random.default_rng(2) for k in agents}
@@ -79,10 +95,10 @@ def bench_learner(updates: int, threads: int) -> dict[int, dict[str, list[float]
     return times
 
 
-def bench_acting(calls: int) -> dict[int, list[float]]:
+def bench_acting(calls: int, base: TrainConfig) -> dict[int, list[float]]:
     """Wall time of one acting step (`DQNAgent.q_values`) for 1 and 3 networks, alternating;
     a new episode (zero LSTM state) every 20 decisions."""
-    cfg = resolved(train_config())
+    cfg = resolved(base)
     agents = {k: DQNAgent(cfg.dqn, replace(cfg.net, ensemble_size=k), seed=1) for k in (1, 3)}
     obs = np.random.default_rng(3).uniform(-1, 1, (cfg.net.n_slots, cfg.net.n_features))
     times = {k: [] for k in agents}
@@ -96,12 +112,12 @@ def bench_acting(calls: int) -> dict[int, list[float]]:
     return times
 
 
-def report_learner(updates: int, threads: int) -> None:
-    acting = bench_acting(20 * updates)
+def report_learner(updates: int, threads: int, base: TrainConfig) -> None:
+    acting = bench_acting(20 * updates, base)
     print(f"acting, {20 * updates} decisions each, torch threads {threads}:")
     for k, t in acting.items():
         print(f"  {k} network(s): wall {_ms(t)}")
-    times = bench_learner(updates, threads)
+    times = bench_learner(updates, threads, base)
     print(f"learner, {updates} updates each, torch threads {threads}:")
     for k, t in times.items():
         print(f"  {k} network(s): wall {_ms(t['wall'])}; CPU {_ms(t['cpu'])}")
@@ -111,7 +127,7 @@ def report_learner(updates: int, threads: int) -> None:
 
 
 def run_config(args, episodes: int, workers: int, lag: int) -> TrainConfig:
-    cfg = train_config()
+    cfg = base_config(args.config)
     every = max(episodes // 2, 1)
     extra = {"policy_lag": lag} if "policy_lag" in TrainConfig.__dataclass_fields__ else {}
     return replace(
@@ -179,12 +195,14 @@ def main() -> None:
     ap.add_argument("--workers", type=int, nargs="+", default=[2], help="rollout processes")
     ap.add_argument("--policy-lag", type=int, nargs="+", default=[None], help="default: config's")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--config", type=Path, help="a reproduce TOML: its [train] table is used")
     args = ap.parse_args()
+    base = base_config(args.config)
     if args.updates > 0:
         torch.set_num_threads(args.threads)
-        report_learner(args.updates, args.threads)
+        report_learner(args.updates, args.threads, base)
     if args.episodes > 0:
-        default_lag = getattr(train_config(), "policy_lag", 0)
+        default_lag = getattr(base, "policy_lag", 0)
         for workers, lag in itertools.product(args.workers, args.policy_lag):
             bench_run(args, workers, default_lag if lag is None else lag)
 

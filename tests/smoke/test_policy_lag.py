@@ -31,6 +31,7 @@ def reference_config(**changes) -> TrainConfig:
         env=replace(chosen_env(), scenario="single", controller="sm"),
         dqn=replace(chosen_dqn(), learning_starts=30, epsilon_decay_episodes=12),
         net=QNetConfig(hidden_1=16, hidden_2=16, hidden_3=16, lstm_size=16, ensemble_size=2),
+        policy_lag=0,
     )
     return replace(cfg, **changes)
 
@@ -78,7 +79,8 @@ def test_lag_1_is_deterministic_and_learns_from_other_rollouts(tmp_path, lagged)
 @pytest.mark.xdist_group("policy_lag")
 def test_lag_1_interrupted_and_resumed_equals_the_uninterrupted_run(tmp_path, monkeypatch, lagged):
     """Interrupted while the evaluation after 8 episodes runs on the workers and the learner
-    learns episodes 8-11 (latest.pt is from episode 8, before that evaluation)."""
+    learns episodes 8-11: latest.pt is from episode 4 (the checkpoint at 8 waits for that
+    evaluation's record, so a resumed run never logs an evaluation twice)."""
     real_learn = Trainer._learn
 
     def crash_at_10(self, result):
@@ -92,7 +94,8 @@ def test_lag_1_interrupted_and_resumed_equals_the_uninterrupted_run(tmp_path, mo
     assert len(pd.read_csv(tmp_path / "broken" / "train_episodes.csv")) == 10
     monkeypatch.setattr(Trainer, "_learn", real_learn)
     train(reference_config(policy_lag=1), tmp_path / "broken", resume=True, show_progress=False)
-    assert (tmp_path / "broken" / "run_resumed_at_8.json").is_file()
+    assert (tmp_path / "broken" / "run_resumed_at_4.json").is_file()
+    assert not (tmp_path / "broken" / "run_resumed_at_8.json").exists()
     assert _csvs(tmp_path / "broken") == _csvs(lagged)
 
 
