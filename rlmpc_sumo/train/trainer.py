@@ -534,14 +534,14 @@ class Trainer:
 
     def _start_evaluation(self, pool: WorkerPool, weights: dict):
         """The evaluation of `weights` (the current ones) going on in the workers: (the
-        PendingRun, its progress bar, the agent's state for best.pt); the fixed actions, the
-        first time, run before it returns."""
+        PendingRun, its progress bar, the agent's state for best.pt); the first time, the
+        fixed actions' episodes go in the same run (`_fixed_action_jobs`)."""
         t0 = time.perf_counter()
         self._announce_evaluation()
         if self.fixed_wins is None and self.cfg.eval_fixed_actions:
-            self.fixed_wins = self._fixed_action_wins(pool)
-        jobs = self._eval_jobs()
-        bar = self._progress(len(jobs), "evaluating (greedy)")
+            self.fixed_wins = self._fixed_action_wins_on_file()
+        jobs = self._eval_jobs() + (self._fixed_action_jobs() if self.fixed_wins is None else [])
+        bar = self._progress(len(jobs), "evaluating")
         run = pool.start(weights, jobs, on_result=bar.update)
         state = copy.deepcopy(self.agent.state_dict())  # the learner goes on meanwhile
         self.timing["eval_s"] += time.perf_counter() - t0
@@ -555,7 +555,15 @@ class Trainer:
         finally:
             bar.close()
         self.timing["eval_s"] += time.perf_counter() - t0  # the learner's wait only
-        self._record_evaluation(results, state)
+        n = self.cfg.eval_episodes
+        if len(results) > n:  # the fixed actions' episodes came along (indices n, n + 1, ...)
+            self.fixed_wins = self._fixed_action_table(
+                [
+                    results[(1 + k) * n : (2 + k) * n]
+                    for k in range(len(self.cfg.eval_fixed_actions))
+                ]
+            )
+        self._record_evaluation(results[:n], state)
 
     def _eval_jobs(self) -> list[Job]:
         cfg = self.cfg
@@ -609,21 +617,47 @@ class Trainer:
     def _fixed_action_wins(self, pool: WorkerPool) -> np.ndarray:
         """Run each fixed action once on the evaluation episodes (eval_fixed_actions.csv, kept
         across resumptions); True where at least one of them succeeds."""
-        cfg, path = self.cfg, self.out / "eval_fixed_actions.csv"
-        if path.is_file():
-            table = pd.read_csv(path)
-        else:
-            table = pd.DataFrame({"episode": range(cfg.eval_episodes)})
-            total = len(cfg.eval_fixed_actions) * cfg.eval_episodes
-            with self._progress(total, "evaluating (fixed actions)") as bar:
-                for action in cfg.eval_fixed_actions:
-                    jobs = [
-                        Job(i, episode_seed(cfg.eval_seed, i), 0.0, action, cfg.eval_seed, action)
-                        for i in range(cfg.eval_episodes)
-                    ]
-                    results = pool.run(self.agent.get_weights(), jobs, on_result=bar.update)
-                    table[action] = [r.outcome for r in results]
-            table.to_csv(path, index=False, lineterminator="\n")
+        wins = self._fixed_action_wins_on_file()
+        if wins is not None:
+            return wins
+        cfg, jobs = self.cfg, self._fixed_action_jobs()
+        with self._progress(len(jobs), "evaluating (fixed actions)") as bar:
+            per_action = [
+                pool.run(
+                    self.agent.get_weights(),
+                    jobs[k * cfg.eval_episodes : (k + 1) * cfg.eval_episodes],
+                    on_result=bar.update,
+                )
+                for k in range(len(cfg.eval_fixed_actions))
+            ]
+        return self._fixed_action_table(per_action)
+
+    def _fixed_action_wins_on_file(self) -> np.ndarray | None:
+        """The fixed actions' wins from an earlier process's eval_fixed_actions.csv, if any."""
+        path = self.out / "eval_fixed_actions.csv"
+        if not path.is_file():
+            return None
+        table = pd.read_csv(path)
+        return (table[list(self.cfg.eval_fixed_actions)] == "success").any(axis=1).to_numpy()
+
+    def _fixed_action_jobs(self) -> list[Job]:
+        """Each fixed action on every evaluation episode, action after action; the indices
+        go on after the greedy episodes' (n, n + 1, ...) so one pool run can hold both."""
+        cfg, n = self.cfg, self.cfg.eval_episodes
+        return [
+            Job((1 + k) * n + i, episode_seed(cfg.eval_seed, i), 0.0, action, cfg.eval_seed, action)
+            for k, action in enumerate(cfg.eval_fixed_actions)
+            for i in range(n)
+        ]
+
+    def _fixed_action_table(self, per_action: list[list]) -> np.ndarray:
+        """eval_fixed_actions.csv from each fixed action's results; True where at least one
+        of them succeeds."""
+        cfg = self.cfg
+        table = pd.DataFrame({"episode": range(cfg.eval_episodes)})
+        for action, results in zip(cfg.eval_fixed_actions, per_action, strict=True):
+            table[action] = [r.outcome for r in results]
+        table.to_csv(self.out / "eval_fixed_actions.csv", index=False, lineterminator="\n")
         return (table[list(cfg.eval_fixed_actions)] == "success").any(axis=1).to_numpy()
 
     # --- checkpoints -----------------------------------------------------------------------

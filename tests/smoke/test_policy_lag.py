@@ -74,6 +74,10 @@ def test_lag_1_is_deterministic_and_learns_from_other_rollouts(tmp_path, lagged)
     assert not rows["loss"].equals(reference["loss"])
     evals = pd.read_csv(lagged / "evals.csv")
     assert evals["after_episodes"].tolist() == [8, 16]
+    # the fixed actions ran in the same pool run as the first greedy evaluation, split back
+    # into their own table: the same outcomes (they do not depend on the weights)
+    fixed = lagged / "eval_fixed_actions.csv"
+    assert fixed.read_bytes() == (REFERENCE / "eval_fixed_actions.csv").read_bytes()
 
 
 @pytest.mark.xdist_group("policy_lag")
@@ -102,3 +106,19 @@ def test_lag_1_interrupted_and_resumed_equals_the_uninterrupted_run(tmp_path, mo
 def test_policy_lag_is_0_or_1():
     with pytest.raises(ConfigError, match="policy_lag must be 0 or 1"):
         Trainer(reference_config(policy_lag=2), Path("unused"), show_progress=False)
+
+
+@pytest.mark.xdist_group("policy_lag")
+def test_lag_1_runs_the_fixed_actions_beside_the_greedy_evaluation(tmp_path):
+    """With lag 1 the fixed actions' episodes share the first evaluation's pool run; split
+    back, each action's column equals the one lag 0 writes (one pool run per action)."""
+    short = {"episodes": 8, "eval_episodes": 4, "eval_fixed_actions": ("take_way", "give_way")}
+    for lag in (0, 1):
+        train(
+            reference_config(policy_lag=lag, **short), tmp_path / f"lag{lag}", show_progress=False
+        )
+    tables = [pd.read_csv(tmp_path / f"lag{lag}" / "eval_fixed_actions.csv") for lag in (0, 1)]
+    assert list(tables[1].columns) == ["episode", "take_way", "give_way"]
+    assert tables[1]["episode"].tolist() == [0, 1, 2, 3]
+    pd.testing.assert_frame_equal(tables[0], tables[1])
+    assert (tables[1]["take_way"] != tables[1]["give_way"]).any()  # the columns are not swapped
