@@ -30,7 +30,6 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from rlmpc_sumo.errors import ConfigError
@@ -229,15 +228,15 @@ class StackedLinear(nn.Module):
 
     def forward(self, x: torch.Tensor, gain: float = 1.0) -> torch.Tensor:
         """``(K, N, in) -> (K, N, out)``: member k's layer on member k's rows, times ``gain``
-        (a power of two scales the weights exactly)."""
-        w, b = (self.weight, self.bias) if gain == 1.0 else (self.weight * gain, self.bias * gain)
-        return torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2))
+        (a power of two: the product's scaling is exact, so it equals the scaled weights')."""
+        b = self.bias.unsqueeze(1)
+        return torch.baddbmm(b, x, self.weight.transpose(1, 2), beta=gain, alpha=gain)
 
     def shared(self, x: torch.Tensor, gain: float = 1.0) -> torch.Tensor:
         """``(N, in) -> (K, N, out)``: every member's layer on the same rows (one product)."""
         k, n_out, n_in = self.weight.shape
-        w, b = (self.weight, self.bias) if gain == 1.0 else (self.weight * gain, self.bias * gain)
-        y = F.linear(x, w.reshape(k * n_out, n_in), b.reshape(k * n_out))
+        w, b = self.weight.reshape(k * n_out, n_in), self.bias.reshape(k * n_out)
+        y = torch.addmm(b, x, w.t(), beta=gain, alpha=gain)
         return y.view(-1, k, n_out).transpose(0, 1)
 
 
@@ -267,10 +266,12 @@ class StackedLSTM(nn.Module):
         x_gates = x_gates.view(k, b, t, -1)
         w_hh = self.weight_hh_l0.transpose(1, 2)
         keep = None if resets is None else (~resets.to(torch.bool)).to(x.dtype).t()[..., None]
+        # zeroing only at the steps where some sequence resets (elsewhere keep is all ones)
+        cut = [False] * t if resets is None else resets.to(torch.bool).any(dim=0).tolist()
         h, c = state
         outs = []
         for step in range(t):
-            if keep is not None:
+            if cut[step]:
                 h, c = h * keep[step], c * keep[step]
             gates = torch.baddbmm(x_gates[:, :, step], h, w_hh)
             i, f, _, o = torch.sigmoid(gates).chunk(4, dim=-1)  # one call for three gates
@@ -344,7 +345,7 @@ class QEnsemble(nn.Module):
         time was tanh), with the 2 z from weights scaled by 2 (exact)."""
         if self.cfg.activation != "tanh":
             return self._act(layer(x))
-        return torch.sigmoid(layer(x, gain=2.0)).mul(2.0).sub(1.0)
+        return torch.sigmoid(layer(x, gain=2.0)).mul(2.0).sub_(1.0)
 
     def forward(
         self,
