@@ -393,7 +393,10 @@ class DQNAgent:
         """Adam over the online network, made on first use: an agent that only acts (a rollout
         worker) never pays its first construction (torch imports its compiler then, ~2.5 s)."""
         if self._optimizer is None:
-            self._optimizer = torch.optim.Adam(self.online.parameters(), lr=self.cfg.lr)
+            # foreach: one multi-tensor step for all parameters, bitwise the per-parameter loop's
+            # result at 0.66x its time (fused=True is faster still but rounds apart, 1 ulp)
+            params = self.online.parameters()
+            self._optimizer = torch.optim.Adam(params, lr=self.cfg.lr, foreach=True)
         return self._optimizer
 
     # ----------------------------------------------------------------- acting
@@ -564,6 +567,8 @@ class DQNAgent:
         self.online.load_state_dict(state["online"])
         self.target.load_state_dict(state["target"])
         self.optimizer.load_state_dict(optimizer)
+        for group in self.optimizer.param_groups:  # a checkpoint saved before foreach: same step
+            group["foreach"] = True
         self.set_lr(self.cfg.lr)  # the current config's lr wins (the trainer then follows lr_at)
         self.n_updates = int(state["n_updates"])
         self._update_credit = float(state["update_credit"])
