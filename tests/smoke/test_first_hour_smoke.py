@@ -107,12 +107,14 @@ def test_simulate_ctrl_c_gives_a_simulations_advice(tmp_path):
 
 
 def test_bench_train_makes_no_estimate_from_a_run_without_updates(tmp_path):
+    config = tmp_path / "lag0.toml"  # a reproduce TOML's [train] table over the default preset
+    config.write_text("[train]\npolicy_lag = 0\n")
     r = subprocess.run(
         [sys.executable, ROOT / "scripts" / "bench" / "bench_train.py", "--controller", "sm",
-         "--episodes", "2", "--workers", "1", "--updates", "0"],
+         "--episodes", "2", "--workers", "1", "--updates", "0", "--config", config],
         capture_output=True, text=True, cwd=tmp_path, env=_env(),
     )  # fmt: skip
     assert r.returncode == 0, r.stderr[-2000:]
-    assert "2 episodes, 1 workers, policy lag 1, 0 updates" in r.stdout
+    assert "2 episodes, 1 workers, policy lag 0, 0 updates" in r.stdout  # the file's, not 1
     assert "no 10k-episode estimate: the run made no learner update" in r.stdout
     assert "extrapolated" not in r.stdout
