@@ -299,7 +299,7 @@ class WorkerPool:
     def close(self) -> None:
         self._closing = True
         if self._pending is not None and not self._pending.taken:
-            self._terminate()  # an error in the learner left a run going: end it now
+            self._terminate_quietly()  # an error in the learner left a run going: end it now
         for conn in self._conns:
             try:
                 conn.send(("close", None))
@@ -311,7 +311,8 @@ class WorkerPool:
                 proc.terminate()
 
     def _terminate_quietly(self) -> None:
-        """Ctrl-C: end the workers now. A worker ended while it still fetches a pipe end from
+        """Ctrl-C, or an error in the learner while a run goes on (policy lag 1): end the
+        workers now. A worker ended while it still fetches a pipe end from
         this process makes multiprocessing's resource-sharer thread print a traceback (EOFError,
         ConnectionResetError) that says nothing the interrupt message does not: it is held back
         until that thread has stopped."""

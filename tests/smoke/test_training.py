@@ -134,7 +134,9 @@ def test_resume_after_interruption_continues_without_gaps_or_duplicates(
     assert resumed["episode"].tolist() == list(range(12))
     pd.testing.assert_frame_equal(resumed, uninterrupted)  # exactly the uninterrupted run
     memory = [pd.read_csv(r / "memory.csv")["episode"] for r in (tmp_path / "broken", straight)]
-    assert memory[0].tolist() == memory[1].tolist() == [6, 12]  # one RSS row per checkpoint
+    # one RSS row per checkpoint; the one at the evaluation after 6 episodes waits for its
+    # record (policy lag 1: the evaluation overlaps the round 6-8), so it is written at 8
+    assert memory[0].tolist() == memory[1].tolist() == [8, 12]
     evals = pd.read_csv(tmp_path / "broken" / "evals.csv")
     assert evals["after_episodes"].tolist() == [6, 12]
     assert (tmp_path / "broken" / "run.json").is_file()  # the original command is kept
