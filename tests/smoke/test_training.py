@@ -140,7 +140,7 @@ def test_resume_after_interruption_continues_without_gaps_or_duplicates(
     evals = pd.read_csv(tmp_path / "broken" / "evals.csv")
     assert evals["after_episodes"].tolist() == [6, 12]
     assert (tmp_path / "broken" / "run.json").is_file()  # the original command is kept
-    assert (tmp_path / "broken" / "run_resumed_at_6.json").is_file()
+    assert (tmp_path / "broken" / "run_resumed_at_8.json").is_file()  # from the checkpoint at 8
     # timing covers the whole run: the checkpointed first part plus the resumed part
     timing = json.loads((tmp_path / "broken" / "timing.json").read_text())
     whole = json.loads((straight / "timing.json").read_text())
