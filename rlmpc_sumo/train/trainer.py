@@ -15,12 +15,14 @@ Rounds never straddle an evaluation or checkpoint, so for a fixed worker count a
 deterministic, and a resumed run (CSV rows after the checkpoint are dropped and re-run)
 continues exactly where the checkpoint left it.
 
-With `policy_lag` = 1 steps 2 and 3 overlap: while the learner updates on round r, the workers
-roll out round r + 1 with the weights after round r - 1 (one round older than with lag 0),
-and an evaluation (of the weights after its episode count, as with lag 0) runs on the
-workers while the learner updates on the round after it. Which weights roll out which round
-is fixed, so the run stays deterministic for a fixed worker count; latest.pt also keeps the
-weights of the next round's rollouts, so a resumed run goes on exactly.
+That is `policy_lag` = 0. With 1 (the default) steps 2 and 3 overlap: while the learner
+updates on round r, the workers roll out round r + 1 with the weights after round r - 1 (one
+round older than with lag 0), and an evaluation (of the weights after its episode count, as
+with lag 0; the first one with the fixed actions in the same pool run) runs on the workers
+while the learner updates on the round after it; the checkpoint at that episode count waits
+for the evaluation's record. Which weights roll out which round is fixed, so the run stays
+deterministic for a fixed worker count; latest.pt also keeps the weights of the next round's
+rollouts, so a resumed run goes on exactly.
 """
 
 import copy
