@@ -559,12 +559,7 @@ class Trainer:
         self.timing["eval_s"] += time.perf_counter() - t0  # the learner's wait only
         n = self.cfg.eval_episodes
         if len(results) > n:  # the fixed actions' episodes came along (indices n, n + 1, ...)
-            self.fixed_wins = self._fixed_action_table(
-                [
-                    results[(1 + k) * n : (2 + k) * n]
-                    for k in range(len(self.cfg.eval_fixed_actions))
-                ]
-            )
+            self.fixed_wins = self._fixed_action_table(results[n:])
         self._record_evaluation(results[:n], state)
 
     def _eval_jobs(self) -> list[Job]:
@@ -622,25 +617,17 @@ class Trainer:
         wins = self._fixed_action_wins_on_file()
         if wins is not None:
             return wins
-        cfg, jobs = self.cfg, self._fixed_action_jobs()
+        jobs = self._fixed_action_jobs()
         with self._progress(len(jobs), "evaluating (fixed actions)") as bar:
-            per_action = [
-                pool.run(
-                    self.agent.get_weights(),
-                    jobs[k * cfg.eval_episodes : (k + 1) * cfg.eval_episodes],
-                    on_result=bar.update,
-                )
-                for k in range(len(cfg.eval_fixed_actions))
-            ]
-        return self._fixed_action_table(per_action)
+            results = pool.run(self.agent.get_weights(), jobs, on_result=bar.update)
+        return self._fixed_action_table(results)
 
     def _fixed_action_wins_on_file(self) -> np.ndarray | None:
         """The fixed actions' wins from an earlier process's eval_fixed_actions.csv, if any."""
         path = self.out / "eval_fixed_actions.csv"
         if not path.is_file():
             return None
-        table = pd.read_csv(path)
-        return (table[list(self.cfg.eval_fixed_actions)] == "success").any(axis=1).to_numpy()
+        return self._wins(pd.read_csv(path))
 
     def _fixed_action_jobs(self) -> list[Job]:
         """Each fixed action on every evaluation episode, action after action; the indices
@@ -652,15 +639,19 @@ class Trainer:
             for i in range(n)
         ]
 
-    def _fixed_action_table(self, per_action: list[list]) -> np.ndarray:
-        """eval_fixed_actions.csv from each fixed action's results; True where at least one
-        of them succeeds."""
-        cfg = self.cfg
-        table = pd.DataFrame({"episode": range(cfg.eval_episodes)})
-        for action, results in zip(cfg.eval_fixed_actions, per_action, strict=True):
-            table[action] = [r.outcome for r in results]
+    def _fixed_action_table(self, results: list) -> np.ndarray:
+        """eval_fixed_actions.csv from the results of `_fixed_action_jobs` (in index order:
+        action after action); True where at least one of them succeeds."""
+        cfg, n = self.cfg, self.cfg.eval_episodes
+        table = pd.DataFrame({"episode": range(n)})
+        for k, action in enumerate(cfg.eval_fixed_actions):
+            table[action] = [r.outcome for r in results[k * n : (k + 1) * n]]
         table.to_csv(self.out / "eval_fixed_actions.csv", index=False, lineterminator="\n")
-        return (table[list(cfg.eval_fixed_actions)] == "success").any(axis=1).to_numpy()
+        return self._wins(table)
+
+    def _wins(self, table: pd.DataFrame) -> np.ndarray:
+        """True for each evaluation episode some fixed action succeeds in."""
+        return (table[list(self.cfg.eval_fixed_actions)] == "success").any(axis=1).to_numpy()
 
     # --- checkpoints -----------------------------------------------------------------------
     def _checkpoint_extra(self, with_replay: bool) -> dict:
