@@ -9,7 +9,8 @@ the replacements. Workers ignore Ctrl-C from their first instruction on (they st
 SIGINT ignored, so not even their imports see it): the learner handles it (and saves what is
 finished), and a worker whose learner has gone ends without a word.
 
-`WorkerPool.start` runs the same `run` in a thread and returns at once (`PendingRun`): the
+`WorkerPool.start` runs stages (`Stage`: weights and their jobs, e.g. a training round and a
+share of an evaluation of older weights) in a thread and returns at once (`PendingRun`): the
 learner updates meanwhile (the trainer's policy lag); the pool serves one run at a time.
 """
 
@@ -45,6 +46,15 @@ class Job:
     fixed_action: str = ""  # run this fixed action (simulate's rule) instead of the agent
     diagnose: bool = False  # record Q-values for the learning diagnostics (greedy episodes)
     record_decisions: bool = False  # return one row per decision (`decision_rows`)
+
+
+@dataclass
+class Stage:
+    """Jobs that all use the same weights, within one pool run."""
+
+    weights: dict  # the agent's weights for these jobs (`DQNAgent.get_weights`)
+    jobs: list[Job]  # run in this order, each on whichever worker is free
+    on_result: Callable[[], object] | None = None  # called as each episode comes back
 
 
 class AgentPolicy:
@@ -213,66 +223,87 @@ class WorkerPool:
         each episode is fully determined by its own seed, so the assignment of jobs to
         workers does not change any result (results are returned in index order).
         `on_result()` is called as each episode comes back (a progress bar's update)."""
-        for conn in list(self._conns):  # new weights first, then one job at a time
-            self._send(conn, ("weights", weights), weights)
-        pending = list(reversed(jobs))
-        running: dict = {}  # conn -> the job it runs
-        tries: dict[int, int] = {}
-        results = []
+        return self.run_stages([Stage(weights, jobs, on_result)])[0]
+
+    def run_stages(self, stages: list[Stage]) -> list[list]:
+        """Run the stages' jobs in order, each on whichever worker is free; a worker gets a
+        stage's weights before its first job of that stage (so a worker that finishes one
+        stage goes on with the next while the others finish theirs). Returns each stage's
+        results in index order."""
+        loaded: dict[int, int] = {}  # worker slot -> the stage whose weights it holds
+        pending = [(i, job) for i, stage in enumerate(stages) for job in stage.jobs][::-1]
+        running: dict = {}  # conn -> (stage, job) it runs
+        tries: dict[tuple[int, int], int] = {}
+        results: list[list] = [[] for _ in stages]
         while pending or running:
-            for conn in list(self._conns):
+            for slot, conn in enumerate(list(self._conns)):
                 if conn not in running and pending:
-                    job = pending.pop()
-                    if self._send(conn, ("run", [job]), weights):
-                        running[conn] = job
+                    i, job = pending.pop()
+                    if self._dispatch(slot, loaded, i, stages[i].weights, job):
+                        running[self._conns[slot]] = i, job
                     else:
-                        pending.append(job)
+                        pending.append((i, job))
             for conn in mp_connection.wait(list(running)):
-                job = running.pop(conn)
+                i, job = running.pop(conn)
                 try:
                     done = self._receive(conn)
                 except WorkerDied as died:
-                    tries[job.index] = tries.get(job.index, 0) + 1
-                    if tries[job.index] >= MAX_TRIES_PER_JOB:
+                    tries[i, job.index] = tries.get((i, job.index), 0) + 1
+                    if tries[i, job.index] >= MAX_TRIES_PER_JOB:
                         raise RlmpcError(
                             f"episode {job.index} (seed {job.seed}) killed its rollout worker "
                             f"{MAX_TRIES_PER_JOB} times; the last time: {died}"
                         ) from None
-                    self._replace(conn, weights)
-                    pending.append(job)  # run it again, first
+                    slot = self._conns.index(conn)
+                    self._replace(conn)
+                    loaded.pop(slot, None)
+                    pending.append((i, job))  # run it again, first
                     continue
-                results.extend(done)
-                if on_result is not None:
+                results[i].extend(done)
+                if stages[i].on_result is not None:
                     for _ in done:
-                        on_result()
-        return sorted(results, key=lambda r: r.index)
+                        stages[i].on_result()
+        return [sorted(r, key=lambda r: r.index) for r in results]
 
-    def start(
-        self, weights, jobs: list[Job], on_result: Callable[[], object] | None = None
-    ) -> "PendingRun":
-        """`run` in a thread: returns at once; `PendingRun.result()` waits for the results.
-        The pool serves one run at a time: the previous one's results must have been taken."""
+    def _dispatch(self, slot: int, loaded: dict, stage: int, weights, job: Job) -> bool:
+        """Send `job` to the worker in `slot`, its stage's weights first where it holds
+        another stage's; False if the worker was found dead (it is replaced, nothing sent)."""
+        conn = self._conns[slot]
+        if loaded.get(slot) != stage:
+            if not self._send(conn, ("weights", weights)):
+                loaded.pop(slot, None)
+                return False
+            loaded[slot] = stage
+        if not self._send(conn, ("run", [job])):
+            loaded.pop(slot, None)
+            return False
+        return True
+
+    def start(self, stages: list[Stage]) -> "PendingRun":
+        """`run_stages` in a thread: returns at once; `PendingRun.result()` waits for the
+        results. The pool serves one run at a time: the previous one's results must have been
+        taken."""
         if self._pending is not None and not self._pending.taken:
             raise RuntimeError("WorkerPool.start: the previous run's results were not taken")
-        self._pending = PendingRun(self, weights, jobs, on_result)
+        self._pending = PendingRun(self, stages)
         return self._pending
 
-    def _send(self, conn, message, weights) -> bool:
+    def _send(self, conn, message) -> bool:
         """Send to a worker; one found dead is replaced (False: the message was not sent)."""
         try:
             conn.send(message)
             return True
         except (BrokenPipeError, ConnectionResetError, OSError):
-            self._replace(conn, weights)
+            self._replace(conn)
             return False
 
-    def _replace(self, dead_conn, weights) -> None:
+    def _replace(self, dead_conn) -> None:
+        """A fresh worker in the dead one's slot (it holds no weights yet)."""
         if self._closing:  # ended on purpose (Ctrl-C, an error in the learner): no new worker
             raise WorkerDied("the rollout workers were ended")
         slot = self._conns.index(dead_conn)
         self._procs[slot].join(timeout=5)
         self._start_worker(slot)
-        self._conns[slot].send(("weights", weights))
         self.restarts += 1
 
     def _receive(self, conn):
@@ -336,26 +367,24 @@ class WorkerPool:
 
 
 class PendingRun:
-    """A `WorkerPool.run` going on in a thread (`WorkerPool.start`). The thread mostly waits
-    on the workers' pipes, so the learner's updates in the main thread go on meanwhile."""
+    """A `WorkerPool.run_stages` going on in a thread (`WorkerPool.start`). The thread mostly
+    waits on the workers' pipes, so the learner's updates in the main thread go on meanwhile."""
 
-    def __init__(self, pool: WorkerPool, weights, jobs: list[Job], on_result=None):
+    def __init__(self, pool: WorkerPool, stages: list[Stage]):
         self.taken = False
-        self._results: list | None = None
+        self._results: list[list] | None = None
         self._error: BaseException | None = None
-        self._thread = threading.Thread(
-            target=self._work, args=(pool, weights, jobs, on_result), daemon=True
-        )
+        self._thread = threading.Thread(target=self._work, args=(pool, stages), daemon=True)
         self._thread.start()
 
-    def _work(self, pool: WorkerPool, weights, jobs: list[Job], on_result) -> None:
+    def _work(self, pool: WorkerPool, stages: list[Stage]) -> None:
         try:
-            self._results = pool.run(weights, jobs, on_result)
+            self._results = pool.run_stages(stages)
         except BaseException as exc:  # raised where the results are taken
             self._error = exc
 
-    def result(self) -> list:
-        """Wait for the run; its results in index order (or the error it raised)."""
+    def result(self) -> list[list]:
+        """Wait for the run; each stage's results in index order (or the error it raised)."""
         while self._thread.is_alive():  # in steps: a Ctrl-C meanwhile is not held back
             self._thread.join(timeout=0.1)
         self.taken = True

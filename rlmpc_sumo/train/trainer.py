@@ -17,10 +17,13 @@ continues exactly where the checkpoint left it.
 
 That is `policy_lag` = 0. With 1 (the default) steps 2 and 3 overlap: while the learner
 updates on round r, the workers roll out round r + 1 with the weights after round r - 1 (one
-round older than with lag 0), and an evaluation (of the weights after its episode count, as
-with lag 0; the first one with the fixed actions in the same pool run) runs on the workers
-while the learner updates on the round after it; the checkpoint at that episode count waits
-for the evaluation's record. Which weights roll out which round is fixed, so the run stays
+round older than with lag 0). An evaluation (of the weights after its episode count, as with
+lag 0; the first one with the fixed actions) is spread over the rounds until the next
+checkpoint: each round's pool run holds, after the round's rollouts, an equal share of its
+episodes with the evaluated weights, so the workers evaluate while the learner learns, and
+latest.pt waits for the evaluation's record (no checkpoint while one is in progress). An
+episode is fully determined by its seed and weights, so the records equal those of an
+evaluation run at once. Which weights roll out which round is fixed, so the run stays
 deterministic for a fixed worker count; latest.pt also keeps the weights of the next round's
 rollouts, so a resumed run goes on exactly.
 """
@@ -64,7 +67,7 @@ from rlmpc_sumo.record.records import CsvAppender
 from rlmpc_sumo.record.scalars import ScalarLog, episode_scalars, require_tensorboard
 from rlmpc_sumo.rollout.diagnostics import DIAGNOSTIC_COLUMNS, evaluation_diagnostics
 from rlmpc_sumo.rollout.episodes import EpisodeResult, episode_seed
-from rlmpc_sumo.rollout.workers import Job, WorkerPool
+from rlmpc_sumo.rollout.workers import Job, Stage, WorkerPool
 from rlmpc_sumo.rundir import prepare_run_dir, write_run_info
 from rlmpc_sumo.scenario.catalog import load_scenarios
 from rlmpc_sumo.train.memory import MEMORY_COLUMNS, memory_row
@@ -146,6 +149,19 @@ class TrainConfig:
 # results/reduced_s123_e1500 (fewer on the single crossing); the longest is the timeout's
 TYPICAL_DECISIONS_PER_EPISODE = 15.0
 TYPICAL_DECISION_STEPS = 6
+
+
+@dataclass
+class _Evaluation:
+    """Policy lag 1: an evaluation whose episodes ride along with the rounds after it."""
+
+    at: int  # [episodes] the training episodes the evaluated weights learned from
+    weights: dict  # those weights, for the workers
+    state: dict  # the agent's state then, for best.pt
+    jobs: list[Job]  # its episodes not yet given to the workers (greedy, then fixed actions)
+    total: int  # all its episodes
+    bar: tqdm  # its progress
+    results: list = field(default_factory=list)  # the episodes back so far
 
 
 def expected_transitions(cfg: TrainConfig, episodes: int) -> tuple[int, int]:
@@ -277,8 +293,10 @@ class Trainer:
         self._pool: WorkerPool | None = None  # the rollout workers while `run` runs
         self._rollout_weights: dict | None = None  # policy lag 1: the weights of the next
         # round's rollouts (None: the current weights)
+        self._evaluation: _Evaluation | None = None  # policy lag 1: the one in progress
         self.round_walls: list[float] = []  # [s] wall time of each training round of this
         # process (rollouts and learning; scripts/bench/bench_train.py reads it)
+        self.round_ends: list[int] = []  # [episodes] where each of those rounds ended
         self._memory_at: int | None = None  # episode count of the last memory.csv row
         if _interrupted_before_first_checkpoint(self.out):
             announce(f"{self.out} was interrupted before its first checkpoint; starting it over")
@@ -363,40 +381,42 @@ class Trainer:
             self.timing["rollout_s"] += t1 - t0
             self.timing["learn_s"] += time.perf_counter() - t1
             self.round_walls.append(time.perf_counter() - t0)
+            self.round_ends.append(end)
             self._round_scalars(end, lr, self.agent.n_updates - updates, t1, t0)
             self.next_episode = end
             self._round_done(bar, end)
 
     def _rounds_lagged(self, pool: WorkerPool, bar: tqdm) -> None:
         """policy_lag = 1: the workers roll out the next round with the weights after the round
-        before the one the learner learns meanwhile; an evaluation runs on the workers while
-        the learner learns the round after it (module docstring)."""
+        before the one the learner learns meanwhile, and after it a share of the evaluation in
+        progress (module docstring)."""
         cfg = self.cfg
         weights = self._rollout_weights or self.agent.get_weights()
         pending = self._start_round(pool, self.next_episode, weights)
         while pending is not None:
             t0 = time.perf_counter()
-            end, results = pending[0], pending[1].result()  # the round [next_episode, end)
+            end, stages = pending[0], pending[1].result()  # the round [next_episode, end)
             self.timing["rollout_s"] += time.perf_counter() - t0
+            recorded = self._evaluation_came_back(stages[1] if len(stages) > 1 else [])
             following = self.agent.get_weights()  # learned through next_episode: the weights
             # of the round after this one (one round older than the learner's, lag 1)
-            evaluation = self._start_evaluation(pool, following) if self._eval_due() else None
-            if evaluation is None:
-                pending = self._start_round(pool, end, following)
+            if self._eval_due():
+                self._begin_evaluation(following)
+            pending = self._start_round(pool, end, following)
             lr = lr_at(self.next_episode, cfg.dqn)
             self.agent.set_lr(lr)
             t1 = time.perf_counter()
             updates = self.agent.n_updates
-            for result in results:
+            for result in stages[0]:
                 self._learn(result)
             self.timing["learn_s"] += time.perf_counter() - t1
             self._round_scalars(end, lr, self.agent.n_updates - updates, t1, t0)
-            if evaluation is not None:  # the workers were evaluating: the round after, now
-                self._finish_evaluation(*evaluation)
-                pending = self._start_round(pool, end, following)
             self.round_walls.append(time.perf_counter() - t0)
+            self.round_ends.append(end)
             self.next_episode, self._rollout_weights = end, following
-            self._round_done(bar, end, save=evaluation is not None)
+            self._round_done(bar, end, save=recorded)
+        if self._evaluation is not None:  # the run ended before its share could ride along
+            self._finish_evaluation(pool)
 
     def _round_scalars(self, end: int, lr: float, updates: int, t_learn: float, t_round: float):
         """The round's learning rate and throughput (updates/s: learner updates over the time
@@ -414,12 +434,18 @@ class Trainer:
         )
 
     def _start_round(self, pool: WorkerPool, start: int, weights: dict):
-        """The rollouts of the round from episode `start` on, going on in the workers: (its
-        end, the PendingRun); None once `start` is the run's end."""
+        """The rollouts of the round from episode `start` on, then the evaluation's share that
+        rides along with it (policy lag 1), going on in the workers: (the round's end, the
+        PendingRun); None once `start` is the run's end."""
         if start >= self.cfg.episodes:
             return None
         end = self._round_end(start)
-        return end, pool.start(weights, self._round_jobs(start, end))
+        stages = [Stage(weights, self._round_jobs(start, end))]
+        share = self._evaluation_share(end)
+        if share:
+            ev = self._evaluation
+            stages.append(Stage(ev.weights, share, ev.bar.update))
+        return end, pool.start(stages)
 
     def _round_jobs(self, start: int, end: int) -> list[Job]:
         cfg = self.cfg
@@ -438,16 +464,16 @@ class Trainer:
             refresh=False,
         )
         at_checkpoint = end % cfg.checkpoint_every == 0 or end == cfg.episodes
-        if save or (at_checkpoint and not self._evaluation_follows(end)):
+        if (save or at_checkpoint) and not self._evaluation_pending(end):
             self._save_latest()
 
-    def _evaluation_follows(self, end: int) -> bool:
-        """With policy lag 1 the evaluation due after episode `end` runs during the round after
-        it, so latest.pt waits for its record (as with lag 0, where `_evaluate` writes it):
-        a resumed run then never repeats an evaluation it has logged already."""
+    def _evaluation_pending(self, end: int) -> bool:
+        """With policy lag 1 an evaluation runs during the rounds after its episode count, so
+        latest.pt waits for its record (as with lag 0, where `_evaluate` writes it): a resumed
+        run then never skips an evaluation nor repeats one it has logged already."""
         cfg = self.cfg
         due = end % cfg.eval_every == 0 and self.last_eval_at != end
-        return cfg.policy_lag == 1 and due
+        return cfg.policy_lag == 1 and (due or self._evaluation is not None)
 
     def _eval_due(self) -> bool:
         at = self.next_episode
@@ -534,33 +560,66 @@ class Trainer:
         self._record_evaluation(results)
         self._save_latest()
 
-    def _start_evaluation(self, pool: WorkerPool, weights: dict):
-        """The evaluation of `weights` (the current ones) going on in the workers: (the
-        PendingRun, its progress bar, the agent's state for best.pt); the first time, the
-        fixed actions' episodes go in the same run (`_fixed_action_jobs`)."""
-        t0 = time.perf_counter()
+    def _begin_evaluation(self, weights: dict) -> None:
+        """Policy lag 1: the evaluation of `weights` (the current ones), its episodes to ride
+        along with the next rounds (`_evaluation_share`); the first time with the fixed
+        actions' episodes (`_fixed_action_jobs`)."""
+        assert self._evaluation is None, "an evaluation ends before the next one is due"
         self._announce_evaluation()
         if self.fixed_wins is None and self.cfg.eval_fixed_actions:
             self.fixed_wins = self._fixed_action_wins_on_file()
         jobs = self._eval_jobs() + (self._fixed_action_jobs() if self.fixed_wins is None else [])
-        bar = self._progress(len(jobs), "evaluating")
-        run = pool.start(weights, jobs, on_result=bar.update)
         state = copy.deepcopy(self.agent.state_dict())  # the learner goes on meanwhile
-        self.timing["eval_s"] += time.perf_counter() - t0
-        return run, bar, state
+        bar = self._progress(len(jobs), "evaluating")
+        self._evaluation = _Evaluation(self.next_episode, weights, state, jobs, len(jobs), bar)
 
-    def _finish_evaluation(self, run, bar: tqdm, state: dict) -> None:
-        """Wait for an evaluation `_start_evaluation` started, and record it."""
-        t0 = time.perf_counter()
-        try:
-            results = run.result()
-        finally:
-            bar.close()
-        self.timing["eval_s"] += time.perf_counter() - t0  # the learner's wait only
+    def _evaluation_share(self, end: int) -> list[Job]:
+        """The evaluation's episodes to run after the round ending at `end`: its remaining ones
+        in equal shares over the rounds until the next checkpoint (or evaluation, or the run's
+        end), so that latest.pt there holds its record."""
+        ev = self._evaluation
+        if ev is None or not ev.jobs:
+            return []
+        rounds, last = 1, end
+        while not self._ends_evaluation(last):
+            last, rounds = self._round_end(last), rounds + 1
+        n = -(-len(ev.jobs) // rounds)
+        share, ev.jobs = ev.jobs[:n], ev.jobs[n:]
+        return share
+
+    def _ends_evaluation(self, end: int) -> bool:
+        """Whether the evaluation in progress must be done with the round ending at `end`."""
+        cfg = self.cfg
+        return end >= cfg.episodes or end % cfg.checkpoint_every == 0 or end % cfg.eval_every == 0
+
+    def _evaluation_came_back(self, results: list) -> bool:
+        """Keep an evaluation share's `results`; once all are back, record the evaluation (and
+        the fixed actions' table). True if it was recorded."""
+        ev = self._evaluation
+        if ev is None:
+            return False
+        ev.results.extend(results)
+        if len(ev.results) < ev.total:
+            return False
+        self._evaluation = None
+        ev.bar.close()
+        results = sorted(ev.results, key=lambda r: r.index)
         n = self.cfg.eval_episodes
         if len(results) > n:  # the fixed actions' episodes came along (indices n, n + 1, ...)
             self.fixed_wins = self._fixed_action_table(results[n:])
-        self._record_evaluation(results[:n], state)
+        self._record_evaluation(results[:n], ev.state, ev.at)
+        return True
+
+    def _finish_evaluation(self, pool: WorkerPool) -> None:
+        """The evaluation in progress when no round is left to carry its episodes: the rest
+        now, while nothing else runs; then latest.pt."""
+        ev = self._evaluation
+        t0 = time.perf_counter()
+        rest = pool.run(ev.weights, ev.jobs, on_result=ev.bar.update)
+        ev.jobs = []
+        self.timing["eval_s"] += time.perf_counter() - t0
+        self._evaluation_came_back(rest)
+        self._save_latest()
 
     def _eval_jobs(self) -> list[Job]:
         cfg = self.cfg
@@ -587,13 +646,17 @@ class Trainer:
                 file=sys.stderr,
             )
 
-    def _record_evaluation(self, results: list, state: dict | None = None) -> None:
-        """evals.csv's row of an evaluation after next_episode episodes, and best.pt (the
-        agent's `state` when given, else the current one) when it is the best so far."""
+    def _record_evaluation(
+        self, results: list, state: dict | None = None, at: int | None = None
+    ) -> None:
+        """evals.csv's row of an evaluation after `at` (default: next_episode) episodes, and
+        best.pt (the agent's `state` when given, else the current one) when it is the best
+        so far."""
+        at = self.next_episode if at is None else at
         summary = outcome_summary(pd.Series([r.outcome for r in results]))
         best = summary["success_rate"] > self.best_success
         row = {
-            "after_episodes": self.next_episode,
+            "after_episodes": at,
             **{k: summary[k] for k in EVAL_COLUMNS[1:8]},
             "mean_reward": float(np.mean([r.episode_row["reward"] for r in results])),
             "best": int(best),
@@ -601,14 +664,12 @@ class Trainer:
         }
         self.eval_csv.append([row])
         skip = ("after_episodes", "n_episodes", "best", "success_rate_lo", "success_rate_hi")
-        self.scalars.add(
-            self.next_episode, {f"eval/{k}": v for k, v in row.items() if k not in skip}
-        )
+        self.scalars.add(at, {f"eval/{k}": v for k, v in row.items() if k not in skip})
         self.scalars.flush()
-        self.last_eval_at = self.next_episode
+        self.last_eval_at = at
         if best:
             self.best_success = summary["success_rate"]
-            extra = self._checkpoint_extra(with_replay=False)
+            extra = self._checkpoint_extra(with_replay=False) | {"next_episode": at}
             self.agent.save(self.ckpt_dir / "best.pt", extra, state)
 
     def _fixed_action_wins(self, pool: WorkerPool) -> np.ndarray:

@@ -7,11 +7,23 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
+from rlmpc_sumo.agent.dqn import DQNAgent
 from rlmpc_sumo.agent.network import QNetConfig
 from rlmpc_sumo.errors import ConfigError
-from rlmpc_sumo.train.trainer import TrainConfig, Trainer, chosen_dqn, chosen_env, train
+from rlmpc_sumo.rollout.episodes import episode_seed
+from rlmpc_sumo.rollout.workers import Job, Stage, WorkerPool
+from rlmpc_sumo.train.trainer import (
+    TrainConfig,
+    Trainer,
+    chosen_dqn,
+    chosen_env,
+    resolved,
+    train,
+)
 
 REFERENCE = Path(__file__).resolve().parents[1] / "data" / "lag0_reference"
+# the spread run's CSVs as lag 1 wrote them with each evaluation run at once (at 8a259e5)
+SPREAD_REFERENCE = REFERENCE.parent / "lag1_reference"
 CSVS = ("train_episodes.csv", "evals.csv", "eval_fixed_actions.csv")
 
 
@@ -36,8 +48,28 @@ def reference_config(**changes) -> TrainConfig:
     return replace(cfg, **changes)
 
 
+def spread_config() -> TrainConfig:
+    """Lag 1 with rounds of 2 episodes and a checkpoint every 8: the evaluation after 16
+    episodes rides along with the rounds 18-19, 20-21 and 22-23 (its 3 greedy and 3 fixed-action
+    episodes, 2 after each round); the last one (after 24) runs at the end."""
+    return reference_config(
+        policy_lag=1, episodes=24, episodes_per_worker=1, eval_every=16, checkpoint_every=8
+    )
+
+
 def _csvs(run: Path) -> dict[str, bytes]:
     return {name: (run / name).read_bytes() for name in CSVS}
+
+
+def assert_same_csvs(run: Path, reference: Path) -> None:
+    """Every column equal; the float ones (losses, Q, rewards) to 1e-5: a reference recorded
+    on one CPU, and another one's BLAS kernels may round a matrix product apart."""
+    for name in CSVS:
+        got, want = (pd.read_csv(r / name) for r in (run, reference))
+        assert list(got.columns) == list(want.columns) and len(got) == len(want) > 0
+        floats = [c for c in want.columns if want[c].dtype == float]
+        pd.testing.assert_frame_equal(got.drop(columns=floats), want.drop(columns=floats))
+        pd.testing.assert_frame_equal(got[floats], want[floats], rtol=1e-5, atol=1e-6)
 
 
 @pytest.fixture(scope="module")
@@ -50,15 +82,8 @@ def lagged(tmp_path_factory) -> Path:
 
 @pytest.mark.xdist_group("policy_lag")
 def test_lag_0_writes_the_csvs_of_the_loop_before_the_lag(tmp_path):
-    """Every column equal; the float ones (losses, Q, rewards) to 1e-5: the reference was
-    recorded on one CPU, and another one's BLAS kernels may round a matrix product apart."""
     train(reference_config(), tmp_path / "run", show_progress=False)
-    for name in CSVS:
-        got, want = (pd.read_csv(run / name) for run in (tmp_path / "run", REFERENCE))
-        assert list(got.columns) == list(want.columns) and len(got) == len(want) > 0
-        floats = [c for c in want.columns if want[c].dtype == float]
-        pd.testing.assert_frame_equal(got.drop(columns=floats), want.drop(columns=floats))
-        pd.testing.assert_frame_equal(got[floats], want[floats], rtol=1e-5, atol=1e-6)
+    assert_same_csvs(tmp_path / "run", REFERENCE)
 
 
 @pytest.mark.xdist_group("policy_lag")
@@ -122,3 +147,72 @@ def test_lag_1_runs_the_fixed_actions_beside_the_greedy_evaluation(tmp_path):
     assert tables[1]["episode"].tolist() == [0, 1, 2, 3]
     pd.testing.assert_frame_equal(tables[0], tables[1])
     assert (tables[1]["take_way"] != tables[1]["give_way"]).any()  # the columns are not swapped
+
+
+@pytest.fixture(scope="module")
+def spread(tmp_path_factory):
+    """The spread run, uninterrupted, and the stages of each of its pool runs (the number of
+    jobs in each)."""
+    out = tmp_path_factory.mktemp("spread") / "run"
+    runs = []
+    real_start = WorkerPool.start
+
+    def start(pool, stages):
+        runs.append([len(stage.jobs) for stage in stages])
+        return real_start(pool, stages)
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(WorkerPool, "start", start)
+        train(spread_config(), out, show_progress=False)
+    return out, runs
+
+
+@pytest.mark.xdist_group("policy_lag")
+def test_lag_1_spreads_an_evaluation_over_the_rounds_and_writes_the_same_records(spread):
+    """The evaluation after 16 episodes rides along with the next three rounds in equal shares
+    (the learner learns meanwhile), and every record equals the one written when it ran at
+    once, occupying the workers (tests/data/lag1_reference)."""
+    out, runs = spread
+    assert runs[:8] == [[2]] * 8  # rounds 0-1 ... 14-15, nothing else
+    assert runs[8] == [2]  # round 16-17 starts before the evaluation after 16 is due
+    assert runs[9:] == [[2, 2], [2, 2], [2, 2]]  # rounds 18-19, 20-21, 22-23 + its shares
+    assert_same_csvs(out, SPREAD_REFERENCE)
+    assert pd.read_csv(out / "evals.csv")["after_episodes"].tolist() == [16, 24]
+    # no checkpoint while the evaluation was in progress: at 8 and once it was recorded
+    assert pd.read_csv(out / "memory.csv")["episode"].tolist() == [8, 24]
+
+
+@pytest.mark.xdist_group("policy_lag")
+def test_lag_1_stopped_during_a_spread_evaluation_resumes_exactly(tmp_path, monkeypatch, spread):
+    """Stopped while the workers run the evaluation's shares (its record not yet written):
+    the run resumes from the checkpoint before it, evaluates again and ends as uninterrupted."""
+    real_learn = Trainer._learn
+
+    def crash_at_20(self, result):
+        if result.index == 20:
+            raise KeyboardInterrupt
+        real_learn(self, result)
+
+    monkeypatch.setattr(Trainer, "_learn", crash_at_20)
+    with pytest.raises(KeyboardInterrupt):
+        train(spread_config(), tmp_path / "broken", show_progress=False)
+    assert not (tmp_path / "broken" / "evals.csv").exists()  # its record was not written
+    monkeypatch.setattr(Trainer, "_learn", real_learn)
+    train(spread_config(), tmp_path / "broken", resume=True, show_progress=False)
+    assert (tmp_path / "broken" / "run_resumed_at_8.json").is_file()
+    assert _csvs(tmp_path / "broken") == _csvs(spread[0])
+
+
+def test_a_pool_run_gives_each_stage_its_own_weights():
+    """Two stages with different weights (the same episode indices in both): each stage's
+    results equal a run of its jobs alone with its weights."""
+    cfg = resolved(reference_config())
+    weights = [DQNAgent(cfg.dqn, cfg.net, seed=s).get_weights() for s in (0, 1)]
+    jobs = [Job(i, episode_seed(5, i), 0.0, "dqn_greedy", 5, diagnose=True) for i in range(2)]
+    with WorkerPool(2, cfg.env, cfg.dqn, cfg.net) as pool:
+        both = pool.start([Stage(w, jobs) for w in weights]).result()
+        alone = [pool.run(w, jobs) for w in weights]
+    for staged, single in zip(both, alone, strict=True):
+        assert [r.index for r in staged] == [0, 1]
+        assert [r.diagnostics for r in staged] == [r.diagnostics for r in single]
+    assert both[0][0].diagnostics != both[1][0].diagnostics  # the weights were not the same
