@@ -243,6 +243,8 @@ class WorkerPool:
                         running[self._conns[slot]] = i, job
                     else:
                         pending.append((i, job))
+            if not running:  # every send found its worker dead (replaced): send again
+                continue
             for conn in mp_connection.wait(list(running)):
                 i, job = running.pop(conn)
                 try:

@@ -20,10 +20,11 @@ updates on round r, the workers roll out round r + 1 with the weights after roun
 round older than with lag 0). An evaluation (of the weights after its episode count, as with
 lag 0; the first one with the fixed actions) is spread over the rounds until the next
 checkpoint: each round's pool run holds, after the round's rollouts, an equal share of its
-episodes with the evaluated weights, so the workers evaluate while the learner learns, and
-latest.pt waits for the evaluation's record (no checkpoint while one is in progress). An
-episode is fully determined by its seed and weights, so the records equal those of an
-evaluation run at once. Which weights roll out which round is fixed, so the run stays
+episodes with the evaluated weights, so the workers evaluate while the learner learns. It is
+recorded just before that checkpoint; no latest.pt is written while it is in progress (the
+one at its episode count, before it begins, is resumed by evaluating again). An episode is
+fully determined by its seed and weights, so the records equal those of an evaluation run at
+once. Which weights roll out which round is fixed, so the run stays
 deterministic for a fixed worker count; latest.pt also keeps the weights of the next round's
 rollouts, so a resumed run goes on exactly.
 """
@@ -397,10 +398,13 @@ class Trainer:
             t0 = time.perf_counter()
             end, stages = pending[0], pending[1].result()  # the round [next_episode, end)
             self.timing["rollout_s"] += time.perf_counter() - t0
-            recorded = self._evaluation_came_back(stages[1] if len(stages) > 1 else [])
+            if self._evaluation is not None:
+                self._evaluation.results.extend(stages[1] if len(stages) > 1 else [])
             following = self.agent.get_weights()  # learned through next_episode: the weights
             # of the round after this one (one round older than the learner's, lag 1)
+            recorded = False
             if self._eval_due():
+                recorded = self._record_if_complete()  # the one before, if still unrecorded
                 self._begin_evaluation(following)
             pending = self._start_round(pool, end, following)
             lr = lr_at(self.next_episode, cfg.dqn)
@@ -414,6 +418,7 @@ class Trainer:
             self.round_walls.append(time.perf_counter() - t0)
             self.round_ends.append(end)
             self.next_episode, self._rollout_weights = end, following
+            recorded = self._record_if_complete() or recorded  # just before its checkpoint
             self._round_done(bar, end, save=recorded)
         if self._evaluation is not None:  # the run ended before its share could ride along
             self._finish_evaluation(pool)
@@ -464,16 +469,11 @@ class Trainer:
             refresh=False,
         )
         at_checkpoint = end % cfg.checkpoint_every == 0 or end == cfg.episodes
-        if (save or at_checkpoint) and not self._evaluation_pending(end):
+        # policy lag 1: none while an evaluation is in progress (a run resumed from it would
+        # skip that evaluation); one at its episode count, before it begins, is resumed by
+        # evaluating again
+        if (save or at_checkpoint) and self._evaluation is None:
             self._save_latest()
-
-    def _evaluation_pending(self, end: int) -> bool:
-        """With policy lag 1 an evaluation runs during the rounds after its episode count, so
-        latest.pt waits for its record (as with lag 0, where `_evaluate` writes it): a resumed
-        run then never skips an evaluation nor repeats one it has logged already."""
-        cfg = self.cfg
-        due = end % cfg.eval_every == 0 and self.last_eval_at != end
-        return cfg.policy_lag == 1 and (due or self._evaluation is not None)
 
     def _eval_due(self) -> bool:
         at = self.next_episode
@@ -592,14 +592,11 @@ class Trainer:
         cfg = self.cfg
         return end >= cfg.episodes or end % cfg.checkpoint_every == 0 or end % cfg.eval_every == 0
 
-    def _evaluation_came_back(self, results: list) -> bool:
-        """Keep an evaluation share's `results`; once all are back, record the evaluation (and
-        the fixed actions' table). True if it was recorded."""
+    def _record_if_complete(self) -> bool:
+        """Once all the evaluation's episodes are back, record it (and the fixed actions'
+        table). True if it was recorded."""
         ev = self._evaluation
-        if ev is None:
-            return False
-        ev.results.extend(results)
-        if len(ev.results) < ev.total:
+        if ev is None or len(ev.results) < ev.total:
             return False
         self._evaluation = None
         ev.bar.close()
@@ -615,10 +612,10 @@ class Trainer:
         now, while nothing else runs; then latest.pt."""
         ev = self._evaluation
         t0 = time.perf_counter()
-        rest = pool.run(ev.weights, ev.jobs, on_result=ev.bar.update)
+        ev.results += pool.run(ev.weights, ev.jobs, on_result=ev.bar.update)
         ev.jobs = []
         self.timing["eval_s"] += time.perf_counter() - t0
-        self._evaluation_came_back(rest)
+        self._record_if_complete()
         self._save_latest()
 
     def _eval_jobs(self) -> list[Job]:

@@ -107,9 +107,9 @@ def test_lag_1_is_deterministic_and_learns_from_other_rollouts(tmp_path, lagged)
 
 @pytest.mark.xdist_group("policy_lag")
 def test_lag_1_interrupted_and_resumed_equals_the_uninterrupted_run(tmp_path, monkeypatch, lagged):
-    """Interrupted while the evaluation after 8 episodes runs on the workers and the learner
-    learns episodes 8-11: latest.pt is from episode 4 (the checkpoint at 8 waits for that
-    evaluation's record, so a resumed run never logs an evaluation twice)."""
+    """Interrupted while the learner learns episodes 8-11 and the workers roll out 12-15 with
+    the evaluation after 8 episodes: the run resumes from latest.pt at 8, written before that
+    evaluation began, and evaluates again."""
     real_learn = Trainer._learn
 
     def crash_at_10(self, result):
@@ -121,10 +121,10 @@ def test_lag_1_interrupted_and_resumed_equals_the_uninterrupted_run(tmp_path, mo
     with pytest.raises(KeyboardInterrupt):
         train(reference_config(policy_lag=1), tmp_path / "broken", show_progress=False)
     assert len(pd.read_csv(tmp_path / "broken" / "train_episodes.csv")) == 10
+    assert not (tmp_path / "broken" / "evals.csv").exists()  # its record was not written
     monkeypatch.setattr(Trainer, "_learn", real_learn)
     train(reference_config(policy_lag=1), tmp_path / "broken", resume=True, show_progress=False)
-    assert (tmp_path / "broken" / "run_resumed_at_4.json").is_file()
-    assert not (tmp_path / "broken" / "run_resumed_at_8.json").exists()
+    assert (tmp_path / "broken" / "run_resumed_at_8.json").is_file()
     assert _csvs(tmp_path / "broken") == _csvs(lagged)
 
 
@@ -178,14 +178,14 @@ def test_lag_1_spreads_an_evaluation_over_the_rounds_and_writes_the_same_records
     assert runs[9:] == [[2, 2], [2, 2], [2, 2]]  # rounds 18-19, 20-21, 22-23 + its shares
     assert_same_csvs(out, SPREAD_REFERENCE)
     assert pd.read_csv(out / "evals.csv")["after_episodes"].tolist() == [16, 24]
-    # no checkpoint while the evaluation was in progress: at 8 and once it was recorded
-    assert pd.read_csv(out / "memory.csv")["episode"].tolist() == [8, 24]
+    # a checkpoint at 16 before the evaluation began, none while it was in progress
+    assert pd.read_csv(out / "memory.csv")["episode"].tolist() == [8, 16, 24]
 
 
 @pytest.mark.xdist_group("policy_lag")
 def test_lag_1_stopped_during_a_spread_evaluation_resumes_exactly(tmp_path, monkeypatch, spread):
     """Stopped while the workers run the evaluation's shares (its record not yet written):
-    the run resumes from the checkpoint before it, evaluates again and ends as uninterrupted."""
+    the run resumes from the checkpoint at 16, evaluates again and ends as uninterrupted."""
     real_learn = Trainer._learn
 
     def crash_at_20(self, result):
@@ -199,7 +199,7 @@ def test_lag_1_stopped_during_a_spread_evaluation_resumes_exactly(tmp_path, monk
     assert not (tmp_path / "broken" / "evals.csv").exists()  # its record was not written
     monkeypatch.setattr(Trainer, "_learn", real_learn)
     train(spread_config(), tmp_path / "broken", resume=True, show_progress=False)
-    assert (tmp_path / "broken" / "run_resumed_at_8.json").is_file()
+    assert (tmp_path / "broken" / "run_resumed_at_16.json").is_file()
     assert _csvs(tmp_path / "broken") == _csvs(spread[0])
 
 
