@@ -18,13 +18,12 @@ continues exactly where the checkpoint left it.
 That is `policy_lag` = 0. With 1 (the default) steps 2 and 3 overlap: while the learner
 updates on round r, the workers roll out round r + 1 with the weights after round r - 1 (one
 round older than with lag 0). An evaluation (of the weights after its episode count, as with
-lag 0; the first one with the fixed actions) is spread over the rounds until the next
-checkpoint: each round's pool run holds, after the round's rollouts, an equal share of its
-episodes with the evaluated weights, so the workers evaluate while the learner learns. It is
-recorded just before that checkpoint; no latest.pt is written while it is in progress (the
-one at its episode count, before it begins, is resumed by evaluating again). An episode is
-fully determined by its seed and weights, so the records equal those of an evaluation run at
-once. Which weights roll out which round is fixed, so the run stays
+lag 0; the first one with the fixed actions) rides along with the rounds until the next
+one is due (train/riding_evaluation.py): each round's pool run holds, after the round's
+rollouts, an equal share of its episodes with the evaluated weights, so the workers evaluate
+while the learner learns; latest.pt keeps its progress. An episode is fully determined by
+its seed and weights, so the records equal those of an evaluation run at once. Which weights
+roll out which round is fixed, so the run stays
 deterministic for a fixed worker count; latest.pt also keeps the weights of the next round's
 rollouts, so a resumed run goes on exactly.
 """
@@ -73,6 +72,7 @@ from rlmpc_sumo.rundir import prepare_run_dir, write_run_info
 from rlmpc_sumo.scenario.catalog import load_scenarios
 from rlmpc_sumo.train.memory import MEMORY_COLUMNS, memory_row
 from rlmpc_sumo.train.metrics import outcome_summary
+from rlmpc_sumo.train.riding_evaluation import RidingEvaluation
 
 TRAIN_COLUMNS = [
     "episode",
@@ -150,19 +150,6 @@ class TrainConfig:
 # results/reduced_s123_e1500 (fewer on the single crossing); the longest is the timeout's
 TYPICAL_DECISIONS_PER_EPISODE = 15.0
 TYPICAL_DECISION_STEPS = 6
-
-
-@dataclass
-class _Evaluation:
-    """Policy lag 1: an evaluation whose episodes ride along with the rounds after it."""
-
-    at: int  # [episodes] the training episodes the evaluated weights learned from
-    weights: dict  # those weights, for the workers
-    state: dict  # the agent's state then, for best.pt
-    jobs: list[Job]  # its episodes not yet given to the workers (greedy, then fixed actions)
-    total: int  # all its episodes
-    bar: tqdm  # its progress
-    results: list = field(default_factory=list)  # the episodes back so far
 
 
 def expected_transitions(cfg: TrainConfig, episodes: int) -> tuple[int, int]:
@@ -294,7 +281,7 @@ class Trainer:
         self._pool: WorkerPool | None = None  # the rollout workers while `run` runs
         self._rollout_weights: dict | None = None  # policy lag 1: the weights of the next
         # round's rollouts (None: the current weights)
-        self._evaluation: _Evaluation | None = None  # policy lag 1: the one in progress
+        self._evaluation: RidingEvaluation | None = None  # policy lag 1: the one going on
         self.round_walls: list[float] = []  # [s] wall time of each training round of this
         # process (rollouts and learning; scripts/bench/bench_train.py reads it)
         self.round_ends: list[int] = []  # [episodes] where each of those rounds ended
@@ -398,8 +385,8 @@ class Trainer:
             t0 = time.perf_counter()
             end, stages = pending[0], pending[1].result()  # the round [next_episode, end)
             self.timing["rollout_s"] += time.perf_counter() - t0
-            if self._evaluation is not None:
-                self._evaluation.results.extend(stages[1] if len(stages) > 1 else [])
+            if len(stages) > 1:  # the evaluation's share that rode along
+                self._evaluation.came_back(stages[1])
             following = self.agent.get_weights()  # learned through next_episode: the weights
             # of the round after this one (one round older than the learner's, lag 1)
             recorded = False
@@ -420,7 +407,7 @@ class Trainer:
             self.next_episode, self._rollout_weights = end, following
             recorded = self._record_if_complete() or recorded  # just before its checkpoint
             self._round_done(bar, end, save=recorded)
-        if self._evaluation is not None:  # the run ended before its share could ride along
+        if self._evaluation is not None:  # due at the last round: no round left to ride on
             self._finish_evaluation(pool)
 
     def _round_scalars(self, end: int, lr: float, updates: int, t_learn: float, t_round: float):
@@ -446,11 +433,27 @@ class Trainer:
             return None
         end = self._round_end(start)
         stages = [Stage(weights, self._round_jobs(start, end))]
-        share = self._evaluation_share(end)
-        if share:
-            ev = self._evaluation
-            stages.append(Stage(ev.weights, share, ev.bar.update))
+        ev = self._evaluation
+        if ev is not None and ev.jobs:
+            share = ev.take_share(self._rounds_until_evaluation_ends(end))
+            stages.append(Stage(ev.weights, share, self._evaluation_bar().update))
         return end, pool.start(stages)
+
+    def _evaluation_bar(self) -> tqdm:
+        """The riding evaluation's progress bar, made when its first share goes out."""
+        ev = self._evaluation
+        if ev.bar is None:
+            ev.bar = self._progress(ev.total, "evaluating")
+            ev.bar.update(len(ev.results))
+        return ev.bar
+
+    def _rounds_until_evaluation_ends(self, end: int) -> int:
+        """The rounds from the one ending at `end` on through the one the evaluation going on
+        must end with: at the next evaluation's episode count, or the run's end."""
+        cfg, rounds = self.cfg, 1
+        while end < cfg.episodes and end % cfg.eval_every != 0:
+            end, rounds = self._round_end(end), rounds + 1
+        return rounds
 
     def _round_jobs(self, start: int, end: int) -> list[Job]:
         cfg = self.cfg
@@ -469,10 +472,7 @@ class Trainer:
             refresh=False,
         )
         at_checkpoint = end % cfg.checkpoint_every == 0 or end == cfg.episodes
-        # policy lag 1: none while an evaluation is in progress (a run resumed from it would
-        # skip that evaluation); one at its episode count, before it begins, is resumed by
-        # evaluating again
-        if (save or at_checkpoint) and self._evaluation is None:
+        if save or at_checkpoint:
             self._save_latest()
 
     def _eval_due(self) -> bool:
@@ -562,44 +562,28 @@ class Trainer:
 
     def _begin_evaluation(self, weights: dict) -> None:
         """Policy lag 1: the evaluation of `weights` (the current ones), its episodes to ride
-        along with the next rounds (`_evaluation_share`); the first time with the fixed
-        actions' episodes (`_fixed_action_jobs`)."""
+        along with the next rounds; the first time with the fixed actions' episodes."""
         assert self._evaluation is None, "an evaluation ends before the next one is due"
         self._announce_evaluation()
         if self.fixed_wins is None and self.cfg.eval_fixed_actions:
             self.fixed_wins = self._fixed_action_wins_on_file()
-        jobs = self._eval_jobs() + (self._fixed_action_jobs() if self.fixed_wins is None else [])
+        jobs = self._riding_jobs(with_fixed=self.fixed_wins is None)
         state = copy.deepcopy(self.agent.state_dict())  # the learner goes on meanwhile
-        bar = self._progress(len(jobs), "evaluating")
-        self._evaluation = _Evaluation(self.next_episode, weights, state, jobs, len(jobs), bar)
+        self._evaluation = RidingEvaluation(self.next_episode, weights, state, jobs, len(jobs))
 
-    def _evaluation_share(self, end: int) -> list[Job]:
-        """The evaluation's episodes to run after the round ending at `end`: its remaining ones
-        in equal shares over the rounds until the next checkpoint (or evaluation, or the run's
-        end), so that latest.pt there holds its record."""
-        ev = self._evaluation
-        if ev is None or not ev.jobs:
-            return []
-        rounds, last = 1, end
-        while not self._ends_evaluation(last):
-            last, rounds = self._round_end(last), rounds + 1
-        n = -(-len(ev.jobs) // rounds)
-        share, ev.jobs = ev.jobs[:n], ev.jobs[n:]
-        return share
-
-    def _ends_evaluation(self, end: int) -> bool:
-        """Whether the evaluation in progress must be done with the round ending at `end`."""
-        cfg = self.cfg
-        return end >= cfg.episodes or end % cfg.checkpoint_every == 0 or end % cfg.eval_every == 0
+    def _riding_jobs(self, with_fixed: bool) -> list[Job]:
+        """A riding evaluation's episodes: the greedy ones, then the fixed actions' if asked."""
+        return self._eval_jobs() + (self._fixed_action_jobs() if with_fixed else [])
 
     def _record_if_complete(self) -> bool:
-        """Once all the evaluation's episodes are back, record it (and the fixed actions'
-        table). True if it was recorded."""
+        """Once all the riding evaluation's episodes are back, record it (and the fixed
+        actions' table). True if it was recorded."""
         ev = self._evaluation
-        if ev is None or len(ev.results) < ev.total:
+        if ev is None or not ev.complete:
             return False
         self._evaluation = None
-        ev.bar.close()
+        if ev.bar is not None:
+            ev.bar.close()
         results = sorted(ev.results, key=lambda r: r.index)
         n = self.cfg.eval_episodes
         if len(results) > n:  # the fixed actions' episodes came along (indices n, n + 1, ...)
@@ -608,11 +592,11 @@ class Trainer:
         return True
 
     def _finish_evaluation(self, pool: WorkerPool) -> None:
-        """The evaluation in progress when no round is left to carry its episodes: the rest
-        now, while nothing else runs; then latest.pt."""
+        """The riding evaluation's episodes when no round is left to carry them: the rest now,
+        while nothing else runs; then latest.pt."""
         ev = self._evaluation
         t0 = time.perf_counter()
-        ev.results += pool.run(ev.weights, ev.jobs, on_result=ev.bar.update)
+        ev.came_back(pool.run(ev.weights, ev.jobs, on_result=self._evaluation_bar().update))
         ev.jobs = []
         self.timing["eval_s"] += time.perf_counter() - t0
         self._record_if_complete()
@@ -722,6 +706,8 @@ class Trainer:
         if with_replay:
             if self._rollout_weights is not None:  # policy lag 1: the next round's weights
                 extra["rollout_weights"] = self._rollout_weights
+            if self._evaluation is not None:  # policy lag 1: the riding one's progress
+                extra["evaluation"] = self._evaluation.state_dict()
             extra["replay"] = self.replay.state_dict()
             extra["sample_rng"] = json.dumps(self.sample_rng.bit_generator.state)
             extra["recent"] = list(self.recent)
@@ -771,6 +757,11 @@ class Trainer:
         self.best_success = float(extra["best_success"])
         self.recent.extend(extra["recent"])
         self._rollout_weights = extra.get("rollout_weights")
+        if "evaluation" in extra:  # a riding evaluation was going on
+            saved = extra["evaluation"]
+            with_fixed = saved["total"] > self.cfg.eval_episodes
+            jobs = self._riding_jobs(with_fixed)
+            self._evaluation = RidingEvaluation.from_state_dict(saved, jobs)
         self.timing.update(extra.get("timing", {}))  # older checkpoints: from this resumption
         _truncate_csv(self.out / "train_episodes.csv", "episode", self.next_episode - 1)
         _truncate_csv(self.out / "evals.csv", "after_episodes", self.last_eval_at)

@@ -7,7 +7,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from rlmpc_sumo.agent.dqn import DQNAgent
+from rlmpc_sumo.agent.dqn import DQNAgent, read_checkpoint
 from rlmpc_sumo.agent.network import QNetConfig
 from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.rollout.episodes import episode_seed
@@ -49,11 +49,12 @@ def reference_config(**changes) -> TrainConfig:
 
 
 def spread_config() -> TrainConfig:
-    """Lag 1 with rounds of 2 episodes and a checkpoint every 8: the evaluation after 16
+    """Lag 1 with rounds of 2 episodes and a checkpoint every 4: the evaluation after 16
     episodes rides along with the rounds 18-19, 20-21 and 22-23 (its 3 greedy and 3 fixed-action
-    episodes, 2 after each round); the last one (after 24) runs at the end."""
+    episodes, 2 after each round; the checkpoint at 20 keeps its progress); the last one (after
+    24) runs at the end."""
     return reference_config(
-        policy_lag=1, episodes=24, episodes_per_worker=1, eval_every=16, checkpoint_every=8
+        policy_lag=1, episodes=24, episodes_per_worker=1, eval_every=16, checkpoint_every=4
     )
 
 
@@ -178,28 +179,32 @@ def test_lag_1_spreads_an_evaluation_over_the_rounds_and_writes_the_same_records
     assert runs[9:] == [[2, 2], [2, 2], [2, 2]]  # rounds 18-19, 20-21, 22-23 + its shares
     assert_same_csvs(out, SPREAD_REFERENCE)
     assert pd.read_csv(out / "evals.csv")["after_episodes"].tolist() == [16, 24]
-    # a checkpoint at 16 before the evaluation began, none while it was in progress
-    assert pd.read_csv(out / "memory.csv")["episode"].tolist() == [8, 16, 24]
+    # the checkpoints go on while the evaluation rides along (at 20)
+    assert pd.read_csv(out / "memory.csv")["episode"].tolist() == [4, 8, 12, 16, 20, 24]
 
 
 @pytest.mark.xdist_group("policy_lag")
 def test_lag_1_stopped_during_a_spread_evaluation_resumes_exactly(tmp_path, monkeypatch, spread):
-    """Stopped while the workers run the evaluation's shares (its record not yet written):
-    the run resumes from the checkpoint at 16, evaluates again and ends as uninterrupted."""
+    """Stopped while the evaluation after 16 rides along (its record not yet written): the
+    checkpoint at 20 holds its progress (2 episodes back, 4 to run, the 2 given with the round
+    20-21 among them), and the resumed run ends as the uninterrupted one."""
     real_learn = Trainer._learn
 
-    def crash_at_20(self, result):
-        if result.index == 20:
+    def crash_at_22(self, result):
+        if result.index == 22:
             raise KeyboardInterrupt
         real_learn(self, result)
 
-    monkeypatch.setattr(Trainer, "_learn", crash_at_20)
+    monkeypatch.setattr(Trainer, "_learn", crash_at_22)
     with pytest.raises(KeyboardInterrupt):
         train(spread_config(), tmp_path / "broken", show_progress=False)
     assert not (tmp_path / "broken" / "evals.csv").exists()  # its record was not written
+    latest = tmp_path / "broken" / "checkpoints" / "latest.pt"
+    saved = read_checkpoint(latest)["extra"]["evaluation"]  # as a resumed run loads it
+    assert saved["at"] == 16 and len(saved["results"]) == 2 and len(saved["remaining"]) == 4
     monkeypatch.setattr(Trainer, "_learn", real_learn)
     train(spread_config(), tmp_path / "broken", resume=True, show_progress=False)
-    assert (tmp_path / "broken" / "run_resumed_at_16.json").is_file()
+    assert (tmp_path / "broken" / "run_resumed_at_20.json").is_file()
     assert _csvs(tmp_path / "broken") == _csvs(spread[0])
 
 
