@@ -291,8 +291,9 @@ def train(ctx, config_file, preset, sets, out, resume, **options) -> None:
     base = saved if saved is not None and preset is None else train_config(preset or DEFAULT_PRESET)
     given = options_given(ctx, options, TRAIN_OPTIONS)
     cfg, _ = resolve(base, config_file, given, sets)
-    if saved is not None:  # only the episodes and the output settings may change
-        same = replace(cfg, episodes=saved.episodes, tensorboard=saved.tensorboard)
+    if saved is not None:  # only the episodes and settings that change no result may change
+        kept = ("episodes", "tensorboard", "worker_niceness")
+        same = replace(cfg, **{name: getattr(saved, name) for name in kept})
         _refuse_changes_on_resume(saved, resolved(same), out)
     run(cfg, out, resume=resume)
     files = [
@@ -323,14 +324,14 @@ TRAIN_OPTIONS = {
 
 def _refuse_changes_on_resume(saved, wanted, out: Path) -> None:
     """--resume continues a run as configured: only --episodes (and --tensorboard, an output
-    setting) may change."""
+    setting, and worker_niceness, a process priority) may change."""
     from rlmpc_sumo.config import differences, to_dict
 
     changed = differences(to_dict(saved), to_dict(wanted))
     if changed:
         raise click.UsageError(
             f"--resume continues {out} with its saved settings, and only --episodes may "
-            f"change (and --tensorboard); these options would change it: "
+            f"change (and --tensorboard, --set worker_niceness); these options would change it: "
             f"{'; '.join(changed)}. Drop them, or train into a new --out folder."
         )
 

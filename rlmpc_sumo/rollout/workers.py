@@ -9,8 +9,7 @@ the replacements. Workers ignore Ctrl-C from their first instruction on (they st
 SIGINT ignored, so not even their imports see it): the learner handles it (and saves what is
 finished), and a worker whose learner has gone ends without a word.
 
-`WorkerPool.start` runs stages (`Stage`: weights and their jobs, e.g. a training round and a
-share of an evaluation of older weights) in a thread and returns at once (`PendingRun`): the
+`WorkerPool.start` runs the same `run` in a thread and returns at once (`PendingRun`): the
 learner updates meanwhile (the trainer's policy lag); the pool serves one run at a time.
 """
 
@@ -46,15 +45,6 @@ class Job:
     fixed_action: str = ""  # run this fixed action (simulate's rule) instead of the agent
     diagnose: bool = False  # record Q-values for the learning diagnostics (greedy episodes)
     record_decisions: bool = False  # return one row per decision (`decision_rows`)
-
-
-@dataclass
-class Stage:
-    """Jobs that all use the same weights, within one pool run."""
-
-    weights: dict  # the agent's weights for these jobs (`DQNAgent.get_weights`)
-    jobs: list[Job]  # run in this order, each on whichever worker is free
-    on_result: Callable[[], object] | None = None  # called as each episode comes back
 
 
 class AgentPolicy:
@@ -130,9 +120,11 @@ def sigint_ignored_by_children():
         signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
 
 
-def _worker_main(conn, env_cfg, dqn_cfg, net_cfg) -> None:
+def _worker_main(conn, env_cfg, dqn_cfg, net_cfg, niceness: int = 0) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the learner's to handle
     torch.set_num_threads(1)
+    if niceness:
+        os.nice(niceness)
     from rlmpc_sumo.agent.dqn import DQNAgent
     from rlmpc_sumo.env.intersection_env import IntersectionEnv
 
@@ -174,11 +166,13 @@ class WorkerDied(RlmpcError):
 
 
 class WorkerPool:
-    """N worker processes; `run(weights, jobs)` spreads jobs and returns results in order."""
+    """N worker processes; `run(weights, jobs)` spreads jobs and returns results in order.
+    `niceness`: added to each worker's niceness (`os.nice`), so that a learner working beside
+    them (the trainer's policy lag 1) keeps its core; it changes no result."""
 
-    def __init__(self, n_workers: int, env_cfg, dqn_cfg, net_cfg):
+    def __init__(self, n_workers: int, env_cfg, dqn_cfg, net_cfg, niceness: int = 0):
         self._ctx = mp.get_context("spawn")  # no inherited libsumo or torch thread state
-        self._args = (env_cfg, dqn_cfg, net_cfg)
+        self._args = (env_cfg, dqn_cfg, net_cfg, niceness)
         self._conns, self._procs = [], []
         self.restarts = 0  # workers replaced after dying
         self._closing = False  # set when the workers are being ended: none is replaced then
@@ -223,89 +217,68 @@ class WorkerPool:
         each episode is fully determined by its own seed, so the assignment of jobs to
         workers does not change any result (results are returned in index order).
         `on_result()` is called as each episode comes back (a progress bar's update)."""
-        return self.run_stages([Stage(weights, jobs, on_result)])[0]
-
-    def run_stages(self, stages: list[Stage]) -> list[list]:
-        """Run the stages' jobs in order, each on whichever worker is free; a worker gets a
-        stage's weights before its first job of that stage (so a worker that finishes one
-        stage goes on with the next while the others finish theirs). Returns each stage's
-        results in index order."""
-        loaded: dict[int, int] = {}  # worker slot -> the stage whose weights it holds
-        pending = [(i, job) for i, stage in enumerate(stages) for job in stage.jobs][::-1]
-        running: dict = {}  # conn -> (stage, job) it runs
-        tries: dict[tuple[int, int], int] = {}
-        results: list[list] = [[] for _ in stages]
+        for conn in list(self._conns):  # new weights first, then one job at a time
+            self._send(conn, ("weights", weights), weights)
+        pending = list(reversed(jobs))
+        running: dict = {}  # conn -> the job it runs
+        tries: dict[int, int] = {}
+        results = []
         while pending or running:
-            for slot, conn in enumerate(list(self._conns)):
+            for conn in list(self._conns):
                 if conn not in running and pending:
-                    i, job = pending.pop()
-                    if self._dispatch(slot, loaded, i, stages[i].weights, job):
-                        running[self._conns[slot]] = i, job
+                    job = pending.pop()
+                    if self._send(conn, ("run", [job]), weights):
+                        running[conn] = job
                     else:
-                        pending.append((i, job))
+                        pending.append(job)
             if not running:  # every send found its worker dead (replaced): send again
                 continue
             for conn in mp_connection.wait(list(running)):
-                i, job = running.pop(conn)
+                job = running.pop(conn)
                 try:
                     done = self._receive(conn)
                 except WorkerDied as died:
-                    tries[i, job.index] = tries.get((i, job.index), 0) + 1
-                    if tries[i, job.index] >= MAX_TRIES_PER_JOB:
+                    tries[job.index] = tries.get(job.index, 0) + 1
+                    if tries[job.index] >= MAX_TRIES_PER_JOB:
                         raise RlmpcError(
                             f"episode {job.index} (seed {job.seed}) killed its rollout worker "
                             f"{MAX_TRIES_PER_JOB} times; the last time: {died}"
                         ) from None
-                    slot = self._conns.index(conn)
-                    self._replace(conn)
-                    loaded.pop(slot, None)
-                    pending.append((i, job))  # run it again, first
+                    self._replace(conn, weights)
+                    pending.append(job)  # run it again, first
                     continue
-                results[i].extend(done)
-                if stages[i].on_result is not None:
+                results.extend(done)
+                if on_result is not None:
                     for _ in done:
-                        stages[i].on_result()
-        return [sorted(r, key=lambda r: r.index) for r in results]
+                        on_result()
+        return sorted(results, key=lambda r: r.index)
 
-    def _dispatch(self, slot: int, loaded: dict, stage: int, weights, job: Job) -> bool:
-        """Send `job` to the worker in `slot`, its stage's weights first where it holds
-        another stage's; False if the worker was found dead (it is replaced, nothing sent)."""
-        conn = self._conns[slot]
-        if loaded.get(slot) != stage:
-            if not self._send(conn, ("weights", weights)):
-                loaded.pop(slot, None)
-                return False
-            loaded[slot] = stage
-        if not self._send(conn, ("run", [job])):
-            loaded.pop(slot, None)
-            return False
-        return True
-
-    def start(self, stages: list[Stage]) -> "PendingRun":
-        """`run_stages` in a thread: returns at once; `PendingRun.result()` waits for the
-        results. The pool serves one run at a time: the previous one's results must have been
-        taken."""
+    def start(
+        self, weights, jobs: list[Job], on_result: Callable[[], object] | None = None
+    ) -> "PendingRun":
+        """`run` in a thread: returns at once; `PendingRun.result()` waits for the results.
+        The pool serves one run at a time: the previous one's results must have been taken."""
         if self._pending is not None and not self._pending.taken:
             raise RuntimeError("WorkerPool.start: the previous run's results were not taken")
-        self._pending = PendingRun(self, stages)
+        self._pending = PendingRun(self, weights, jobs, on_result)
         return self._pending
 
-    def _send(self, conn, message) -> bool:
+    def _send(self, conn, message, weights) -> bool:
         """Send to a worker; one found dead is replaced (False: the message was not sent)."""
         try:
             conn.send(message)
             return True
         except (BrokenPipeError, ConnectionResetError, OSError):
-            self._replace(conn)
+            self._replace(conn, weights)
             return False
 
-    def _replace(self, dead_conn) -> None:
-        """A fresh worker in the dead one's slot (it holds no weights yet)."""
+    def _replace(self, dead_conn, weights) -> None:
         if self._closing:  # ended on purpose (Ctrl-C, an error in the learner): no new worker
             raise WorkerDied("the rollout workers were ended")
         slot = self._conns.index(dead_conn)
         self._procs[slot].join(timeout=5)
         self._start_worker(slot)
+        self._conns[slot].send(("weights", weights))
         self.restarts += 1
 
     def _receive(self, conn):
@@ -369,24 +342,26 @@ class WorkerPool:
 
 
 class PendingRun:
-    """A `WorkerPool.run_stages` going on in a thread (`WorkerPool.start`). The thread mostly
-    waits on the workers' pipes, so the learner's updates in the main thread go on meanwhile."""
+    """A `WorkerPool.run` going on in a thread (`WorkerPool.start`). The thread mostly waits
+    on the workers' pipes, so the learner's updates in the main thread go on meanwhile."""
 
-    def __init__(self, pool: WorkerPool, stages: list[Stage]):
+    def __init__(self, pool: WorkerPool, weights, jobs: list[Job], on_result=None):
         self.taken = False
-        self._results: list[list] | None = None
+        self._results: list | None = None
         self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._work, args=(pool, stages), daemon=True)
+        self._thread = threading.Thread(
+            target=self._work, args=(pool, weights, jobs, on_result), daemon=True
+        )
         self._thread.start()
 
-    def _work(self, pool: WorkerPool, stages: list[Stage]) -> None:
+    def _work(self, pool: WorkerPool, weights, jobs: list[Job], on_result) -> None:
         try:
-            self._results = pool.run_stages(stages)
+            self._results = pool.run(weights, jobs, on_result)
         except BaseException as exc:  # raised where the results are taken
             self._error = exc
 
-    def result(self) -> list[list]:
-        """Wait for the run; each stage's results in index order (or the error it raised)."""
+    def result(self) -> list:
+        """Wait for the run; its results in index order (or the error it raised)."""
         while self._thread.is_alive():  # in steps: a Ctrl-C meanwhile is not held back
             self._thread.join(timeout=0.1)
         self.taken = True

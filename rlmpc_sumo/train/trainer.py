@@ -17,13 +17,10 @@ continues exactly where the checkpoint left it.
 
 That is `policy_lag` = 0. With 1 (the default) steps 2 and 3 overlap: while the learner
 updates on round r, the workers roll out round r + 1 with the weights after round r - 1 (one
-round older than with lag 0). An evaluation (of the weights after its episode count, as with
-lag 0; the first one with the fixed actions) rides along with the rounds until the next
-one is due (train/riding_evaluation.py): each round's pool run holds, after the round's
-rollouts, an equal share of its episodes with the evaluated weights, so the workers evaluate
-while the learner learns; latest.pt keeps its progress. An episode is fully determined by
-its seed and weights, so the records equal those of an evaluation run at once. Which weights
-roll out which round is fixed, so the run stays
+round older than with lag 0), and an evaluation (of the weights after its episode count, as
+with lag 0; the first one with the fixed actions in the same pool run) runs on the workers
+while the learner updates on the round after it; the checkpoint at that episode count waits
+for the evaluation's record. Which weights roll out which round is fixed, so the run stays
 deterministic for a fixed worker count; latest.pt also keeps the weights of the next round's
 rollouts, so a resumed run goes on exactly.
 """
@@ -67,12 +64,11 @@ from rlmpc_sumo.record.records import CsvAppender
 from rlmpc_sumo.record.scalars import ScalarLog, episode_scalars, require_tensorboard
 from rlmpc_sumo.rollout.diagnostics import DIAGNOSTIC_COLUMNS, evaluation_diagnostics
 from rlmpc_sumo.rollout.episodes import EpisodeResult, episode_seed
-from rlmpc_sumo.rollout.workers import Job, Stage, WorkerPool
+from rlmpc_sumo.rollout.workers import Job, WorkerPool
 from rlmpc_sumo.rundir import prepare_run_dir, write_run_info
 from rlmpc_sumo.scenario.catalog import load_scenarios
 from rlmpc_sumo.train.memory import MEMORY_COLUMNS, memory_row
 from rlmpc_sumo.train.metrics import outcome_summary
-from rlmpc_sumo.train.riding_evaluation import RidingEvaluation
 
 TRAIN_COLUMNS = [
     "episode",
@@ -121,6 +117,10 @@ class TrainConfig:
     # round older than the learner's, so that the rollouts (and evaluations) overlap its
     # updates (module docstring; faster on a quiet 2-core machine, docs/results.md); 0: with
     # the weights after the round before, while the learner waits (the loop before issue 33)
+    worker_niceness: int = 19  # added to the rollout workers' niceness (os.nice), so that
+    # with policy lag 1 the learner, the run's critical path, keeps its core (0.91x the wall
+    # time of workers as nice as the learner on a quiet 2-core machine, docs/results.md); it
+    # changes no result, so a resumed run may set another one
     eval_fixed_actions: tuple[str, ...] = ACTION_NAMES  # fixed actions run once on the
     # evaluation episodes for the hindsight diagnostics (a follow of an absent car gives way)
     tensorboard: bool = False  # also write TensorBoard scalars into the run folder (the
@@ -135,6 +135,7 @@ class TrainConfig:
     LEGACY_VALUES: ClassVar[dict] = {
         "safety": SafetyConfig(),
         "policy_lag": 0,  # every run saved before the lag existed (protocol_v3 and earlier)
+        "worker_niceness": 0,  # every run saved before it existed (its workers ran not niced)
     }
 
     def n_workers(self) -> int:
@@ -217,6 +218,11 @@ def _check(cfg: TrainConfig) -> None:
         raise ConfigError(f"workers must be >= 0, got {cfg.workers}")
     if cfg.policy_lag not in (0, 1):
         raise ConfigError(f"policy_lag must be 0 or 1 (rounds), got {cfg.policy_lag}")
+    if not 0 <= cfg.worker_niceness <= 19:
+        raise ConfigError(
+            f"worker_niceness must be 0 (as the learner) to 19 (the lowest priority), got "
+            f"{cfg.worker_niceness}"
+        )
     unknown = sorted(set(cfg.eval_fixed_actions) - set(ACTION_NAMES))
     if unknown:
         raise ConfigError(
@@ -281,10 +287,8 @@ class Trainer:
         self._pool: WorkerPool | None = None  # the rollout workers while `run` runs
         self._rollout_weights: dict | None = None  # policy lag 1: the weights of the next
         # round's rollouts (None: the current weights)
-        self._evaluation: RidingEvaluation | None = None  # policy lag 1: the one going on
         self.round_walls: list[float] = []  # [s] wall time of each training round of this
         # process (rollouts and learning; scripts/bench/bench_train.py reads it)
-        self.round_ends: list[int] = []  # [episodes] where each of those rounds ended
         self._memory_at: int | None = None  # episode count of the last memory.csv row
         if _interrupted_before_first_checkpoint(self.out):
             announce(f"{self.out} was interrupted before its first checkpoint; starting it over")
@@ -341,7 +345,8 @@ class Trainer:
     def _rounds(self, bar: tqdm) -> None:
         """The rounds until cfg.episodes, the evaluations among them and the last one."""
         cfg = self.cfg
-        with WorkerPool(cfg.n_workers(), cfg.env, cfg.dqn, cfg.net) as pool:
+        args = (cfg.n_workers(), cfg.env, cfg.dqn, cfg.net, cfg.worker_niceness)
+        with WorkerPool(*args) as pool:
             self._pool = pool
             if cfg.policy_lag == 0:
                 self._rounds_in_turn(pool, bar)
@@ -369,46 +374,40 @@ class Trainer:
             self.timing["rollout_s"] += t1 - t0
             self.timing["learn_s"] += time.perf_counter() - t1
             self.round_walls.append(time.perf_counter() - t0)
-            self.round_ends.append(end)
             self._round_scalars(end, lr, self.agent.n_updates - updates, t1, t0)
             self.next_episode = end
             self._round_done(bar, end)
 
     def _rounds_lagged(self, pool: WorkerPool, bar: tqdm) -> None:
         """policy_lag = 1: the workers roll out the next round with the weights after the round
-        before the one the learner learns meanwhile, and after it a share of the evaluation in
-        progress (module docstring)."""
+        before the one the learner learns meanwhile; an evaluation runs on the workers while
+        the learner learns the round after it (module docstring)."""
         cfg = self.cfg
         weights = self._rollout_weights or self.agent.get_weights()
         pending = self._start_round(pool, self.next_episode, weights)
         while pending is not None:
             t0 = time.perf_counter()
-            end, stages = pending[0], pending[1].result()  # the round [next_episode, end)
+            end, results = pending[0], pending[1].result()  # the round [next_episode, end)
             self.timing["rollout_s"] += time.perf_counter() - t0
-            if len(stages) > 1:  # the evaluation's share that rode along
-                self._evaluation.came_back(stages[1])
             following = self.agent.get_weights()  # learned through next_episode: the weights
             # of the round after this one (one round older than the learner's, lag 1)
-            recorded = False
-            if self._eval_due():
-                recorded = self._record_if_complete()  # the one before, if still unrecorded
-                self._begin_evaluation(following)
-            pending = self._start_round(pool, end, following)
+            evaluation = self._start_evaluation(pool, following) if self._eval_due() else None
+            if evaluation is None:
+                pending = self._start_round(pool, end, following)
             lr = lr_at(self.next_episode, cfg.dqn)
             self.agent.set_lr(lr)
             t1 = time.perf_counter()
             updates = self.agent.n_updates
-            for result in stages[0]:
+            for result in results:
                 self._learn(result)
             self.timing["learn_s"] += time.perf_counter() - t1
             self._round_scalars(end, lr, self.agent.n_updates - updates, t1, t0)
+            if evaluation is not None:  # the workers were evaluating: the round after, now
+                self._finish_evaluation(*evaluation)
+                pending = self._start_round(pool, end, following)
             self.round_walls.append(time.perf_counter() - t0)
-            self.round_ends.append(end)
             self.next_episode, self._rollout_weights = end, following
-            recorded = self._record_if_complete() or recorded  # just before its checkpoint
-            self._round_done(bar, end, save=recorded)
-        if self._evaluation is not None:  # due at the last round: no round left to ride on
-            self._finish_evaluation(pool)
+            self._round_done(bar, end, save=evaluation is not None)
 
     def _round_scalars(self, end: int, lr: float, updates: int, t_learn: float, t_round: float):
         """The round's learning rate and throughput (updates/s: learner updates over the time
@@ -426,34 +425,12 @@ class Trainer:
         )
 
     def _start_round(self, pool: WorkerPool, start: int, weights: dict):
-        """The rollouts of the round from episode `start` on, then the evaluation's share that
-        rides along with it (policy lag 1), going on in the workers: (the round's end, the
-        PendingRun); None once `start` is the run's end."""
+        """The rollouts of the round from episode `start` on, going on in the workers: (its
+        end, the PendingRun); None once `start` is the run's end."""
         if start >= self.cfg.episodes:
             return None
         end = self._round_end(start)
-        stages = [Stage(weights, self._round_jobs(start, end))]
-        ev = self._evaluation
-        if ev is not None and ev.jobs:
-            share = ev.take_share(self._rounds_until_evaluation_ends(end))
-            stages.append(Stage(ev.weights, share, self._evaluation_bar().update))
-        return end, pool.start(stages)
-
-    def _evaluation_bar(self) -> tqdm:
-        """The riding evaluation's progress bar, made when its first share goes out."""
-        ev = self._evaluation
-        if ev.bar is None:
-            ev.bar = self._progress(ev.total, "evaluating")
-            ev.bar.update(len(ev.results))
-        return ev.bar
-
-    def _rounds_until_evaluation_ends(self, end: int) -> int:
-        """The rounds from the one ending at `end` on through the one the evaluation going on
-        must end with: at the next evaluation's episode count, or the run's end."""
-        cfg, rounds = self.cfg, 1
-        while end < cfg.episodes and end % cfg.eval_every != 0:
-            end, rounds = self._round_end(end), rounds + 1
-        return rounds
+        return end, pool.start(weights, self._round_jobs(start, end))
 
     def _round_jobs(self, start: int, end: int) -> list[Job]:
         cfg = self.cfg
@@ -472,8 +449,16 @@ class Trainer:
             refresh=False,
         )
         at_checkpoint = end % cfg.checkpoint_every == 0 or end == cfg.episodes
-        if save or at_checkpoint:
+        if save or (at_checkpoint and not self._evaluation_follows(end)):
             self._save_latest()
+
+    def _evaluation_follows(self, end: int) -> bool:
+        """With policy lag 1 the evaluation due after episode `end` runs during the round after
+        it, so latest.pt waits for its record (as with lag 0, where `_evaluate` writes it):
+        a resumed run then never repeats an evaluation it has logged already."""
+        cfg = self.cfg
+        due = end % cfg.eval_every == 0 and self.last_eval_at != end
+        return cfg.policy_lag == 1 and due
 
     def _eval_due(self) -> bool:
         at = self.next_episode
@@ -560,47 +545,33 @@ class Trainer:
         self._record_evaluation(results)
         self._save_latest()
 
-    def _begin_evaluation(self, weights: dict) -> None:
-        """Policy lag 1: the evaluation of `weights` (the current ones), its episodes to ride
-        along with the next rounds; the first time with the fixed actions' episodes."""
-        assert self._evaluation is None, "an evaluation ends before the next one is due"
+    def _start_evaluation(self, pool: WorkerPool, weights: dict):
+        """The evaluation of `weights` (the current ones) going on in the workers: (the
+        PendingRun, its progress bar, the agent's state for best.pt); the first time, the
+        fixed actions' episodes go in the same run (`_fixed_action_jobs`)."""
+        t0 = time.perf_counter()
         self._announce_evaluation()
         if self.fixed_wins is None and self.cfg.eval_fixed_actions:
             self.fixed_wins = self._fixed_action_wins_on_file()
-        jobs = self._riding_jobs(with_fixed=self.fixed_wins is None)
+        jobs = self._eval_jobs() + (self._fixed_action_jobs() if self.fixed_wins is None else [])
+        bar = self._progress(len(jobs), "evaluating")
+        run = pool.start(weights, jobs, on_result=bar.update)
         state = copy.deepcopy(self.agent.state_dict())  # the learner goes on meanwhile
-        self._evaluation = RidingEvaluation(self.next_episode, weights, state, jobs, len(jobs))
+        self.timing["eval_s"] += time.perf_counter() - t0
+        return run, bar, state
 
-    def _riding_jobs(self, with_fixed: bool) -> list[Job]:
-        """A riding evaluation's episodes: the greedy ones, then the fixed actions' if asked."""
-        return self._eval_jobs() + (self._fixed_action_jobs() if with_fixed else [])
-
-    def _record_if_complete(self) -> bool:
-        """Once all the riding evaluation's episodes are back, record it (and the fixed
-        actions' table). True if it was recorded."""
-        ev = self._evaluation
-        if ev is None or not ev.complete:
-            return False
-        self._evaluation = None
-        if ev.bar is not None:
-            ev.bar.close()
-        results = sorted(ev.results, key=lambda r: r.index)
+    def _finish_evaluation(self, run, bar: tqdm, state: dict) -> None:
+        """Wait for an evaluation `_start_evaluation` started, and record it."""
+        t0 = time.perf_counter()
+        try:
+            results = run.result()
+        finally:
+            bar.close()
+        self.timing["eval_s"] += time.perf_counter() - t0  # the learner's wait only
         n = self.cfg.eval_episodes
         if len(results) > n:  # the fixed actions' episodes came along (indices n, n + 1, ...)
             self.fixed_wins = self._fixed_action_table(results[n:])
-        self._record_evaluation(results[:n], ev.state, ev.at)
-        return True
-
-    def _finish_evaluation(self, pool: WorkerPool) -> None:
-        """The riding evaluation's episodes when no round is left to carry them: the rest now,
-        while nothing else runs; then latest.pt."""
-        ev = self._evaluation
-        t0 = time.perf_counter()
-        ev.came_back(pool.run(ev.weights, ev.jobs, on_result=self._evaluation_bar().update))
-        ev.jobs = []
-        self.timing["eval_s"] += time.perf_counter() - t0
-        self._record_if_complete()
-        self._save_latest()
+        self._record_evaluation(results[:n], state)
 
     def _eval_jobs(self) -> list[Job]:
         cfg = self.cfg
@@ -627,17 +598,13 @@ class Trainer:
                 file=sys.stderr,
             )
 
-    def _record_evaluation(
-        self, results: list, state: dict | None = None, at: int | None = None
-    ) -> None:
-        """evals.csv's row of an evaluation after `at` (default: next_episode) episodes, and
-        best.pt (the agent's `state` when given, else the current one) when it is the best
-        so far."""
-        at = self.next_episode if at is None else at
+    def _record_evaluation(self, results: list, state: dict | None = None) -> None:
+        """evals.csv's row of an evaluation after next_episode episodes, and best.pt (the
+        agent's `state` when given, else the current one) when it is the best so far."""
         summary = outcome_summary(pd.Series([r.outcome for r in results]))
         best = summary["success_rate"] > self.best_success
         row = {
-            "after_episodes": at,
+            "after_episodes": self.next_episode,
             **{k: summary[k] for k in EVAL_COLUMNS[1:8]},
             "mean_reward": float(np.mean([r.episode_row["reward"] for r in results])),
             "best": int(best),
@@ -645,12 +612,14 @@ class Trainer:
         }
         self.eval_csv.append([row])
         skip = ("after_episodes", "n_episodes", "best", "success_rate_lo", "success_rate_hi")
-        self.scalars.add(at, {f"eval/{k}": v for k, v in row.items() if k not in skip})
+        self.scalars.add(
+            self.next_episode, {f"eval/{k}": v for k, v in row.items() if k not in skip}
+        )
         self.scalars.flush()
-        self.last_eval_at = at
+        self.last_eval_at = self.next_episode
         if best:
             self.best_success = summary["success_rate"]
-            extra = self._checkpoint_extra(with_replay=False) | {"next_episode": at}
+            extra = self._checkpoint_extra(with_replay=False)
             self.agent.save(self.ckpt_dir / "best.pt", extra, state)
 
     def _fixed_action_wins(self, pool: WorkerPool) -> np.ndarray:
@@ -706,8 +675,6 @@ class Trainer:
         if with_replay:
             if self._rollout_weights is not None:  # policy lag 1: the next round's weights
                 extra["rollout_weights"] = self._rollout_weights
-            if self._evaluation is not None:  # policy lag 1: the riding one's progress
-                extra["evaluation"] = self._evaluation.state_dict()
             extra["replay"] = self.replay.state_dict()
             extra["sample_rng"] = json.dumps(self.sample_rng.bit_generator.state)
             extra["recent"] = list(self.recent)
@@ -743,12 +710,13 @@ class Trainer:
             )
         extra = self.agent.load(path)
         saved = from_dict(TrainConfig, extra["train_config"], f"{path} train_config")
-        free = {"episodes": 0, "tensorboard": False}  # what a resumption may change
+        # what a resumption may change: none of them changes a result
+        free = {"episodes": 0, "tensorboard": False, "worker_niceness": 0}
         if to_dict(saved) | free != to_dict(self.cfg) | free:
             raise CheckpointError(
                 f"checkpoint {path}: the run's configuration differs from "
                 "the one given; resume with the same options (only "
-                "--episodes and --tensorboard may change)"
+                "--episodes, --tensorboard and worker_niceness may change)"
             )
         self.replay.load_state_dict(extra["replay"])
         self.sample_rng.bit_generator.state = json.loads(extra["sample_rng"])
@@ -757,11 +725,6 @@ class Trainer:
         self.best_success = float(extra["best_success"])
         self.recent.extend(extra["recent"])
         self._rollout_weights = extra.get("rollout_weights")
-        if "evaluation" in extra:  # a riding evaluation was going on
-            saved = extra["evaluation"]
-            with_fixed = saved["total"] > self.cfg.eval_episodes
-            jobs = self._riding_jobs(with_fixed)
-            self._evaluation = RidingEvaluation.from_state_dict(saved, jobs)
         self.timing.update(extra.get("timing", {}))  # older checkpoints: from this resumption
         _truncate_csv(self.out / "train_episodes.csv", "episode", self.next_episode - 1)
         _truncate_csv(self.out / "evals.csv", "after_episodes", self.last_eval_at)

@@ -4,6 +4,7 @@ real training run with evaluations at the protocol's ratio, extrapolated to the 
 
     python scripts/bench/bench_train.py                       # learner + a 200-episode MPC run
     python scripts/bench/bench_train.py --episodes 300 --workers 1 2 3 --policy-lag 0 1
+    python scripts/bench/bench_train.py --episodes 400 --worker-niceness 0 19
     python scripts/bench/bench_train.py --updates 400 --episodes 0   # the learner only
     python scripts/bench/bench_train.py --config results/configs/protocol_v3_lag1.toml
 
@@ -18,15 +19,11 @@ replay draw plus one update, as in the trainer. Medians and p99 of the wall time
 thread's CPU time (what the update costs without the other processes on the machine).
 
 Run: the default preset on the single crossing (`--controller`), learning from 2,000 stored
-transitions on, evaluations every episodes/2 with 0.6 x that many greedy episodes and a
-checkpoint every episodes/10 (the protocol: 300 every 500, a checkpoint every 100), no fixed
-actions. The trainer's timing.json splits the wall time; per-round wall times give the medians
-and p99. Extrapolation: the second half's rounds (learning all along; with policy lag 1 the
-first evaluation rides along with them, as each of the protocol's does over the 100 episodes
-after it) per training episode x 10,000, plus the evaluations that run alone per episode x
-their number in the protocol: with lag 0 all (20 x 300 + 6 x 300 fixed-action episodes, which
-cost about as much as a greedy one), with lag 1 the last one and the fixed actions (counted
-as if alone: they ride along with the first evaluation, 7x its greedy episodes).
+transitions on, evaluations every episodes/2 with 0.6 x that many greedy episodes (the
+protocol: 300 every 500), no fixed actions. The trainer's timing.json splits the wall time;
+per-round wall times give the medians and p99. Extrapolation: the training part per episode
+x 10,000, plus the evaluation part per evaluation episode x (20 x 300 + 6 x 300 fixed-action
+episodes, which cost about as much as a greedy one).
 """
 
 import argparse
@@ -49,9 +46,6 @@ from rlmpc_sumo.train.trainer import TrainConfig, resolved, train, train_config
 LEARNING_STARTS = 2000  # [transitions] learning from ~130 episodes on
 PROTOCOL_EPISODES = 10_000  # training episodes of a protocol run
 PROTOCOL_EVAL_EPISODES = 20 * 300 + 6 * 300  # 20 evaluations of 300 + six fixed actions once
-# policy lag 1: the episodes that run alone (the last evaluation) or with the learner waiting
-# for them (the fixed actions, riding along with the first one)
-PROTOCOL_ALONE_EVAL_EPISODES = {0: PROTOCOL_EVAL_EPISODES, 1: 300 + 6 * 300}
 
 
 def _ms(values: list[float]) -> str:
@@ -133,10 +127,13 @@ def report_learner(updates: int, threads: int, base: TrainConfig) -> None:
         print(f"  ensemble / one network ({kind}, medians): {ratio:.2f}x")
 
 
-def run_config(args, episodes: int, workers: int, lag: int) -> TrainConfig:
+def run_config(args, episodes: int, workers: int, lag: int, niceness: int | None) -> TrainConfig:
     cfg = base_config(args.config)
     every = max(episodes // 2, 1)
-    extra = {"policy_lag": lag} if "policy_lag" in TrainConfig.__dataclass_fields__ else {}
+    fields = TrainConfig.__dataclass_fields__  # the code before a setting existed lacks it
+    extra = {"policy_lag": lag} if "policy_lag" in fields else {}
+    if niceness is not None:
+        extra["worker_niceness"] = niceness
     return replace(
         cfg,
         episodes=episodes,
@@ -144,7 +141,7 @@ def run_config(args, episodes: int, workers: int, lag: int) -> TrainConfig:
         workers=workers,
         eval_every=every,
         eval_episodes=max(round(0.6 * every), 1),
-        checkpoint_every=max(every // 5, 1),
+        checkpoint_every=every,
         eval_fixed_actions=(),
         env=replace(cfg.env, scenario=args.scenario, controller=args.controller),
         dqn=replace(cfg.dqn, learning_starts=LEARNING_STARTS),
@@ -152,28 +149,30 @@ def run_config(args, episodes: int, workers: int, lag: int) -> TrainConfig:
     )
 
 
-def bench_run(args, workers: int, lag: int) -> None:
-    cfg = run_config(args, args.episodes, workers, lag)
+def bench_run(args, workers: int, lag: int, niceness: int | None) -> None:
+    cfg = run_config(args, args.episodes, workers, lag, niceness)
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         trainer = train(cfg, Path(tmp) / "run", show_progress=False, short_run_options=None)
         wall = time.perf_counter() - t0
         timing = json.loads((Path(tmp) / "run" / "timing.json").read_text())
     rounds = getattr(trainer, "round_walls", [])
-    ends = getattr(trainer, "round_ends", None)  # None: code before the spread evaluations
-    alone = 2 * cfg.eval_episodes if lag == 0 or ends is None else cfg.eval_episodes
-    per_eval = timing["eval_s"] / alone
+    n_eval = 2 * cfg.eval_episodes
+    train_s = timing["wall_s"] - timing["eval_s"]
+    per_episode = train_s / timing["episodes"]
+    per_eval = timing["eval_s"] / n_eval
+    hours = (PROTOCOL_EPISODES * per_episode + PROTOCOL_EVAL_EPISODES * per_eval) / 3600
     busy = timing["rollout_s"] + timing["learn_s"]
     print(
         f"run: {cfg.env.controller} ego, {args.scenario}, {cfg.episodes} episodes, "
-        f"{cfg.n_workers()} workers, policy lag {lag}, {timing['updates']:,} updates, "
-        f"{2 * cfg.eval_episodes} evaluation episodes; wall {wall:.1f} s"
+        f"{cfg.n_workers()} workers, policy lag {lag}, worker niceness "
+        f"{getattr(cfg, 'worker_niceness', 0)}, {timing['updates']:,} updates, "
+        f"{n_eval} evaluation episodes; wall {wall:.1f} s"
     )
     print(
-        f"  rounds {timing['wall_s'] - timing['eval_s']:.1f} s: waiting for the workers "
+        f"  training {train_s:.1f} s ({1e3 * per_episode:.0f} ms/episode): rollout wait "
         f"{100 * timing['rollout_s'] / busy:.0f} %, learning {100 * timing['learn_s'] / busy:.0f} %"
-        f" of it; evaluations alone {timing['eval_s']:.1f} s ({alone} episodes, "
-        f"{1e3 * per_eval:.0f} ms each)"
+        f" of it; evaluations {timing['eval_s']:.1f} s ({1e3 * per_eval:.0f} ms/episode)"
     )
     if rounds:
         print(f"  training round (the learner's wall per round): {_ms(rounds)}")
@@ -185,18 +184,9 @@ def bench_run(args, workers: int, lag: int) -> None:
         )
         return
     print(f"  learner: {1e3 * timing['learn_s'] / timing['updates']:.2f} ms per update (mean)")
-    if ends is None:  # the estimate of the code before: every round, every evaluation alone
-        per_episode = (timing["wall_s"] - timing["eval_s"]) / timing["episodes"]
-        evaluations = PROTOCOL_EVAL_EPISODES
-    else:
-        second = [w for w, end in zip(rounds, ends, strict=True) if end > cfg.eval_every]
-        per_episode = sum(second) / (cfg.episodes - cfg.eval_every)
-        evaluations = PROTOCOL_ALONE_EVAL_EPISODES[lag]
-        print(f"  second half's rounds: {1e3 * per_episode:.0f} ms per training episode")
-    hours = (PROTOCOL_EPISODES * per_episode + evaluations * per_eval) / 3600
     print(
-        f"  extrapolated: {PROTOCOL_EPISODES:,} episodes with the protocol's 20 evaluations "
-        f"and the fixed actions = {hours:.2f} h ({60 * hours:.0f} min)"
+        f"  extrapolated: {PROTOCOL_EPISODES:,} episodes + {PROTOCOL_EVAL_EPISODES:,} "
+        f"evaluation episodes = {hours:.2f} h ({60 * hours:.0f} min)"
     )
 
 
@@ -209,6 +199,9 @@ def main() -> None:
     ap.add_argument("--scenario", default="single")
     ap.add_argument("--workers", type=int, nargs="+", default=[2], help="rollout processes")
     ap.add_argument("--policy-lag", type=int, nargs="+", default=[None], help="default: config's")
+    ap.add_argument(
+        "--worker-niceness", type=int, nargs="+", default=[None], help="default: config's"
+    )
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--config", type=Path, help="a reproduce TOML: its [train] table is used")
     args = ap.parse_args()
@@ -218,8 +211,9 @@ def main() -> None:
         report_learner(args.updates, args.threads, base)
     if args.episodes > 0:
         default_lag = getattr(base, "policy_lag", 0)
-        for workers, lag in itertools.product(args.workers, args.policy_lag):
-            bench_run(args, workers, default_lag if lag is None else lag)
+        runs = itertools.product(args.workers, args.policy_lag, args.worker_niceness)
+        for workers, lag, niceness in runs:
+            bench_run(args, workers, default_lag if lag is None else lag, niceness)
 
 
 if __name__ == "__main__":

@@ -115,6 +115,7 @@ def test_bench_train_makes_no_estimate_from_a_run_without_updates(tmp_path):
         capture_output=True, text=True, cwd=tmp_path, env=_env(),
     )  # fmt: skip
     assert r.returncode == 0, r.stderr[-2000:]
-    assert "2 episodes, 1 workers, policy lag 0, 0 updates" in r.stdout  # the file's, not 1
+    # the file's policy lag (not the default 1) and the default worker niceness
+    assert "2 episodes, 1 workers, policy lag 0, worker niceness 19, 0 updates" in r.stdout
     assert "no 10k-episode estimate: the run made no learner update" in r.stdout
     assert "extrapolated" not in r.stdout

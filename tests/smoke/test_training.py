@@ -134,13 +134,13 @@ def test_resume_after_interruption_continues_without_gaps_or_duplicates(
     assert resumed["episode"].tolist() == list(range(12))
     pd.testing.assert_frame_equal(resumed, uninterrupted)  # exactly the uninterrupted run
     memory = [pd.read_csv(r / "memory.csv")["episode"] for r in (tmp_path / "broken", straight)]
-    # one RSS row per checkpoint: at 6 (before the evaluation there begins; policy lag 1
-    # spreads it over the rounds 8-9 and 10-11, a resumed run evaluates again) and at 12
-    assert memory[0].tolist() == memory[1].tolist() == [6, 12]
+    # one RSS row per checkpoint; the one at the evaluation after 6 episodes waits for its
+    # record (policy lag 1: the evaluation overlaps the round 6-8), so it is written at 8
+    assert memory[0].tolist() == memory[1].tolist() == [8, 12]
     evals = pd.read_csv(tmp_path / "broken" / "evals.csv")
     assert evals["after_episodes"].tolist() == [6, 12]
     assert (tmp_path / "broken" / "run.json").is_file()  # the original command is kept
-    assert (tmp_path / "broken" / "run_resumed_at_6.json").is_file()  # from the checkpoint at 6
+    assert (tmp_path / "broken" / "run_resumed_at_8.json").is_file()  # from the checkpoint at 8
     # timing covers the whole run: the checkpointed first part plus the resumed part
     timing = json.loads((tmp_path / "broken" / "timing.json").read_text())
     whole = json.loads((straight / "timing.json").read_text())
