@@ -110,8 +110,9 @@ MPC_ONLY = ("train.env.mpc.", "train.env.constraints.")  # settings only the MPC
 def check_same_config(cfg: ReproduceConfig, out: Path) -> None:
     """Resuming into a results folder made with other settings would mix two experiments;
     only the number of episodes may grow (runs then continue from their checkpoints), seeds
-    may be added (the runs of the earlier seeds are kept) and TensorBoard logging may be
-    switched (it logs what runs from then on)."""
+    may be added (the runs of the earlier seeds are kept), TensorBoard logging may be
+    switched (it logs what runs from then on) and the workers' niceness changed (it changes
+    no result)."""
     path = out / "config.json"
     if not path.is_file() or not holds_results(out):
         return  # a folder whose command failed before any result: the new settings replace it
@@ -119,7 +120,9 @@ def check_same_config(cfg: ReproduceConfig, out: Path) -> None:
     saved = from_dict(ReproduceConfig, json.loads(path.read_text()), str(path))
     plain = lambda c: json.loads(json.dumps(to_dict(c)))  # noqa: E731 (tuples -> lists)
     seeds = cfg.seeds if set(saved.seeds) <= set(cfg.seeds) else saved.seeds
-    train = replace(saved.train, tensorboard=cfg.train.tensorboard)  # an output setting
+    train = replace(  # an output setting, and a process priority
+        saved.train, tensorboard=cfg.train.tensorboard, worker_niceness=cfg.train.worker_niceness
+    )
     same = replace(saved, episodes=cfg.episodes, seeds=seeds, train=train)
     changed = differences(plain(same), plain(cfg))
     if "mpc" not in cfg.controllers + saved.controllers:  # unused settings change nothing

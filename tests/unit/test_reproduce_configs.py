@@ -32,6 +32,8 @@ def test_reproduce_refuses_to_mix_settings_into_an_existing_folder(tmp_path):
     with pytest.raises(ConfigError, match=r"seeds: \[1\] -> \[2\]"):  # a seed swapped, not added
         _check_same_config(replace(cfg, seeds=(2,)), out)
     _check_same_config(replace(cfg, seeds=(1, 2), episodes=50), out)  # seeds added, episodes grow
+    # a process priority changes no result
+    _check_same_config(replace(cfg, train=replace(cfg.train, worker_niceness=0)), out)
 
 
 def test_a_failed_command_leaves_nothing_that_blocks_the_corrected_one(tmp_path):
