@@ -118,9 +118,9 @@ class TrainConfig:
     # updates (module docstring; faster on a quiet 2-core machine, docs/results.md); 0: with
     # the weights after the round before, while the learner waits (the loop before issue 33)
     worker_niceness: int = 19  # added to the rollout workers' niceness (os.nice), so that
-    # with policy lag 1 the learner, the run's critical path, keeps its core (0.91x the wall
-    # time of workers as nice as the learner on a quiet 2-core machine, docs/results.md); it
-    # changes no result, so a resumed run may set another one
+    # with policy lag 1 the learner, the run's critical path, keeps its core (0.71x the wall
+    # time of a 10,000-episode run with workers as nice as the learner, 2 cores,
+    # docs/results.md); it changes no result, so a resumed run may set another one
     eval_fixed_actions: tuple[str, ...] = ACTION_NAMES  # fixed actions run once on the
     # evaluation episodes for the hindsight diagnostics (a follow of an absent car gives way)
     tensorboard: bool = False  # also write TensorBoard scalars into the run folder (the
