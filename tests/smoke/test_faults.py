@@ -197,3 +197,29 @@ def test_a_sumo_error_in_a_worker_counts_as_a_dead_worker():
         assert "SUMO failed in a rollout worker: vehicle 'x' is not known" in str(died)
     else:
         raise AssertionError("expected WorkerDied")
+
+
+def test_a_job_whose_worker_was_found_dead_is_sent_again_not_waited_on():
+    """The only worker is found dead when its job is sent (it is replaced): the pool sends the
+    job again instead of waiting on no running worker (it waited forever before)."""
+    from types import SimpleNamespace
+
+    from rlmpc_sumo.rollout.workers import Job, WorkerPool
+
+    parent, child = mp.Pipe()
+    child.send(("done", [SimpleNamespace(index=0)]))  # what the fresh worker will answer
+    sent = []
+
+    def send(conn, message, weights):
+        sent.append(message[0])
+        return sent.count("run") > 1  # the first job sent finds the worker dead
+
+    pool = WorkerPool.__new__(WorkerPool)
+    pool._conns, pool._send = [parent], send
+    out = []
+    runner = threading.Thread(target=lambda: out.extend(pool.run({}, [Job(0, 1, 0.0, "x", 1)])))
+    runner.daemon = True
+    runner.start()
+    runner.join(timeout=10)
+    assert not runner.is_alive(), "the pool waited on no running worker"
+    assert [r.index for r in out] == [0] and sent == ["weights", "run", "run"]
