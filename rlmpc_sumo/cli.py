@@ -277,10 +277,9 @@ SIMULATE_OPTIONS = {
 @click.pass_context
 def train(ctx, config_file, preset, sets, out, resume, **options) -> None:
     """Train a DQN decision policy headless; writes a run folder with CSVs and checkpoints."""
-    from dataclasses import replace
 
     from rlmpc_sumo.presets import DEFAULT_PRESET
-    from rlmpc_sumo.train.trainer import load_run_config, resolved, train_config
+    from rlmpc_sumo.train.trainer import load_run_config, resolved, train_config, with_free_settings
     from rlmpc_sumo.train.trainer import train as run
 
     _on_interrupt(lambda: _train_interrupted(out))
@@ -292,9 +291,7 @@ def train(ctx, config_file, preset, sets, out, resume, **options) -> None:
     given = options_given(ctx, options, TRAIN_OPTIONS)
     cfg, _ = resolve(base, config_file, given, sets)
     if saved is not None:  # only the episodes and settings that change no result may change
-        kept = ("episodes", "tensorboard", "worker_niceness")
-        same = replace(cfg, **{name: getattr(saved, name) for name in kept})
-        _refuse_changes_on_resume(saved, resolved(same), out)
+        _refuse_changes_on_resume(saved, resolved(with_free_settings(cfg, saved)), out)
     run(cfg, out, resume=resume)
     files = [
         name

@@ -19,7 +19,7 @@ from rlmpc_sumo.env.intersection_env import ACTION_NAMES
 from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.rundir import write_run_info
 from rlmpc_sumo.scenario.catalog import load_scenarios
-from rlmpc_sumo.train.trainer import TrainConfig
+from rlmpc_sumo.train.trainer import TrainConfig, with_free_settings
 
 PAPER = {  # Tram et al. 2019, Table I
     ("sm", "single"): {"success_rate": 0.961, "ctr": 0.72},
@@ -120,9 +120,7 @@ def check_same_config(cfg: ReproduceConfig, out: Path) -> None:
     saved = from_dict(ReproduceConfig, json.loads(path.read_text()), str(path))
     plain = lambda c: json.loads(json.dumps(to_dict(c)))  # noqa: E731 (tuples -> lists)
     seeds = cfg.seeds if set(saved.seeds) <= set(cfg.seeds) else saved.seeds
-    train = replace(  # an output setting, and a process priority
-        saved.train, tensorboard=cfg.train.tensorboard, worker_niceness=cfg.train.worker_niceness
-    )
+    train = with_free_settings(saved.train, cfg.train)  # e.g. an output setting
     same = replace(saved, episodes=cfg.episodes, seeds=seeds, train=train)
     changed = differences(plain(same), plain(cfg))
     if "mpc" not in cfg.controllers + saved.controllers:  # unused settings change nothing

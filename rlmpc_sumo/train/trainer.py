@@ -137,6 +137,9 @@ class TrainConfig:
         "policy_lag": 0,  # every run saved before the lag existed (protocol_v3 and earlier)
         "worker_niceness": 0,  # every run saved before it existed (its workers ran not niced)
     }
+    # what a resumed run (`train --resume`, `reproduce` into a folder) may change: none of
+    # them changes a result (`with_free_settings`)
+    FREE_ON_RESUME: ClassVar[tuple[str, ...]] = ("episodes", "tensorboard", "worker_niceness")
 
     def n_workers(self) -> int:
         return self.workers if self.workers > 0 else max(1, os.cpu_count() or 1)
@@ -186,6 +189,12 @@ def short_run_note(
         f"will {likely}make no learner update and its checkpoints will hold the untrained "
         f"network; learning needs about {need:,} episodes in all ({options})"
     )
+
+
+def with_free_settings(cfg: TrainConfig, source: TrainConfig) -> TrainConfig:
+    """`cfg` with the settings a resumption may change (`FREE_ON_RESUME`) taken from `source`:
+    equal to `source` exactly when the resumption changes nothing else."""
+    return replace(cfg, **{name: getattr(source, name) for name in cfg.FREE_ON_RESUME})
 
 
 def train_config(preset: str = DEFAULT_PRESET) -> TrainConfig:
@@ -710,9 +719,7 @@ class Trainer:
             )
         extra = self.agent.load(path)
         saved = from_dict(TrainConfig, extra["train_config"], f"{path} train_config")
-        # what a resumption may change: none of them changes a result
-        free = {"episodes": 0, "tensorboard": False, "worker_niceness": 0}
-        if to_dict(saved) | free != to_dict(self.cfg) | free:
+        if to_dict(saved) != to_dict(with_free_settings(self.cfg, saved)):
             raise CheckpointError(
                 f"checkpoint {path}: the run's configuration differs from "
                 "the one given; resume with the same options (only "
