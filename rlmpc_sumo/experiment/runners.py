@@ -81,11 +81,16 @@ def _leave_ctrl_c_to_the_parent() -> None:
 def _stop(pool: ProcessPoolExecutor) -> None:
     """Cancel the queued tasks and end the running ones (their rollout workers follow)."""
     processes = list((getattr(pool, "_processes", None) or {}).values())  # shutdown drops them
+    manager = getattr(pool, "_executor_manager_thread", None)  # and this
     pool.shutdown(wait=False, cancel_futures=True)
     for proc in processes:
         proc.terminate()
     for proc in processes:
         proc.join(timeout=10)
+    # the pool's manager thread reaps the ended processes too: a join here can return before
+    # that thread has recorded their exit, and they would still count as alive
+    if manager is not None:
+        manager.join(timeout=10)
 
 
 def _import_ray():
