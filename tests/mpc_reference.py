@@ -2,7 +2,9 @@
 
 Used by tests/unit/test_mpc.py, tests/unit/test_mpc_fixture.py (imported as `mpc_reference`:
 tests/ is on sys.path as conftest.py's folder) and by scripts/make_mpc_fixture.py for the
-reference answers of the recorded problems in tests/data/mpc_fixture.npz.
+reference answers of the recorded problems in tests/data/mpc_fixture.npz. It takes only the
+weights and limits from the package (``MPCConfig``): the dynamics are written out here, so a wrong
+discretisation in ``vehicle.kinematics`` cannot pass by agreeing with itself.
 """
 
 import clarabel
@@ -10,7 +12,6 @@ import numpy as np
 import scipy.sparse as sp
 
 from rlmpc_sumo.control.mpc import MPCConfig
-from rlmpc_sumo.vehicle.kinematics import triple_integrator
 
 
 def clarabel_solve(x0, lo, up, v_ref=25.0, kind="soft", cfg=None, terminal=None, cuts=()):
@@ -27,7 +28,9 @@ def clarabel_solve(x0, lo, up, v_ref=25.0, kind="soft", cfg=None, terminal=None,
     """
     c = MPCConfig() if cfg is None else cfg
     N = c.horizon
-    A, B = triple_integrator(c.dt_s)
+    dt = c.dt_s  # the exact zero-order hold of p' = v, v' = a, a' = u, written out here
+    A = np.array([[1.0, dt, dt * dt / 2], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+    B = np.array([dt**3 / 6, dt * dt / 2, dt])
     nx, nz = 3 * N, 5 * N + len(cuts)
     ix = lambda k, i: 3 * (k - 1) + i  # noqa: E731  state i of x_k, k = 1..N
     iu = lambda k: nx + k  # noqa: E731  u_k, k = 0..N-1
