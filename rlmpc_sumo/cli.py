@@ -292,14 +292,31 @@ def train(ctx, config_file, preset, sets, out, resume, **options) -> None:
     cfg, _ = resolve(base, config_file, given, sets)
     if saved is not None:  # only the episodes and settings that change no result may change
         _refuse_changes_on_resume(saved, resolved(with_free_settings(cfg, saved)), out)
-    run(cfg, out, resume=resume)
+    trainer = run(cfg, out, resume=resume)
+    click.echo(_last_evaluation(out, untrained=trainer.agent.n_updates == 0))
     files = [
         name
         for name in ("train_episodes.csv", "evals.csv", "eval_fixed_actions.csv", "timing.json")
         if (out / name).is_file()
     ]
     ckpts = [p.name for p in sorted((out / "checkpoints").glob("*.pt"))]
-    click.echo(f"wrote {out}: {', '.join(files)}; checkpoints/ {', '.join(ckpts)}")
+    done = f"{out} (complete, unchanged)" if trainer.complete else f"wrote {out}"
+    click.echo(f"{done}: {', '.join(files)}; checkpoints/ {', '.join(ckpts)}")
+
+
+def _last_evaluation(out: Path, untrained: bool) -> str:
+    """The run's result: its last evaluation's rates (evals.csv), as `evaluate` names them."""
+    import pandas as pd
+
+    e = pd.read_csv(Path(out) / "evals.csv").iloc[-1]
+    line = (
+        f"last evaluation, after {int(e.after_episodes):,} training episodes "
+        f"({int(e.n_episodes):,} greedy episodes): success rate {e.success_rate:.3f} "
+        f"[{e.success_rate_lo:.3f}, "
+        f"{e.success_rate_hi:.3f}], collision rate {e.collision_rate:.3f}, timeout rate "
+        f"{e.timeout_rate:.3f}"
+    )
+    return line + ("; the network is untrained (no learner update)" if untrained else "")
 
 
 # command-line option -> its place in TrainConfig

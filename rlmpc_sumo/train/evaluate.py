@@ -106,6 +106,13 @@ def evaluate(
     if Path(checkpoint).is_absolute() and Path(checkpoint).is_relative_to(Path.cwd()):
         checkpoint = Path(checkpoint).relative_to(Path.cwd())  # the records name no machine folder
     agent, train_cfg = load_policy(Path(checkpoint))
+    if agent.n_updates == 0:  # what `train` said of its run: the scores are not a policy's
+        announce(
+            f"{checkpoint} holds an untrained network: its run made no learner update in its "
+            f"{trained_episodes(checkpoint) or 0:,} training episodes (learning starts once the "
+            f"replay holds {train_cfg.dqn.learning_starts:,} transitions, dqn.learning_starts); "
+            "these are the scores of its initial random weights"
+        )
     scored_env, scored_dqn = deployed(train_cfg)
     env_cfg, dqn_cfg = _evaluation_configs(
         train_cfg,

@@ -43,7 +43,7 @@ import torch
 from tqdm import tqdm
 
 from rlmpc_sumo.agent.buffer import EpisodeReplay
-from rlmpc_sumo.agent.dqn import DQNAgent, DQNConfig, epsilon_at, lr_at
+from rlmpc_sumo.agent.dqn import DQNAgent, DQNConfig, epsilon_at, lr_at, read_checkpoint
 from rlmpc_sumo.agent.network import QNetConfig
 from rlmpc_sumo.config import from_dict, to_dict
 from rlmpc_sumo.env.intersection_env import ACTION_NAMES, EnvConfig, validate_config
@@ -191,6 +191,37 @@ def short_run_note(
     )
 
 
+# a run's evaluation episodes this many times its training episodes get a note (the paper's
+# protocol, 10,000 episodes evaluated every 300 on 300, has 1.2x; a default `train`, 3x)
+EVAL_NOTE_RATIO = 5
+
+
+def evaluation_note(cfg: TrainConfig, done: int = 0, fixed_done: bool = False) -> str | None:
+    """One line when the evaluations of the run's episodes after the first `done` (one every
+    eval_every and one at the end, each of eval_episodes greedy episodes; the fixed actions
+    on them once, unless `fixed_done`) outnumber those training episodes EVAL_NOTE_RATIO
+    times or more: they then take most of the run's time. None otherwise."""
+    every, training = cfg.eval_every, cfg.episodes - done
+    if training <= 0:
+        return None
+    evaluations = cfg.episodes // every - done // every + (cfg.episodes % every > 0)
+    actions = 0 if fixed_done else len(cfg.eval_fixed_actions)
+    total = (evaluations + actions) * cfg.eval_episodes
+    if total < EVAL_NOTE_RATIO * training:
+        return None
+    n = cfg.eval_episodes
+    what = f"{evaluations:,} evaluation{'s' * (evaluations != 1)} x {n:,} greedy episodes"
+    if actions:
+        what += f" + {actions} fixed action{'s' * (actions != 1)} x {n:,} episodes once"
+    collected = f"{training:,} training episodes" + (f" (after {done:,})" if done else "")
+    return (
+        f"{collected} come with {total:,} evaluation episodes ({total / training:.0f}x as "
+        f"many): {what}; they take most of the run's time. Fewer: --eval-episodes N (per "
+        'evaluation, and for the fixed actions), --eval-fixed-actions "" (none; no hindsight '
+        "diagnostics), or a larger --eval-every"
+    )
+
+
 def with_free_settings(cfg: TrainConfig, source: TrainConfig) -> TrainConfig:
     """`cfg` with the settings a resumption may change (`FREE_ON_RESUME`) taken from `source`:
     equal to `source` exactly when the resumption changes nothing else."""
@@ -299,12 +330,15 @@ class Trainer:
         self.round_walls: list[float] = []  # [s] wall time of each training round of this
         # process (rollouts and learning; scripts/bench/bench_train.py reads it)
         self._memory_at: int | None = None  # episode count of the last memory.csv row
+        self.complete = False  # resumed with nothing left to do (`_restore`): run() writes nothing
         if _interrupted_before_first_checkpoint(self.out):
             announce(f"{self.out} was interrupted before its first checkpoint; starting it over")
             _clear_run(self.out)
             resume = False
         if resume:
             self._restore()
+            if self.complete:
+                return
         else:
             prepare_run_dir(self.out)
             self.ckpt_dir.mkdir(exist_ok=True)
@@ -321,10 +355,21 @@ class Trainer:
     # --- main loop -------------------------------------------------------------------------
     def run(self) -> None:
         cfg = self.cfg
+        if self.complete:
+            announce(
+                f"{self.out} is complete: its {cfg.episodes:,} training episodes and their "
+                "evaluation are done; nothing was rewritten (--episodes is the total: raise it "
+                "to train on)"
+            )
+            return
         if self.short_run_options is not None:
-            note = short_run_note(cfg, self.next_episode, len(self.replay), self.short_run_options)
-            if note:
-                announce(note)
+            fixed_done = (self.out / "eval_fixed_actions.csv").is_file()
+            for note in (
+                short_run_note(cfg, self.next_episode, len(self.replay), self.short_run_options),
+                evaluation_note(cfg, self.next_episode, fixed_done),
+            ):
+                if note:
+                    announce(note)
         bar = tqdm(
             total=cfg.episodes,
             initial=self.next_episode,
@@ -725,6 +770,19 @@ class Trainer:
                 "the one given; resume with the same options (only "
                 "--episodes, --tensorboard and worker_niceness may change)"
             )
+        done = int(extra["next_episode"])
+        if self.cfg.episodes < done:  # before anything is rewritten
+            raise ConfigError(
+                f"{self.out} already has {done:,} training episodes; --episodes is the total, "
+                f"not the episodes to add: give more than {done:,} to train on (nothing was "
+                "changed)"
+            )
+        final = self.ckpt_dir / "final.pt"
+        if done == self.cfg.episodes == int(extra["last_eval_at"]) and final.is_file():
+            self.complete = read_checkpoint(final)["extra"].get("next_episode") == done
+            if self.complete:
+                self.next_episode = self.last_eval_at = done
+                return
         self.replay.load_state_dict(extra["replay"])
         self.sample_rng.bit_generator.state = json.loads(extra["sample_rng"])
         self.next_episode = int(extra["next_episode"])
