@@ -28,6 +28,8 @@ import dataclasses
 import io
 import math
 import os
+import re
+import zipfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, ClassVar
@@ -321,22 +323,69 @@ def _numpy_safe_globals() -> list:
     ]
 
 
+# what to do about a checkpoint that does not load (torch's own messages advise loading it
+# with weights_only=False, which would run whatever code the file holds)
+_ANOTHER = "use another checkpoint of the run (checkpoints/latest.pt, best.pt, final.pt)"
+_OURS = "give a checkpoint `rlmpc-sumo train` wrote (RUN/checkpoints/*.pt)"
+
+
+def _damage(path: Path) -> str | None:
+    """What is wrong with the file as a torch checkpoint (a whole zip archive with data.pkl
+    inside), in words; None when it is one. The checksums are read too: torch does not, and
+    would load a damaged file's weights."""
+    size = path.stat().st_size
+    if size == 0:
+        return f"the file is empty (0 bytes): a write or copy that never finished; {_ANOTHER}"
+    with open(path, "rb") as f:
+        head = f.read(64)
+    if not head.startswith(b"PK\x03\x04"):
+        if head.lstrip().lower().startswith((b"<!doctype html", b"<html")):
+            what = "it is an HTML page (a download that saved the web page, not the file?)"
+        else:
+            what = f"it is no zip archive, as torch saves them (it begins {head[:12]!r})"
+        return f"not a torch checkpoint file: {what}, corrupt or another kind of file; {_OURS}"
+    try:
+        with zipfile.ZipFile(path) as archive:
+            names, broken = archive.namelist(), archive.testzip()
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError):
+        return (
+            f"the file is cut short or corrupt ({size:,} bytes; its zip archive has no end): a "
+            f"copy or write that did not finish? Copy it again, or {_ANOTHER}"
+        )
+    if broken is not None:
+        return (
+            f"the file is corrupt: its part {broken} fails its checksum (damaged on disk or "
+            f"in a copy); copy it again, or {_ANOTHER}"
+        )
+    if not any(name.endswith("data.pkl") for name in names):
+        return f"a zip archive, but not a torch checkpoint (no data.pkl inside); {_OURS}"
+    return None
+
+
 def read_checkpoint(path: str | os.PathLike) -> dict:
-    """Load and validate a checkpoint written by `DQNAgent.save`; else raise CheckpointError."""
+    """Load and validate a checkpoint written by `DQNAgent.save`; else raise CheckpointError
+    saying what is wrong with the file (`_damage`) or its contents."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path}: file not found")
+    problem = _damage(path)
+    if problem:
+        raise CheckpointError(f"checkpoint {path}: {problem}")
     try:
         with torch.serialization.safe_globals(_numpy_safe_globals()):
             data = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises many types for bad files
-        msg = str(exc).splitlines()[0][:200] if str(exc) else ""
+    except Exception as exc:  # a whole torch file with objects no checkpoint holds
+        found = re.search(r"GLOBAL ([\w.]+)", str(exc))
+        what = found.group(1) if found else f"what torch cannot read ({type(exc).__name__})"
         raise CheckpointError(
-            f"checkpoint {path}: not a readable torch checkpoint or corrupt "
-            f"({type(exc).__name__}: {msg})"
+            f"checkpoint {path}: a torch file, but not an rlmpc-sumo checkpoint: it holds "
+            f"{what}, which a checkpoint never holds (only tensors, numbers and text); {_OURS}"
         ) from None
     if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
-        raise CheckpointError(f"checkpoint {path}: not a DQN agent checkpoint (format tag missing)")
+        raise CheckpointError(
+            f"checkpoint {path}: a torch file, but not an rlmpc-sumo checkpoint (not a DQN agent "
+            f"checkpoint: its format tag is missing); {_OURS}"
+        )
     if data.get("version") != CHECKPOINT_VERSION:
         raise CheckpointError(
             f"checkpoint {path}: format version {data.get('version')!r}, "
