@@ -4,9 +4,10 @@ p_crash = 1 must mean that no plan meets every bound (issue 38): the braking rul
 once set it when its solves ran out (a tangent alternating between two plan ends), and at the
 boundary when its least-violation step traded the bound at N's 1 cm charge against another
 bound. tests/data/p_crash_fixture.npz (`scripts/studies/make_p_crash_fixture.py`): the
-problems where that happened, recorded from the default env, and terminal-decided problems
+problems where the solves ran out, recorded from the default env, and terminal-decided problems
 with the bound at N moved to their boundary +-1, 5, 20 mm, each with the reference's g* (the
-least largest bound violation; a plan meets every bound iff g* <= 0).
+least largest bound violation; a plan meets every bound iff g* <= 0). The trade is on
+problems built for it (`TRADE`): the recording had none.
 """
 
 from dataclasses import replace
@@ -17,13 +18,15 @@ import pytest
 from p_crash_reference import least_max_violation, stop_cut, stop_distance
 
 from rlmpc_sumo.control.braking import shortest_stop
+from rlmpc_sumo.control.constraints import FOLLOW_0, CarPrediction, ConstraintBuilder
 from rlmpc_sumo.control.ego_controllers import ControlOutput
 from rlmpc_sumo.control.mpc import MPCController
 from rlmpc_sumo.env.intersection_env import EpisodeStats
 from rlmpc_sumo.train.trainer import chosen_env
 
 FIXTURE = np.load(Path(__file__).resolve().parents[1] / "data" / "p_crash_fixture.npz")
-CFG = chosen_env().mpc  # the default env's MPC: terminal_braking, braking rule "tangent"
+ENV = chosen_env()
+CFG = ENV.mpc  # the default env's MPC: terminal_braking, braking rule "tangent"
 J, A_MIN = CFG.j_max_mps3, CFG.a_min_mps2
 BAND_M = 0.01  # p_crash may go either way within this of the boundary (braking_tol_m)
 
@@ -134,3 +137,44 @@ def test_boundary_sweep_agrees_with_the_reference():
     assert np.all(p_crash[g <= CFG.feasibility_tol_m] == 0.0)  # never 1 where a plan exists
     assert np.array_equal(p_crash[decided], (g[decided] > 0).astype(float))
     assert np.all(np.diff(p_crash, axis=1) <= 0.0)  # a looser bound never flips to 1
+
+
+# Follow car 1 (stopped 5 m before its crossing: the bound at N for the whole horizon) past car
+# 0, which crosses earlier (a take-way lower bound from step 30 to 51): the ego must be fast at
+# step 30 and stop after it, so both bounds bind at once. (ego speed, car 0 (p_cross, distance,
+# speed), car 1's p_cross at the boundary: found by bisecting the reference's g* to 1e-10 m).
+TRADE = [
+    (10.0, (5.5, 11.4, 10.0), 29.60009722328323),
+    (15.0, (10.5, 11.4, 10.0), 51.19282724817822),
+]
+
+
+def test_the_charge_at_n_is_not_traded_onto_a_take_way_bound():
+    """Issue 38's boundary trade, built on purpose: the least-violation LP of 0bcea3f minimised
+    the 1 cm charge at N as violation and, since 1 mm off the take-way bound shortens the stop
+    by 17-27 mm here, moved it onto that bound (tolerance 1e-6 m): p_crash = 1 at the
+    boundary +1 and +5 mm, where the reference has a plan. Now p_crash = 0 there, on a plan
+    that keeps the take-way bound and stops within braking_tol_m of the line."""
+    builder = ConstraintBuilder(ENV.constraints, CFG.horizon, CFG.dt_s)
+    shifts = (-0.5, -0.02, -0.005, -0.001, 0.001, 0.005, 0.02)  # [m] car 1's crossing moved
+    for v0, car0, boundary in TRADE:
+        x0 = np.array([0.0, v0, 0.0])
+
+        def problem(s, car0=car0, boundary=boundary):
+            cars = [CarPrediction(*car0), CarPrediction(boundary + s, 5.0, 0.0), None, None]
+            return builder.bounds(FOLLOW_0 + 1, 0.0, cars)
+
+        g = {s: least_max_violation(CFG, x0, *problem(s))[0] for s in (-0.5, -0.001, 0.001)}
+        assert g[-0.5] > BAND_M and 0.0 < g[-0.001] < 1e-4 and -1e-4 < g[0.001] < 0.0
+        assert g[-0.001] - g[0.001] < 0.002 / 10  # 1 mm there is worth > 9 mm at N: both bind
+        p_crash = []
+        for s in shifts:
+            lo, up = problem(s)
+            r = MPCController(CFG, 25.0).solve(x0, lo, up)
+            p_crash.append(r.p_crash)
+            if s > 0.0:  # g* < 0 (a looser bound than +1 mm's): a plan meets every bound
+                assert r.p_crash == 0.0, (v0, s)
+                assert not r.undecided and not r.fallback, (v0, s)
+                assert np.all(r.positions_m[1:] >= lo[1:] - CFG.feasibility_tol_m), (v0, s)
+                assert overshoot(r, up[-1]) <= CFG.braking_tol_m + 1e-6, (v0, s)
+        assert p_crash[0] == 1.0 and np.all(np.diff(p_crash) <= 0.0)  # decided; monotone
