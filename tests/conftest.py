@@ -11,9 +11,14 @@ The tests are in three folders, each a marker of the same name (set here, by fol
   packaging, the SB3 ecosystem, the scripts that train).
 A test file outside these folders is marked smoke. `slow` (long versions of smoke tests) stays
 deselected by pyproject's addopts in every tier; `pytest -m slow` runs those.
+
+The tests of an optional extra (sb3, ray, tensorboard) import it with `require_extra`: they
+skip where it is not installed, and fail under CI=true (.ci/run), where a green suite must
+mean they ran.
 """
 
 import contextlib
+import importlib
 import io
 import os
 import subprocess
@@ -32,6 +37,24 @@ TIERS = ("unit", "sumo", "smoke")
 # scripts/make_mpc_fixture.py, which puts tests/ on sys.path itself)
 if str(TESTS) not in sys.path:
     sys.path.insert(0, str(TESTS))
+
+
+def require_extra(module: str, extra: str | None = None):
+    """`pytest.importorskip(module)`, except under CI=true, where a missing extra fails the
+    test instead of skipping it (scripts/test.sh installs every extra). `extra`: the
+    pyproject extra that provides the module (default: its top-level package)."""
+    if os.environ.get("CI") != "true":
+        return pytest.importorskip(module)
+    try:
+        return importlib.import_module(module)
+    except ImportError as exc:
+        error = exc  # failed below, outside the handler: one message, no chained traceback
+    name = extra or module.split(".")[0]
+    pytest.fail(
+        f"CI=true and {module!r} does not import ({error}): install the [{name}] extra "
+        "(scripts/test.sh installs them all); outside CI the test would skip",
+        pytrace=False,
+    )
 
 
 @pytest.hookimpl(tryfirst=True)  # before -m deselects by marker

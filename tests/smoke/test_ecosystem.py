@@ -9,6 +9,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import require_extra
 from gymnasium.utils.env_checker import check_env
 
 import rlmpc_sumo
@@ -31,7 +32,7 @@ def test_importing_the_package_registers_the_env_without_loading_sumo():
 
 @pytest.mark.parametrize("scenario", ["single", "double"])
 def test_gymnasium_and_sb3_checkers_pass_on_gym_make(scenario):
-    sb3_checker = pytest.importorskip("stable_baselines3.common.env_checker")
+    sb3_checker = require_extra("stable_baselines3.common.env_checker", "sb3")
     for seed in range(8):
         env = gym.make(ID, scenario=scenario, controller="sm")
         env.action_space.seed(seed)  # the checkers step with unmasked random actions
@@ -105,7 +106,7 @@ def test_masks_are_int8_and_sample_with_gymnasium():
 
 @pytest.mark.parametrize("algo", ["maskable_ppo", "dqn"])
 def test_sb3_client_example_trains_and_evaluates(tmp_path, algo):
-    pytest.importorskip("sb3_contrib")
+    require_extra("sb3_contrib", "sb3")
     import json
 
     import pandas as pd

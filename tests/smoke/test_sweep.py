@@ -7,8 +7,8 @@ import threading
 import time
 from pathlib import Path
 
-import pandas as pd
 import pytest
+from conftest import require_extra
 
 from rlmpc_sumo.agent.dqn import DQNConfig
 from rlmpc_sumo.errors import ConfigError
@@ -41,24 +41,40 @@ def tiny(episodes: int = 8, seeds=(1, 2)) -> ReproduceConfig:
     )
 
 
-def _read(path: Path) -> pd.DataFrame:
-    try:
-        return pd.read_csv(path)
-    except pd.errors.EmptyDataError:  # e.g. dcross.csv of a single-crossing reproduction
-        return pd.DataFrame()
+MEASURED = {"memory.csv": ["learner_rss_mb", "worker_rss_mb_max"]}  # RSS: measured, not computed
 
 
-def csv_files(folder: Path) -> dict[str, pd.DataFrame]:
-    return {str(p.relative_to(folder)): _read(p) for p in sorted(folder.rglob("*.csv"))}
+def csv_bytes(folder: Path) -> dict[str, bytes]:
+    """Every CSV of a results folder, as its bytes; in a file of MEASURED, those columns cut
+    out of each line (when a row was measured is computed; what it measured is not)."""
+    out = {}
+    for path in sorted(folder.rglob("*.csv")):
+        data, measured = path.read_bytes(), MEASURED.get(path.name)
+        if measured is not None:
+            lines = [line.split(b",") for line in data.splitlines()]
+            keep = [i for i, col in enumerate(lines[0]) if col.decode() not in measured]
+            assert len(keep) == len(lines[0]) - len(measured), f"{path}: {lines[0]}"
+            data = b"\n".join(b",".join(line[i] for i in keep) for line in lines)
+        out[str(path.relative_to(folder))] = data
+    return out
 
 
 def assert_same_results(a: Path, b: Path) -> None:
-    fa, fb = csv_files(a), csv_files(b)
+    """The same CSV files, byte for byte (the promise: local and Ray give the same files)."""
+    fa, fb = csv_bytes(a), csv_bytes(b)
     assert fa.keys() == fb.keys() and len(fa) > 5
+    assert any(name.endswith("memory.csv") for name in fa)  # the exclusion is used, not stale
     for name in fa:
-        if name.endswith("memory.csv"):  # measured RSS differs; when it was measured does not
-            fa[name], fb[name] = (f[name][["episode", "replay_episodes"]] for f in (fa, fb))
-        pd.testing.assert_frame_equal(fa[name], fb[name], obj=name)
+        assert fa[name] == fb[name], f"{name} differs between {a.name} and {b.name}"
+
+
+@pytest.fixture(scope="module")
+def serial(tmp_path_factory):
+    """tiny(seeds=(1,)) reproduced serially: what the parallel, Ray and killed-and-retried
+    runs of the `sweep_serial` xdist group must equal (they only read it)."""
+    out = tmp_path_factory.mktemp("sweep") / "serial"
+    run_all(tiny(seeds=(1,)), out, show_progress=False)
+    return out
 
 
 def test_grid_makes_one_variant_per_combination(tmp_path):
@@ -100,18 +116,22 @@ def test_tasks_are_the_runs_then_the_baselines():
         run_tasks(tasks, backend="slurm")
 
 
-def test_local_parallel_and_ray_give_the_same_files(tmp_path):
-    ray = pytest.importorskip("ray")
-    cfg = tiny(seeds=(1,))  # two tasks side by side: the training run and the baseline
-    run_all(cfg, tmp_path / "serial", show_progress=False)
-    run_all(cfg, tmp_path / "parallel", show_progress=False, parallel=2)
-    assert_same_results(tmp_path / "serial", tmp_path / "parallel")
+@pytest.mark.xdist_group("sweep_serial")
+def test_local_serial_and_parallel_give_the_same_files(tmp_path, serial):
+    # two tasks side by side: the training run and the baseline (no Ray needed)
+    run_all(tiny(seeds=(1,)), tmp_path / "parallel", show_progress=False, parallel=2)
+    assert_same_results(serial, tmp_path / "parallel")
+
+
+@pytest.mark.xdist_group("sweep_serial")
+def test_the_ray_backend_gives_the_same_files_as_local(tmp_path, serial):
+    ray = require_extra("ray")
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
-        run_all(cfg, tmp_path / "ray", show_progress=False, backend="ray")
+        run_all(tiny(seeds=(1,)), tmp_path / "ray", show_progress=False, backend="ray")
     finally:
         ray.shutdown()
-    assert_same_results(tmp_path / "serial", tmp_path / "ray")
+    assert_same_results(serial, tmp_path / "ray")
 
 
 def _kill_the_task_after_its_first_checkpoint(run: Path, killed: list) -> None:
@@ -127,10 +147,10 @@ def _kill_the_task_after_its_first_checkpoint(run: Path, killed: list) -> None:
             killed.append(proc.pid)
 
 
-def test_a_killed_ray_task_is_retried_from_its_checkpoint(tmp_path):
-    ray = pytest.importorskip("ray")
+@pytest.mark.xdist_group("sweep_serial")
+def test_a_killed_ray_task_is_retried_from_its_checkpoint(tmp_path, serial):
+    ray = require_extra("ray")
     cfg = tiny(seeds=(1,))  # 8 episodes, checkpoints at 4 and 8: killed after the first
-    run_all(cfg, tmp_path / "straight", show_progress=False)
     killed: list = []
     watcher = threading.Thread(
         target=_kill_the_task_after_its_first_checkpoint,
@@ -146,7 +166,7 @@ def test_a_killed_ray_task_is_retried_from_its_checkpoint(tmp_path):
     assert killed, "the task's process was not found"
     run = tmp_path / "killed" / "runs" / "sm_single_s1"
     assert list(run.glob("run_resumed_at_*.json")), "the retry did not resume a checkpoint"
-    assert_same_results(tmp_path / "straight", tmp_path / "killed")
+    assert_same_results(serial, tmp_path / "killed")
 
 
 def test_the_committed_ablation_folders_match_their_sweep_file():

@@ -5,11 +5,12 @@ import json
 
 import pandas as pd
 import pytest
+from conftest import require_extra
 
 from rlmpc_sumo.agent.dqn import lr_at
 from rlmpc_sumo.train.trainer import Trainer, train
 
-pytest.importorskip("tensorboard")
+require_extra("tensorboard")  # the whole module: skips without the extra, fails under CI=true
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator  # noqa: E402
 from test_training import small_cfg  # noqa: E402
 
