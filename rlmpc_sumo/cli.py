@@ -511,6 +511,7 @@ def reproduce(
     from rlmpc_sumo.experiment.runners import reproduce as run_all
     from rlmpc_sumo.experiment.summaries import summarise
     from rlmpc_sumo.presets import DEFAULT_PRESET
+    from rlmpc_sumo.train.metrics import CTR_MEANING
     from rlmpc_sumo.train.trainer import train_config
 
     _on_interrupt(lambda: _REPEAT_INTERRUPTED)
@@ -538,6 +539,7 @@ def reproduce(
         run_all(cfg, out, backend=backend, parallel=parallel, address=address)
     click.echo(f"wrote {out}/table.md, table.csv, curves.png, convergence.csv, dcross.csv")
     click.echo((Path(out) / "table.md").read_text())
+    click.echo(CTR_MEANING)
 
 
 @cli.command()
@@ -575,6 +577,7 @@ def sweep(
     from rlmpc_sumo.experiment.summaries import summarise_sweep
     from rlmpc_sumo.experiment.variants import select_variants, variant_configs
     from rlmpc_sumo.presets import DEFAULT_PRESET
+    from rlmpc_sumo.train.metrics import CTR_MEANING
     from rlmpc_sumo.train.trainer import train_config
 
     _on_interrupt(lambda: _REPEAT_INTERRUPTED)
@@ -589,6 +592,7 @@ def sweep(
     else:
         run(chosen, out, backend, parallel, address)
     click.echo((out / "table.md").read_text())
+    click.echo(CTR_MEANING)
 
 
 # command-line option -> its place in ReproduceConfig
@@ -616,8 +620,7 @@ def plot_intentions(out: Path) -> None:
     """Speed profiles of the three background intentions approaching a crossing."""
     from rlmpc_sumo.view.curves import plot_intentions as draw
 
-    _check_parent(out)
-    click.echo(f"wrote {draw(out)}")
+    click.echo(_wrote_figure(draw(out)))
 
 
 @plot.command("curve")
@@ -627,8 +630,7 @@ def plot_curve(run_dirs, out: Path) -> None:
     """Evaluation success rate against training episodes for one or several runs."""
     from rlmpc_sumo.view.curves import plot_training_curves
 
-    _check_parent(out)
-    click.echo(f"wrote {plot_training_curves(list(run_dirs), out)}")
+    click.echo(_wrote_figure(plot_training_curves(list(run_dirs), out)))
 
 
 @cli.command()
@@ -727,9 +729,11 @@ REPLAY_OPTIONS = {
 cli.add_command(analyze)
 
 
-def _check_parent(path: Path) -> None:
-    if not path.parent.exists():
-        raise RlmpcError(f"folder {path.parent} does not exist; create it or choose another --out")
+def _wrote_figure(path: Path) -> str:
+    """`wrote PATH`, with the format when the name does not say it."""
+    return f"wrote {path}" + (
+        "" if path.suffix else " (PNG: the name has no suffix to choose a format)"
+    )
 
 
 # errors of writing results: the user can fix them (free space, permissions)

@@ -29,9 +29,23 @@ def git_revision() -> str:
         return "unknown"
 
 
+def check_run_dir(path: Path, resume: bool = False) -> None:
+    """Refuse, before anything is made or said, what `prepare_run_dir` cannot use: a file at
+    `path`, or (unless `resume`) a folder holding results."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ConfigError(f"--out {path} is a file, not a folder; choose another --out")
+    if not resume and path.is_dir() and any(path.glob("*.csv")):
+        raise ConfigError(
+            f"{path} already holds results; choose a new --out"
+            + (" or pass --resume" if (path / "checkpoints").exists() else "")
+        )
+
+
 def prepare_run_dir(path: Path, resume: bool = False) -> Path:
     """Create the run folder (must be writable); refuse to mix a new run into an old one."""
     path = Path(path)
+    check_run_dir(path, resume)
     try:
         path.mkdir(parents=True, exist_ok=True)
         probe = path / ".write_test"
@@ -41,11 +55,6 @@ def prepare_run_dir(path: Path, resume: bool = False) -> Path:
         raise ConfigError(
             f"cannot write to output folder {path}: {exc.strerror}; choose another --out"
         ) from None
-    if not resume and any(path.glob("*.csv")):
-        raise ConfigError(
-            f"{path} already holds results; choose a new --out"
-            + (" or pass --resume" if (path / "checkpoints").exists() else "")
-        )
     return path
 
 

@@ -84,6 +84,10 @@ def _emit(text: str, files: dict[str, str], out: Path | None, force: bool) -> No
             state = "wrote" if out / name in written else "unchanged"
             click.echo(f"{state} {out / name}", err=True)
     click.echo(text, nl=False)
+    if "CTR" in text:  # defined where printed (the files keep the committed tables' form)
+        from rlmpc_sumo.train.metrics import CTR_MEANING
+
+        click.echo(f"\n{CTR_MEANING}")
 
 
 @analyze.command(short_help="Table I beside the paper's, with the mask's rows.")

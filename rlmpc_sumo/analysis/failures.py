@@ -15,6 +15,7 @@ import pandas as pd
 
 from rlmpc_sumo.analysis.output import require_folder
 from rlmpc_sumo.errors import ConfigError
+from rlmpc_sumo.scenario.spec import natural_key
 
 GROUPINGS = (
     "scenario",
@@ -51,6 +52,8 @@ def load(results: Path, which: str) -> pd.DataFrame:
     if not frames:
         raise ConfigError(f"no evaluation folders for --which {which} under {results}")
     df = pd.concat(frames)
+    names = sorted(df["scenario"].unique(), key=natural_key)  # double_d4 before double_d30
+    df["scenario"] = pd.Categorical(df["scenario"], categories=names, ordered=True)
     df["take_way_car"] = df["intentions"].str.contains("take_way")
     # time the ego needs to stop from its spawn speed at 5 m/s^2, vs its distance
     df["can_stop"] = df["spawn_speed_mps"] ** 2 / 10.0 < df["spawn_distance_m"] - 2.0

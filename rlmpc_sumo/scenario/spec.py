@@ -30,10 +30,12 @@ A spec may instead name an existing SUMO network and routes through it (`Network
     route = ["edgeC", "edgeD"]         # one background route per table (any number)
 """
 
+import difflib
 import hashlib
 import math
 import re
 import tomllib
+import xml.etree.ElementTree as ET
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
@@ -274,7 +276,30 @@ def _parse_network_spec(data: dict, name: str, where: str, spec_dir: Path):
             f"{where}: the network {network['file']!r} does not exist (it is read relative to "
             "the spec's folder)"
         )
+    root = _root_element(spec.network_path)
+    if root != "net":  # else read as a network without the route's edges
+        what = f"its first element is <{root}>" if root else "it is not XML"
+        raise ScenarioError(
+            f"{where}: the network {network['file']!r} is not a SUMO network ({what}, a SUMO "
+            "network's is <net>): a web page saved under its name? Save the raw file, or make "
+            "one with netconvert or netedit"
+        )
     return spec
+
+
+def _root_element(path: Path) -> str | None:
+    """The tag of an XML file's first element, read no further than it (None: no XML); an
+    HTML page's is html, though the rest of it may be no XML."""
+    parser = ET.XMLPullParser(events=("start",))
+    with open(path, "rb") as f:
+        while chunk := f.read(1 << 14):
+            parser.feed(chunk)
+            try:
+                for _, element in parser.read_events():
+                    return element.tag
+            except ET.ParseError:
+                return None
+    return None
 
 
 def parse_spec(text: str, where: str, spec_dir: Path | None = None):
@@ -342,9 +367,14 @@ def resolve_spec(name_or_path: str, scenario_dir: Path = SCENARIO_DIR) -> Scenar
         return load_spec(candidate)
     path = Path(scenario_dir) / f"{name_or_path}.toml"
     if not path.is_file():
+        from rlmpc_sumo.scenario.catalog import FAMILIES  # (catalog imports this module)
+
+        names = available_scenarios(scenario_dir)
+        close = difflib.get_close_matches(name_or_path, [*names, *FAMILIES], n=1)
         raise ScenarioError(
-            f"unknown scenario {name_or_path!r}; available: "
-            f"{', '.join(available_scenarios(scenario_dir))} (or a path to a "
-            ".toml spec)"
+            f"unknown scenario {name_or_path!r}; "
+            + (f"did you mean {close[0]!r}? " if close else "")
+            + f"available: {', '.join(names)}; families: {', '.join(FAMILIES)} (or a path to "
+            "a .toml spec)"
         )
     return load_spec(path)

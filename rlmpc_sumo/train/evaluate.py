@@ -21,10 +21,10 @@ from rlmpc_sumo.rollout.episodes import DECISION_COLUMNS, episode_seed
 from rlmpc_sumo.rollout.simulate import with_output_dir
 from rlmpc_sumo.rollout.uncertainty import DECISION_ROW_COLUMNS
 from rlmpc_sumo.rollout.workers import Job, WorkerPool
-from rlmpc_sumo.rundir import prepare_run_dir, strict_json, write_run_info
+from rlmpc_sumo.rundir import check_run_dir, prepare_run_dir, strict_json, write_run_info
 from rlmpc_sumo.scenario.catalog import load_scenarios
 from rlmpc_sumo.scenario.ood_sets import TEST_SETS, apply_test_set
-from rlmpc_sumo.train.metrics import outcome_summary
+from rlmpc_sumo.train.metrics import CTR_MEANING, outcome_summary
 from rlmpc_sumo.train.trainer import TrainConfig
 
 
@@ -103,6 +103,7 @@ def evaluate(
         raise ConfigError(f"--episodes must be >= 1, got {episodes}")
     if workers < 0:
         raise ConfigError(f"--workers must be >= 0, got {workers}")
+    check_run_dir(out)  # before the notes below: an --out refused is the one message
     if Path(checkpoint).is_absolute() and Path(checkpoint).is_relative_to(Path.cwd()):
         checkpoint = Path(checkpoint).relative_to(Path.cwd())  # the records name no machine folder
     agent, train_cfg = load_policy(Path(checkpoint))
@@ -301,10 +302,11 @@ def format_summary(s: dict) -> str:
         ("ctr", "CTR"),
     ]:
         if s[key] is None or s[key] != s[key]:  # nan (null in summary.json): CTR needs at
-            # least one episode that crossed
-            lines.append(f"{label:16s} {'n/a':>7s}   (no episode crossed the intersection)")
+            # least one episode that failed
+            lines.append(f"{label:16s} {'n/a':>7s}   (no episode collided or timed out)")
             continue
         lines.append(f"{label:16s} {s[key]:7.3f}   [{s[key + '_lo']:.3f}, {s[key + '_hi']:.3f}]")
+    lines.append(f"  ({CTR_MEANING})")
     lines.append(f"{'switches':16s} median {s['switches_median']:g}, mean {s['switches_mean']:.2f}")
     if s.get("test_set", "in_distribution") != "in_distribution":  # older summaries lack it
         lines.insert(1, f"test set {s['test_set']}: {TEST_SETS[s['test_set']].description}")

@@ -5,6 +5,10 @@ import math
 import pandas as pd
 
 Z95 = 1.959963984540054
+# said wherever a CTR is printed (evaluate, reproduce, sweep, analyze)
+CTR_MEANING = (
+    "CTR = collisions / (collisions + timeouts): the share of the failed episodes that collided"
+)
 
 
 def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float, float]:

@@ -19,6 +19,7 @@ from rlmpc_sumo.sim.traffic import (  # noqa: E402
     advance,
     traffic_accels,
 )
+from rlmpc_sumo.view.colours import INTENTION_COLOURS  # noqa: E402
 
 
 def intention_profiles(
@@ -55,18 +56,37 @@ def intention_profiles(
 
 
 def png_path(out: Path) -> Path:
-    """The file matplotlib writes: OUT as given, or OUT.png when OUT has no suffix; a suffix
-    matplotlib cannot write (a typo: .jpgg) is a ConfigError naming the ones it can."""
+    """The file a figure is written to: OUT as given (without a suffix, a PNG image under that
+    very name: `figure_format`); a suffix matplotlib cannot write (a typo: .jpgg) is a
+    ConfigError naming the ones it can."""
     out = Path(out)
     if not out.suffix:
-        return out.with_name(out.name + ".png")
+        return out
     formats = FigureCanvasBase.get_supported_filetypes()
     if out.suffix[1:].lower() not in formats:
         raise ConfigError(
             f"--out {out}: cannot write {out.suffix} figures; end the name in one of "
-            f"{', '.join('.' + f for f in sorted(formats))} (no suffix: .png)"
+            f"{', '.join('.' + f for f in sorted(formats))} (no suffix: a PNG image)"
         )
     return out
+
+
+def figure_format(out: Path) -> str:
+    """The format of the figure file `out`: its suffix's, or PNG without one (savefig would
+    write OUT.png instead, a name the user did not give)."""
+    return Path(out).suffix[1:].lower() or "png"
+
+
+def save_figure(fig, out: Path, dpi: int) -> None:
+    """Write `fig` to `out` in `figure_format`, its folder made if missing (as `analyze --out`
+    makes its folder)."""
+    try:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(
+            f"cannot make folder {Path(out).parent}: {exc.strerror}; choose another --out"
+        ) from None
+    fig.savefig(out, dpi=dpi, format=figure_format(out))
 
 
 def plot_intentions(out: Path, cfg: TrafficConfig | None = None, ego_passes_s: float = 9.0) -> Path:
@@ -74,14 +94,14 @@ def plot_intentions(out: Path, cfg: TrafficConfig | None = None, ego_passes_s: f
     profiles = intention_profiles(cfg or TrafficConfig(), ego_passes_s=ego_passes_s)
     fig, ax = plt.subplots(figsize=(6, 3.5))
     for name, (t, v) in profiles.items():
-        ax.plot(t, v, label=name.replace("_", " "))
+        ax.plot(t, v, color=INTENTION_COLOURS[name], label=name.replace("_", " "))
     ax.axvline(ego_passes_s, color="grey", ls="--", lw=1, label="ego has passed")
     ax.set(xlabel="time [s]", ylabel="speed [m/s]", title="Speed profiles of the intentions")
     ax.legend()
     ax.grid(alpha=0.3)
     fig.tight_layout()
     out = png_path(out)
-    fig.savefig(out, dpi=120)
+    save_figure(fig, out, dpi=120)
     plt.close(fig)
     return Path(out)
 
@@ -152,7 +172,7 @@ def plot_training_curves(run_dirs: list[Path], out: Path) -> Path:
     _label_panels(axes)
     fig.tight_layout()
     out = png_path(out)
-    fig.savefig(out, dpi=110)
+    save_figure(fig, out, dpi=110)
     plt.close(fig)
     return Path(out)
 

@@ -14,10 +14,10 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Polygon, Rectangle
 
 from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M
+from rlmpc_sumo.view.colours import INTENTION_COLOURS
 
 FRAME_SIZE_PX = (800, 600)  # (width, height)
 CAR_WIDTH_M = 1.8
-INTENTION_COLOURS = {"take_way": "tab:red", "give_way": "tab:green", "cautious": "tab:orange"}
 ACTION_LABELS = (
     "take way",
     "give way",

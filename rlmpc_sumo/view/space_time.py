@@ -21,7 +21,8 @@ import pandas as pd  # noqa: E402
 from matplotlib.patches import Patch, Rectangle  # noqa: E402
 
 from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M  # noqa: E402
-from rlmpc_sumo.view.frame import ACTION_LABELS, INTENTION_COLOURS  # noqa: E402
+from rlmpc_sumo.view.colours import INTENTION_COLOURS  # noqa: E402
+from rlmpc_sumo.view.frame import ACTION_LABELS  # noqa: E402
 
 ACTION_COLOURS = ("tab:red", "tab:green", "tab:purple", "tab:brown", "tab:pink", "tab:cyan")
 

@@ -201,7 +201,7 @@ def test_the_reproduction_curves_say_they_are_the_training_evaluations(
 def test_an_unsupported_figure_suffix_is_one_message_exit_2(tmp_path):
     with pytest.raises(ConfigError, match=r"cannot write \.jpgg figures.*\.png"):
         curves.png_path(tmp_path / "i.jpgg")
-    assert curves.png_path(tmp_path / "i") == tmp_path / "i.png"
+    assert curves.png_path(tmp_path / "i") == tmp_path / "i"  # written as PNG under that name
     assert curves.png_path(tmp_path / "i.PDF") == tmp_path / "i.PDF"
     for args in (["intentions"], ["curve", str(tmp_path)]):
         r = subprocess.run(
@@ -235,7 +235,7 @@ def test_summary_json_writes_nan_as_null_and_its_readers_take_it():
     for name in ("success_rate", "collision_rate", "timeout_rate"):
         saved |= {name: 0.5, f"{name}_lo": 0.1, f"{name}_hi": 0.9}
     saved |= {"ctr": None, "ctr_lo": None, "ctr_hi": None}
-    assert "no episode crossed" in format_summary(_strict_loads(strict_json(saved)))
+    assert "no episode collided or timed out" in format_summary(_strict_loads(strict_json(saved)))
 
 
 # --- 7. smaller ---------------------------------------------------------------------------
