@@ -32,9 +32,22 @@ def test_a_second_live_session_runs_over_traci_and_says_so(make_sim):
     with pytest.warns(RuntimeWarning, match="over TraCI"):
         second.start()
     assert second.over_traci
+    second.add_car("other", "ego_route", 10.0, 5.0)  # the second simulation runs a car
+    second.step()
+    second.step()
+    assert second.vehicle_ids() == ("other",)
     second.close()
-    sim.reset(np.random.default_rng(1))  # the first session still works
-    assert sim.step(0.0) in (Outcome.RUNNING, Outcome.COLLISION, Outcome.SUCCESS)
+    # the first session still holds libsumo (a third would run over TraCI too) and drives
+    # its own episode: the ego model's positions, no car of the second simulation
+    assert SumoSession._live is sim.session and not sim.session.over_traci
+    start = ego_at(sim, 50.0, 10.0)
+    sim.reset(np.random.default_rng(1), start, [])
+    for k in range(1, 31):
+        assert sim.step(0.0) is Outcome.RUNNING and sim.step_count == k
+    assert sim.session.vehicle_ids() == (EGO_ID,)
+    assert sim.ego.state.position_m == pytest.approx(start.position_m + 30 * 10.0 * 0.033)
+    driven = sim.session.distance_driven(EGO_ID)
+    assert driven == pytest.approx(30 * 10.0 * 0.033, abs=1e-6)
 
 
 def test_overlapping_spawn_is_an_error_not_a_pending_car(make_sim):
@@ -80,12 +93,51 @@ def first_detection_steps(sim, extra_steps=5):
     return sumo_step, python_step
 
 
-def test_forced_crossing_collision_is_detected_by_both_in_the_same_step(make_sim):
-    sim = make_sim("single")
-    sim.reset(np.random.default_rng(0), ego_at(sim, 20.0, 10.0), [car_at(sim, 20.0, 10.0)])
+def forced(sim, crossing, speed, car_ahead_m):
+    """Ego and car at `speed`, both fronts 20 m before crossing `crossing`'s point, the car
+    `car_ahead_m` further along its road: 0 makes the two front corners meet first, more than
+    the car's width/2 + 0.4 m drives the ego's front into the car's side."""
+    ego = EgoState(sim.geometry.crossings[crossing].p_cross_ego_m - 20.0, speed, 0.0)
+    car = car_at(sim, 20.0 - car_ahead_m, speed, crossing=crossing)
+    sim.reset(np.random.default_rng(0), ego, [car])
+
+
+def steps_until_within(sim, d_m, speed):
+    """Steps at `speed` until a front 20 m before the crossing point is less than d_m before it."""
+    return math.floor((20.0 - d_m) / (speed * sim.dt_s)) + 1
+
+
+@pytest.mark.parametrize("name, crossing, speed", [("single", 0, 10.0), ("double_d8", 1, 15.0)])
+def test_a_front_into_the_side_is_detected_by_both_in_the_same_step(
+    make_sim, name, crossing, speed
+):
+    sim = make_sim(name)
+    forced(sim, crossing, speed, car_ahead_m=2.0)  # the car's front is 2 m past the point
     sumo_step, python_step = first_detection_steps(sim)
-    assert sumo_step is not None and python_step is not None
-    assert abs(sumo_step - python_step) <= 1
+    # the ego's front enters the car's lane (CAR_WIDTH_M / 2 = 1 m before the point)
+    assert python_step == steps_until_within(sim, 1.0, speed)
+    assert sumo_step == python_step
+    assert sim.colliders == {"car0"}
+
+
+@pytest.mark.parametrize(
+    "name, crossing, speed, lag", [("single", 0, 10.0, 1), ("double_d8", 1, 8.0, 2)]
+)
+def test_front_corners_meeting_are_seen_by_sumo_once_past_its_cut_corners(
+    make_sim, name, crossing, speed, lag
+):
+    """SUMO's junction collision polygon of the default (passenger) shape, which the committed
+    networks use, cuts 0.1 L x 0.2 W = 0.4 m x 0.4 m off each corner (docs/design.md); the
+    Python check uses the whole 4 x 2 m rectangle. Where the two front corners meet first,
+    Python reports as the fronts enter the other lane (1 m before the point), SUMO once both
+    are 0.4 m further in: on `single` at 10 m/s (0.33 m a step) exactly one step after Python,
+    at 8 m/s (0.264 m a step) two. Python's check decides the outcome."""
+    sim = make_sim(name)
+    forced(sim, crossing, speed, car_ahead_m=0.0)
+    sumo_step, python_step = first_detection_steps(sim)
+    assert python_step == steps_until_within(sim, 1.0, speed)
+    assert sumo_step == steps_until_within(sim, 1.0 - 0.4, speed)
+    assert sumo_step - python_step == lag
     assert sim.colliders == {"car0"}
 
 
