@@ -197,7 +197,11 @@ def simulate(ctx, config_file, sets, out: Path, **options) -> None:
     given = options_given(ctx, options, SIMULATE_OPTIONS)
     cfg, _ = resolve(SimulateConfig(), config_file, given, sets)
     counts = run(cfg, out)
-    click.echo(f"wrote {out}/episodes.csv and trips.csv: {counts}")
+    click.echo(
+        f"wrote {out}/episodes.csv and trips.csv: {sum(counts.values())} episode"
+        f"{'s' * (sum(counts.values()) != 1)}, {counts['success']} succeeded, "
+        f"{counts['collision']} collided, {counts['timeout']} timed out"
+    )
 
 
 # command-line option -> its place in SimulateConfig

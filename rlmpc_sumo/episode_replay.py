@@ -15,6 +15,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import pandas as pd
+from tqdm import tqdm
 
 from rlmpc_sumo.env.intersection_env import EnvConfig, IntersectionEnv
 from rlmpc_sumo.errors import ConfigError
@@ -90,9 +91,11 @@ def replay(
     hide_intentions: bool = False,
     fps: float = 5.0,
     env: EnvConfig | None = None,
+    show_progress: bool = True,
 ) -> dict:
     """Replay the episode into `out`; `env` replaces the checkpoint's env (or, for a fixed
-    action, the default preset's); `scenario` and `controller` override it."""
+    action, the default preset's); `scenario` and `controller` override it. `show_progress`:
+    a counter of the decisions on stderr, then the figure being written."""
     from PIL import Image
 
     if episode < 0 or seed < 0:
@@ -122,11 +125,14 @@ def replay(
     env = IntersectionEnv(env_cfg, render_mode="rgb_array")
     env.trace, env.show_intentions = [], not hide_intentions
     frames = []
+    # the episode's length is not known ahead: a counter, not a bar (seconds per decision)
+    bar = tqdm(desc="replaying", unit=" decisions", disable=not show_progress)
     try:
         inner = make_policy()
 
         def policy(obs, mask):
             frames.append(env.render())
+            bar.update()
             return inner(obs, mask)
 
         result = run_episode(env, policy, episode, episode_seed(seed, episode), name, seed)
@@ -134,17 +140,20 @@ def replay(
         trace = pd.DataFrame(env.trace, columns=TRACE_COLUMNS)
         trace.to_csv(out / "episode.csv", index=False)
         label = f"{env.scenario_spec.name}, {name}, seed {seed} episode {episode}"
+        bar.set_postfix_str("drawing space_time.png")
         draw_space_time(trace, env, label, out / "space_time.png")
+        bar.set_postfix_str("writing episode.gif")
+        images = [Image.fromarray(f) for f in frames]
+        images[0].save(
+            out / "episode.gif",
+            save_all=True,
+            append_images=images[1:],
+            duration=int(1000 / fps),
+            loop=0,
+        )
     finally:
         env.close()
-    images = [Image.fromarray(f) for f in frames]
-    images[0].save(
-        out / "episode.gif",
-        save_all=True,
-        append_images=images[1:],
-        duration=int(1000 / fps),
-        loop=0,
-    )
+        bar.close()
     row = dict(result.episode_row)
     (out / "summary.json").write_text(strict_json(row, indent=2, default=str) + "\n")
     return row
