@@ -223,7 +223,13 @@ SIMULATE_OPTIONS = {
     help="Scenario name, family ('double': d_cross drawn per episode) or .toml path.",
 )
 @click.option("--controller", type=click.Choice(["mpc", "sm"]), default="mpc", show_default=True)
-@click.option("--episodes", type=click.IntRange(min=1), default=1000, show_default=True)
+@click.option(
+    "--episodes",
+    type=click.IntRange(min=1),
+    default=1000,
+    show_default=True,
+    help="Training episodes in total (with --resume too: the run's total, not more to add).",
+)
 @click.option("--seed", type=click.IntRange(min=0), default=1, show_default=True)
 @click.option(
     "--workers",
