@@ -11,6 +11,7 @@ import sys
 import threading
 import time
 from dataclasses import replace
+from functools import partial
 
 import pandas as pd
 import pytest
@@ -44,8 +45,21 @@ def _kill_a_worker_once_rows_appear(csv_path, rows: int, killed: list) -> None:
         time.sleep(0.005)
 
 
-def test_a_killed_worker_is_replaced_and_the_run_equals_an_uninterrupted_one(tmp_path):
-    train(small_cfg(), tmp_path / "straight", show_progress=False)
+@pytest.fixture(scope="module")
+def straight(tmp_path_factory):
+    """small_cfg() run uninterrupted: what every faulted run of it must write, byte for byte."""
+    out = tmp_path_factory.mktemp("straight") / "run"
+    train(small_cfg(), out, show_progress=False)
+    return out
+
+
+def _same_files(run, reference) -> None:
+    for name in ("train_episodes.csv", "evals.csv"):
+        assert (run / name).read_bytes() == (reference / name).read_bytes(), name
+
+
+@pytest.mark.xdist_group("faults_straight")  # one `straight` run for both
+def test_a_killed_worker_is_replaced_and_the_run_equals_an_uninterrupted_one(tmp_path, straight):
     killed: list = []
     killer = threading.Thread(
         target=_kill_a_worker_once_rows_appear,
@@ -55,13 +69,73 @@ def test_a_killed_worker_is_replaced_and_the_run_equals_an_uninterrupted_one(tmp
     train(small_cfg(), tmp_path / "killed", show_progress=False)
     killer.join()
     assert len(killed) == 1
-    for name in ("train_episodes.csv", "evals.csv"):
-        assert (tmp_path / "killed" / name).read_bytes() == (
-            tmp_path / "straight" / name
-        ).read_bytes(), name
+    _same_files(tmp_path / "killed", straight)
     timing = json.loads((tmp_path / "killed" / "timing.json").read_text())
     assert timing["worker_restarts"] == 1
-    assert json.loads((tmp_path / "straight" / "timing.json").read_text())["worker_restarts"] == 0
+    assert json.loads((straight / "timing.json").read_text())["worker_restarts"] == 0
+
+
+def _worker_failing_on(episode: int, log: str, always: bool, *args) -> None:
+    """A rollout worker (`_worker_main`, run in the spawned process: the pool pickles this by
+    reference) whose training episode `episode` meets a real SUMO error: the first time only,
+    or every time (`always`); each failure appends a line to the file `log`."""
+    import libsumo
+
+    from rlmpc_sumo.rollout import workers
+
+    real_run_job = workers._run_job
+
+    def run_job(env, agent, job):
+        if job.policy_name == "dqn" and job.index == episode:
+            if always or not os.path.exists(log):
+                with open(log, "a") as f:
+                    f.write(f"{os.getpid()}\n")
+                env.reset(seed=job.seed)  # SUMO running, then asked about a car it lacks
+                libsumo.vehicle.getSpeed("no_such_car")  # raises libsumo.TraCIException
+        return real_run_job(env, agent, job)
+
+    workers._run_job = run_job
+    workers._worker_main(*args)
+
+
+def _fail_episode(monkeypatch, episode: int, log, always: bool) -> None:
+    from rlmpc_sumo.rollout import workers
+
+    failing = partial(_worker_failing_on, episode, str(log), always)
+    monkeypatch.setattr(workers, "_worker_main", failing)  # the pool's start method is spawn
+
+
+@pytest.mark.xdist_group("faults_straight")
+def test_a_sumo_error_in_a_worker_restarts_it_and_the_run_equals_an_uninterrupted_one(
+    tmp_path, monkeypatch, straight
+):
+    _fail_episode(monkeypatch, 7, tmp_path / "failures", always=False)
+    train(small_cfg(), tmp_path / "run", show_progress=False)
+    assert len((tmp_path / "failures").read_text().splitlines()) == 1  # it did fail, once
+    timing = json.loads((tmp_path / "run" / "timing.json").read_text())
+    assert timing["worker_restarts"] == 1
+    _same_files(tmp_path / "run", straight)
+
+
+def test_an_episode_that_fails_its_worker_3_times_is_one_message(
+    tmp_path, monkeypatch, capfd, rlmpc_main
+):
+    from rlmpc_sumo.rollout.episodes import episode_seed
+    from rlmpc_sumo.rollout.workers import MAX_TRIES_PER_JOB
+
+    _fail_episode(monkeypatch, 1, tmp_path / "failures", always=True)
+    args = TRAIN + ["--episodes", "2", "--eval-episodes", "1", "--seed", "5"]
+    result = rlmpc_main(*args, "--out", tmp_path / "r")
+    err = result.stderr + capfd.readouterr().err  # main's, and the workers' (fd 2)
+    tries = (tmp_path / "failures").read_text().splitlines()
+    assert MAX_TRIES_PER_JOB == 3 and len(tries) == 3 and len(set(tries)) == 3  # 3 workers
+    assert result.returncode == 2, err[-2000:]
+    errors = [line for line in err.splitlines() if line.startswith("error:")]
+    assert errors == [
+        f"error: episode 1 (seed {episode_seed(5, 1)}) killed its rollout worker 3 times; the "
+        "last time: SUMO failed in a rollout worker: Vehicle 'no_such_car' is not known."
+    ], err[-2000:]
+    assert "Traceback" not in err
 
 
 def _cli(args, cwd, **kwargs):
@@ -78,16 +152,32 @@ def _cli(args, cwd, **kwargs):
 TRAIN = ["train", "--controller", "sm", "--workers", "1", "--eval-fixed-actions", ""]
 
 
-def test_ctrl_c_is_one_clean_line_and_the_run_resumes(tmp_path):
-    args = TRAIN + ["--episodes", "5000", "--eval-every", "5000", "--eval-episodes", "2"]
+# the MPC ego, 2 workers, learning from episode ~2 and greedy from 8 on (the weights choose
+# the actions), a checkpoint every 4 episodes and an evaluation after 8 and 16
+MPC_TRAIN = ["train", "--controller", "mpc", "--workers", "2", "--episodes", "16"]
+MPC_TRAIN += ["--eval-every", "8", "--eval-episodes", "2", "--eval-fixed-actions", ""]
+MPC_TRAIN += ["--learning-starts", "20", "--epsilon-decay-episodes", "8"]
+MPC_TRAIN += ["--set", "checkpoint_every=4"]
+
+
+def test_ctrl_c_is_one_clean_line_and_the_resumed_run_equals_an_uninterrupted_one(
+    tmp_path, rlmpc_main
+):
+    """A real Ctrl-C (SIGINT to the process group) of the command after its first evaluation:
+    exit 130 and one line, then `train --out r --resume` writes the bytes of a run never
+    interrupted (the exact-resume tests elsewhere interrupt in-process, past the workers and
+    the command's handler)."""
     # as from a terminal: SIGINT at its default (a parent that ignores it, as an earlier test
     # or a background shell job may, would hand SIG_IGN down) and a process group of its own
     restore = lambda: signal.signal(signal.SIGINT, signal.SIG_DFL)  # noqa: E731
-    proc = _cli([*args, "--out", "r"], tmp_path, start_new_session=True, preexec_fn=restore)
-    ckpt = tmp_path / "r" / "checkpoints" / "latest.pt"
+    proc = _cli([*MPC_TRAIN, "--out", "r"], tmp_path, start_new_session=True, preexec_fn=restore)
+    evals = tmp_path / "r" / "evals.csv"  # its first row: after 8 episodes, 8 to go
     deadline = time.time() + 300
-    while not ckpt.is_file() and time.time() < deadline:
-        time.sleep(0.05)
+    while not (evals.is_file() and len(evals.read_text().splitlines()) > 1):
+        if proc.poll() is not None or time.time() > deadline:
+            proc.kill()
+            raise AssertionError(f"no evaluation before the run ended: {proc.communicate()}")
+        time.sleep(0.005)
     os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does: the whole group
     try:
         _, err = proc.communicate(timeout=120)
@@ -95,10 +185,21 @@ def test_ctrl_c_is_one_clean_line_and_the_run_resumes(tmp_path):
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
     assert proc.returncode == 130, err[-2000:]
-    assert "interrupted: finished episodes are on disk" in err
+    assert err.splitlines()[-1] == (
+        "interrupted: finished episodes are on disk; continue the run with "
+        "`rlmpc-sumo train --out r --resume` (and the same options)"
+    )
     assert "Traceback" not in err and "KeyboardInterrupt" not in err  # workers too
-    rows = len(pd.read_csv(tmp_path / "r" / "train_episodes.csv"))
-    assert rows >= 100
+    assert len(pd.read_csv(tmp_path / "r" / "train_episodes.csv")) < 16  # cut short
+    resumed = rlmpc_main("train", "--out", "r", "--resume", cwd=tmp_path)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    straight = rlmpc_main(*MPC_TRAIN, "--out", "straight", cwd=tmp_path)
+    assert straight.returncode == 0, straight.stderr[-2000:]
+    for name in ("train_episodes.csv", "evals.csv"):
+        got, want = ((tmp_path / run / name).read_bytes() for run in ("r", "straight"))
+        assert got == want, name
+    rows = pd.read_csv(tmp_path / "r" / "train_episodes.csv")
+    assert rows["episode"].tolist() == list(range(16)) and rows["updates"].iloc[7] > 0
 
 
 def _limit_file_size():
