@@ -130,15 +130,14 @@ def test_resume_after_interruption_continues_without_gaps_or_duplicates(
     train(small_cfg(), tmp_path / "broken", resume=True, show_progress=False)
 
     resumed = pd.read_csv(tmp_path / "broken" / "train_episodes.csv")
-    uninterrupted = pd.read_csv(straight / "train_episodes.csv")
     assert resumed["episode"].tolist() == list(range(12))
-    pd.testing.assert_frame_equal(resumed, uninterrupted)  # exactly the uninterrupted run
+    for name in ("train_episodes.csv", "evals.csv", "eval_fixed_actions.csv"):
+        # exactly the uninterrupted run: the same bytes (no column is measured)
+        assert (tmp_path / "broken" / name).read_bytes() == (straight / name).read_bytes(), name
     memory = [pd.read_csv(r / "memory.csv")["episode"] for r in (tmp_path / "broken", straight)]
     # one RSS row per checkpoint; the one at the evaluation after 6 episodes waits for its
     # record (policy lag 1: the evaluation overlaps the round 6-8), so it is written at 8
     assert memory[0].tolist() == memory[1].tolist() == [8, 12]
-    evals = pd.read_csv(tmp_path / "broken" / "evals.csv")
-    assert evals["after_episodes"].tolist() == [6, 12]
     assert (tmp_path / "broken" / "run.json").is_file()  # the original command is kept
     assert (tmp_path / "broken" / "run_resumed_at_8.json").is_file()  # from the checkpoint at 8
     # timing covers the whole run: the checkpointed first part plus the resumed part
@@ -249,8 +248,15 @@ def test_mpc_training_reaches_the_measured_plateau(tmp_path):
     assert evals["success_rate"].iloc[-1] >= 0.5
 
 
-def test_trainer_module_exports():
-    assert trainer_mod.TrainConfig is TrainConfig
+def test_the_trainer_module_is_still_the_home_of_the_chosen_configs():
+    """trainer.py re-exports chosen_* from rlmpc_sumo.presets (their old home: scripts and
+    tests import them from it), and TrainConfig() is made of them (what `train` runs)."""
+    from rlmpc_sumo import presets
+
+    names = ("chosen_env", "chosen_dqn", "chosen_net")
+    assert [getattr(trainer_mod, n) for n in names] == [getattr(presets, n) for n in names]
+    cfg = TrainConfig()
+    assert (cfg.env, cfg.dqn, cfg.net) == (chosen_env(), chosen_dqn(), presets.chosen_net())
 
 
 def test_unknown_fixed_action_for_the_diagnostics_is_named(tmp_path):
