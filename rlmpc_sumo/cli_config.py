@@ -135,7 +135,7 @@ def config_options(
                 type=click.Path(path_type=Path),
                 default=None,
                 help=f"TOML file of {config_name} keys (e.g. {tables}); the command's options "
-                "and --set win over it, it wins over --preset.",
+                f"and --set win over it{', it wins over --preset' if preset else ''}.",
             )(f)
         return f
 

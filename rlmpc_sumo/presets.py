@@ -20,6 +20,7 @@ from rlmpc_sumo.agent.dqn import DQNConfig
 from rlmpc_sumo.agent.network import QNetConfig
 from rlmpc_sumo.control.constraints import ConstraintConfig
 from rlmpc_sumo.control.mpc import MPCConfig
+from rlmpc_sumo.env.chosen import chosen_constraints, chosen_mpc
 from rlmpc_sumo.env.intersection_env import EnvConfig, IntersectionEnv
 from rlmpc_sumo.env.observation import ObservationConfig
 from rlmpc_sumo.env.safety import SafetyConfig
@@ -58,8 +59,8 @@ def chosen_env() -> EnvConfig:
     solve median 0.28 ms, p99 0.93 ms with random actions, scripts/bench/bench_env.py)."""
     return EnvConfig(
         observation=ObservationConfig(time_to_cross=True, time_scale_s=3.0, conflict_gaps=True),
-        constraints=ConstraintConfig(give_way_until_passed=True, creep_speed_mps=3.0),
-        mpc=MPCConfig(terminal_braking=True, braking_rule="tangent"),
+        constraints=chosen_constraints(),
+        mpc=chosen_mpc(),
     )
 
 

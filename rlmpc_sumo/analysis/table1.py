@@ -116,6 +116,7 @@ def markdown(table_rows: list[dict]) -> str:
 def analyse(results: Path) -> tuple[str, dict[str, str]]:
     """The table's markdown, and the file it makes ({OUTPUT: text})."""
     require_folder(results, "a `rlmpc-sumo reproduce` folder")
+    _require_reproduction(results)
     for name in ("table.csv", "config.json"):
         if not (results / name).is_file():
             raise ConfigError(
@@ -124,3 +125,17 @@ def analyse(results: Path) -> tuple[str, dict[str, str]]:
             )
     text = markdown(rows(results))
     return text, {OUTPUT: text}
+
+
+def _require_reproduction(results: Path) -> None:
+    """A ConfigError for a folder that another command made (its config.json is no
+    ReproduceConfig): `--summary-only` cannot make its tables."""
+    path = results / "config.json"
+    if not path.is_file() or "seeds" in json.loads(path.read_text()):
+        return  # a reproduction's, or none: the missing files are named next
+    train_run = (results / "train_episodes.csv").is_file()
+    what = "a `rlmpc-sumo train` run" if train_run else "another command's output"
+    raise ConfigError(
+        f"{results} is not a reproduce output folder: it is {what} (its config.json has no "
+        "seeds); give the --out folder of `rlmpc-sumo reproduce`"
+    )

@@ -10,7 +10,10 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from rlmpc_sumo.control.constraints import ConstraintConfig
+from rlmpc_sumo.control.mpc import MPCConfig
 from rlmpc_sumo.control.scripted import SCRIPTED_PROFILES, ScriptedConfig, ScriptedEgo
+from rlmpc_sumo.env.chosen import chosen_constraints, chosen_mpc
 from rlmpc_sumo.env.intersection_env import EnvConfig, IntersectionEnv
 from rlmpc_sumo.errors import ConfigError, announce
 from rlmpc_sumo.record.records import (
@@ -36,7 +39,7 @@ from rlmpc_sumo.sim.traffic import TrafficConfig
 
 @dataclass
 class SimulateConfig:
-    """A batch of scripted-ego episodes."""
+    """A batch of scripted-ego episodes, or of the MPC or SM ego under a fixed action."""
 
     scenario: str = "single"  # scenario name, family ("double") or path to a .toml spec
     episodes: int = 100  # number of episodes
@@ -49,6 +52,9 @@ class SimulateConfig:
     traffic: TrafficConfig = field(default_factory=TrafficConfig)  # background cars
     episode: EpisodeConfig = field(default_factory=EpisodeConfig)  # spawning and ending
     scripted: ScriptedConfig = field(default_factory=ScriptedConfig)  # scripted profiles
+    # for mpc: the MPC and its position bounds, as `train` runs them by default
+    mpc: MPCConfig = field(default_factory=chosen_mpc)
+    constraints: ConstraintConfig = field(default_factory=chosen_constraints)
 
 
 def run_scripted_episode(sim: CoSimulation, scenarios, cfg: SimulateConfig, episode: int):
@@ -70,16 +76,23 @@ def run_scripted_episode(sim: CoSimulation, scenarios, cfg: SimulateConfig, epis
     return row, trip_rows(sim, episode)
 
 
-def simulate_controller(cfg: SimulateConfig, out: Path, show_progress: bool) -> dict[str, int]:
-    """The batch with the MPC or SM ego under a fixed or random action policy."""
-    env_cfg = EnvConfig(
+def simulation_env(cfg: SimulateConfig) -> EnvConfig:
+    """The env the MPC or SM ego of a batch drives in."""
+    return EnvConfig(
         scenario=cfg.scenario,
         controller=cfg.ego_policy,
         decision_steps=cfg.decision_steps,
         sumo=cfg.sumo,
         traffic=cfg.traffic,
         episode=cfg.episode,
+        mpc=cfg.mpc,
+        constraints=cfg.constraints,
     )
+
+
+def simulate_controller(cfg: SimulateConfig, out: Path, show_progress: bool) -> dict[str, int]:
+    """The batch with the MPC or SM ego under a fixed or random action policy."""
+    env_cfg = simulation_env(cfg)
     return run_action_batch(env_cfg, cfg.action, cfg.episodes, cfg.seed, out, cfg, show_progress)
 
 
