@@ -3,11 +3,13 @@
 
 from dataclasses import replace
 
+import numpy as np
 import pandas as pd
 import pytest
 
 from rlmpc_sumo.agent.dqn import DQNAgent
 from rlmpc_sumo.agent.network import QEnsemble, QNetConfig
+from rlmpc_sumo.env.intersection_env import ACTION_NAMES
 from rlmpc_sumo.errors import CheckpointError
 from rlmpc_sumo.train.evaluate import evaluate
 from rlmpc_sumo.train.trainer import TrainConfig, chosen_dqn, chosen_env, train
@@ -40,6 +42,21 @@ def test_an_ensemble_trains_saves_and_evaluates_through_the_pipeline(tmp_path):
         tmp_path / "eval",
         episodes=3,
         show_progress=False,
+        decisions=True,
     )
     rows = pd.read_csv(tmp_path / "eval" / "episodes.csv")
-    assert len(rows) == 3 and 0.0 <= summary["success_rate"] <= 1.0
+    assert len(rows) == 3 and summary["n_episodes"] == 3
+    # the summary's rates are the episodes' outcome shares, and every episode has one outcome
+    for k in ("success", "collision", "timeout"):
+        assert summary[f"n_{k}"] == (rows["outcome"] == k).sum()
+        assert summary[f"{k}_rate"] == summary[f"n_{k}"] / 3
+    assert sum(summary[f"n_{k}"] for k in ("success", "collision", "timeout")) == 3
+    # two members that disagree: a positive spread on every episode (one network has none)
+    assert (rows["q_std_max"] > 0).all() and (rows["q_std_mean"] <= rows["q_std_max"]).all()
+    # greedy (no gate, no margin) on the members' mean Q over the allowed actions
+    dec = pd.read_csv(tmp_path / "eval" / "decisions.csv")
+    assert len(dec) == rows["n_decisions"].sum() and (dec["gate_fired"] == 0).all()
+    q = dec[[f"q_{a}" for a in ACTION_NAMES]].to_numpy()
+    allowed = dec[[f"allowed_{a}" for a in ACTION_NAMES]].to_numpy().astype(bool)
+    best = np.asarray(ACTION_NAMES)[np.argmax(np.where(allowed, q, -np.inf), axis=1)]
+    assert (dec["action"] == best).all()

@@ -144,4 +144,11 @@ def test_reproduce_takes_a_spec_path_and_names_folders_by_its_stem(tmp_path, rlm
     assert (tmp_path / "r" / "runs" / "sm_skewed_60_s1" / "checkpoints" / "final.pt").is_file()
     assert (tmp_path / "r" / "baselines" / "sm_skewed_60_take_way" / "episodes.csv").is_file()
     table = pd.read_csv(tmp_path / "r" / "table.csv")
-    assert len(table) == 2 + 6 and table["success_rate"].between(0, 1).all()
+    assert len(table) == 2 + 6
+    for row in table.itertuples():  # its 3 test episodes' outcome shares (4 decimals)
+        run = f"evals/sm_skewed_60_s1_{row.checkpoint}"
+        base = f"baselines/sm_skewed_60_{row.checkpoint.removeprefix('always ')}"
+        ep = pd.read_csv(tmp_path / "r" / (run if row.seeds else base) / "episodes.csv")
+        assert row.episodes == len(ep) == 3
+        for k in ("success", "collision", "timeout"):
+            assert getattr(row, f"{k}_rate") == round((ep["outcome"] == k).sum() / 3, 4)

@@ -2,14 +2,29 @@
 ensemble study (their tables on hand-made inputs: tests/unit/test_script_tables.py)."""
 
 import importlib.util
+from functools import partial
+from itertools import pairwise
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
+from rlmpc_sumo.env.intersection_env import ACTION_NAMES, IntersectionEnv
 from rlmpc_sumo.errors import RlmpcError
+from rlmpc_sumo.rollout.episodes import ACTION_LETTERS, episode_seed
 
 ROOT = Path(__file__).resolve().parents[2]
+LETTERS = dict(zip(ACTION_NAMES, ACTION_LETTERS, strict=True))  # as in action_sequence
+
+
+def switches_by_choice(decisions: pd.DataFrame) -> int:
+    """One episode's decisions (decisions.csv) that changed action while the previous action
+    was still allowed."""
+    rows = decisions.to_dict("records")
+    return sum(
+        r["action"] != p["action"] and r[f"allowed_{p['action']}"] == 1 for p, r in pairwise(rows)
+    )
 
 
 def _script(name: str):
@@ -40,7 +55,7 @@ def checkpoints(tmp_path_factory) -> list[Path]:
 
 
 @pytest.mark.xdist_group("script_checkpoints")
-def test_hysteresis_study_pools_runs_per_margin_and_resumes(tmp_path, checkpoints):
+def test_hysteresis_study_pools_runs_per_margin_and_resumes(tmp_path, checkpoints, monkeypatch):
     study = _script("hysteresis_study")
     frame = pd.DataFrame(
         {
@@ -62,9 +77,26 @@ def test_hysteresis_study_pools_runs_per_margin_and_resumes(tmp_path, checkpoint
         study.parse_margins("0,-1")
 
     # real evaluations: a margin larger than any Q difference never switches by choice
+    # (each also writes decisions.csv: the mask every decision saw)
+    monkeypatch.setattr(study, "evaluate", partial(study.evaluate, decisions=True))
     ckpt = checkpoints[0]
     eps = study.evaluations([ckpt], [0.0, 10.0], tmp_path / "h", episodes=3, seed=7, workers=1)
     assert len(eps) == 6 and set(eps["run"]) == {"r1_latest"}
+    letters = eps["action_sequence"].astype(str)  # "11111" reads as a number
+    # what the table's switches count: the changes of action within an episode
+    assert eps["switches"].tolist() == [sum(a != b for a, b in pairwise(s)) for s in letters]
+    by_choice, first = {}, {}
+    for m in (0.0, 10.0):
+        dec = pd.read_csv(tmp_path / "h" / f"r1_latest_m{m:g}" / "decisions.csv")
+        episodes = [g for _, g in dec.groupby("episode")]
+        assert ["".join(LETTERS[a] for a in g["action"]) for g in episodes] == list(
+            letters[eps["margin"] == m]
+        )
+        by_choice[m] = sum(map(switches_by_choice, episodes))
+        first[m] = [g["action"].iloc[0] for g in episodes]
+    # margin 0 switches by choice here; margin 10 only leaves an action the mask took away
+    # (a followed car gone); the first decisions, before any previous action, are the same
+    assert by_choice[0.0] > 0 and by_choice[10.0] == 0 and first[0.0] == first[10.0]
     summary = tmp_path / "h" / "r1_latest_m10" / "summary.json"
     before = summary.stat().st_mtime_ns
     again = study.evaluations([ckpt], [0.0, 10.0], tmp_path / "h", episodes=3, seed=7, workers=1)
@@ -84,7 +116,24 @@ def test_ensemble_of_one_checkpoint_is_its_own_greedy_evaluation(tmp_path, check
     assert greedy[same].equals(one[same])
 
     two = study.run(checkpoints, tmp_path / "two", episodes=4, seed=7)
-    assert two["n_episodes"] == 4 and 0.0 <= two["success_rate"] <= 1.0
+    rows = pd.read_csv(tmp_path / "two" / "episodes.csv")
+    assert two["n_episodes"] == len(rows) == 4
+    for k in ("success", "collision", "timeout"):  # its rates: its episodes' outcome shares
+        assert two[f"{k}_rate"] == (rows["outcome"] == k).sum() / 4
+    # each episode's first decision: the allowed action of highest mean Q of the two agents
+    agents, env_cfg = study.load_ensemble(checkpoints)
+    env = IntersectionEnv(env_cfg)
+    try:
+        for i, seq in enumerate(rows["action_sequence"].astype(str)):
+            obs, info = env.reset(seed=episode_seed(7, i), options={"episode": i})
+            q = []
+            for agent in agents:
+                agent.reset_episode()
+                q.append(agent.q_values(obs))
+            allowed = info["action_mask"] == 1
+            assert seq[0] == ACTION_LETTERS[np.argmax(np.where(allowed, np.mean(q, 0), -np.inf))]
+    finally:
+        env.close()
     rate = (greedy.outcome == "success").mean()
     assert study.pooled([tmp_path / "one"] * 2).startswith(f"2 x 4 episodes: success {rate:.3f} [")
     # a checkpoint of the same network that records another env (the MPC ego)

@@ -89,7 +89,11 @@ def test_mask_study_pairs_the_masked_agent_with_the_unmasked_one_and_sm(tmp_path
     study.masked_baselines(tmp_path, show_progress=False)
     assert random_plain.stat().st_mtime_ns == before  # complete: read, not re-run
     rows = study.table(tmp_path, "final").set_index("agent").loc[list(study.BASELINES)]
-    assert (rows["seeds"] == 1).all() and rows["success_rate"].between(0, 1).all()
+    assert (rows["seeds"] == 1).all()
+    for name in study.BASELINES:  # each row's rates: its 4 episodes' outcome shares
+        ep = pd.read_csv(study.baseline_folder(tmp_path, "single", name) / "episodes.csv")
+        for k in ("success", "collision", "timeout"):
+            assert rows.loc[name, f"{k}_rate"] == (ep["outcome"] == k).sum() / 4
     assert study.dcross_table(tmp_path, "final") is None  # no double crossing here
     double = tmp_path / "double"
     for run, rows in {"evals/mpc_double_s1": ["success", "collision", "success", "success"],

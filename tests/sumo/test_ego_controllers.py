@@ -1,12 +1,14 @@
 """Ego controllers inside the co-simulation: the SM baseline's actions, and the MPC and SM
 egos driven by the batch simulator with fixed actions."""
 
+from itertools import pairwise
+
 import numpy as np
 import pandas as pd
 import pytest
 
 from rlmpc_sumo.control.ego_controllers import SMEgo, SMEgoConfig
-from rlmpc_sumo.env.intersection_env import control_input
+from rlmpc_sumo.env.intersection_env import ACTION_NAMES, control_input
 from rlmpc_sumo.env.observation import car_slots
 from rlmpc_sumo.rollout.simulate import SimulateConfig, simulate
 from rlmpc_sumo.sim.collision import crossing_gap_m
@@ -44,10 +46,20 @@ def test_batch_simulator_drives_controllers(tmp_path, ego, action):
     cfg = SimulateConfig(scenario="double", episodes=4, seed=2, ego_policy=ego, action=action)
     counts = simulate(cfg, tmp_path / "o", show_progress=False)
     ep = pd.read_csv(tmp_path / "o" / "episodes.csv")
-    assert sum(counts.values()) == 4 and len(ep) == 4
+    assert counts == {o: int((ep["outcome"] == o).sum()) for o in counts} and len(ep) == 4
     assert (ep["controller"] == ego).all() and (ep["n_decisions"] > 0).all()
-    if action != "random":
-        assert ep["actions"].str.startswith(action).all() or action == "give_way"
+    seqs = ep["action_sequence"].astype(str)  # one letter per decision ("1111" reads as a number)
+    assert (seqs.str.len() == ep["n_decisions"]).all()
+    # actions: each action's count over the decisions, in ACTION_NAMES order, zeros left out
+    for seq, actions in zip(seqs, ep["actions"], strict=True):
+        n = {name: seq.count(letter) for name, letter in zip(ACTION_NAMES, "TG1234", strict=True)}
+        assert actions == ";".join(f"{name}:{c}" for name, c in n.items() if c)
+    assert ep["switches"].tolist() == [sum(a != b for a, b in pairwise(s)) for s in seqs]
+    if action == "random":  # uniform over the allowed actions: follows too, and switches
+        assert set("".join(seqs)) > {"T", "G"} and (ep["switches"] > 0).all()
+    else:  # take way and give way are never masked: every decision is the fixed action
+        assert (ep["actions"] == action + ":" + ep["n_decisions"].astype(str)).all()
+        assert (ep["switches"] == 0).all()
     if ego == "mpc":
         assert (ep["solve_ms_median"] > 0).all() and (ep["mpc_fallbacks"] == 0).all()
     else:

@@ -2,10 +2,13 @@
 the env and solver benchmarks, the fallback study's env."""
 
 import importlib.util
+import math
 from pathlib import Path
+from statistics import NormalDist
 
 import numpy as np
 
+from rlmpc_sumo.control.mpc import MPCController
 from rlmpc_sumo.env.intersection_env import EnvConfig, IntersectionEnv
 from rlmpc_sumo.rollout.episodes import run_episode
 
@@ -46,29 +49,58 @@ def test_mpc_fixture_script_stores_consistent_references(tmp_path, monkeypatch):
     assert not np.any(data["soft_uses_slack"] & ~data["feasible"])
 
 
-def test_give_way_study_rates_and_the_variants_it_names():
+def wilson_95(k: int, n: int) -> tuple[float, float]:
+    """Wilson's score interval for k of n, in its textbook form (the study's is its own)."""
+    z = NormalDist().inv_cdf(0.975)
+    centre = (k + z * z / 2) / (n + z * z)
+    half = z / (n + z * z) * math.sqrt(k * (n - k) / n + z * z / 4)
+    return centre - half, centre + half
+
+
+def test_give_way_study_rates_and_the_variants_it_names(monkeypatch):
     study = _script("give_way_study")
+    runs = []  # (outcome, first decision had p_crash) of every episode, variant by variant
+    episode = study.give_way_episode
+    monkeypatch.setattr(study, "give_way_episode", lambda *a: runs.append(episode(*a)) or runs[-1])
     base = EnvConfig(scenario="single", controller="mpc")
     table = study.study(base, ["paper", "held_creep_braking"], episodes=3, seed=7)
-    assert table["variant"].tolist() == ["paper", "held_creep_braking"]
-    rates = table[["success", "collision", "timeout"]]
-    assert ((rates >= 0) & (rates <= 1)).all(axis=None)
-    assert (rates.sum(axis=1) - 1).abs().max() < 1e-12
-    assert (table["collision_lo"] <= table["collision"]).all()
-    assert (table["collision"] <= table["collision_hi"]).all()
+    assert table["variant"].tolist() == ["paper", "held_creep_braking"] and len(runs) == 6
+    # each row: its 3 episodes' outcome shares, Wilson's interval on the collisions,
+    # and the share of those collisions whose first decision already had p_crash
+    for row, mine in zip(table.itertuples(), (runs[:3], runs[3:]), strict=True):
+        outcomes = [o for o, _ in mine]
+        for k in ("success", "collision", "timeout"):
+            assert getattr(row, k) == outcomes.count(k) / 3
+        ci = wilson_95(outcomes.count("collision"), 3)
+        assert np.allclose([row.collision_lo, row.collision_hi], ci, atol=1e-12)
+        firsts = [first for o, first in mine if o == "collision"]
+        share = sum(firsts) / len(firsts) if firsts else np.nan
+        np.testing.assert_equal(row.collisions_infeasible_at_start, share)
     assert "| held_creep_braking |" in study.markdown(table)
     # every variant is a valid override of the env config
     for name, overrides in study.VARIANTS.items():
         study.with_overrides(base, overrides, name)
 
 
-def test_env_benchmark_runs_the_safe_give_way_and_counts_its_re_solves():
+def test_env_benchmark_runs_the_safe_give_way_and_counts_its_re_solves(monkeypatch):
     bench = _script("bench_env")
     assert bench.env_config("mpc-safe", "single").mpc.braking_rule == "tangent"  # the default
     assert bench.env_config("mpc-safe-mask", "single").infeasible_mask
     assert not bench.env_config("mpc-safe", "single").infeasible_mask
+    # re-solves are rare (0.4 % of steps, none in this episode): every 4th control step's MPC
+    # reports 2 solves, and the share must be what the controller reported
+    solves, solve = [], MPCController.solve
+
+    def reported(self, *args):
+        res = solve(self, *args)
+        res.solves = 1 + (len(solves) % 4 == 0)
+        solves.append(res.solves)
+        return res
+
+    monkeypatch.setattr(MPCController, "solve", reported)
     r = bench.run("mpc-safe", "single", 1, "random")
-    assert r["steps_per_s"] > 0 and 0.0 <= r["resolved_share"] <= 1.0
+    assert r["resolved_share"] == np.mean(np.asarray(solves) > 1) > 0
+    assert r["steps_per_s"] > 0
     assert 0 < r["solve_median_ms"] <= r["solve_p99_ms"]
 
 

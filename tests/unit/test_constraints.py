@@ -31,19 +31,17 @@ def test_paddings_and_window(b):
 
 
 def test_take_way_and_give_way(b):
-    c1 = CarPrediction(20.0, 10.0, 10.0)
-    c2 = CarPrediction(28.0, 20.0, 10.0)
+    c1 = CarPrediction(20.0, 10.0, 10.0)  # in its crossing at t in [0.85, 1.55] s: k = 26..46
+    c2 = CarPrediction(28.0, 20.0, 10.0)  # at t in [1.85, 2.55] s: k = 57..77
     cars = [c1, None, c2, None]
-    occ = b.occupancy(c1) | b.occupancy(c2)
-    lo, up = b.bounds(0, 0.0, cars)
-    assert np.all(np.isinf(up))
-    assert np.all(lo[1:][occ[1:]] == 28.0 + PASS)
-    assert np.all(np.isneginf(lo[1:][~occ[1:]]))
-    assert np.isneginf(lo[0])
-    lo, up = b.bounds(1, 0.0, cars)
+    windows = np.zeros(N + 1, dtype=bool)
+    windows[26:47] = windows[57:78] = True
+    lo, up = b.bounds(0, 0.0, cars)  # take way: past the farther crossing in either window
+    assert np.all(np.isposinf(up))
+    np.testing.assert_array_equal(lo, np.where(windows, 28.0 + PASS, -np.inf))
+    lo, up = b.bounds(1, 0.0, cars)  # give way: before the nearer one
     assert np.all(np.isneginf(lo))
-    assert np.all(up[1:][occ[1:]] == 20.0 - STOP)
-    assert np.all(np.isposinf(up[1:][~occ[1:]]))
+    np.testing.assert_array_equal(up, np.where(windows, 20.0 - STOP, np.inf))
 
 
 def test_give_way_until_passed_holds_for_moving_cars_only():
@@ -75,18 +73,18 @@ def test_irrelevant_cars_ignored(b):
 
 
 def test_follow_rules(b):
-    j = CarPrediction(30.0, 20.0, 10.0)  # the car followed
-    early = CarPrediction(20.0, 20.0, 10.0)  # crosses earlier on the ego route
-    late = CarPrediction(40.0, 20.0, 10.0)  # crosses later on the ego route
+    # all at 10 m/s; a car is in its crossing for d in [-PASS, STOP] = [-5.5, 1.5], so at the
+    # steps k (t = 0.033 k) with (d0 - 1.5) / 10 <= t <= (d0 + 5.5) / 10
+    j = CarPrediction(30.0, 20.0, 10.0)  # the car followed: not passed while t <= 2.55 s: k <= 77
+    early = CarPrediction(20.0, 10.0, 10.0)  # earlier on the ego route; t in [0.85, 1.55]: 26..46
+    late = CarPrediction(40.0, 30.0, 10.0)  # later on the ego route; t in [2.85, 3.55]: 87..100
     lo, up = b.bounds(2, 0.0, [j, early, late, None])
-    not_passed = b.not_passed(j)
-    occ_e, occ_l = b.occupancy(early), b.occupancy(late)
-    k = np.arange(N + 1)[1:]
-    exp_up = np.where(not_passed[1:], 30.0 - STOP, np.inf)
-    exp_up = np.where(occ_l[1:], np.minimum(exp_up, 40.0 - STOP), exp_up)
-    exp_lo = np.where(occ_e[1:], 20.0 + PASS, -np.inf)
-    np.testing.assert_array_equal(up[k], exp_up)
-    np.testing.assert_array_equal(lo[k], exp_lo)
+    exp_up, exp_lo = np.full(N + 1, np.inf), np.full(N + 1, -np.inf)
+    exp_up[1:78] = 30.0 - STOP  # behind j's crossing until j has passed it
+    exp_up[87:] = 40.0 - STOP  # the later crossing is an upper bound in late's window
+    exp_lo[26:47] = 20.0 + PASS  # the earlier crossing a lower bound in early's window
+    np.testing.assert_array_equal(up, exp_up)
+    np.testing.assert_array_equal(lo, exp_lo)
 
 
 def test_follow_far_or_stopped_car_bounds_whole_horizon(b):
@@ -102,16 +100,21 @@ def test_follow_passed_car_imposes_nothing(b):
 
 
 def test_follow_same_crossing_ahead_or_behind(b):
-    j = CarPrediction(30.0, 20.0, 10.0)
-    ahead = CarPrediction(30.05, 10.0, 10.0)  # same crossing, enters before j
-    behind = CarPrediction(29.95, 40.0, 10.0)  # same crossing, enters after j
+    j = CarPrediction(30.0, 20.0, 10.0)  # not passed while k <= 77 (t <= 2.55 s)
+    ahead = CarPrediction(29.95, 10.0, 10.0)  # same crossing, enters before j: k = 26..46
+    behind = CarPrediction(30.05, 25.0, 10.0)  # same crossing, enters after j: k = 72..92
     lo, up = b.bounds(2, 0.0, [j, ahead, None, behind])
-    occ_a, occ_b = b.occupancy(ahead), b.occupancy(behind)
-    assert np.all(up[1:][occ_a[1:]] <= 30.05 - STOP)
-    assert np.all(lo[1:][occ_b[1:]] == 29.95 + PASS)
+    exp_up, exp_lo = np.full(N + 1, np.inf), np.full(N + 1, -np.inf)
+    exp_up[1:78] = 30.0 - STOP
+    exp_up[26:47] = 29.95 - STOP  # the car ahead of j: an upper bound (below j's)
+    exp_lo[72:93] = 30.05 + PASS  # the car behind j: a lower bound
+    np.testing.assert_array_equal(up, exp_up)
+    np.testing.assert_array_equal(lo, exp_lo)
     # without the car ahead nothing is an upper bound except j's own
     lo2, up2 = b.bounds(2, 0.0, [j, None, None, behind])
-    assert np.all(up2[1:][b.not_passed(j)[1:]] == 30.0 - STOP)
+    exp_up[26:47] = 30.0 - STOP
+    np.testing.assert_array_equal(up2, exp_up)
+    np.testing.assert_array_equal(lo2, exp_lo)
 
 
 def test_bad_input(b):
