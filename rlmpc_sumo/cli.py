@@ -48,6 +48,28 @@ def sumo_output_option(f):
     )(f)
 
 
+def safety_layer_options(default: str):
+    """--infeasible-mask/--no-infeasible-mask and --infeasible-fallback (EnvConfig), `default`
+    where not given (evaluate, replay: each change from training announced)."""
+
+    def decorate(f):
+        f = click.option(
+            "--infeasible-fallback",
+            type=click.Choice(["all", "least_violation"]),  # intersection_env.INFEASIBLE_FALLBACKS
+            default=None,
+            help="With the infeasible mask, when every action is infeasible: allow them all, or "
+            f"only the least_violation one (EnvConfig.infeasible_fallback). Default: {default}.",
+        )(f)
+        return click.option(
+            "--infeasible-mask/--no-infeasible-mask",
+            default=None,
+            help="Also mask the actions whose MPC problem is infeasible (EnvConfig."
+            f"infeasible_mask; MPC ego only). Default: {default}.",
+        )(f)
+
+    return decorate
+
+
 # what `main` says on Ctrl-C: the running command's advice (set as it starts, `_on_interrupt`)
 _INTERRUPT = {"advice": lambda: "interrupted"}
 
@@ -386,19 +408,7 @@ def _refuse_changes_on_resume(saved, wanted, out: Path) -> None:
     default=None,
     help="Act with this hysteresis margin (DQNConfig.switch_margin). Default: the checkpoint's.",
 )
-@click.option(
-    "--infeasible-mask/--no-infeasible-mask",
-    default=None,
-    help="Also mask the actions whose MPC problem is infeasible (EnvConfig.infeasible_mask; "
-    "MPC ego only). Default: the checkpoint's.",
-)
-@click.option(
-    "--infeasible-fallback",
-    type=click.Choice(["all", "least_violation"]),  # env.intersection_env.INFEASIBLE_FALLBACKS
-    default=None,
-    help="With the infeasible mask, when every action is infeasible: allow them all, or only "
-    "the least_violation one (EnvConfig.infeasible_fallback). Default: the checkpoint's.",
-)
+@safety_layer_options("the checkpoint's")
 @click.option(
     "--gate-threshold",
     type=click.FloatRange(min=0.0),
@@ -679,6 +689,7 @@ def plot_curve(run_dirs, out: Path) -> None:
 )
 @click.option("--gui", is_flag=True, help="Run the episode in sumo-gui (needs a display).")
 @click.option("--hide-intentions", is_flag=True, help="Draw background cars in grey.")
+@safety_layer_options("the checkpoint's (without one, the preset's)")
 @click.option(
     "--fps",
     type=click.FloatRange(min=0.1),
@@ -734,6 +745,8 @@ REPLAY_OPTIONS = {
     "seed": ("seed",),
     "episode": ("episode",),
     "fps": ("fps",),
+    "infeasible_mask": ("env", "infeasible_mask"),
+    "infeasible_fallback": ("env", "infeasible_fallback"),
     "sumo_output": ("env", "sumo", "outputs"),
 }
 cli.add_command(analyze)

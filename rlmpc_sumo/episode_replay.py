@@ -25,7 +25,7 @@ from rlmpc_sumo.rollout.simulate import with_output_dir
 from rlmpc_sumo.rollout.workers import AgentPolicy, Job
 from rlmpc_sumo.rundir import prepare_run_dir, relative_path, strict_json, write_run_info
 from rlmpc_sumo.sim.sumo_session import check_outputs
-from rlmpc_sumo.train.evaluate import deployed, load_policy
+from rlmpc_sumo.train.evaluate import deployed, evaluation_configs, load_policy
 from rlmpc_sumo.view.render_modes import has_display
 from rlmpc_sumo.view.space_time import draw_space_time
 from rlmpc_sumo.view.trace import TRACE_COLUMNS
@@ -62,13 +62,11 @@ def _setup(checkpoint, scenario, controller, action, seed, episode, env):
         if action is not None:
             raise ConfigError("--action replays a fixed action; leave out --checkpoint")
         agent, train_cfg = load_policy(Path(checkpoint))
-        scored_env, agent.cfg = deployed(train_cfg)  # its safety layer: the mask, the gate
-        base = env or scored_env
-        env_cfg = replace(
-            base,
-            scenario=scenario or base.scenario,
-            controller=controller or base.controller,
-        )
+        scored_env, scored_dqn = deployed(train_cfg)  # its safety layer: the mask, the gate
+        env_cfg, agent.cfg = evaluation_configs(  # as evaluate: each change from training said
+            train_cfg, scenario, controller, None, None, None, env or scored_env, scored_dqn,
+            doing="replaying",
+        )  # fmt: skip
         job = Job(episode, episode_seed(seed, episode), 0.0, "dqn_greedy", seed)
         return env_cfg, lambda: AgentPolicy(agent, job), "dqn_greedy"
     if controller is None or action is None:

@@ -19,6 +19,8 @@ tests/test_cosim.py):
   mingap factor a small gap already counts as a collision: we set it to 0.
 """
 
+import contextlib
+import io
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -166,19 +168,25 @@ class SumoSession:
                     stacklevel=2,
                 )
             self._errors = (traci.exceptions.TraCIException, traci.exceptions.FatalTraCIError)
+        # traci prints its connection attempts (" Retrying in 1 seconds" while SUMO opens its
+        # port, on every start): kept for the error message only
+        said = io.StringIO()
         try:
             if over_traci:
                 SumoSession._traci_sessions += 1
                 label = f"rlmpc_sumo_{SumoSession._traci_sessions}"
-                traci.start([binary] + self._args(), label=label)
+                with contextlib.redirect_stdout(said):
+                    traci.start([binary] + self._args(), label=label)
                 self._api = traci.getConnection(label)
             else:
                 libsumo.start([binary] + self._args())
                 self._api = libsumo
                 SumoSession._live = self
         except self._errors as exc:
+            printed = " ".join(said.getvalue().split())
             raise SimulationError(
                 f"SUMO failed to start scenario {self.geometry.name!r}: {exc}"
+                + (f" (traci: {printed})" if printed else "")
             ) from None
         self._started = True
         self._lights_off()

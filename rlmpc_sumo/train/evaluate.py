@@ -115,7 +115,7 @@ def evaluate(
             "these are the scores of its initial random weights"
         )
     scored_env, scored_dqn = deployed(train_cfg)
-    env_cfg, dqn_cfg = _evaluation_configs(
+    env_cfg, dqn_cfg = evaluation_configs(
         train_cfg,
         scenario,
         controller,
@@ -230,7 +230,7 @@ def evaluation_scalars(summary: dict, results: list) -> dict[str, float]:
     return values | {f"eval/{k}": v for k, v in diagnostics.items()}
 
 
-def _evaluation_configs(
+def evaluation_configs(
     train_cfg: TrainConfig,
     scenario: str | None,
     controller: str | None,
@@ -239,9 +239,10 @@ def _evaluation_configs(
     infeasible_fallback: str | None,
     env: EnvConfig,
     dqn: DQNConfig,
+    doing: str = "evaluating",
 ) -> tuple[EnvConfig, DQNConfig]:
     """`env` and `dqn` (the checkpoint's, or given) with evaluate's keyword overrides; says
-    each setting that differs from training."""
+    each setting that differs from training ("note: `doing` with ..."; replay's too)."""
     dqn_cfg = dqn
     if switch_margin is not None:
         dqn_cfg = replace(dqn_cfg, switch_margin=switch_margin)
@@ -255,13 +256,17 @@ def _evaluation_configs(
     if infeasible_fallback is not None or infeasible_mask is False:
         env_cfg = replace(env_cfg, infeasible_fallback=infeasible_fallback or "all")
     elif not env_cfg.infeasible_mask and env_cfg.infeasible_fallback != "all":
-        if env_cfg.infeasible_fallback == train_cfg.env.infeasible_fallback:  # mask turned off
+        # the mask turned off: the fallback it came with (trained with, or its safety layer's)
+        if env_cfg.infeasible_fallback in (
+            train_cfg.env.infeasible_fallback,
+            train_cfg.safety.infeasible_fallback,
+        ):
             env_cfg = replace(env_cfg, infeasible_fallback="all")
     width = n_features(env_cfg.observation)
     if width != train_cfg.net.n_features:
         raise ConfigError(
             f"the checkpoint's network reads {train_cfg.net.n_features} features per car and "
-            f"env.observation gives {width}: evaluate with the observation it was trained on"
+            f"env.observation gives {width}: run it with the observation it was trained on"
         )
     then = {"env": to_dict(train_cfg.env), "dqn": to_dict(train_cfg.dqn)}
     now = {"env": to_dict(env_cfg), "dqn": to_dict(dqn_cfg)}
@@ -269,7 +274,7 @@ def _evaluation_configs(
         if key.startswith("env.sumo.output"):  # what SUMO writes, not how the episodes run
             continue
         what = _ANNOUNCED.get(key, key)
-        announce(f"evaluating with {what} {new}; the checkpoint was trained with {old}")
+        announce(f"{doing} with {what} {new}; the checkpoint was trained with {old}")
     return env_cfg, dqn_cfg
 
 
