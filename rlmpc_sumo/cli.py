@@ -184,6 +184,57 @@ def scenarios_list() -> None:
         click.echo(f"  {shown}  {resolve_spec(str(path)).description}")
 
 
+@scenarios.command("check")
+@click.argument("spec")
+@click.option("--episodes", type=click.IntRange(min=1), default=100, show_default=True)
+@click.option("--seed", type=click.IntRange(min=0), default=1, show_default=True)
+@click.option(
+    "--controller",
+    type=click.Choice(["mpc", "sm"]),
+    default="mpc",
+    show_default=True,
+    help="Ego controller (sm: faster, a rougher ceiling).",
+)
+@config_options("CheckConfig", "[env] with its tables", "env.traffic.max_cars=2")
+@click.option(
+    "--out",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Also keep the report (check.md, check.json, run.json) and each fixed action's "
+    "episodes (actions/ACTION/episodes.csv) here.",
+)
+@click.pass_context
+def scenarios_check(ctx, spec, config_file, sets, out, **options) -> None:
+    """Before training: run every fixed action on the same sampled episodes of SPEC (a name,
+    family or .toml path) in the default preset's env and print the hindsight ceiling,
+    'give way' collisions and their times, background collisions, spawn ranges and conflict
+    zones. Exit 1 when the scenario is degenerate (ceiling < 0.9, or 'give way' collides in the
+    first 2 s of more than 2 % of the episodes)."""
+    import tempfile
+
+    from rlmpc_sumo.rollout.scenario_check import CheckConfig, report_lines, run_check
+
+    given = options_given(ctx, {"spec": spec, **options}, CHECK_OPTIONS)
+    cfg, _ = resolve(CheckConfig(), config_file, given, sets)
+    with tempfile.TemporaryDirectory(prefix="rlmpc_check_") as tmp:
+        summary = run_check(cfg, out if out is not None else Path(tmp) / "check")
+    for line in report_lines(summary):
+        click.echo(line)
+    if out is not None:
+        click.echo(f"wrote {out}/check.md, check.json and actions/*/episodes.csv")
+    if summary["degenerate"]:
+        ctx.exit(1)
+
+
+# command-line option -> its place in CheckConfig
+CHECK_OPTIONS = {
+    "spec": ("scenario",),
+    "episodes": ("episodes",),
+    "seed": ("seed",),
+    "controller": ("env", "controller"),
+}
+
+
 @cli.command()
 @click.option(
     "--scenario",

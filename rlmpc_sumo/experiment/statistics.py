@@ -10,6 +10,7 @@ import pandas as pd
 
 from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.experiment.protocol import ReproduceConfig, baseline_name, run_name
+from rlmpc_sumo.rollout.diagnostics import fixed_action_wins
 
 
 def bootstrap_rate(per_seed: list[np.ndarray], n: int, rng: np.random.Generator) -> tuple:
@@ -84,14 +85,13 @@ def outcome_rates(frames: list, n: int, rng: np.random.Generator) -> dict:
 def hindsight_ceiling(cfg: ReproduceConfig, out: Path, controller: str, scenario: str) -> float:
     """Share of the test episodes that at least one fixed-action baseline solves (nan until
     every baseline has all its episodes)."""
-    solved = None
+    outcomes = {}
     for action in cfg.baseline_actions:
         path = out / "baselines" / baseline_name(controller, scenario, action) / "episodes.csv"
         if not path.is_file() or len(frame := pd.read_csv(path)) != cfg.eval_episodes:
             return np.nan
-        won = (frame.sort_values("episode")["outcome"] == "success").to_numpy()
-        solved = won if solved is None else solved | won
-    return float(solved.mean()) if solved is not None else np.nan
+        outcomes[action] = frame.sort_values("episode")["outcome"].to_numpy()
+    return float(fixed_action_wins(outcomes).mean()) if outcomes else np.nan
 
 
 def switches_median(frames: list) -> float:

@@ -34,6 +34,12 @@ def episode_diagnostics(qs: list[np.ndarray], masks: list[np.ndarray], actions: 
     return {"q_last": float(qs[-1][actions[-1]]), "gaps": gaps}
 
 
+def fixed_action_wins(outcomes) -> np.ndarray:
+    """The hindsight ceiling's episodes: ``outcomes`` maps each fixed action to its outcomes on
+    the same episodes (in one order); True where at least one of the actions succeeds."""
+    return np.any([np.asarray(o) == "success" for o in outcomes.values()], axis=0)
+
+
 def evaluation_diagnostics(results, fixed_wins: np.ndarray | None) -> dict:
     """Aggregate over the episodes of one evaluation (EpisodeResults in episode order).
 

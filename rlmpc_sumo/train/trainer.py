@@ -62,7 +62,11 @@ from rlmpc_sumo.presets import (  # noqa: F401 (chosen_*: their old home, for ol
 )
 from rlmpc_sumo.record.records import CsvAppender
 from rlmpc_sumo.record.scalars import ScalarLog, episode_scalars, require_tensorboard
-from rlmpc_sumo.rollout.diagnostics import DIAGNOSTIC_COLUMNS, evaluation_diagnostics
+from rlmpc_sumo.rollout.diagnostics import (
+    DIAGNOSTIC_COLUMNS,
+    evaluation_diagnostics,
+    fixed_action_wins,
+)
 from rlmpc_sumo.rollout.episodes import EpisodeResult, episode_seed
 from rlmpc_sumo.rollout.workers import Job, WorkerPool
 from rlmpc_sumo.rundir import prepare_run_dir, write_run_info
@@ -716,7 +720,7 @@ class Trainer:
 
     def _wins(self, table: pd.DataFrame) -> np.ndarray:
         """True for each evaluation episode some fixed action succeeds in."""
-        return (table[list(self.cfg.eval_fixed_actions)] == "success").any(axis=1).to_numpy()
+        return fixed_action_wins({a: table[a] for a in self.cfg.eval_fixed_actions})
 
     # --- checkpoints -----------------------------------------------------------------------
     def _checkpoint_extra(self, with_replay: bool) -> dict:
