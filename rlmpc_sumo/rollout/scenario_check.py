@@ -14,12 +14,14 @@ Degenerate (exit 1) when the ceiling is below `min_ceiling` or "give way" collid
 `early_s` seconds in more than `max_early_give_way` of the episodes.
 """
 
+import sys
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from tqdm import tqdm
 
 from rlmpc_sumo.env.intersection_env import ACTION_NAMES, EnvConfig, validate_config
 from rlmpc_sumo.errors import ConfigError
@@ -69,7 +71,9 @@ def run_check(cfg: CheckConfig, out: Path, show_progress: bool = True) -> dict:
     out = prepare_run_dir(out)
     write_run_info(out, cfg, cfg.seed)
     frames = {}
-    for action in cfg.actions:
+    for k, action in enumerate(cfg.actions):
+        if show_progress:  # which of the batches the bar below is
+            tqdm.write(f"fixed action {k + 1}/{len(cfg.actions)}: {action}", file=sys.stderr)
         folder = out / "actions" / action
         sumo = replace(env.sumo, outputs=("collision",), output_dir=str(folder / "sumo"))
         run_action_batch(
@@ -78,7 +82,7 @@ def run_check(cfg: CheckConfig, out: Path, show_progress: bool = True) -> dict:
         frames[action] = pd.read_csv(folder / "episodes.csv").sort_values("episode")
     summary = summarize(cfg, frames, background_collisions(out, cfg), scenarios)
     (out / "check.json").write_text(strict_json(summary, indent=2) + "\n")
-    (out / "check.md").write_text("\n".join(["# scenarios check", "", *report_lines(summary)]))
+    (out / "check.md").write_text("\n".join(["# scenarios check", "", *report_lines(summary), ""]))
     return summary
 
 
