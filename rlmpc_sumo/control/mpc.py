@@ -71,8 +71,13 @@ max(|a_min|, a_max)``: the largest value the numerator can take under the hard l
 ``p_comf in [0, 1]`` (clipped, in case the measured ``a_0`` is slightly outside the limits).
 """
 
+import os
+import subprocess
+import sys
 import time
+import warnings
 from dataclasses import dataclass
+from pathlib import Path
 from typing import ClassVar
 
 import numpy as np
@@ -263,6 +268,7 @@ class MPCController:
         if cfg.backend == "ipm":
             from rlmpc_sumo.control.riccati_ipm import RiccatiBackend  # numba: compiled lazily
 
+            _load_compiled_kernels()
             self._backend = RiccatiBackend(cfg, self._A, self._B, self._c_stop)
         else:
             self._backend = OsqpBackend(cfg, self._A, self._B, self._c_stop)
@@ -613,12 +619,59 @@ class MPCController:
         )
 
 
+_compiled_here = False  # warm_up compiles the kernels in its own process
+_kernels_checked = False
+
+
+def _cached_specializations(kernel) -> int:
+    """How many specializations of the numba `kernel` its on-disk cache holds for this code,
+    numba and CPU (numba's own cache index, read as numba reads it before compiling)."""
+    cache, codegen = kernel._cache, kernel.targetctx.codegen()
+    return sum(cache._index_key(key[0], codegen) == key for key in cache._cache_file._load_index())
+
+
+def _load_compiled_kernels() -> None:
+    """Before this process's first interior-point solve: if numba's cache lacks the kernels,
+    compile them in a child process (`warm_up`), so that this one loads them like any other.
+
+    A process that compiles `solve_ocp` itself runs other code than the cache holds: numba
+    compiles and loads each callee (`_factor`, `_sub_rows_transpose`, ...) as a library of its
+    own before the caller, the caller's object code holds its own copy of it (optimized again
+    with the caller, so its fast-math arithmetic rounds otherwise), and the JIT links each
+    call to the definition it loaded first. A process that loads the caller from the cache
+    calls the caller's copies; one that compiled calls the callees' own (plans ~1e-9 m apart,
+    closed loops carry that on)."""
+    global _kernels_checked
+    if _kernels_checked or _compiled_here:
+        return
+    _kernels_checked = True
+    import rlmpc_sumo
+    from rlmpc_sumo.control.riccati_ipm import solve_ocp
+
+    if not hasattr(solve_ocp, "_cache"):  # NUMBA_DISABLE_JIT: plain Python
+        return
+    if _cached_specializations(solve_ocp) < 2:  # without cut rows and with them (warm_up)
+        # the child imports this package's files: numba's cache is kept per source file
+        path = [str(Path(rlmpc_sumo.__file__).parents[1]), os.environ.get("PYTHONPATH", "")]
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, path))}
+        warm = "from rlmpc_sumo.control.mpc import warm_up; warm_up()"
+        subprocess.run([sys.executable, "-c", warm], check=True, env=env)
+        if _cached_specializations(solve_ocp) < 2:
+            warnings.warn(
+                "numba could not cache the MPC's kernels: this process compiles them itself, "
+                "and its plans differ by ~1e-9 m from those of one that loads them",
+                stacklevel=3,
+            )
+
+
 def warm_up() -> None:
-    """Compile the numba kernels of both backends' checks and the interior point once and cache
-    them on disk (``scripts/setup.sh`` calls it). A process that compiles them computes plans
-    that differ by ~1e-9 m from those of a process that loads them from the cache (numba sets
-    the fast-math flags of inlined callees by compile order); closed loops carry that on. With
-    a warm cache every run loads the same code, so a rerun repeats bit for bit."""
+    """Compile the numba kernels of both backends' checks and the interior point in this
+    process and cache them on disk (``scripts/setup.sh`` calls it, and a process that finds
+    them missing from the cache runs it in a child: `_load_compiled_kernels`). Every other
+    process loads the same code, so a rerun repeats bit for bit, after a cold cache or a warm
+    one; this process's own solves may differ from theirs by ~1e-9 m."""
+    global _compiled_here
+    _compiled_here = True
     for terminal_braking in (False, True):  # the stop point's fixed row, then the tangent's
         ctrl = MPCController(MPCConfig(terminal_braking=terminal_braking), 20.0)
         lower = np.full(ctrl.n + 1, -np.inf)
