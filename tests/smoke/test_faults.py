@@ -190,14 +190,15 @@ def test_ctrl_c_is_one_clean_line_and_the_resumed_run_equals_an_uninterrupted_on
         "`rlmpc-sumo train --out r --resume` (and the same options)"
     )
     assert "Traceback" not in err and "KeyboardInterrupt" not in err  # workers too
-    assert len(pd.read_csv(tmp_path / "r" / "train_episodes.csv")) < 16  # cut short
+    cut_at = len(pd.read_csv(tmp_path / "r" / "train_episodes.csv"))
+    assert cut_at < 16  # cut short
     resumed = rlmpc_main("train", "--out", "r", "--resume", cwd=tmp_path)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     straight = rlmpc_main(*MPC_TRAIN, "--out", "straight", cwd=tmp_path)
     assert straight.returncode == 0, straight.stderr[-2000:]
     for name in ("train_episodes.csv", "evals.csv"):
         got, want = ((tmp_path / run / name).read_bytes() for run in ("r", "straight"))
-        assert got == want, name
+        assert got == want, f"{name} (interrupted after {cut_at} episodes)"
     rows = pd.read_csv(tmp_path / "r" / "train_episodes.csv")
     assert rows["episode"].tolist() == list(range(16)) and rows["updates"].iloc[7] > 0
 
