@@ -15,6 +15,7 @@ learner updates meanwhile (the trainer's policy lag); the pool serves one run at
 
 import multiprocessing as mp
 import multiprocessing.connection as mp_connection
+import multiprocessing.resource_tracker as mp_resource_tracker
 import os
 import signal
 import sys
@@ -111,6 +112,9 @@ def sigint_ignored_by_children():
     if threading.current_thread() is not threading.main_thread():
         yield  # signal handlers are the main thread's (a worker pool inside a thread)
         return
+    # multiprocessing's resource tracker, started with the first spawned process, unblocks
+    # SIGINT as it starts: inside, a Ctrl-C would then be ignored, not held back
+    mp_resource_tracker.ensure_running()
     old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     old_handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:

@@ -28,8 +28,16 @@ def _cli(args, cwd: Path) -> subprocess.CompletedProcess:
     )
 
 
+def _as_from_a_terminal() -> None:
+    """The child's SIGINT before exec as a terminal's job has it: at its default (a background
+    parent may hand down SIG_IGN) and unblocked (a launcher may hand down a blocked SIGINT,
+    which exec keeps: the Ctrl-C would never arrive and the run end with exit 0)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
 def _interrupt_when(args, cwd: Path, ready, delay_s: float = 0.0) -> tuple[int, str]:
-    """Run the CLI as from a terminal (its own process group, SIGINT at its default), send
+    """Run the CLI as from a terminal (its own process group, `_as_from_a_terminal`), send
     the group a Ctrl-C once `ready()` holds (and `delay_s` later); (exit code, stderr)."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "rlmpc_sumo.cli", *map(str, args)],
@@ -39,7 +47,7 @@ def _interrupt_when(args, cwd: Path, ready, delay_s: float = 0.0) -> tuple[int, 
         stderr=subprocess.PIPE,
         text=True,
         start_new_session=True,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+        preexec_fn=_as_from_a_terminal,
     )
     try:
         deadline = time.time() + 300

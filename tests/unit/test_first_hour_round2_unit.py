@@ -2,6 +2,9 @@
 that name only the options a command has, analyze table1 on a folder that is not a
 reproduction's, and simulate's MPC settings, which are train's by default."""
 
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 from click.testing import CliRunner
@@ -59,3 +62,41 @@ def test_simulate_takes_the_mpc_and_constraint_settings_of_train():
     assert env.constraints.give_way_until_passed is False and env.mpc.horizon == 20
     assert env.constraints.creep_speed_mps == trained.constraints.creep_speed_mps
     assert env.mpc.terminal_braking is True and env.mpc.braking_rule == "tangent"
+
+
+CTRL_C_WHILE_A_WORKER_STARTS = """
+import multiprocessing as mp, os, signal, time
+from multiprocessing import resource_tracker
+
+start_tracker = resource_tracker._resource_tracker.ensure_running
+
+def ctrl_c_as_it_starts():  # the first spawned process starts the tracker, which unblocks SIGINT
+    start_tracker()
+    os.kill(os.getpid(), signal.SIGINT)
+
+if __name__ == "__main__":  # not in the spawned child, which imports this file
+    from rlmpc_sumo.rollout.workers import sigint_ignored_by_children
+
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # a background parent may ignore it
+    resource_tracker._resource_tracker.ensure_running = ctrl_c_as_it_starts
+    try:
+        with sigint_ignored_by_children():
+            proc = mp.get_context("spawn").Process(target=time.sleep, args=(0.1,))
+            proc.start()
+        time.sleep(1)
+        print("lost")
+    except KeyboardInterrupt:
+        print("arrived")
+    proc.join()
+"""
+
+
+def test_a_ctrl_c_while_the_first_worker_starts_arrives(tmp_path):
+    """Before: multiprocessing's resource tracker, started with the first spawned process,
+    unblocks SIGINT while sigint_ignored_by_children has it ignored, so a Ctrl-C then was
+    dropped and `train` ran to its end (exit 0 instead of 130, the first-hour Ctrl-C test)."""
+    script = tmp_path / "ctrl_c.py"  # a file: spawn re-imports the main module
+    script.write_text(CTRL_C_WHILE_A_WORKER_STARTS)
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    r = subprocess.run([sys.executable, script], capture_output=True, text=True, env=env)
+    assert r.returncode == 0 and r.stdout == "arrived\n", r.stdout + r.stderr[-2000:]

@@ -340,6 +340,7 @@ def ctrl_c_once_two_tasks_run():  # a loaded machine may take seconds to start t
 
 runners.execute = slow
 signal.signal(signal.SIGINT, signal.default_int_handler)  # a background parent may ignore it
+signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # and a launcher block it
 threading.Thread(target=ctrl_c_once_two_tasks_run, daemon=True).start()
 try:
     runners.run_tasks([1, 2, 3, 4], parallel=2)
