@@ -59,7 +59,8 @@ def test_a_short_run_beats_the_fixed_action_its_untrained_network_plays(tmp_path
     # the first evaluation scored the untrained network, and it played always give way
     assert rows.loc[HALF - 1, "updates"] == 0 and rows["updates"].iloc[-1] > 500
     assert untrained["switches_mean"] == 0
-    assert untrained["success_rate"] == (give_way == "success").mean()
+    for outcome in ("success", "collision", "timeout"):
+        assert untrained[f"{outcome}_rate"] == (give_way == outcome).mean(), outcome
 
     # learned: the 95 % intervals (Wilson, 100 episodes) are apart, by more than noise on
     # that many episodes explains (measured 0.68, lower bound 0.583 against 0.518), and the
