@@ -6,15 +6,9 @@ from pathlib import Path
 
 from rlmpc_sumo.errors import ScenarioError
 from rlmpc_sumo.scenario.conflicts import read_own_geometry
+from rlmpc_sumo.scenario.families import FAMILIES
 from rlmpc_sumo.scenario.geometry import ScenarioGeometry, read_geometry
 from rlmpc_sumo.scenario.spec import SCENARIO_DIR, NetworkScenarioSpec, ScenarioSpec, resolve_spec
-
-D_CROSS_LIST_M = (4, 8, 12, 25, 30, 40)  # [m] paper's double-crossing spacings
-D_BETWEEN_M = (6, 18, 35)  # [m] spacings between the paper's: an out-of-distribution test set
-FAMILIES = {
-    "double": tuple(f"double_d{d}" for d in D_CROSS_LIST_M),
-    "double_between": tuple(f"double_d{d}" for d in D_BETWEEN_M),
-}
 
 
 def scenario_folder(spec: ScenarioSpec, name_or_path: str) -> Path:

@@ -40,6 +40,7 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 from rlmpc_sumo.errors import ScenarioError
+from rlmpc_sumo.scenario.families import FAMILIES
 
 
 def _scenario_dir() -> Path:
@@ -367,8 +368,6 @@ def resolve_spec(name_or_path: str, scenario_dir: Path = SCENARIO_DIR) -> Scenar
         return load_spec(candidate)
     path = Path(scenario_dir) / f"{name_or_path}.toml"
     if not path.is_file():
-        from rlmpc_sumo.scenario.catalog import FAMILIES  # (catalog imports this module)
-
         names = available_scenarios(scenario_dir)
         close = difflib.get_close_matches(name_or_path, [*names, *FAMILIES], n=1)
         raise ScenarioError(
