@@ -78,9 +78,7 @@ def test_resume_with_fewer_episodes_than_done_is_refused_and_rewrites_nothing(ti
     assert "Traceback" not in r.stderr and _files(here / "r") == before
 
 
-def test_resume_with_as_many_episodes_as_done_says_complete_and_rewrites_nothing(
-    tiny, rlmpc_main
-):
+def test_resume_with_as_many_episodes_as_done_says_complete_and_rewrites_nothing(tiny, rlmpc_main):
     here, _ = tiny
     before = _files(here / "r")
     r = rlmpc_main(*TRAIN, "--eval-episodes", "2", "--resume", "--out", "r", cwd=here)
