@@ -106,22 +106,27 @@ PARENT_GONE = (EOFError, BrokenPipeError, ConnectionResetError)
 
 @contextmanager
 def sigint_ignored_by_children():
-    """Processes started inside begin with SIGINT ignored (inherited through exec; Python then
-    installs no KeyboardInterrupt handler), so a Ctrl-C while they import is no traceback;
-    this process's own Ctrl-C is held back (blocked) meanwhile and arrives right after."""
+    """Processes started inside begin with SIGINT blocked (the mask is inherited through fork
+    and exec), so a Ctrl-C while they import is no traceback (each then ignores it: SIG_IGN
+    drops the pending one); this process's own Ctrl-C is held back meanwhile and raised
+    right after. Not SIG_IGN here: the kernel gives a Ctrl-C to any thread that does not block
+    it (torch's, numba's), which would drop it."""
     if threading.current_thread() is not threading.main_thread():
         yield  # signal handlers are the main thread's (a worker pool inside a thread)
         return
     # multiprocessing's resource tracker, started with the first spawned process, unblocks
-    # SIGINT as it starts: inside, a Ctrl-C would then be ignored, not held back
+    # SIGINT as it starts: started here, it cannot unblock it for the processes started inside
     mp_resource_tracker.ensure_running()
+    held = []  # a Ctrl-C that another thread took meanwhile
+    old_handler = signal.signal(signal.SIGINT, lambda *_: held.append(True))
     old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-    old_handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         yield
     finally:
         signal.signal(signal.SIGINT, old_handler)
-        signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
+        signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)  # one held here arrives now
+        if held:
+            signal.raise_signal(signal.SIGINT)
 
 
 def _worker_main(conn, env_cfg, dqn_cfg, net_cfg, niceness: int = 0) -> None:

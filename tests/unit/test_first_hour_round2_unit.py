@@ -65,38 +65,46 @@ def test_simulate_takes_the_mpc_and_constraint_settings_of_train():
 
 
 CTRL_C_WHILE_A_WORKER_STARTS = """
-import multiprocessing as mp, os, signal, time
+import multiprocessing as mp, os, signal, threading, time
 from multiprocessing import resource_tracker
 
 start_tracker = resource_tracker._resource_tracker.ensure_running
 
 def ctrl_c_as_it_starts():  # the first spawned process starts the tracker, which unblocks SIGINT
     start_tracker()
-    os.kill(os.getpid(), signal.SIGINT)
+    os.kill(os.getpid(), signal.SIGINT)  # as a terminal's Ctrl-C: to the process, not a thread
+
+def child():  # exit 0 if it began with SIGINT blocked (a Ctrl-C to the group waits for it)
+    os._exit(0 if signal.SIGINT in signal.pthread_sigmask(signal.SIG_BLOCK, []) else 3)
 
 if __name__ == "__main__":  # not in the spawned child, which imports this file
     from rlmpc_sumo.rollout.workers import sigint_ignored_by_children
 
     signal.signal(signal.SIGINT, signal.default_int_handler)  # a background parent may ignore it
     resource_tracker._resource_tracker.ensure_running = ctrl_c_as_it_starts
+    # a thread that does not block SIGINT (torch's, numba's, tqdm's: a CLI has some)
+    threading.Thread(target=time.sleep, args=(3,), daemon=True).start()
     try:
         with sigint_ignored_by_children():
-            proc = mp.get_context("spawn").Process(target=time.sleep, args=(0.1,))
+            proc = mp.get_context("spawn").Process(target=child)
             proc.start()
         time.sleep(1)
-        print("lost")
+        said = "lost"
     except KeyboardInterrupt:
-        print("arrived")
+        said = "arrived"
     proc.join()
+    print(said, proc.exitcode)
 """
 
 
 def test_a_ctrl_c_while_the_first_worker_starts_arrives(tmp_path):
-    """Before: multiprocessing's resource tracker, started with the first spawned process,
-    unblocks SIGINT while sigint_ignored_by_children has it ignored, so a Ctrl-C then was
-    dropped and `train` ran to its end (exit 0 instead of 130, the first-hour Ctrl-C test)."""
+    """Before: sigint_ignored_by_children blocked SIGINT in the main thread with SIGINT
+    ignored, so a Ctrl-C meanwhile went to another thread (the kernel gives a process's signal
+    to one that does not block it) and was dropped, as it was once multiprocessing's resource
+    tracker, started with the first spawned process, unblocked it: `train` ran to its end
+    (exit 0 instead of 130, the first-hour Ctrl-C tests)."""
     script = tmp_path / "ctrl_c.py"  # a file: spawn re-imports the main module
     script.write_text(CTRL_C_WHILE_A_WORKER_STARTS)
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     r = subprocess.run([sys.executable, script], capture_output=True, text=True, env=env)
-    assert r.returncode == 0 and r.stdout == "arrived\n", r.stdout + r.stderr[-2000:]
+    assert r.returncode == 0 and r.stdout == "arrived 0\n", r.stdout + r.stderr[-2000:]
