@@ -75,7 +75,8 @@ def analyze() -> None:
 
 
 def _emit(text: str, files: dict[str, str], out: Path | None, force: bool) -> None:
-    """Print `text`; with `out`, write `files` there and name them on stderr."""
+    """Print `text`; with `out`, write `files` there and name them on stderr. stdout is the
+    table alone (the committed file's bytes); a CTR column's definition goes to stderr."""
     from rlmpc_sumo.analysis.output import write_files
 
     if out is not None:
@@ -84,10 +85,10 @@ def _emit(text: str, files: dict[str, str], out: Path | None, force: bool) -> No
             state = "wrote" if out / name in written else "unchanged"
             click.echo(f"{state} {out / name}", err=True)
     click.echo(text, nl=False)
-    if "CTR" in text:  # defined where printed (the files keep the committed tables' form)
+    if "CTR" in text:
         from rlmpc_sumo.train.metrics import CTR_MEANING
 
-        click.echo(f"\n{CTR_MEANING}")
+        click.echo(CTR_MEANING, err=True)
 
 
 @analyze.command(short_help="Table I beside the paper's, with the mask's rows.")

@@ -37,8 +37,10 @@ def test_version_and_plot_messages(tmp_path):
     r = rlmpc("--version")
     assert r.returncode == 0 and r.stdout.startswith("rlmpc-sumo, version ")
     r = rlmpc("plot", "intentions", "--out", tmp_path / "d")
-    assert r.returncode == 0 and f"wrote {tmp_path / 'd.png'}" in r.stdout
-    assert (tmp_path / "d.png").is_file()
+    # the name given is kept, and the format said (issue 50: d.png was written instead of d)
+    assert r.returncode == 0 and f"wrote {tmp_path / 'd'} (PNG: " in r.stdout
+    assert (tmp_path / "d").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not (tmp_path / "d.png").exists()
     run = tmp_path / "run"
     run.mkdir()
     (run / "evals.csv").write_text("")

@@ -96,7 +96,7 @@ def test_simulate_mpc_records_the_mpc_it_ran(tmp_path, rlmpc_main):
     assert cfg["mpc"]["terminal_braking"] is True and cfg["mpc"]["braking_rule"] == "tangent"
 
 
-def test_check_env_prints_no_stray_line(capfd):
+def test_check_env_prints_no_stray_line(capfd, monkeypatch):
     """gymnasium's check_env makes a second env (one per render mode, env.spec.make) while the
     first holds libsumo: it runs over TraCI, with the one RuntimeWarning that says so. Before:
     traci's own " Retrying in 1 seconds" on stdout too."""
@@ -104,7 +104,10 @@ def test_check_env_prints_no_stray_line(capfd):
     from gymnasium.utils.env_checker import check_env
 
     import rlmpc_sumo
+    from rlmpc_sumo.sim.sumo_session import SumoSession
 
+    # the warning is said once per process: another test of this worker may have said it
+    monkeypatch.setattr(SumoSession, "_warned", False)
     env = gym.make(rlmpc_sumo.ENV_ID, scenario="single", controller="sm")
     try:
         with warnings.catch_warnings(record=True) as caught:

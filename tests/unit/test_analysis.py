@@ -16,6 +16,7 @@ import pytest
 from rlmpc_sumo.analysis import baselines, compare, learning_speed, mask, table1
 from rlmpc_sumo.analysis import memory as memory_report
 from rlmpc_sumo.errors import RlmpcError
+from rlmpc_sumo.train.metrics import CTR_MEANING
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -256,10 +257,13 @@ def test_table1_reproduces_the_committed_table_and_never_changes_a_file_unasked(
     committed = ROOT / "results" / "protocol_v3" / "table1_full.md"
     results, out = ROOT / "results" / "protocol_v3", tmp_path / "tmp"
     code, text, err = analyze(monkeypatch, capsys, "table1", "--results", results, "--out", out)
-    assert code == 0 and text == committed.read_text() and err == f"wrote {out}/table1_full.md\n"
+    ctr = f"{CTR_MEANING}\n"  # the table has a CTR column: its definition goes to stderr
+    assert (
+        code == 0 and text == committed.read_text() and err == f"wrote {out}/table1_full.md\n{ctr}"
+    )
     assert (out / "table1_full.md").read_bytes() == committed.read_bytes()
     code, _, err = analyze(monkeypatch, capsys, "table1", "--results", results, "--out", out)
-    assert code == 0 and err == f"unchanged {out}/table1_full.md\n"
+    assert code == 0 and err == f"unchanged {out}/table1_full.md\n{ctr}"
     (out / "table1_full.md").write_text("edited\n")
     code, _, err = analyze(monkeypatch, capsys, "table1", "--results", results, "--out", out)
     assert code == 2 and "--force" in err and err.count("\n") == 1
@@ -268,7 +272,7 @@ def test_table1_reproduces_the_committed_table_and_never_changes_a_file_unasked(
     assert analyze(monkeypatch, capsys, *args)[0] == 0
     assert (out / "table1_full.md").read_bytes() == committed.read_bytes()
     code, text, err = analyze(monkeypatch, capsys, "table1", "--results", results)
-    assert code == 0 and text == committed.read_text() and err == ""  # print only
+    assert code == 0 and text == committed.read_text() and err == ctr  # print only
 
 
 def test_compare_and_the_mask_tables_reproduce_the_committed_files():
@@ -332,7 +336,8 @@ def test_the_mask_study_writes_only_where_out_says(tmp_path, monkeypatch, capsys
     assert code == 2 and "infeasible_mask/baselines/mpc_single_random_nomask" in err
     assert "--out" in err and "--no-baselines" in err and err.count("\n") == 1
     code, text, err = analyze(monkeypatch, capsys, "mask", "--results", base, "--no-baselines")
-    assert code == 0 and "| MPC + infeasible mask | single | 1 | 0.500 [" in text and err == ""
+    assert code == 0 and "| MPC + infeasible mask | single | 1 | 0.500 [" in text
+    assert err == f"{CTR_MEANING}\n"  # the table's CTR column defined, on stderr
     other = tmp_path / "other"
     args = ("mask", "--results", base, "--no-baselines", "--out", other)
     code, copy_text, err = analyze(monkeypatch, capsys, *args)

@@ -195,7 +195,8 @@ def test_ctr_is_defined_where_it_is_printed(capsys):
     definition = "CTR = collisions / (collisions + timeouts)"
     assert definition in format_summary(summary)
     analysis_cli._emit("| agent | CTR |\n|---|---|\n| x | 0.5 |\n", {}, None, False)
-    assert definition in capsys.readouterr().out
+    printed = capsys.readouterr()
+    assert definition in printed.err and "CTR =" not in printed.out  # stdout: the table alone
 
 
 def test_a_network_file_that_is_no_sumo_network_is_said_to_be_none(tmp_path):
