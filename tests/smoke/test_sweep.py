@@ -134,17 +134,28 @@ def test_the_ray_backend_gives_the_same_files_as_local(tmp_path, serial):
     assert_same_results(serial, tmp_path / "ray")
 
 
-def _kill_the_task_after_its_first_checkpoint(run: Path, killed: list) -> None:
+def _ray_task(name: str):
     import psutil
 
-    deadline = time.time() + 240
-    while time.time() < deadline and not (run / "checkpoints" / "latest.pt").is_file():
-        time.sleep(0.2)
     for proc in psutil.process_iter(["cmdline"]):
-        cmd = " ".join(proc.info["cmdline"] or [])
-        if "ray::" in cmd and "sm_single_s1" in cmd:
-            os.kill(proc.pid, signal.SIGKILL)
-            killed.append(proc.pid)
+        if "ray::" in " ".join(proc.info["cmdline"] or []) and name in str(proc.info["cmdline"]):
+            return proc
+    return None
+
+
+def _kill_the_task_after_its_first_checkpoint(run: Path, killed: list) -> None:
+    """SIGKILL the task's process within a few ms of its first checkpoint (of 2): it is found
+    while it trains, so that the kill does not wait on a scan of every process and land
+    after the run ended (its retry would then have nothing to resume)."""
+    deadline, task = time.time() + 240, None
+    while time.time() < deadline and not (run / "checkpoints" / "latest.pt").is_file():
+        if task is None and run.is_dir():
+            task = _ray_task(run.name)
+        time.sleep(0.005)
+    task = task or _ray_task(run.name)
+    if task is not None:
+        os.kill(task.pid, signal.SIGKILL)
+        killed.append(task.pid)
 
 
 @pytest.mark.xdist_group("sweep_serial")
@@ -165,7 +176,10 @@ def test_a_killed_ray_task_is_retried_from_its_checkpoint(tmp_path, serial):
         ray.shutdown()
     assert killed, "the task's process was not found"
     run = tmp_path / "killed" / "runs" / "sm_single_s1"
-    assert list(run.glob("run_resumed_at_*.json")), "the retry did not resume a checkpoint"
+    resumed = [p.name for p in run.glob("run_resumed_at_*.json")]
+    # the learner may reach the checkpoint at 8 before the kill lands (the worker rolls out
+    # ahead of it); a kill after final.pt would leave a complete run and nothing to resume
+    assert resumed in (["run_resumed_at_4.json"], ["run_resumed_at_8.json"]), resumed
     assert_same_results(serial, tmp_path / "killed")
 
 
