@@ -33,7 +33,8 @@ def _episodes(folder: Path) -> pd.DataFrame:
     path = folder / "episodes.csv"
     if not path.is_file():
         raise ConfigError(f"{path} not found: run the main job (bash scripts/main.sh) first")
-    return pd.read_csv(path)
+    # as text: a sequence of follow actions alone ("1111") would read as a number
+    return pd.read_csv(path, dtype={"action_sequence": str})
 
 
 def _rates(frame: pd.DataFrame) -> str:

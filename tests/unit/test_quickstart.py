@@ -86,3 +86,17 @@ def test_a_missing_main_job_is_one_clear_message(tmp_path):
     (tmp_path / "brief_eval").mkdir()
     with pytest.raises(ConfigError, match="run the main job"):
         quickstart.analyse(tmp_path, RESULTS)
+
+
+def test_decision_sequences_are_compared_as_text(tmp_path):
+    """A record whose sequences are all digits ("1111": follow car 1) reads as a number; with an
+    episode of no decision beside it (empty: NaN) the column is float and "1111" != "1111.0"."""
+    row = {"n_cars": 1, "intentions": "give_way", "outcome": "success"}
+    committed = pd.DataFrame([{"episode": 0, **row, "action_sequence": "1111"},
+                              {"episode": 1, **row, "action_sequence": ""}])  # fmt: skip
+    mine = committed.iloc[:1]
+    for name, frame in (("committed", committed), ("mine", mine)):
+        (tmp_path / name).mkdir()
+        frame.to_csv(tmp_path / name / "episodes.csv", index=False)
+    read = [quickstart._episodes(tmp_path / name) for name in ("mine", "committed")]
+    assert quickstart.reproduced(*read) == 1
