@@ -395,9 +395,8 @@ def _last_evaluation(out: Path, untrained: bool) -> str:
     line = (
         f"last evaluation, after {int(e.after_episodes):,} training episodes "
         f"({int(e.n_episodes):,} greedy episodes): success rate {e.success_rate:.3f} "
-        f"[{e.success_rate_lo:.3f}, "
-        f"{e.success_rate_hi:.3f}], collision rate {e.collision_rate:.3f}, timeout rate "
-        f"{e.timeout_rate:.3f}"
+        f"[{e.success_rate_lo:.3f}, {e.success_rate_hi:.3f}], collision rate "
+        f"{e.collision_rate:.3f}, timeout rate {e.timeout_rate:.3f}"
     )
     return line + ("; the network is untrained (no learner update)" if untrained else "")
 

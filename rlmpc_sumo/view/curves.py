@@ -100,7 +100,6 @@ def plot_intentions(out: Path, cfg: TrafficConfig | None = None, ego_passes_s: f
     ax.legend()
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    out = png_path(out)
     save_figure(fig, out, dpi=120)
     plt.close(fig)
     return Path(out)
