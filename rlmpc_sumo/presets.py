@@ -20,7 +20,12 @@ from rlmpc_sumo.agent.dqn import DQNConfig
 from rlmpc_sumo.agent.network import QNetConfig
 from rlmpc_sumo.control.constraints import ConstraintConfig
 from rlmpc_sumo.control.mpc import MPCConfig
-from rlmpc_sumo.env.chosen import chosen_constraints, chosen_mpc
+from rlmpc_sumo.env.chosen import (
+    chosen_constraints,
+    chosen_episode,
+    chosen_mpc,
+    chosen_traffic,
+)
 from rlmpc_sumo.env.intersection_env import EnvConfig, IntersectionEnv
 from rlmpc_sumo.env.observation import ObservationConfig
 from rlmpc_sumo.env.safety import SafetyConfig
@@ -61,6 +66,8 @@ def chosen_env() -> EnvConfig:
         observation=ObservationConfig(time_to_cross=True, time_scale_s=3.0, conflict_gaps=True),
         constraints=chosen_constraints(),
         mpc=chosen_mpc(),
+        episode=chosen_episode(),
+        traffic=chosen_traffic(),
     )
 
 

@@ -135,6 +135,7 @@ def validate_config(cfg: EnvConfig) -> None:
         raise ConfigError(
             f"infeasible_fallback = {cfg.infeasible_fallback!r} needs infeasible_mask = true"
         )
+    _check_start_limits(cfg)
     if cfg.decision_steps < 1:
         raise ConfigError(f"decision_steps must be >= 1, got {cfg.decision_steps}")
     check_outputs(cfg.sumo.outputs)
@@ -145,6 +146,24 @@ def validate_config(cfg: EnvConfig) -> None:
 
 
 SPAWN_FRAMES = ("crossing", "route_start")
+
+
+def _check_start_limits(cfg: EnvConfig) -> None:
+    """Feasible starts must stop as the MPC can, and background cars as their SM law can."""
+    ep, traffic = cfg.episode, cfg.traffic
+    if ep.feasible_start and cfg.controller == "mpc":
+        mpc = (cfg.mpc.a_min_mps2, cfg.mpc.j_max_mps3)
+        if (ep.start_a_min_mps2, ep.start_j_max_mps3) != mpc:
+            raise ConfigError(
+                f"episode.start_a_min_mps2 / start_j_max_mps3 ({ep.start_a_min_mps2}, "
+                f"{ep.start_j_max_mps3}) must equal the MPC's a_min_mps2 / j_max_mps3 {mpc}: "
+                "feasible starts are those the MPC can stop from"
+            )
+    if traffic.feasible_start and traffic.sm.brake_envelope_mps2 <= 0.0:
+        raise ConfigError(
+            "traffic.feasible_start needs traffic.sm.brake_envelope_mps2 > 0 (e.g. 2.5): the "
+            "paper's SM law overshoots a stop from above about 22 m/s at any distance"
+        )
 
 
 def _approaches(spec, geometry) -> list[float]:
@@ -208,9 +227,10 @@ class IntersectionEnv(gym.Env):
         self.scenarios = load_scenarios(self.cfg.scenario)
         for spec, geometry in self.scenarios:
             _check_spawn_fits(spec, geometry, self.cfg)
-            if self.cfg.controller == "mpc" and spec.ego.speed_limit_mps > self.cfg.mpc.v_max_mps:
+            limit = geometry.ego_speed_limit_mps(self.cfg.episode.network_speed_limit)
+            if self.cfg.controller == "mpc" and limit > self.cfg.mpc.v_max_mps:
                 raise ConfigError(
-                    f"scenario {spec.name}: speed limit {spec.ego.speed_limit_mps} "
+                    f"scenario {spec.name}: speed limit {limit:g} "
                     f"m/s exceeds the MPC's v_max {self.cfg.mpc.v_max_mps} m/s"
                 )
         self.observation_space = gym.spaces.Box(
@@ -235,7 +255,7 @@ class IntersectionEnv(gym.Env):
         episode = (options or {}).get("episode")
         name = None if episode is None else episode_output_name(int(episode))
         self.sim.reset(rng, geometry=geometry, output_name=name)
-        self.controller = self._controller_for(self.scenario_spec)
+        self.controller = self._controller_for(geometry)
         self.controller.reset()
         self.slots = car_slots(self.sim)
         self.stats = EpisodeStats()
@@ -369,10 +389,10 @@ class IntersectionEnv(gym.Env):
             return least
         return mask
 
-    def _controller_for(self, spec):
+    def _controller_for(self, geometry):
         """One controller per speed reference: scenarios of a family share its solver setup
         (the QP's matrices do not depend on the road geometry, only its bounds do)."""
-        v_ref = spec.ego.speed_limit_mps
+        v_ref = geometry.ego_speed_limit_mps(self.cfg.episode.network_speed_limit)
         if v_ref not in self._controllers:
             if self.cfg.controller == "mpc":
                 self._controllers[v_ref] = MPCEgo(self.cfg.mpc, self.cfg.constraints, v_ref)
@@ -394,6 +414,7 @@ class IntersectionEnv(gym.Env):
             "action_mask": self.action_masks(),
             "time_s": self.sim.time_s,
             "invalid_action": invalid,
+            "bg_overlaps": self.sim.bg_overlaps,  # pairs of background cars that overlapped
         }
         if self.sim.outcome is not Outcome.RUNNING:  # SB3 reads it only when an episode ends
             info["is_success"] = self.sim.outcome is Outcome.SUCCESS

@@ -87,26 +87,23 @@ def run_check(cfg: CheckConfig, out: Path, show_progress: bool = True) -> dict:
 
 
 def background_collisions(out: Path, cfg: CheckConfig) -> dict | None:
-    """Background-background collisions over all fixed-action episodes, from SUMO's collision
-    output (pairs without the ego; a pair is logged at every step it overlaps): episodes with
-    one, and with one between cars of different routes (trips.csv's crossing); None where an
+    """Background-background collisions over all fixed-action episodes: episodes with one in
+    SUMO's collision output (pairs without the ego), and episodes in which cars of different
+    routes overlapped in the Python box check (episodes.csv's bg_overlaps: SUMO does not
+    check cars of crossing routes inside a junction against each other); None where an
     episode's file is missing (not measured)."""
     with_one = across = 0
     for action in cfg.actions:
         folder = out / "actions" / action
-        trips = pd.read_csv(folder / "trips.csv")
-        route = {(e, c): r for e, c, r in trips[["episode", "car_id", "crossing"]].to_numpy()}
+        across += int((pd.read_csv(folder / "episodes.csv")["bg_overlaps"] > 0).sum())
         for k in range(cfg.episodes):
             path = output_files(folder / "sumo", episode_output_name(k), ("collision",))
             if not path["collision"].is_file():
                 return None
-            pairs = [
-                (c.get("collider"), c.get("victim"))
+            with_one += any(
+                EGO_ID not in (c.get("collider"), c.get("victim"))
                 for c in ET.parse(path["collision"]).getroot().iter("collision")
-                if EGO_ID not in (c.get("collider"), c.get("victim"))
-            ]
-            with_one += bool(pairs)
-            across += any(route.get((k, a)) != route.get((k, b)) for a, b in pairs)
+            )
     return {
         "episodes_with": with_one,
         "episodes_with_different_routes": across,
@@ -141,7 +138,10 @@ def summarize(cfg: CheckConfig, frames: dict, background: dict | None, scenarios
             "ego_speed_mps": list(env.episode.ego_spawn_speed_mps),
             "ego_distance_m": list(env.episode.ego_spawn_distance_m),
             "ego_measured_from": env.episode.spawn_measured_from,
-            "ego_speed_limit_mps": sorted({s.ego.speed_limit_mps for s, _ in scenarios}),
+            "ego_speed_limit_mps": sorted(
+                {g.ego_speed_limit_mps(env.episode.network_speed_limit) for _, g in scenarios}
+            ),
+            "feasible_start": [env.episode.feasible_start, env.traffic.feasible_start],
             "ego_stop_distance_m": max(env.episode.ego_spawn_speed_mps) ** 2
             / (2 * abs(env.mpc.a_min_mps2)),
             "a_min_mps2": env.mpc.a_min_mps2,
@@ -195,6 +195,16 @@ def degenerate_reasons(cfg: CheckConfig, s: dict) -> list[str]:
     return reasons
 
 
+def _on_off(flags: list[bool]) -> str:
+    """'ego and cars', 'ego only', 'cars only' or 'off' (EpisodeConfig / TrafficConfig)."""
+    ego, cars = flags
+    return {
+        (True, True): "ego and cars",
+        (True, False): "ego only",
+        (False, True): "cars only",
+    }.get((ego, cars), "off")
+
+
 def _where(measured_from: str) -> str:
     return {"crossing": "crossing point", "route_start": "route start"}.get(
         measured_from, measured_from
@@ -226,7 +236,7 @@ def report_lines(s: dict) -> list[str]:
             f"in {bg['episodes_with']} of {bg['episodes']} episodes "
             f"({1000 * bg['episodes_with'] / bg['episodes']:.1f} per 1,000), "
             f"{bg['episodes_with_different_routes']} between cars of different routes "
-            "(SUMO's collision output)"
+            "(SUMO's collision output; different routes: the Python box check)"
             if bg
             else "not measured"
         ),
@@ -235,7 +245,8 @@ def report_lines(s: dict) -> list[str]:
         f"{_where(sp['ego_measured_from'])} (speed limit "
         f"{', '.join(f'{v:g}' for v in sp['ego_speed_limit_mps'])} m/s; a stop from "
         f"{sp['ego_speed_mps'][1]:g} m/s at {abs(sp['a_min_mps2']):g} m/s^2 needs "
-        f"{sp['ego_stop_distance_m']:.1f} m)",
+        f"{sp['ego_stop_distance_m']:.1f} m; feasible starts: "
+        f"{_on_off(sp.get('feasible_start', [False, False]))})",
         f"background cars: {sp['cars'][0]}-{sp['cars'][1]}, {sp['car_speed_mps'][0]:g}-"
         f"{sp['car_speed_mps'][1]:g} m/s, {sp['car_distance_m'][0]:g}-"
         f"{sp['car_distance_m'][1]:g} m from the {_where(sp['car_measured_from'])}",

@@ -67,7 +67,7 @@ def run_scripted_episode(sim: CoSimulation, scenarios, cfg: SimulateConfig, epis
         cfg.ego_policy,
         cfg.scripted,
         sim.dt_s,
-        spec.ego.speed_limit_mps,
+        geometry.ego_speed_limit_mps(cfg.episode.network_speed_limit),
         c0.p_cross_ego_m - c0.delta_ego_m,
     )
     while sim.step(ego.jerk(sim.ego.state)) is Outcome.RUNNING:

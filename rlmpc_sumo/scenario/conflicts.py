@@ -14,8 +14,9 @@ crossing point: in a large junction the point lies deep inside, where no car can
 Refused, with the routes named: a traffic route that shares a lane with the ego's (a merge, or
 a car ahead of or behind the ego: following traffic is not modelled) or with another traffic
 route (cars follow only cars of their own route), one whose path never
-crosses the ego's, one that crosses it more than once, and routes whose first edge cannot
-hold the spawn range (cars depart on a route's first edge).
+crosses the ego's, one that crosses it more than once, and routes whose whole approach to the
+junction (all its edges) cannot hold a car spawned 10 m before it (cars depart on any edge of
+their route; the env checks the configured spawn range against the approach).
 """
 
 from dataclasses import replace
@@ -138,17 +139,25 @@ def _route_name(spec: NetworkScenarioSpec, i: int) -> str:
 
 
 def _check_spawnable(net, path: RoutePath, junction_start: float, who: str) -> None:
-    """Cars depart on the route's first edge, 10-55 m (paper) before the junction."""
-    first_len = net.getEdge(path.edges[0]).getLength()
-    near, far = junction_start - MIN_SPAWN_M, junction_start - SPAWN_REACH_M
-    if far < CAR_LENGTH_M or near > first_len:
-        raise ScenarioError(
-            f"{who}: cars spawn {MIN_SPAWN_M:g}-{SPAWN_REACH_M:g} m before the junction where "
-            f"it meets the ego, on the route's first edge; that junction begins "
-            f"{junction_start:.1f} m into the route and the first edge {path.edges[0]!r} is "
-            f"{first_len:.1f} m long: start the route on the junction's approach edge, at least "
-            f"{SPAWN_REACH_M + CAR_LENGTH_M:g} m long"
+    """A car departs anywhere on the route's approach (any of its edges, sim/sumo_session.py),
+    at least MIN_SPAWN_M before the junction: the approach must hold that and a whole car."""
+    need = MIN_SPAWN_M + CAR_LENGTH_M
+    if junction_start >= need:
+        return
+    before = [
+        f"{e} {net.getEdge(e).getLength():.1f} m"
+        for e in dict.fromkeys(
+            lane.rsplit("_", 1)[0]
+            for lane, start in zip(path.lane_ids, path.lane_starts_m, strict=False)
+            if start < junction_start and not lane.startswith(":")
         )
+    ]
+    raise ScenarioError(
+        f"{who}: its approach to the junction where it meets the ego is {junction_start:.1f} m "
+        f"({', '.join(before)}); a car spawns at least {MIN_SPAWN_M:g} m before the junction "
+        f"with its whole {CAR_LENGTH_M:g} m on the route, which needs {need:g} m: start the "
+        f"route further upstream, on the edge(s) leading to {path.edges[0]!r}"
+    )
 
 
 def _crossing(
@@ -235,7 +244,15 @@ def measure_own_geometry(spec: NetworkScenarioSpec, net_file: Path, sumocfg: Pat
         ego_path=ego,
         ego_start_lane=ego_lanes[0].getIndex(),
         traffic_lights=tuple(sorted(t.getID() for t in net.getTrafficLights())),
+        ego_spec_speed_limit_mps=spec.ego.speed_limit_mps,
+        route_conflicts=_route_conflicts(net, crossings),
     )
+
+
+def _route_conflicts(net, crossings):
+    from rlmpc_sumo.scenario.route_conflicts import measure_route_conflicts  # it imports this
+
+    return measure_route_conflicts(net, crossings)
 
 
 @lru_cache(maxsize=16)

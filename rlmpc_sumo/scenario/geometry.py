@@ -11,9 +11,11 @@ point minus W/2 to plus W/2 + L on both routes (the defaults below); on a networ
 """
 
 import json
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import sumolib
 from sumolib.geomhelper import intersectsAtLengths2D
@@ -24,6 +26,11 @@ from rlmpc_sumo.scenario.names import crossing_edges, ego_edges, scenario_files
 from rlmpc_sumo.scenario.paths import RoutePath
 from rlmpc_sumo.scenario.spec import SCENARIO_DIR, ScenarioSpec, spec_record
 from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M, CAR_WIDTH_M
+
+if TYPE_CHECKING:  # route_conflicts measures with conflicts.py, which imports this module
+    from rlmpc_sumo.scenario.route_conflicts import RouteConflict
+
+LEGACY_EGO_SPEED_LIMIT_MPS = 30.0  # [m/s] an own network's ego limit before lane speeds were read
 
 
 @dataclass(frozen=True)
@@ -49,6 +56,15 @@ class CrossingGeometry:
     delta_exit_own_m: float | None = None  # [m] the same on the crossing route
     path: RoutePath | None = None  # the crossing route's lanes (own networks: car poses)
     start_lane: int = 0  # lane index the crossing route starts on
+    spec_speed_limit_mps: float = math.inf  # [m/s] generated roads: the spec's speed limit
+
+    @property
+    def speed_limit_mps(self) -> float:
+        """[m/s] the road's speed limit before the junction: the spec's on a generated road,
+        the network's lowest lane speed on the way there on an own network."""
+        if self.path is None:
+            return self.spec_speed_limit_mps
+        return self.path.speed_limit_before(self.p_cross_own_m - self.delta_own_m)
 
     @property
     def zone_m(self) -> tuple[float, float, float, float]:
@@ -97,6 +113,20 @@ class ScenarioGeometry:
     ego_path: RoutePath | None = None  # own networks: the ego's lanes (poses, any-angle checks)
     ego_start_lane: int = 0  # lane index the ego route starts on
     traffic_lights: tuple[str, ...] = ()  # signalised junctions, run with their lights off
+    ego_spec_speed_limit_mps: float | None = None  # [m/s] the spec's [ego] speed_limit_mps
+    route_conflicts: tuple["RouteConflict", ...] = ()  # own networks: where two traffic
+    # routes cross (scenario/route_conflicts.py); generated roads are parallel: none
+
+    def ego_speed_limit_mps(self, from_network: bool) -> float:
+        """[m/s] the ego's speed limit (its MPC reference and start speed cap): the spec's if it
+        sets one; else, on an own network, the network's lowest lane speed before the first
+        junction (`from_network`) or 30 m/s (runs before network speed limits were read)."""
+        if self.ego_spec_speed_limit_mps is not None:
+            return self.ego_spec_speed_limit_mps
+        if from_network and self.ego_path is not None:
+            first = self.crossings[0]
+            return self.ego_path.speed_limit_before(first.p_cross_ego_m - first.delta_ego_m)
+        return LEGACY_EGO_SPEED_LIMIT_MPS
 
     @property
     def any_angle(self) -> bool:
@@ -197,6 +227,7 @@ def measure_geometry(spec: ScenarioSpec, folder: Path) -> ScenarioGeometry:
                 route_length_m=starts[-1],
                 route_edges=tuple(crossing_edges(i)),
                 width_m=c.lane_width_m,
+                spec_speed_limit_mps=c.speed_limit_mps,
             )
         )
     return ScenarioGeometry(
@@ -207,6 +238,7 @@ def measure_geometry(spec: ScenarioSpec, folder: Path) -> ScenarioGeometry:
         tuple(crossings),
         files["net.xml"],
         files["sumocfg"],
+        ego_spec_speed_limit_mps=spec.ego.speed_limit_mps,
     )
 
 

@@ -33,9 +33,22 @@ class RoutePath:
             positions.append(at + along * stretch)
             at += lane.getLength()
         self.lane_starts_m = tuple(starts) + (at,)  # [m] route position of each lane's start
+        self.lane_speeds_mps = tuple(lane.getSpeed() for lane in lanes)  # [m/s] lane limits
         self.length_m = at  # [m]
         self.points = np.concatenate(points)  # (n, 2) [m] x, y of every vertex
         self.positions_m = np.concatenate(positions)  # (n,) [m] route position of each vertex
+
+    def speed_limit_before(self, s_m: float) -> float:
+        """[m/s] the lowest speed limit of the route's normal lanes that start before route
+        position s (a junction's internal lanes carry SUMO's turning speeds, not a limit)."""
+        speeds = [
+            v
+            for v, start, lane in zip(
+                self.lane_speeds_mps, self.lane_starts_m, self.lane_ids, strict=False
+            )
+            if start < s_m and not lane.startswith(":")
+        ]
+        return min(speeds, default=self.lane_speeds_mps[0])
 
     def lane_at(self, s_m: float) -> int:
         """Index (into lane_ids) of the lane holding route position s."""

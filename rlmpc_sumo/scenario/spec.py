@@ -100,8 +100,8 @@ class OwnEgoSpec:
     """The ego on a route through an existing network."""
 
     route: tuple[str, ...]  # edge ids in driving order
-    speed_limit_mps: float = 30.0  # [m/s] the MPC's speed reference and v_max (the network's
-    # own lane speeds are not used: every car's speed is commanded)
+    speed_limit_mps: float | None = None  # [m/s] the MPC's speed reference and the start speed
+    # cap; None: the network's lane speed before the junction (ScenarioGeometry says which)
 
 
 @dataclass(frozen=True)
@@ -140,7 +140,7 @@ def _build(cls, table: dict, where: str):
     values = {}
     for name, value in table.items():
         expected = known[name].type
-        if expected is float:
+        if expected in (float, float | None):
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise ScenarioError(f"{where}.{name}: expected a number, got {value!r}")
             if not math.isfinite(value):
@@ -259,7 +259,7 @@ def _parse_network_spec(data: dict, name: str, where: str, spec_dir: Path):
     if "route" not in data.get("ego", {}):
         raise ScenarioError(f'{where}: [ego] needs route = ["edge", ...] (its edge ids)')
     ego = _build(OwnEgoSpec, data["ego"], f"{where} [ego]")
-    if not 0 < ego.speed_limit_mps <= MAX_SPEED_LIMIT_MPS:
+    if ego.speed_limit_mps is not None and not 0 < ego.speed_limit_mps <= MAX_SPEED_LIMIT_MPS:
         raise ScenarioError(
             f"{where}: ego.speed_limit_mps must lie in (0, {MAX_SPEED_LIMIT_MPS}] m/s"
         )

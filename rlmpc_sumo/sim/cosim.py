@@ -10,12 +10,14 @@ the state, and the mirror check raises if SUMO ever disagrees with it.
 import math
 from dataclasses import dataclass, field
 from enum import StrEnum
+from itertools import combinations
 
 import numpy as np
 
 from rlmpc_sumo.errors import SimulationError
 from rlmpc_sumo.scenario.geometry import ScenarioGeometry
 from rlmpc_sumo.sim.collision import box_gap_m, crossing_gap_m
+from rlmpc_sumo.sim.starts import ego_stoppable_speed, within_limit
 from rlmpc_sumo.sim.sumo_session import SumoConfig, SumoSession
 from rlmpc_sumo.sim.traffic import (
     BackgroundCar,
@@ -24,7 +26,7 @@ from rlmpc_sumo.sim.traffic import (
     spawn_traffic,
     traffic_accels,
 )
-from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M
+from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M, CAR_WIDTH_M
 from rlmpc_sumo.vehicle.kinematics import EgoModel, EgoState
 
 EGO_ID = "ego"
@@ -49,6 +51,16 @@ class EpisodeConfig:
     # distance to the first crossing point (own networks: to the start of its junction);
     # "route_start" = position along the route from its
     # start (the paper's Frenet position p0; with a 100 m approach: 45-90 m to the crossing)
+    feasible_start: bool = False  # lower the drawn start speed to the road's speed limit and
+    # to the fastest from which the ego stops before its first conflict zone (sim/starts.py);
+    # False: the paper's draws as they are
+    start_a_min_mps2: float = -5.0  # [m/s^2] feasible_start: the stop's deceleration (the
+    # MPC's a_min; the env checks they agree) ...
+    start_j_max_mps3: float = 10.0  # [m/s^3] ... reached at this jerk (the MPC's j_max)
+    start_margin_m: float = 1.0  # [m] feasible_start: the stop ends this far before the zone
+    network_speed_limit: bool = False  # own networks: the ego's speed limit (its MPC reference,
+    # the start speed cap) is the network's lane speed unless the spec sets [ego]
+    # speed_limit_mps; False: 30 m/s unless the spec sets it (runs before this field)
     safety_margin_m: float = 0.0  # [m] Python check: gap below this is a collision
     mirror_tolerance_m: float = 1e-6  # [m] SUMO vs model position; larger is an error
 
@@ -89,6 +101,8 @@ class CoSimulation:
         self.collision_sumo = False
         self.collision_python = False
         self.colliders: set[str] = set()  # background cars the ego collided with
+        self.bg_overlap_episodes = 0  # episodes in which cars of two traffic routes overlapped
+        self._bg_pairs: tuple[int, set] = (0, set())  # (episode `_resets`, its overlapping pairs)
 
     def close(self) -> None:
         """Release the SUMO session (idempotent; a later reset() starts a new one)."""
@@ -109,7 +123,6 @@ class CoSimulation:
         With SumoConfig.outputs, SUMO writes this episode's output files as `output_name`
         (SumoSession.open_outputs; the simulation restarts at time 0).
         """
-        cfg = self.episode_cfg
         switch = geometry is not None and geometry is not self.geometry
         if switch:
             self.geometry = geometry
@@ -122,15 +135,7 @@ class CoSimulation:
         if not self.session.started:
             self.session.start()
         if ego_state is None:
-            v0 = float(rng.uniform(*cfg.ego_spawn_speed_mps))
-            p0 = float(rng.uniform(*cfg.ego_spawn_distance_m))
-            first = self.geometry.crossings[0]
-            position = (
-                first.p_cross_ego_m - (p0 + first.spawn_lead_ego_m)
-                if cfg.spawn_measured_from == "crossing"
-                else p0
-            )
-            ego_state = EgoState(position, v0, 0.0)
+            ego_state = self._draw_ego_start(rng)
         self.cars = (
             cars
             if cars is not None
@@ -170,6 +175,25 @@ class CoSimulation:
         self.track = EgoTrack()
         self.track.min_gap_m = self._min_gap()
 
+    def _draw_ego_start(self, rng: np.random.Generator) -> EgoState:
+        """The paper's draw of the ego's start (speed, then distance); with feasible_start the
+        speed is then limited as sim/starts.py says (no further random numbers)."""
+        cfg = self.episode_cfg
+        v0 = float(rng.uniform(*cfg.ego_spawn_speed_mps))
+        p0 = float(rng.uniform(*cfg.ego_spawn_distance_m))
+        first = self.geometry.crossings[0]
+        position = (
+            first.p_cross_ego_m - (p0 + first.spawn_lead_ego_m)
+            if cfg.spawn_measured_from == "crossing"
+            else p0
+        )
+        if cfg.feasible_start:
+            limit = self.geometry.ego_speed_limit_mps(cfg.network_speed_limit)
+            v0 = within_limit(v0, cfg.ego_spawn_speed_mps, limit)
+            room = first.p_cross_ego_m - first.ego_enter_m - cfg.start_margin_m - position
+            v0 = min(v0, ego_stoppable_speed(room, cfg.start_a_min_mps2, cfg.start_j_max_mps3))
+        return EgoState(position, v0, 0.0)
+
     # --- step ------------------------------------------------------------------------------
     @property
     def time_s(self) -> float:
@@ -195,6 +219,7 @@ class CoSimulation:
         self.session.step()
         self.step_count += 1
         gaps = self._gaps()  # once per step: used by the track and the collision check
+        self._note_bg_overlaps()
         self._update_track(ego_jerk_mps3, gaps)
         self.outcome = self._judge(gaps)
         return self.outcome
@@ -202,9 +227,35 @@ class CoSimulation:
     def _move_traffic(self) -> None:
         active = [c for c in self.cars if c.in_network]
         passed = {c.index: self.ego_passed(c.index) for c in self.geometry.crossings}
-        for car, a in zip(active, traffic_accels(active, passed, self.traffic_cfg), strict=True):
+        accels = traffic_accels(active, passed, self.traffic_cfg, self.geometry.route_conflicts)
+        for car, a in zip(active, accels, strict=True):
             advance(car, a, self.dt_s)
             self.session.set_speed(car.veh_id, car.speed_mps)
+
+    @property
+    def bg_overlaps(self) -> int:
+        """Pairs of background cars of different routes that overlapped in this episode."""
+        episode, pairs = self._bg_pairs
+        return len(pairs) if episode == self._resets else 0
+
+    def _note_bg_overlaps(self) -> None:
+        """Python box check of every pair of cars of different routes, on own networks whose
+        routes cross each other (elsewhere they never meet: nothing to check)."""
+        if not self.geometry.route_conflicts:
+            return
+        if self._bg_pairs[0] != self._resets:
+            self._bg_pairs = (self._resets, set())
+        pairs, had = self._bg_pairs[1], bool(self._bg_pairs[1])
+        reach = 2 * CAR_LENGTH_M + CAR_WIDTH_M  # [m] fronts farther apart: bodies apart
+        for a, b in combinations([c for c in self.cars if c.in_network], 2):
+            if a.crossing.index == b.crossing.index or (a.veh_id, b.veh_id) in pairs:
+                continue
+            pa, pb = a.crossing.path, b.crossing.path
+            if np.linalg.norm(pa.xy(a.position_m) - pb.xy(b.position_m)) > reach:
+                continue
+            if box_gap_m(pa.box(a.position_m), pb.box(b.position_m)) < 0:
+                pairs.add((a.veh_id, b.veh_id))
+        self.bg_overlap_episodes += bool(pairs) and not had
 
     def _update_track(self, jerk: float, gaps: list[tuple[BackgroundCar, float]]) -> None:
         t, ego, track = self.time_s, self.ego.state, self.track

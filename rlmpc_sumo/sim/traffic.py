@@ -20,6 +20,8 @@ import numpy as np
 
 from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.scenario.geometry import CrossingGeometry
+from rlmpc_sumo.sim.starts import car_stoppable_speed, within_limit
+from rlmpc_sumo.sim.yielding import yield_caps
 from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M
 from rlmpc_sumo.vehicle.sliding_mode import (
     SlidingModeConfig,
@@ -50,9 +52,15 @@ class TrafficConfig:
     # "route_start": position along the car's route from its start (Frenet p0, as the ego's)
     spawn_brake_mps2: float = 5.0  # [m/s^2] a follower must be able to stop behind its leader
     spawn_extra_gap_m: float = 2.0  # [m] bumper gap on top of that braking distance
+    feasible_start: bool = False  # lower each drawn start speed to its road's speed limit and
+    # to the fastest from which the car stops (at spawn_brake_mps2) before its stop line
+    # (sim/starts.py; needs sm.brake_envelope_mps2 > 0: the paper's SM law overshoots stops
+    # from above about 22 m/s); False: the paper's draws as they are
     cautious_speed_fraction: float = 0.3  # cautious cars slow to this fraction of set speed
     cautious_min_speed_mps: float = 3.0  # [m/s] ... but never below this (never a stop)
     stop_margin_m: float = 0.5  # [m] give-way cars stop this far before the intersection
+    see_each_other: bool = False  # own networks: at a crossing of two traffic routes one car
+    # waits for the other (sim/yielding.py); False: cars see only their own route's cars
     intention_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)  # relative odds of take
     # way, give way, cautious (paper: equal); another mix is an out-of-distribution test set
     sm: SlidingModeConfig = field(default_factory=SlidingModeConfig)  # SM gains
@@ -117,6 +125,14 @@ def _spawn_ok(d: float, v: float, others: list[tuple[float, float]], cfg: Traffi
     return True
 
 
+def _feasible_speed(v: float, d: float, cross: CrossingGeometry, cfg: TrafficConfig) -> float:
+    """[m/s] a drawn speed `v` at `d` m before the crossing point, within the road's limit and
+    stoppable before the stop line a give-way car targets (sim/starts.py)."""
+    v = within_limit(v, cfg.spawn_speed_mps, cross.speed_limit_mps)
+    room = d - cross.delta_own_m - cfg.stop_margin_m
+    return min(v, car_stoppable_speed(room, cfg.spawn_brake_mps2))
+
+
 def spawn_traffic(
     rng: np.random.Generator,
     crossings: tuple[CrossingGeometry, ...],
@@ -137,6 +153,8 @@ def spawn_traffic(
                 d = cross.p_cross_own_m - d
             else:  # own networks: from the junction's start (CrossingGeometry.spawn_lead_own_m)
                 d = d + cross.spawn_lead_own_m
+            if cfg.feasible_start:
+                v = _feasible_speed(v, d, cross, cfg)
             if _spawn_ok(d, v, placed[cross.index], cfg):
                 break
         else:  # lanes are full: fewer cars this episode, drawn deterministically
@@ -170,12 +188,20 @@ def advance(car: BackgroundCar, accel_mps2: float, dt_s: float) -> None:
 
 
 def traffic_accels(
-    cars: list[BackgroundCar], ego_passed: dict[int, bool], cfg: TrafficConfig
+    cars: list[BackgroundCar],
+    ego_passed: dict[int, bool],
+    cfg: TrafficConfig,
+    route_conflicts: tuple = (),
 ) -> list[float]:
-    """Acceleration of each car: its intention, capped by following the car ahead in its lane."""
+    """Acceleration of each car: its intention, capped by following the car ahead in its lane
+    and (see_each_other) by its yields at crossings of traffic routes (sim/yielding.py)."""
+    see = cfg.see_each_other and route_conflicts
+    caps = yield_caps(cars, route_conflicts, cfg.sm, cfg.stop_margin_m) if see else None
     accels = []
-    for car in cars:
+    for k, car in enumerate(cars):
         a = _intention_accel(car, ego_passed[car.crossing.index], cfg)
+        if caps is not None:
+            a = min(a, caps[k])
         leaders = [
             o
             for o in cars
