@@ -13,7 +13,12 @@ from tqdm import tqdm
 from rlmpc_sumo.control.constraints import ConstraintConfig
 from rlmpc_sumo.control.mpc import MPCConfig
 from rlmpc_sumo.control.scripted import SCRIPTED_PROFILES, ScriptedConfig, ScriptedEgo
-from rlmpc_sumo.env.chosen import chosen_constraints, chosen_mpc
+from rlmpc_sumo.env.chosen import (
+    chosen_constraints,
+    chosen_episode,
+    chosen_mpc,
+    chosen_traffic,
+)
 from rlmpc_sumo.env.intersection_env import EnvConfig, IntersectionEnv
 from rlmpc_sumo.errors import ConfigError, announce
 from rlmpc_sumo.record.records import (
@@ -49,8 +54,9 @@ class SimulateConfig:
     # "random" (uniform over the allowed actions at every decision)
     decision_steps: int = 6  # for mpc|sm: SUMO steps per decision
     sumo: SumoConfig = field(default_factory=SumoConfig)  # SUMO options
-    traffic: TrafficConfig = field(default_factory=TrafficConfig)  # background cars
-    episode: EpisodeConfig = field(default_factory=EpisodeConfig)  # spawning and ending
+    # background cars, spawning and ending: the default preset's env, as `train` runs it
+    traffic: TrafficConfig = field(default_factory=chosen_traffic)
+    episode: EpisodeConfig = field(default_factory=chosen_episode)
     scripted: ScriptedConfig = field(default_factory=ScriptedConfig)  # scripted profiles
     # for mpc: the MPC and its position bounds, as `train` runs them by default
     mpc: MPCConfig = field(default_factory=chosen_mpc)
