@@ -31,6 +31,7 @@ import libsumo
 from rlmpc_sumo.errors import ConfigError, SimulationError
 from rlmpc_sumo.scenario.geometry import ScenarioGeometry
 from rlmpc_sumo.scenario.names import VTYPE_ID
+from rlmpc_sumo.scenario.paths import RoutePath
 
 SPEED_MODE_IGNORE_ALL = 32  # no safe speed, no accel/decel limits, no right of way
 LANE_CHANGE_MODE_NONE = 0  # a car stays on the lanes of its route (own multi-lane networks)
@@ -97,6 +98,34 @@ def sumo_binary(name: str) -> str:
     return sumolib.checkBinary(name)
 
 
+@dataclass(frozen=True)
+class Departure:
+    """Where SUMO departs a car whose front is at a route position."""
+
+    edge_index: int  # the route's edge it departs on (the one before, on an internal lane)
+    lane_id: str  # the lane holding the front (an internal lane: ':...')
+    lane_pos_m: float  # [m] the front's position along that lane
+    edge_lane_id: str  # the lane of edge_index the car departs from
+
+
+def depart_on(path: RoutePath, s_m: float) -> Departure:
+    """Where a car with its front at route position `s_m` departs: the lane holding s_m (a
+    position on a lane's start belongs to that lane), counted from that lane's start."""
+    k = path.lane_at(s_m)
+    normal = [i for i in range(k + 1) if not path.lane_ids[i].startswith(":")]
+    return Departure(
+        edge_index=len(normal) - 1,
+        lane_id=path.lane_ids[k],
+        lane_pos_m=s_m - path.lane_starts_m[k],
+        edge_lane_id=path.lane_ids[normal[-1]],
+    )
+
+
+def _lane_index(lane_id: str) -> str:
+    """The index of a normal lane from its id (EDGE_INDEX), as SUMO's departLane takes it."""
+    return lane_id.rsplit("_", 1)[1]
+
+
 class SumoSession:
     """A headless SUMO simulation of one scenario, reset between episodes without restarting."""
 
@@ -114,6 +143,9 @@ class SumoSession:
         self.step_index = 0  # SUMO steps since start (across episodes)
         self._started = False
         self._output_name: str | None = None  # the episode SUMO writes its outputs for
+        self._trimmed_routes: set[str] = set()  # routes added for later departures (per load)
+        self._held: dict[str, float] = {}  # cars moved onto the network: their speed after
+        # the insertion step
 
     # --- lifecycle -------------------------------------------------------------------------
     def _args(self) -> list[str]:
@@ -193,7 +225,10 @@ class SumoSession:
 
     def _lights_off(self) -> None:
         """Run every signalised junction unsignalised: the method decides right of way, so the
-        traffic lights are switched off (scenarios generate says so when it prepares one)."""
+        traffic lights are switched off (scenarios generate says so when it prepares one).
+        Called after every (re)load, which also drops the routes added on the fly."""
+        self._trimmed_routes = set()
+        self._held = {}
         for tls in self.geometry.traffic_lights:
             self._api.trafficlight.setProgram(tls, "off")
 
@@ -250,6 +285,7 @@ class SumoSession:
     def clear(self) -> None:
         """Remove every vehicle: a reset without reloading the network (~0.2 ms)."""
         self._require()
+        self._held = {}
         for veh in self._api.vehicle.getIDList():
             self._api.vehicle.remove(veh)
         for veh in self._api.simulation.getPendingVehicles():
@@ -270,24 +306,64 @@ class SumoSession:
         cars that could not yield to crossing traffic, which is exactly what some intentions
         do. Positions do not move in the insertion step, and from the next step on the
         commanded speed (speed mode 32) applies exactly, so the model is unaffected.
+
+        On an own network the position may lie on any lane of the route (`depart_on`): a car
+        beyond the first edge departs on the route's remaining edges; one on an internal lane of
+        an upstream junction is moved there at once and held still for the insertion step.
         """
         self._require()
+        path = self._route_path(route_id)
+        where = depart_on(path, depart_pos_m) if path is not None else None
         try:
-            self._api.vehicle.add(
-                veh_id,
-                route_id,
-                typeID=VTYPE_ID,
-                depart="now",
-                departLane="first" if lane is None else str(lane),
-                departPos=f"{depart_pos_m:.9f}",
-                departSpeed="0",
-            )
+            if where is None or where.lane_id == path.lane_ids[0]:  # the first edge: as always
+                self._add(veh_id, route_id, "first" if lane is None else str(lane), depart_pos_m)
+            else:
+                self._add_later(veh_id, route_id, path, where)
             self._api.vehicle.setSpeedMode(veh_id, SPEED_MODE_IGNORE_ALL)
-            if lane is not None:
+            if lane is not None or where is not None:
                 self._api.vehicle.setLaneChangeMode(veh_id, LANE_CHANGE_MODE_NONE)
-            self._api.vehicle.setSpeed(veh_id, speed_mps)
+            if veh_id in self._held:  # on the network already: still until the step
+                self._held[veh_id] = speed_mps
+                self._api.vehicle.setSpeed(veh_id, 0.0)
+            else:
+                self._api.vehicle.setSpeed(veh_id, speed_mps)
         except self._errors as exc:
             raise self.error(f"cannot add car {veh_id!r} on {route_id!r}: {exc}") from None
+
+    def _add(self, veh_id: str, route_id: str, depart_lane: str, depart_pos_m: float) -> None:
+        self._api.vehicle.add(
+            veh_id,
+            route_id,
+            typeID=VTYPE_ID,
+            depart="now",
+            departLane=depart_lane,
+            departPos=f"{depart_pos_m:.9f}",
+            departSpeed="0",
+        )
+
+    def _add_later(self, veh_id: str, route_id: str, path: RoutePath, where: "Departure"):
+        """A car departing beyond its route's first edge: on the route's remaining edges (a
+        route added once per load); on an internal lane, moved there (SUMO departs no car on
+        an internal lane, but moveTo places one exactly, its odometer counting from there)."""
+        trimmed = f"{route_id}@{where.edge_index}"
+        if trimmed not in self._trimmed_routes:
+            self._api.route.add(trimmed, list(path.edges[where.edge_index :]))
+            self._trimmed_routes.add(trimmed)
+        if not where.lane_id.startswith(":"):
+            self._add(veh_id, trimmed, _lane_index(where.lane_id), where.lane_pos_m)
+            return
+        self._add(veh_id, trimmed, _lane_index(where.edge_lane_id), 0.0)
+        self._api.vehicle.moveTo(veh_id, where.lane_id, where.lane_pos_m)
+        self._held[veh_id] = 0.0
+
+    def _route_path(self, route_id: str) -> RoutePath | None:
+        """The lanes of `route_id` on an own network (None on a generated one)."""
+        geo = self.geometry
+        if geo.ego_path is None:
+            return None
+        if route_id == "ego_route":
+            return geo.ego_path
+        return geo.crossings[int(route_id.removeprefix("x").removesuffix("_route"))].path
 
     def check_inserted(self, veh_ids: list[str]) -> None:
         """Raise if SUMO left any of these cars waiting instead of inserting them."""
@@ -305,14 +381,20 @@ class SumoSession:
     def set_speed(self, veh_id: str, speed_mps: float) -> None:
         if not speed_mps >= 0.0:  # a negative speed would hand the car back to SUMO's model
             raise self.error(f"commanded speed {speed_mps} m/s for {veh_id!r} is not >= 0")
+        if veh_id in self._held:  # still until the insertion step is done
+            self._held[veh_id] = speed_mps
+            return
         try:
             self._api.vehicle.setSpeed(veh_id, speed_mps)
         except self._errors as exc:
             raise self.error(f"cannot command car {veh_id!r}: {exc}") from None
 
     def step(self) -> None:
+        held, self._held = self._held, {}
         try:
             self._api.simulationStep()
+            for veh_id, speed_mps in held.items():
+                self._api.vehicle.setSpeed(veh_id, speed_mps)
         except self._errors as exc:
             raise self.error(f"simulation step failed: {exc}") from None
         self.step_index += 1
@@ -329,6 +411,10 @@ class SumoSession:
         as SUMO has it (its angle is clockwise from north)."""
         x, y = self._api.vehicle.getPosition(veh_id)
         return x, y, 90.0 - self._api.vehicle.getAngle(veh_id)
+
+    def lane_position(self, veh_id: str) -> tuple[str, float]:
+        """(lane id, [m] position of the front along it), as SUMO has them."""
+        return self._api.vehicle.getLaneID(veh_id), self._api.vehicle.getLanePosition(veh_id)
 
     def distance_driven(self, veh_id: str) -> float:
         """[m] odometer since insertion; route position = depart position + this."""
