@@ -19,20 +19,28 @@ def chosen_mpc() -> MPCConfig:
 
 
 def chosen_episode() -> EpisodeConfig:
-    """The ego's start as protocol v3's (the paper's Frenet p0: 10-55 m from the route's
-    start), made feasible: its speed at most the road's limit (own networks: the network's) and
-    one from which the MPC can stop before the first conflict zone (sim/starts.py)."""
+    """The ego starts 45-90 m before its first crossing point (own networks: before its first
+    junction): on the generated roads, whose approach is 100 m, the distances of protocol v3's
+    Frenet p0 of 10-55 m (the paper's); made feasible: its speed at most the road's limit (own
+    networks: the network's) and one from which the MPC stops before the first conflict zone
+    (sim/starts.py). Counted from the junction, a network's long approach edges do not put the
+    ego 130 m away (the route's start is wherever its first edge begins)."""
     return EpisodeConfig(
-        spawn_measured_from="route_start", feasible_start=True, network_speed_limit=True
+        ego_spawn_distance_m=(45.0, 90.0),
+        spawn_measured_from="crossing",
+        feasible_start=True,
+        network_speed_limit=True,
     )
 
 
 def chosen_traffic() -> TrafficConfig:
-    """Background cars as protocol v3's (10-55 m from their route's start), with feasible
-    starts: their SM law's braking envelope on (the paper's law overshoots a stop from above
-    about 22 m/s) and each start speed one from which the car stops before its stop line."""
+    """Background cars start 45-90 m before their crossing point (own networks: their junction),
+    as the ego, with feasible starts: their SM law's braking envelope on (the paper's law
+    overshoots a stop from above about 22 m/s) and each start speed one from which the car stops
+    before its stop line, at most its road's limit."""
     return TrafficConfig(
-        spawn_measured_from="route_start",
+        spawn_distance_m=(45.0, 90.0),
+        spawn_measured_from="crossing",
         feasible_start=True,
         sm=SlidingModeConfig(brake_envelope_mps2=2.5),
     )

@@ -18,7 +18,10 @@ from rlmpc_sumo.env.observation import ObservationConfig, n_features
 from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.experiment.protocol import ReproduceConfig
 from rlmpc_sumo.presets import PRESETS, dqn_config, env_config, net_config
+from rlmpc_sumo.sim.cosim import EpisodeConfig
+from rlmpc_sumo.sim.traffic import TrafficConfig
 from rlmpc_sumo.train.trainer import TrainConfig, resolved, train_config
+from rlmpc_sumo.vehicle.sliding_mode import SlidingModeConfig
 
 PAPER_TOML = Path(__file__).resolve().parents[2] / "results/configs/paper_literal.toml"
 
@@ -26,12 +29,21 @@ PAPER_TOML = Path(__file__).resolve().parents[2] / "results/configs/paper_litera
 # --- presets ------------------------------------------------------------------------------
 def old_default_train_config() -> TrainConfig:
     """TrainConfig as train/trainer.py assembled it before presets.py (chosen_env, chosen_dqn,
-    chosen_net written out)."""
+    chosen_net written out), with issue 46's feasible starts in protocol v3's distances."""
+    near = (45.0, 90.0)
     return TrainConfig(
         env=EnvConfig(
             observation=ObservationConfig(time_to_cross=True, time_scale_s=3.0, conflict_gaps=True),
             constraints=ConstraintConfig(give_way_until_passed=True, creep_speed_mps=3.0),
             mpc=MPCConfig(terminal_braking=True, braking_rule="tangent"),
+            episode=EpisodeConfig(
+                ego_spawn_distance_m=near, feasible_start=True, network_speed_limit=True
+            ),
+            traffic=TrafficConfig(
+                spawn_distance_m=near,
+                feasible_start=True,
+                sm=SlidingModeConfig(brake_envelope_mps2=2.5),
+            ),
         ),
         dqn=DQNConfig(target_update_every=1000, n_step=3, lr_decay_episodes=10000, lr_end=5e-5),
         net=QNetConfig(ensemble_size=3),

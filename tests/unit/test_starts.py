@@ -75,9 +75,10 @@ def test_feasible_starts_must_stop_as_the_mpc_and_the_sm_law_can():
     validate_config(with_overrides(cfg, {"controller": "sm", "episode": {"start_j_max_mps3": 5}}))
 
 
-def test_the_default_env_is_protocol_v3s_reading_with_feasible_starts_and_paper_is_literal():
+def test_the_default_env_is_protocol_v3s_distances_with_feasible_starts_and_paper_is_literal():
     ep, tr = env_config().episode, env_config().traffic
-    assert (ep.spawn_measured_from, tr.spawn_measured_from) == ("route_start", "route_start")
+    assert (ep.spawn_measured_from, tr.spawn_measured_from) == ("crossing", "crossing")
+    assert ep.ego_spawn_distance_m == tr.spawn_distance_m == (45.0, 90.0)  # v3's, from the point
     assert ep.feasible_start and tr.feasible_start and ep.network_speed_limit
     paper = env_config("paper")
     assert paper.episode == EnvConfig().episode and paper.traffic == EnvConfig().traffic
