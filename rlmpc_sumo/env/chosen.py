@@ -24,12 +24,15 @@ def chosen_episode() -> EpisodeConfig:
     Frenet p0 of 10-55 m (the paper's); made feasible: its speed at most the road's limit (own
     networks: the network's) and one from which the MPC stops before the first conflict zone
     (sim/starts.py). Counted from the junction, a network's long approach edges do not put the
-    ego 130 m away (the route's start is wherever its first edge begins)."""
+    ego 130 m away (the route's start is wherever its first edge begins); for the same reason an
+    own network's episode succeeds 30 m past the ego's last junction (the generated roads' exit),
+    not at the end of a long exit edge."""
     return EpisodeConfig(
         ego_spawn_distance_m=(45.0, 90.0),
         spawn_measured_from="crossing",
         feasible_start=True,
         network_speed_limit=True,
+        goal_after_junction_m=30.0,
     )
 
 

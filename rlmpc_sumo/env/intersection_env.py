@@ -169,7 +169,8 @@ def _check_start_limits(cfg: EnvConfig) -> None:
 def _approaches(spec, geometry) -> list[float]:
     """[m] the ego's and each crossing road's length before its crossing point: from the spec
     of a generated scenario; on an own network the route's length before the junction
-    (spawns count from there; scenarios generate checked that it lies on the first edge)."""
+    (spawns count from there, on any edge of the route; scenarios generate checked that it
+    holds a car 10 m before the junction)."""
     if geometry.any_angle:  # spawn distances count from each junction's start there
         first = geometry.crossings[0]
         ego = first.p_cross_ego_m - first.delta_ego_m

@@ -40,8 +40,7 @@ from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M
 REACH_M = 40.0  # [m] how far along a path from the crossing point a zone is looked for
 SWEEP_STEP_M = 0.02  # [m] spacing of the other car's positions along its path
 BISECT_TOL_M = 1e-6  # [m] precision of a zone's ends
-SPAWN_REACH_M = 55.0  # [m] cars spawn up to this far before their conflict point (paper's p0)
-MIN_SPAWN_M = 10.0  # [m] ... and at least this far
+MIN_SPAWN_M = 10.0  # [m] a route's approach must hold a car this far before its junction
 
 
 def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:

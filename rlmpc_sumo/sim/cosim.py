@@ -61,6 +61,9 @@ class EpisodeConfig:
     network_speed_limit: bool = False  # own networks: the ego's speed limit (its MPC reference,
     # the start speed cap) is the network's lane speed unless the spec sets [ego]
     # speed_limit_mps; False: 30 m/s unless the spec sets it (runs before this field)
+    goal_after_junction_m: float = math.inf  # [m] own networks: success once the ego's front
+    # is this far past the end of its last junction (a network's exit edge may be long); inf:
+    # at its route's end, as on the generated roads (30 m past the last crossing point)
     safety_margin_m: float = 0.0  # [m] Python check: gap below this is a collision
     mirror_tolerance_m: float = 1e-6  # [m] SUMO vs model position; larger is an error
 
@@ -199,6 +202,16 @@ class CoSimulation:
     def time_s(self) -> float:
         return self.step_count * self.dt_s
 
+    @property
+    def goal_m(self) -> float:
+        """[m] ego front position at which the episode succeeds: its route's end, or on an own
+        network with EpisodeConfig.goal_after_junction_m that far past its last junction."""
+        end = self.geometry.ego_route_length_m - ARRIVAL_EPS_M
+        if not self.geometry.any_angle:
+            return end
+        last = max(c.junction_end_ego_m for c in self.geometry.crossings)
+        return min(end, last + self.episode_cfg.goal_after_junction_m)
+
     def ego_passed(self, crossing_index: int) -> bool:
         """True once the ego's rear bumper is beyond the crossing car's lane (has left the
         conflict zone: on a right-angle crossing, beyond p_cross + W/2)."""
@@ -306,7 +319,7 @@ class CoSimulation:
         self.colliders |= (sumo_hits | python_hits) - {EGO_ID}
         if self.collision_sumo or self.collision_python:
             return Outcome.COLLISION
-        if self.ego.state.position_m >= self.geometry.ego_route_length_m - ARRIVAL_EPS_M:
+        if self.ego.state.position_m >= self.goal_m:
             return Outcome.SUCCESS
         if self.step_count >= self.max_steps:
             return Outcome.TIMEOUT

@@ -149,3 +149,30 @@ def test_give_way_always_never_collides_early_with_feasible_starts():
         == 0
     )
     assert _early_give_way_collisions(cfg, seeds) == 0
+
+
+def test_an_own_networks_episode_succeeds_30_m_past_the_last_junction():
+    cfg = replace(env_config(), scenario=TJUNCTION, controller="sm")
+    with IntersectionEnv(cfg) as env:
+        env.reset(seed=3)
+        sim = env.sim
+        junction_end = max(c.junction_end_ego_m for c in sim.geometry.crossings)
+        assert sim.goal_m == pytest.approx(junction_end + 30.0)
+        assert sim.goal_m < sim.geometry.ego_route_length_m - 100.0  # the exit edge is 143 m
+        for seed in range(3, 40):  # the first episode "take way" gets through
+            env.reset(seed=seed)
+            done = False
+            while not done:
+                _, _, term, trunc, info = env.step(0)
+                done = term or trunc
+            if info["outcome"] == "success":
+                break
+        front = sim.ego.state.position_m
+        assert sim.goal_m <= front < sim.goal_m + sim.ego.state.speed_mps * sim.dt_s + 1e-9
+    legacy = with_overrides(cfg, {"episode": {"goal_after_junction_m": math.inf}})
+    with IntersectionEnv(legacy) as env:
+        env.reset(seed=3)
+        assert env.sim.goal_m == env.sim.geometry.ego_route_length_m - 0.1
+    with IntersectionEnv(replace(env_config(), scenario="single", controller="sm")) as env:
+        env.reset(seed=3)  # generated roads: the route's end, 30 m past the crossing point
+        assert env.sim.goal_m == env.sim.geometry.ego_route_length_m - 0.1

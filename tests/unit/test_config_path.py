@@ -37,7 +37,10 @@ def old_default_train_config() -> TrainConfig:
             constraints=ConstraintConfig(give_way_until_passed=True, creep_speed_mps=3.0),
             mpc=MPCConfig(terminal_braking=True, braking_rule="tangent"),
             episode=EpisodeConfig(
-                ego_spawn_distance_m=near, feasible_start=True, network_speed_limit=True
+                ego_spawn_distance_m=near,
+                feasible_start=True,
+                network_speed_limit=True,
+                goal_after_junction_m=30.0,
             ),
             traffic=TrafficConfig(
                 spawn_distance_m=near,
