@@ -29,6 +29,7 @@ EPISODE_COLUMNS = [
     "max_abs_jerk_mps3",
     "collision_sumo",
     "collision_python",
+    "bg_overlaps",
 ]
 TRIP_COLUMNS = [
     "episode",
@@ -70,6 +71,7 @@ def episode_row(
         "max_abs_jerk_mps3": track.max_abs_jerk,
         "collision_sumo": int(sim.collision_sumo),
         "collision_python": int(sim.collision_python),
+        "bg_overlaps": sim.bg_overlaps,
     }
 
 

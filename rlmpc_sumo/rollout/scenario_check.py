@@ -7,7 +7,8 @@ say what a user needs to know:
   episode no fixed action survives is a start no decision can save;
 - collisions with "give way" always and when they happen: one in the first seconds hits a
   waiting (or not yet stopped) ego, a spawn problem more than a decision problem;
-- background-background collisions, from SUMO's own collision output of the same episodes;
+- background-background collisions, from SUMO's own collision output of the same episodes,
+  and those between cars of different routes from episodes.csv's bg_overlaps (cosim's check);
 - the spawn ranges and speeds drawn, and the conflict zones of the geometry.
 
 Degenerate (exit 1) when the ceiling is below `min_ceiling` or "give way" collides in the first
@@ -89,8 +90,7 @@ def run_check(cfg: CheckConfig, out: Path, show_progress: bool = True) -> dict:
 def background_collisions(out: Path, cfg: CheckConfig) -> dict | None:
     """Background-background collisions over all fixed-action episodes: episodes with one in
     SUMO's collision output (pairs without the ego), and episodes in which cars of different
-    routes overlapped in the Python box check (episodes.csv's bg_overlaps: SUMO does not
-    check cars of crossing routes inside a junction against each other); None where an
+    routes overlapped (episodes.csv's bg_overlaps, cosim's Python box check); None where an
     episode's file is missing (not measured)."""
     with_one = across = 0
     for action in cfg.actions:

@@ -164,13 +164,19 @@ def spawn_traffic(
     return cars
 
 
+def waits_for_ego(car: BackgroundCar, ego_passed: bool, cfg: TrafficConfig) -> bool:
+    """A give-way car that stops (or stands) at its stop line while the ego has not passed."""
+    late = car.position_m > car.stop_line_m - cfg.stop_margin_m + 0.5  # too late to stop
+    return car.intention is Intention.GIVE_WAY and not ego_passed and not late
+
+
 def _intention_accel(car: BackgroundCar, ego_passed: bool, cfg: TrafficConfig) -> float:
     sm = cfg.sm
     if car.intention is Intention.TAKE_WAY or ego_passed:
         return sm_command(sm, car.position_m, car.speed_mps, car.set_speed_mps)
     stop_line = car.stop_line_m - cfg.stop_margin_m
     if car.intention is Intention.GIVE_WAY:
-        if car.position_m > stop_line + 0.5:  # too late to stop: clear the intersection
+        if not waits_for_ego(car, ego_passed, cfg):  # too late to stop: clear the intersection
             return sm_command(sm, car.position_m, car.speed_mps, car.set_speed_mps)
         return sm_command(sm, car.position_m, car.speed_mps, car.set_speed_mps, stop_line, 0.0)
     slow = max(cfg.cautious_min_speed_mps, cfg.cautious_speed_fraction * car.set_speed_mps)
@@ -195,8 +201,10 @@ def traffic_accels(
 ) -> list[float]:
     """Acceleration of each car: its intention, capped by following the car ahead in its lane
     and (see_each_other) by its yields at crossings of traffic routes (sim/yielding.py)."""
-    see = cfg.see_each_other and route_conflicts
-    caps = yield_caps(cars, route_conflicts, cfg.sm, cfg.stop_margin_m) if see else None
+    caps = None
+    if cfg.see_each_other and route_conflicts:
+        held = [waits_for_ego(c, ego_passed[c.crossing.index], cfg) for c in cars]
+        caps = yield_caps(cars, held, route_conflicts, cfg.sm, cfg.stop_margin_m)
     accels = []
     for k, car in enumerate(cars):
         a = _intention_accel(car, ego_passed[car.crossing.index], cfg)

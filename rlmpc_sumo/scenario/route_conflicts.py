@@ -1,0 +1,55 @@
+"""Where two traffic routes of an own network cross: the conflict zone on each route, measured
+from the lane geometry exactly as the ego's zones are (scenario/conflicts.py).
+
+Background cars see each other with these zones (sim/yielding.py): at a route-route conflict
+one car waits before its zone while the other is in it. On the generated networks the crossing
+roads are parallel, so there are none. Two routes whose centre lines never cross (say, two
+turns into adjacent lanes of one road) have no conflict here; cosim's bg-bg overlap check
+would count it if their bodies touched all the same.
+"""
+
+from dataclasses import dataclass
+from itertools import combinations
+
+from rlmpc_sumo.scenario.conflicts import centre_crossings, junction_span, zone_along
+from rlmpc_sumo.scenario.geometry import CrossingGeometry
+
+
+@dataclass(frozen=True)
+class RouteConflict:
+    """One crossing of two traffic routes; each pair is (route of `routes[0]`, of `routes[1]`)."""
+
+    routes: tuple[int, int]  # the two crossings' indices (CrossingGeometry.index), lower first
+    points_m: tuple[float, float]  # [m] where the centre lines cross, along each route
+    zones_m: tuple[tuple[float, float], tuple[float, float]]  # [m] (enter, clear) front
+    # positions along each route: between them the car's body can touch the other's path
+    junction_starts_m: tuple[float, float]  # [m] where the junction holding the point starts
+    # on each route (its first internal lane; the zone's entry where the point is on none)
+
+    def side(self, crossing_index: int) -> int:
+        """0 or 1: which of the pairs above belongs to the route of `crossing_index`."""
+        return self.routes.index(crossing_index)
+
+
+def measure_route_conflicts(net, crossings: tuple[CrossingGeometry, ...]):
+    """Every crossing of two traffic routes (crossings with their final indices and paths)."""
+    out = []
+    for a, b in combinations(sorted(crossings, key=lambda c: c.index), 2):
+        for s_a, s_b in centre_crossings(a.path, b.path):
+            zone_a = zone_along(a.path, s_a, b.path, s_b)
+            zone_b = zone_along(b.path, s_b, a.path, s_a)
+            out.append(
+                RouteConflict(
+                    routes=(a.index, b.index),
+                    points_m=(s_a, s_b),
+                    zones_m=(
+                        (s_a - zone_a[0], s_a + zone_a[1]),
+                        (s_b - zone_b[0], s_b + zone_b[1]),
+                    ),
+                    junction_starts_m=(
+                        junction_span(net, a.path, s_a, *zone_a)[0],
+                        junction_span(net, b.path, s_b, *zone_b)[0],
+                    ),
+                )
+            )
+    return tuple(out)
