@@ -4,13 +4,15 @@ from the lane geometry exactly as the ego's zones are (scenario/conflicts.py).
 Background cars see each other with these zones (sim/yielding.py): at a route-route conflict
 one car waits before its zone while the other is in it. On the generated networks the crossing
 roads are parallel, so there are none. Two routes whose centre lines never cross (say, two
-turns into adjacent lanes of one road) have no conflict here; cosim's bg-bg overlap check
-would count it if their bodies touched all the same.
+turns into adjacent lanes of one road) have no conflict here, nor have two whose zone would
+reach beyond 40 m (paths side by side: conflicts.zone_along refuses to measure it; the
+network loads as it did before); cosim's bg-bg overlap check counts their overlaps all the same.
 """
 
 from dataclasses import dataclass
 from itertools import combinations
 
+from rlmpc_sumo.errors import ScenarioError
 from rlmpc_sumo.scenario.conflicts import centre_crossings, junction_span, zone_along
 from rlmpc_sumo.scenario.geometry import CrossingGeometry
 
@@ -36,8 +38,11 @@ def measure_route_conflicts(net, crossings: tuple[CrossingGeometry, ...]):
     out = []
     for a, b in combinations(sorted(crossings, key=lambda c: c.index), 2):
         for s_a, s_b in centre_crossings(a.path, b.path):
-            zone_a = zone_along(a.path, s_a, b.path, s_b)
-            zone_b = zone_along(b.path, s_b, a.path, s_a)
+            try:
+                zone_a = zone_along(a.path, s_a, b.path, s_b)
+                zone_b = zone_along(b.path, s_b, a.path, s_a)
+            except ScenarioError:  # side by side: not modelled (module docstring)
+                continue
             out.append(
                 RouteConflict(
                     routes=(a.index, b.index),
