@@ -40,10 +40,12 @@ def chosen_traffic() -> TrafficConfig:
     """Background cars start 45-90 m before their crossing point (own networks: their junction),
     as the ego, with feasible starts: their SM law's braking envelope on (the paper's law
     overshoots a stop from above about 22 m/s) and each start speed one from which the car stops
-    before its stop line, at most its road's limit."""
+    before its stop line, at most its road's limit; cars of different routes yield to each other
+    (sim/yielding.py; towards the ego they keep the paper's intentions)."""
     return TrafficConfig(
         spawn_distance_m=(45.0, 90.0),
         spawn_measured_from="crossing",
         feasible_start=True,
+        see_each_other=True,
         sm=SlidingModeConfig(brake_envelope_mps2=2.5),
     )

@@ -45,6 +45,7 @@ def old_default_train_config() -> TrainConfig:
             traffic=TrafficConfig(
                 spawn_distance_m=near,
                 feasible_start=True,
+                see_each_other=True,
                 sm=SlidingModeConfig(brake_envelope_mps2=2.5),
             ),
         ),
