@@ -89,7 +89,7 @@ def test_two_cars_that_collide_at_a_route_conflict_do_not_when_they_see_each_oth
 
 
 def first_overlap(env_cfg, episodes: int) -> int | None:
-    """The first of `episodes` random-action episodes with a bg-bg overlap (None: none)."""
+    """The first of `episodes` episodes (fixed action ep % 6) with a bg-bg overlap, or None."""
     env = IntersectionEnv(env_cfg)
     try:
         for ep in range(episodes):
