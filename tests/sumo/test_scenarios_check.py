@@ -8,19 +8,31 @@ import pandas as pd
 from rlmpc_sumo.env.intersection_env import ACTION_NAMES
 
 EPISODES, SEED = 8, 2  # seed 2: "give way" collides early and the ceiling is below 1 (SM ego)
+# the default env before feasible starts (10-55 m before the crossing point, the paper's draws):
+# degenerate, so that every printed number counts
+OLD_ENV = {
+    "episode.feasible_start": "false",
+    "traffic.feasible_start": "false",
+    "episode.ego_spawn_distance_m": "[10.0, 55.0]",
+    "traffic.spawn_distance_m": "[10.0, 55.0]",
+}
+
+
+def _sets(prefix: str) -> list[str]:
+    return [arg for key, value in OLD_ENV.items() for arg in ("--set", f"{prefix}{key}={value}")]
 
 
 def test_printed_numbers_equal_a_recount_of_simulate_episodes(tmp_path, rlmpc_main):
     check = rlmpc_main(
         "scenarios", "check", "single", "--controller", "sm", "--episodes", EPISODES,
-        "--seed", SEED, "--out", tmp_path / "check",
+        "--seed", SEED, "--out", tmp_path / "check", *_sets("env."),
     )  # fmt: skip
     assert check.returncode in (0, 1), check.stderr
     outcomes = {}
     for action in ACTION_NAMES:
         sim = rlmpc_main(
             "simulate", "--scenario", "single", "--ego", "sm", "--action", action,
-            "--episodes", EPISODES, "--seed", SEED, "--out", tmp_path / action,
+            "--episodes", EPISODES, "--seed", SEED, "--out", tmp_path / action, *_sets(""),
         )  # fmt: skip
         assert sim.returncode == 0, sim.stderr
         outcomes[action] = pd.read_csv(tmp_path / action / "episodes.csv").sort_values("episode")
@@ -49,15 +61,19 @@ def test_printed_numbers_equal_a_recount_of_simulate_episodes(tmp_path, rlmpc_ma
 
 
 def test_a_scenario_that_starts_too_close_and_fast_exits_1_naming_why(tmp_path, rlmpc_main):
-    # the ego 10-11 m before the crossing at 29-30 m/s: a stop needs ~90 m
-    result = rlmpc_main(
-        "scenarios", "check", "single", "--controller", "sm", "--episodes", 6,
+    # the ego 10-11 m before the crossing at 29-30 m/s: a stop needs ~90 m; with feasible starts
+    # (the default) its speed is capped where it can stop, and the same ranges are no problem
+    near = (
         "--set", "env.episode.ego_spawn_distance_m=[10.0, 11.0]",
         "--set", "env.episode.ego_spawn_speed_mps=[29.0, 30.0]",
     )  # fmt: skip
+    check = ("scenarios", "check", "single", "--controller", "sm", "--episodes", 6, *near)
+    result = rlmpc_main(*check, *_sets("env."), *near)
     assert result.returncode == 1, result.stdout + result.stderr
     assert "ego spawn: 29-30 m/s, 10-11 m" in result.stdout
     assert re.search(r"degenerate: .*'give way' collides within 2 s in [\d.]+% of", result.stdout)
+    feasible = rlmpc_main(*check)
+    assert "0 of them in the first 2 s" in feasible.stdout, feasible.stdout + feasible.stderr
 
 
 def test_bad_scenario_or_option_exits_2_with_one_message(tmp_path, rlmpc_main):

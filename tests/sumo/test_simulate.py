@@ -36,8 +36,12 @@ def test_csv_columns_and_plausible_values(tmp_path):
     # one ego row per crossing and one row per background car
     assert len(trips) == 30 * 2 + ep["n_cars"].sum()
     bg = trips[trips.role == "background"]
-    assert bg["spawn_speed_mps"].between(10, 30).all()
-    assert bg["spawn_distance_m"].between(10, 55).all()
+    # the default env's starts: 45-90 m before the crossing point, the paper's 10-30 m/s capped
+    # where a stop before the stop line needs it (sim/starts.py)
+    assert bg["spawn_speed_mps"].between(0, 30).all()
+    assert bg["spawn_distance_m"].between(45, 90).all()
+    stoppable = (2 * 5.0 * (bg["spawn_distance_m"] - 1.6 - 0.5)) ** 0.5  # d - W/2 - margin
+    assert (bg["spawn_speed_mps"] <= stoppable + 1e-3).all()  # the CSV's rounding
     both = bg.dropna(subset=["enter_s", "leave_s"])
     assert (both["leave_s"] > both["enter_s"]).all()
     assert (out / "config.json").exists() and (out / "run.json").exists()
