@@ -76,6 +76,9 @@ class CarPrediction:
     # (own networks): the ego's front enters it this far before p_cross_ego_m and clears it this
     # far past, then the same two along this car's route; None: the right-angle zone of
     # ConstraintConfig (W/2 before, W/2 + L past, on both routes)
+    kind: str = "crossing"  # "merge": this car's route joins the ego's (its "crossing point"
+    # is where the shared lanes start; there, ego front = p_cross_ego_m - dist_to_cross_m is
+    # this car's front in ego-route coordinates); the merge rules below apply
 
 
 @dataclass
@@ -93,6 +96,8 @@ class ConstraintConfig:
     # predicted for a car that brakes to this speed and creeps on (it may be cautious), not at
     # constant velocity; 0 = constant velocity (paper). Beyond the paper.
     creep_brake_mps2: float = 5.0  # [m/s^2] how hard that car may brake to creep_speed_mps
+    merge_standstill_gap_m: float = 2.0  # [m] merges: bumper gap to the car ahead at rest ...
+    merge_time_gap_s: float = 1.0  # [s] ... plus this many seconds at the car's speed
 
     @property
     def stop_padding_m(self) -> float:
@@ -193,6 +198,7 @@ class ConstraintBuilder:
         lower = np.full(n1, -np.inf)
         upper = np.full(n1, np.inf)
         relevant = self._relevant(action, ego_position_m, cars)
+        merging = self._merging(ego_position_m, cars)
         if action == TAKE_WAY or action == GIVE_WAY:
             if relevant:
                 any_occ = np.logical_or.reduce([occ for _, _, occ in relevant])
@@ -200,8 +206,13 @@ class ConstraintBuilder:
                     lower[any_occ] = max(c.p_cross_ego_m + self.pass_at(c) for _, c, _ in relevant)
                 else:
                     upper[any_occ] = min(c.p_cross_ego_m - self.stop_at(c) for _, c, _ in relevant)
+            for _, car, order in merging:
+                self._merge_bound(
+                    car, order or ("ahead" if action == TAKE_WAY else "behind"), lower, upper
+                )
         else:
             self._follow_bounds(action - FOLLOW_0, ego_position_m, cars, relevant, lower, upper)
+            self._follow_merges(action - FOLLOW_0, cars, merging, lower, upper)
         lower[0] = -np.inf
         upper[0] = np.inf
         return lower, upper
@@ -213,7 +224,9 @@ class ConstraintBuilder:
         cleared and whose window is not empty."""
         relevant = []
         for slot, car in enumerate(cars):
-            if car is None or ego_position_m >= car.p_cross_ego_m + self.pass_at(car):
+            if car is None or car.kind == "merge":
+                continue
+            if ego_position_m >= car.p_cross_ego_m + self.pass_at(car):
                 continue
             occ = self._window(car, action)
             if occ.any():
@@ -227,23 +240,95 @@ class ConstraintBuilder:
         target = cars[j]
         if target is None:
             raise ControllerError(f"action {FOLLOW_0 + j} follows car slot {j}, which is empty")
-        if ego_position_m < target.p_cross_ego_m + self.pass_at(target):
+        if target.kind == "merge":
+            pass  # its own bound: _follow_merges
+        elif ego_position_m < target.p_cross_ego_m + self.pass_at(target):
             mask = self.not_passed(target)
             upper[mask] = np.minimum(upper[mask], target.p_cross_ego_m - self.stop_at(target))
-        key_j = self._entry_key(target)
-        tol = self.cfg.same_crossing_tol_m
         for slot, car, occ in relevant:
             if slot == j:
                 continue
-            diff = car.p_cross_ego_m - target.p_cross_ego_m
-            if abs(diff) <= tol:
-                as_upper = self._entry_key(car) < key_j  # ahead of j at the same crossing
-            else:
-                as_upper = diff > 0
-            if as_upper:
+            if self._before_target(car, target):
                 upper[occ] = np.minimum(upper[occ], car.p_cross_ego_m - self.stop_at(car))
             else:
                 lower[occ] = np.maximum(lower[occ], car.p_cross_ego_m + self.pass_at(car))
+
+    def _before_target(self, car: CarPrediction, target: CarPrediction) -> bool:
+        """Follow j: does `car` go before j (the ego yields to it), at a farther crossing or
+        ahead of j at the same crossing point (or merge)?"""
+        diff = car.p_cross_ego_m - target.p_cross_ego_m
+        if abs(diff) <= self.cfg.same_crossing_tol_m:
+            return self._entry_key(car) < self._entry_key(target)  # ahead of j
+        return diff > 0
+
+    # -- merges ---------------------------------------------------------------------------
+    def _merging(self, ego_position_m: float, cars: Sequence[CarPrediction | None]):
+        """(slot, car, order) of the merge cars the ego has not passed (its rear beyond the
+        merge point and its front ahead of the car's). order: "ahead" where the ego already
+        leads (it is in the zone, ahead of the car), "behind" where the car leads (it is in
+        its zone, ahead of the ego), whatever the action; None: the action decides."""
+        out = []
+        for slot, car in enumerate(cars):
+            if car is None or car.kind != "merge":
+                continue
+            car_front = car.p_cross_ego_m - car.dist_to_cross_m  # in ego-route coordinates
+            ego_ahead = ego_position_m > car_front
+            rear_clear = car.zone_m[1] - self.cfg.car_length_m if car.zone_m else 0.0
+            if (
+                ego_ahead
+                and ego_position_m - self.cfg.car_length_m >= car.p_cross_ego_m + rear_clear
+            ):
+                continue
+            order = None
+            if ego_ahead and ego_position_m > car.p_cross_ego_m - self.stop_at(car):
+                order = "ahead"
+            elif not ego_ahead and car.dist_to_cross_m <= self._own(car)[0]:
+                order = "behind"
+            out.append((slot, car, order))
+        return out
+
+    def merge_gap_m(self, speed_mps) -> np.ndarray:
+        """[m] the bumper gap kept to the car in front at a merge (at that car's speed)."""
+        return self.cfg.merge_standstill_gap_m + self.cfg.merge_time_gap_s * np.asarray(speed_mps)
+
+    def _creep_speed(self, car: CarPrediction) -> np.ndarray:
+        """[m/s] speed at k = 0..N of the car braking to a creep (creep_dist's car)."""
+        v_creep = min(self.cfg.creep_speed_mps, car.speed_mps)
+        return np.maximum(v_creep, car.speed_mps - self.cfg.creep_brake_mps2 * self._t_s)
+
+    def _merge_bound(self, car: CarPrediction, order: str, lower, upper) -> None:
+        """One merge car. From the step the car is predicted (constant velocity) to reach its
+        merge zone: "ahead": ego rear >= car front + gap (lower bound on the ego front);
+        "behind": ego front <= car rear - gap (with creep_speed_mps the car's rear at its
+        latest, braking to a creep), before that step the ego stays before its own zone
+        entry, and never needs to be farther back than that entry. A car predicted not to
+        reach the zone within the horizon (far, or waiting) holds nothing."""
+        d_cv = self.predicted_dist(car)
+        reached = d_cv <= self._own(car)[0]
+        if not reached.any():
+            return
+        length = self.cfg.car_length_m
+        if order == "ahead":
+            bound = car.p_cross_ego_m - d_cv + length + self.merge_gap_m(car.speed_mps)
+            np.maximum(lower, np.where(reached, bound, -np.inf), out=lower)
+            return
+        if self.cfg.creep_speed_mps > 0:
+            d, v = self.creep_dist(car), self._creep_speed(car)
+        else:
+            d, v = d_cv, np.full_like(d_cv, car.speed_mps)
+        entry = car.p_cross_ego_m - self.stop_at(car)
+        behind = np.maximum(entry, car.p_cross_ego_m - d - length - self.merge_gap_m(v))
+        np.minimum(upper, np.where(reached, behind, entry), out=upper)
+
+    def _follow_merges(self, j, cars, merging, lower, upper) -> None:
+        """Follow car j among the merge cars: behind j, ahead of the merge cars j goes
+        before, behind those that go before j (as at a crossing: _before_target)."""
+        target = cars[j]
+        for slot, car, order in merging:
+            if order is None:
+                ahead = slot != j and not self._before_target(car, target)
+                order = "ahead" if ahead else "behind"
+            self._merge_bound(car, order, lower, upper)
 
 
 def _check_inputs(action, ego_position_m: float, cars: Sequence[CarPrediction | None]) -> None:

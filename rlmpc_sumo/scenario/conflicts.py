@@ -11,9 +11,15 @@ to where that junction starts on the route (the first of its internal lanes).
 Cars spawn 10-55 m (the paper's range) before the junction on their route, not before the
 crossing point: in a large junction the point lies deep inside, where no car can depart.
 
-Refused, with the routes named: a traffic route that shares a lane with the ego's (a merge, or
-a car ahead of or behind the ego: following traffic is not modelled) or with another traffic
-route (cars follow only cars of their own route), one whose path never
+A traffic route that joins the ego's (from another approach, sharing the lanes after the
+junction to the end of both routes) is a merge (`kind = "merge"`, docs/design.md "Merges"): the
+merge point is the first shared lane's start on each route, the zone's entry how far before it
+the bodies can first touch, and `offset_m` maps positions between the two routes on the shared
+lanes. Traffic routes may share lanes with each other (scenario/lane_shares.py).
+
+Refused, with the routes named: a traffic route that shares lanes with the ego's from the start
+of either (a car ahead of or behind the ego on its own road: not modelled) or leaves them again,
+routes that share lanes in more than one run, one whose path never
 crosses the ego's, one that crosses it more than once, and routes whose whole approach to the
 junction (all its edges) cannot hold a car spawned 10 m before it (cars depart on any edge of
 their route; the env checks the configured spawn range against the approach).
@@ -32,6 +38,7 @@ from rlmpc_sumo.scenario.geometry import (
     ScenarioGeometry,
     check_not_stale,
 )
+from rlmpc_sumo.scenario.lane_shares import measure_lane_shares, shared_run
 from rlmpc_sumo.scenario.names import scenario_files
 from rlmpc_sumo.scenario.paths import RoutePath, route_lanes
 from rlmpc_sumo.scenario.spec import NetworkScenarioSpec
@@ -82,10 +89,10 @@ def _overlaps_any(box: np.ndarray, others: np.ndarray) -> bool:
     return bool((~apart.any(-1)).any())
 
 
-def zone_along(path: RoutePath, s_cross: float, other: RoutePath, u_cross: float):
-    """[m] (enter, clear): the car's front on `path` can touch a car anywhere on `other` from
-    s_cross - enter to s_cross + clear (its body over the other's swept path)."""
-    u = np.arange(u_cross - REACH_M, u_cross + REACH_M, SWEEP_STEP_M)
+def _toucher(path: RoutePath, other: RoutePath, u_centre: float):
+    """touching(s): does the car's body with its front at s on `path` overlap a car anywhere
+    on `other` within REACH_M of u_centre along it?"""
+    u = np.arange(u_centre - REACH_M, u_centre + REACH_M, SWEEP_STEP_M)
     swept = other.box(u[(u >= -CAR_LENGTH_M) & (u <= other.length_m + CAR_LENGTH_M)])
     centres = swept.mean(axis=1)
     reach = 2 * np.linalg.norm(swept[0, 0] - centres[0])  # two half-diagonals
@@ -95,19 +102,35 @@ def zone_along(path: RoutePath, s_cross: float, other: RoutePath, u_cross: float
         near = np.linalg.norm(centres - box.mean(axis=0), axis=1) < reach
         return near.any() and _overlaps_any(box, swept[near])
 
-    ends = []
-    for sign in (-1.0, 1.0):
-        inside, step = 0.0, 0.25
-        outside = step
-        while touching(s_cross + sign * outside):
-            inside, outside = outside, outside + step
-            if outside > REACH_M:
-                raise ScenarioError("a conflict zone reaches beyond 40 m: paths run side by side")
-        while outside - inside > BISECT_TOL_M:
-            mid = (inside + outside) / 2
-            inside, outside = (mid, outside) if touching(s_cross + sign * mid) else (inside, mid)
-        ends.append(round(inside, 4))
-    return ends[0], ends[1]
+    return touching
+
+
+def _zone_end(touching, s0: float, sign: float) -> float:
+    """[m] how far from s0 (towards `sign`) the touching positions reach, to BISECT_TOL_M."""
+    inside, step = 0.0, 0.25
+    outside = step
+    while touching(s0 + sign * outside):
+        inside, outside = outside, outside + step
+        if outside > REACH_M:
+            raise ScenarioError("a conflict zone reaches beyond 40 m: paths run side by side")
+    while outside - inside > BISECT_TOL_M:
+        mid = (inside + outside) / 2
+        inside, outside = (mid, outside) if touching(s0 + sign * mid) else (inside, mid)
+    return round(inside, 4)
+
+
+def zone_along(path: RoutePath, s_cross: float, other: RoutePath, u_cross: float):
+    """[m] (enter, clear): the car's front on `path` can touch a car anywhere on `other` from
+    s_cross - enter to s_cross + clear (its body over the other's swept path)."""
+    touching = _toucher(path, other, u_cross)
+    return _zone_end(touching, s_cross, -1.0), _zone_end(touching, s_cross, 1.0)
+
+
+def merge_entry(path: RoutePath, s_join: float, other: RoutePath, u_join: float) -> float:
+    """[m] how far before s_join (where `path` joins `other`'s lanes, at u_join on it) the
+    car's front first can touch a car anywhere on `other`: the two connections' internal
+    lanes converge, so the bodies meet before the shared lane starts."""
+    return _zone_end(_toucher(path, other, u_join), s_join, -1.0)
 
 
 def _junction_of(net, lane_id: str) -> str | None:
@@ -163,12 +186,9 @@ def _crossing(
     net, spec, i: int, ego: RoutePath, path: RoutePath, start_lane: int
 ) -> tuple[float, CrossingGeometry]:
     who = _route_name(spec, i)
-    shared = sorted(set(path.lane_ids) & set(ego.lane_ids))
-    if shared:
-        raise ScenarioError(
-            f"{who} shares lane {shared[0]!r} with the ego route: merging into, or following "
-            "on, the ego's lanes is not supported; give it a route that crosses the ego's"
-        )
+    run = shared_run(ego, path, f"the ego route and {who}")
+    if run is not None:
+        return _merge(net, who, ego, path, start_lane, run)
     points = centre_crossings(ego, path)
     if len(points) != 1:
         what = "never meets" if not points else f"crosses {len(points)} times"
@@ -199,19 +219,55 @@ def _crossing(
     )
 
 
-def _check_own_lanes(spec: NetworkScenarioSpec, paths: list[RoutePath]) -> None:
-    """Background cars follow only cars of their own route: two routes on one lane would let
-    their cars drive through each other, so that is refused."""
-    for i, a in enumerate(paths):
-        for j in range(i + 1, len(paths)):
-            shared = sorted(set(a.lane_ids) & set(paths[j].lane_ids))
-            if shared:
-                raise ScenarioError(
-                    f"{_route_name(spec, i)} and {_route_name(spec, j)} share lane "
-                    f"{shared[0]!r}: cars of different routes do not follow each other here, "
-                    "so each traffic route needs lanes of its own (e.g. start them on "
-                    "different approaches)"
-                )
+def _check_merge_run(who: str, ego: RoutePath, path: RoutePath, run) -> None:
+    """A merge: each route has its own approach and both drive the shared lanes to their end."""
+    k_e, k_c, n = run
+    lane = ego.lane_ids[k_e]
+    if k_e == 0 or k_c == 0:
+        raise ScenarioError(
+            f"{who} shares lane {lane!r} with the ego route from the start of one of them: a "
+            "car ahead of or behind the ego on its own road is not modelled (only a merge, "
+            "where the two routes come from different approaches); start it on another approach"
+        )
+    if k_e + n != len(ego.lane_ids) or k_c + n != len(path.lane_ids):
+        raise ScenarioError(
+            f"{who} joins the ego route at lane {lane!r} and leaves it again: a merge then a "
+            "split is not modelled; end both routes on the shared road (or part them before)"
+        )
+
+
+def _merge(net, who, ego: RoutePath, path: RoutePath, start_lane: int, run):
+    """A traffic route that joins the ego's: the merge point is the first shared lane's start
+    on each route, the zone's entry how far before it the bodies can first touch (the two
+    connections' internal lanes converge), the offset the difference of the two points."""
+    _check_merge_run(who, ego, path, run)
+    k_e, k_c, _ = run
+    s_e, s_c = ego.lane_starts_m[k_e], path.lane_starts_m[k_c]
+    ego_enter = merge_entry(ego, s_e, path, s_c)
+    own_enter = merge_entry(path, s_c, ego, s_e)
+    ego_start = min(junction_span(net, ego, s_e - 1e-6, ego_enter, 0.0)[0], s_e - ego_enter)
+    own_start = min(junction_span(net, path, s_c - 1e-6, own_enter, 0.0)[0], s_c - own_enter)
+    _check_spawnable(net, path, own_start, who)
+    return s_e, CrossingGeometry(
+        index=-1,
+        p_cross_ego_m=s_e,
+        p_cross_own_m=s_c,
+        delta_ego_m=s_e - ego_start,
+        delta_own_m=s_c - own_start,
+        route_length_m=path.length_m,
+        route_edges=path.edges,
+        width_m=net.getLane(path.lane_ids[k_c]).getWidth(),
+        ego_enter_m=ego_enter,
+        ego_clear_m=CAR_LENGTH_M,
+        own_enter_m=own_enter,
+        own_clear_m=CAR_LENGTH_M,
+        delta_exit_ego_m=0.0,
+        delta_exit_own_m=0.0,
+        path=path,
+        start_lane=start_lane,
+        kind="merge",
+        offset_m=s_c - s_e,
+    )
 
 
 def measure_own_geometry(spec: NetworkScenarioSpec, net_file: Path, sumocfg: Path):
@@ -222,13 +278,13 @@ def measure_own_geometry(spec: NetworkScenarioSpec, net_file: Path, sumocfg: Pat
     ego = RoutePath(ego_lanes, spec.ego.route)
     lanes = [route_lanes(net, t.route, _route_name(spec, i)) for i, t in enumerate(spec.traffic)]
     paths = [RoutePath(ls, t.route) for ls, t in zip(lanes, spec.traffic, strict=True)]
-    _check_own_lanes(spec, paths)
     measured = [
         _crossing(net, spec, i, ego, path, ls[0].getIndex())
         for i, (path, ls) in enumerate(zip(paths, lanes, strict=True))
     ]
     measured.sort(key=lambda m: m[0])
     crossings = tuple(replace(c, index=k) for k, (_, c) in enumerate(measured))
+    spec_index = {tuple(t.route): i for i, t in enumerate(spec.traffic)}
     first = crossings[0]
     ego_who = f"ego route {list(spec.ego.route)}"
     _check_spawnable(net, ego, first.p_cross_ego_m - first.delta_ego_m, ego_who)
@@ -245,6 +301,10 @@ def measure_own_geometry(spec: NetworkScenarioSpec, net_file: Path, sumocfg: Pat
         traffic_lights=tuple(sorted(t.getID() for t in net.getTrafficLights())),
         ego_spec_speed_limit_mps=spec.ego.speed_limit_mps,
         route_conflicts=_route_conflicts(net, crossings),
+        lane_shares=measure_lane_shares(
+            {c.index: c.path for c in crossings},
+            {c.index: _route_name(spec, spec_index[c.route_edges]) for c in crossings},
+        ),
     )
 
 

@@ -28,6 +28,7 @@ from rlmpc_sumo.scenario.spec import SCENARIO_DIR, ScenarioSpec, spec_record
 from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M, CAR_WIDTH_M
 
 if TYPE_CHECKING:  # route_conflicts measures with conflicts.py, which imports this module
+    from rlmpc_sumo.scenario.lane_shares import LaneShare
     from rlmpc_sumo.scenario.route_conflicts import RouteConflict
 
 LEGACY_EGO_SPEED_LIMIT_MPS = 30.0  # [m/s] an own network's ego limit before lane speeds were read
@@ -57,6 +58,12 @@ class CrossingGeometry:
     path: RoutePath | None = None  # the crossing route's lanes (own networks: car poses)
     start_lane: int = 0  # lane index the crossing route starts on
     spec_speed_limit_mps: float = math.inf  # [m/s] generated roads: the spec's speed limit
+    kind: str = "crossing"  # "crossing": the paths cross once; "merge": the crossing route
+    # joins the ego's (they share their last lanes); the "crossing point" is then where the
+    # first shared lane starts on each route, the zone's enter values how far before it the
+    # bodies can first touch, the clear values L (the rear on the shared lane)
+    offset_m: float = 0.0  # [m] merge: this route's position minus the ego route's at one
+    # point of the shared lanes (p_cross_own_m - p_cross_ego_m)
 
     @property
     def speed_limit_mps(self) -> float:
@@ -116,6 +123,8 @@ class ScenarioGeometry:
     ego_spec_speed_limit_mps: float | None = None  # [m/s] the spec's [ego] speed_limit_mps
     route_conflicts: tuple["RouteConflict", ...] = ()  # own networks: where two traffic
     # routes cross (scenario/route_conflicts.py); generated roads are parallel: none
+    lane_shares: tuple["LaneShare", ...] = ()  # own networks: lanes two traffic routes share
+    # (scenario/lane_shares.py): their cars follow each other there
 
     def ego_speed_limit_mps(self, from_network: bool) -> float:
         """[m/s] the ego's speed limit (its MPC reference and start speed cap): the spec's if it
