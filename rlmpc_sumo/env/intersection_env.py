@@ -473,6 +473,7 @@ def control_input(sim: CoSimulation, slots: list) -> ControlInput:
             c.dist_to_cross_m,
             c.speed_mps,
             c.crossing.zone_m if own else None,
+            c.crossing.kind,
         )
         for c in slots
     ]

@@ -21,14 +21,19 @@ class LaneShare:
     starts_m: tuple[float, float]  # [m] where the shared run starts on each route
     length_m: float  # [m] length of the run
 
-    def to_route(self, position_m: float, from_route: int) -> float | None:
-        """[m] a front position on `from_route` as a position on the other route, or None
-        where the front is not on the shared run."""
+    def on_run(self, position_m: float, route: int) -> bool:
+        """Is a front at `position_m` on `route` on the shared run?"""
+        along = position_m - self.starts_m[self.routes.index(route)]
+        return 0.0 <= along <= self.length_m
+
+    def to_route(self, position_m: float, from_route: int) -> float:
+        """[m] a position on `from_route` as a position on the other route (the run's
+        offset; beyond the run, where the two routes are not one lane, a mere coordinate)."""
         k = self.routes.index(from_route)
-        along = position_m - self.starts_m[k]
-        if not 0.0 <= along <= self.length_m:
-            return None
-        return self.starts_m[1 - k] + along
+        return position_m - self.starts_m[k] + self.starts_m[1 - k]
+
+    def other(self, route: int) -> int:
+        return self.routes[1 - self.routes.index(route)]
 
 
 def shared_run(a: RoutePath, b: RoutePath, who: str) -> tuple[int, int, int] | None:

@@ -142,7 +142,12 @@ class CoSimulation:
         self.cars = (
             cars
             if cars is not None
-            else spawn_traffic(rng, self.geometry.crossings, self.traffic_cfg)
+            else spawn_traffic(
+                rng,
+                self.geometry.crossings,
+                self.traffic_cfg,
+                lane_shares=self.geometry.lane_shares,
+            )
         )
         self.ego = EgoModel(self.dt_s, ego_state)
         self._ego_depart_m = ego_state.position_m
@@ -214,7 +219,8 @@ class CoSimulation:
 
     def ego_passed(self, crossing_index: int) -> bool:
         """True once the ego's rear bumper is beyond the crossing car's lane (has left the
-        conflict zone: on a right-angle crossing, beyond p_cross + W/2)."""
+        conflict zone: on a right-angle crossing, beyond p_cross + W/2; at a merge, on the
+        shared lane: a merge car also needs the ego ahead of it, sim/traffic.py `_passed`)."""
         c = self.geometry.crossings[crossing_index]
         rear_clear = c.ego_clear_m - CAR_LENGTH_M  # W/2 on a right-angle crossing
         return self.ego.state.position_m - CAR_LENGTH_M > c.p_cross_ego_m + rear_clear
@@ -240,7 +246,14 @@ class CoSimulation:
     def _move_traffic(self) -> None:
         active = [c for c in self.cars if c.in_network]
         passed = {c.index: self.ego_passed(c.index) for c in self.geometry.crossings}
-        accels = traffic_accels(active, passed, self.traffic_cfg, self.geometry.route_conflicts)
+        accels = traffic_accels(
+            active,
+            passed,
+            self.traffic_cfg,
+            self.geometry.route_conflicts,
+            ego=self.ego.state,
+            lane_shares=self.geometry.lane_shares,
+        )
         for car, a in zip(active, accels, strict=True):
             advance(car, a, self.dt_s)
             self.session.set_speed(car.veh_id, car.speed_mps)

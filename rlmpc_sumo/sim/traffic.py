@@ -133,15 +133,33 @@ def _feasible_speed(v: float, d: float, cross: CrossingGeometry, cfg: TrafficCon
     return min(v, car_stoppable_speed(room, cfg.spawn_brake_mps2))
 
 
+def _lane_mates(cross, d: float, placed: dict, shares: tuple, by_index: dict) -> list:
+    """(distance, speed) of the placed cars of routes that share lanes with `cross`, in its
+    coordinates, where they or the new car (`d` before its point) are on the shared run."""
+    out, mine = [], cross.p_cross_own_m - d
+    for share in shares:
+        if cross.index not in share.routes:
+            continue
+        other = share.other(cross.index)
+        for d_o, v_o in placed[other]:
+            pos_o = by_index[other].p_cross_own_m - d_o
+            if share.on_run(pos_o, other) or share.on_run(mine, cross.index):
+                out.append((cross.p_cross_own_m - share.to_route(pos_o, other), v_o))
+    return out
+
+
 def spawn_traffic(
     rng: np.random.Generator,
     crossings: tuple[CrossingGeometry, ...],
     cfg: TrafficConfig,
     max_tries: int = 200,
+    lane_shares: tuple = (),
 ) -> list[BackgroundCar]:
-    """Draw 1..max_cars cars with random road, intention, speed and distance (paper's ranges)."""
+    """Draw 1..max_cars cars with random road, intention, speed and distance (paper's ranges);
+    a car keeps its gap to the cars of its lane, of routes sharing it (`lane_shares`) too."""
     n_cars = int(rng.integers(cfg.min_cars, cfg.max_cars + 1))
     placed: dict[int, list[tuple[float, float]]] = {c.index: [] for c in crossings}
+    by_index = {c.index: c for c in crossings}
     cars = []
     for k in range(n_cars):
         for _ in range(max_tries):
@@ -155,7 +173,10 @@ def spawn_traffic(
                 d = d + cross.spawn_lead_own_m
             if cfg.feasible_start:
                 v = _feasible_speed(v, d, cross, cfg)
-            if _spawn_ok(d, v, placed[cross.index], cfg):
+            others = placed[cross.index]
+            if lane_shares:
+                others = others + _lane_mates(cross, d, placed, lane_shares, by_index)
+            if _spawn_ok(d, v, others, cfg):
                 break
         else:  # lanes are full: fewer cars this episode, drawn deterministically
             break
@@ -198,32 +219,79 @@ def traffic_accels(
     ego_passed: dict[int, bool],
     cfg: TrafficConfig,
     route_conflicts: tuple = (),
+    ego=None,
+    lane_shares: tuple = (),
 ) -> list[float]:
     """Acceleration of each car: its intention, capped by following the car ahead in its lane
-    and (see_each_other) by its yields at crossings of traffic routes (sim/yielding.py)."""
+    and (see_each_other) by its yields at crossings of traffic routes (sim/yielding.py).
+    Merges: `ego` (its state) leads a car of a merge route once on the shared lanes ahead of
+    it, and a merge car counts the ego as passed only once the ego is also ahead of it; cars
+    of routes sharing lanes (`lane_shares`) follow each other there."""
+    passed = [_passed(c, ego_passed, ego) for c in cars]
     caps = None
     if cfg.see_each_other and route_conflicts:
-        held = [waits_for_ego(c, ego_passed[c.crossing.index], cfg) for c in cars]
+        held = [waits_for_ego(c, p, cfg) for c, p in zip(cars, passed, strict=True)]
         caps = yield_caps(cars, held, route_conflicts, cfg.sm, cfg.stop_margin_m)
     accels = []
     for k, car in enumerate(cars):
-        a = _intention_accel(car, ego_passed[car.crossing.index], cfg)
+        a = _intention_accel(car, passed[k], cfg)
         if caps is not None:
             a = min(a, caps[k])
-        leaders = [
-            o
-            for o in cars
-            if o is not car
-            and o.in_network
-            and o.crossing.index == car.crossing.index
-            and o.position_m > car.position_m
-        ]
-        if leaders:
-            lead = min(leaders, key=lambda o: o.position_m)
-            target = follow_target(cfg.sm, lead.position_m - CAR_LENGTH_M, car.speed_mps)
-            a_follow = sliding_mode_accel(
-                cfg.sm, car.position_m, car.speed_mps, target, lead.speed_mps
-            )
+        lead = _leader(car, cars, ego, lane_shares)
+        if lead is not None:
+            lead_front, lead_speed = lead
+            target = follow_target(cfg.sm, lead_front - CAR_LENGTH_M, car.speed_mps)
+            a_follow = sliding_mode_accel(cfg.sm, car.position_m, car.speed_mps, target, lead_speed)
             a = min(a, saturate(cfg.sm, a_follow))
         accels.append(a)
     return accels
+
+
+def _ego_on_route(car: BackgroundCar, ego) -> float | None:
+    """[m] the ego's front on a merge car's route once the ego is on the shared lanes."""
+    c = car.crossing
+    if ego is None or c.kind != "merge" or ego.position_m < c.p_cross_ego_m:
+        return None
+    return ego.position_m + c.offset_m
+
+
+def _passed(car: BackgroundCar, ego_passed: dict[int, bool], ego) -> bool:
+    """Does the car stop yielding to the ego? Once the ego has passed its crossing; at a merge
+    once the ego is on the shared lane ahead of it (rear beyond the merge point), or the car
+    went first (its rear on the shared lane, the ego behind it)."""
+    passed = ego_passed[car.crossing.index]
+    c = car.crossing
+    if c.kind != "merge" or ego is None:
+        return passed
+    if ego.position_m + c.offset_m > car.position_m:
+        return passed
+    return car.position_m - CAR_LENGTH_M > c.p_cross_own_m
+
+
+def _leader(car: BackgroundCar, cars: list[BackgroundCar], ego, lane_shares: tuple):
+    """([m] front on the car's route, [m/s] speed) of the nearest car ahead in its lane: of
+    its own route, of a route sharing its lanes, or the ego that merged ahead; None."""
+    ahead = [
+        (o.position_m, o.speed_mps)
+        for o in cars
+        if o is not car
+        and o.in_network
+        and o.crossing.index == car.crossing.index
+        and o.position_m > car.position_m
+    ]
+    idx = car.crossing.index
+    for share in lane_shares:
+        if idx not in share.routes:
+            continue
+        for o in cars:
+            if o.in_network and o.crossing.index == share.other(idx):
+                front = share.to_route(o.position_m, o.crossing.index)
+                on_run = share.on_run(o.position_m, o.crossing.index) or share.on_run(
+                    o.position_m - CAR_LENGTH_M, o.crossing.index
+                )
+                if on_run and front > car.position_m:
+                    ahead.append((front, o.speed_mps))
+    ego_front = _ego_on_route(car, ego)
+    if ego_front is not None and ego_front > car.position_m:
+        ahead.append((ego_front, ego.speed_mps))
+    return min(ahead, default=None)
