@@ -302,10 +302,12 @@ class ConstraintBuilder:
         "behind": ego front <= car rear - gap (with creep_speed_mps the car's rear at its
         latest, braking to a creep), before that step the ego stays before its own zone
         entry, and never needs to be farther back than that entry. A car predicted not to
-        reach the zone within the horizon (far, or waiting) holds nothing."""
+        reach the zone within the horizon (far, or waiting) holds nothing, but for "behind"
+        with give_way_until_passed a moving car holds the ego before the entry until then."""
         d_cv = self.predicted_dist(car)
         reached = d_cv <= self._own(car)[0]
-        if not reached.any():
+        held = self.cfg.give_way_until_passed and car.speed_mps > self.cfg.moving_speed_mps
+        if not reached.any() and not (held and order == "behind"):
             return
         length = self.cfg.car_length_m
         if order == "ahead":

@@ -15,6 +15,7 @@ from itertools import combinations
 from rlmpc_sumo.errors import ScenarioError
 from rlmpc_sumo.scenario.conflicts import centre_crossings, junction_span, zone_along
 from rlmpc_sumo.scenario.geometry import CrossingGeometry
+from rlmpc_sumo.scenario.lane_shares import shared_run
 
 
 @dataclass(frozen=True)
@@ -37,7 +38,10 @@ def measure_route_conflicts(net, crossings: tuple[CrossingGeometry, ...]):
     """Every crossing of two traffic routes (crossings with their final indices and paths)."""
     out = []
     for a, b in combinations(sorted(crossings, key=lambda c: c.index), 2):
+        run = shared_run(a.path, b.path, f"traffic routes {a.route_edges} and {b.route_edges}")
         for s_a, s_b in centre_crossings(a.path, b.path):
+            if run is not None and _on_run(a.path, run, s_a):
+                continue  # where the routes split or join: they follow each other there
             try:
                 zone_a = zone_along(a.path, s_a, b.path, s_b)
                 zone_b = zone_along(b.path, s_b, a.path, s_a)
@@ -58,3 +62,9 @@ def measure_route_conflicts(net, crossings: tuple[CrossingGeometry, ...]):
                 )
             )
     return tuple(out)
+
+
+def _on_run(path, run, s_m: float) -> bool:
+    """Is route position s_m on `path` within (or at an end of) the shared run of lanes?"""
+    start, n = run[0], run[2]
+    return path.lane_starts_m[start] - 1e-6 <= s_m <= path.lane_starts_m[start + n] + 1e-6

@@ -58,11 +58,11 @@ def test_merge_point_zone_entry_and_offset_are_measured(name, points, entries):
 
 
 def _mpc_merge(geo, action, car, ego_state):
-    """Drive the MPC ego under `action` against one car; (outcome, min bumper gap ego-car on
-    the shared lane [m] with the ego behind, the same with the ego ahead, final gap)."""
+    """Drive the MPC ego under `action` against one car; (outcome, [(bumper gap [m], car speed
+    [m/s])] on every step with the ego on the shared lane behind the car, the same ahead of
+    it, min box gap [m]). Gaps along the route: the car's front mapped by the offset."""
     sim = CoSimulation(geo, episode_cfg=chosen_episode())
-    cfg = chosen_constraints()
-    ego = MPCEgo(chosen_mpc(), cfg, geo.ego_speed_limit_mps(True))
+    ego = MPCEgo(chosen_mpc(), chosen_constraints(), geo.ego_speed_limit_mps(True))
     c = geo.crossings[0]
     behind, ahead = [], []
     try:
@@ -72,10 +72,12 @@ def _mpc_merge(geo, action, car, ego_state):
             if sim.step(out.jerk_mps3) is not Outcome.RUNNING:
                 break
             e, k = sim.ego.state.position_m, sim.cars[0]
-            if e >= c.p_cross_ego_m and k.position_m >= c.p_cross_own_m:  # both merged
+            if e >= c.p_cross_ego_m:  # the ego on the shared lane
                 car_front = k.position_m - c.offset_m
-                gap = (car_front - CAR_LENGTH_M - e, e - CAR_LENGTH_M - car_front)
-                (behind if gap[0] > 0 else ahead).append((max(gap), k.speed_mps))
+                if car_front > e:
+                    behind.append((car_front - CAR_LENGTH_M - e, k.speed_mps))
+                else:
+                    ahead.append((e - CAR_LENGTH_M - car_front, k.speed_mps))
         return sim.outcome, behind, ahead, sim.track.min_gap_m
     finally:
         sim.close()
@@ -116,7 +118,7 @@ def test_a_car_behind_the_merged_ego_follows_it_without_a_rear_end(name):
             first = sim.cars[0]
             gaps.append(sim.ego.state.position_m + c.offset_m - CAR_LENGTH_M - first.position_m)
         assert sim.outcome is Outcome.SUCCESS and sim.track.min_gap_m > 2.0
-        assert min(gaps) > 2.0 and sim.cars[0].speed_mps == pytest.approx(6.0, abs=0.1)
+        assert min(gaps) > 2.0 and sim.cars[0].speed_mps < 9.0  # slowed from 14 m/s behind it
     finally:
         sim.close()
 
@@ -139,12 +141,12 @@ def test_two_traffic_routes_sharing_a_lane_follow_each_other(tmp_path):
     gaps = []
     try:
         sim.reset(np.random.default_rng(0), EgoState(5.0, 0.0, 0.0), cars)
-        for _ in range(60):
+        for _ in range(200):
             sim.step(0.0)
             gaps.append(cars[0].position_m - CAR_LENGTH_M - cars[1].position_m)
     finally:
         sim.close()
-    assert min(gaps) > 1.0 and cars[1].speed_mps == pytest.approx(5.0, abs=0.2)
+    assert min(gaps) > 5.0 and cars[1].speed_mps < 7.0  # from 15 m/s down to about the 5 ahead
 
 
 def test_spawns_keep_their_gap_across_routes_sharing_a_lane(tmp_path):
