@@ -10,6 +10,14 @@ car part [p_n, v_n, a_n, delta_n] at -1 (paper: "empty observations of other veh
 default value of -1"); its ego part still describes the ego, measured to the first crossing
 point the ego has not passed (the last one once all are passed). Its follow action is masked.
 
+A merge car (its route joins the ego's, docs/design.md "Merges") is observed like a crossing
+car, with the merge point (where the shared lane starts on each route) as the crossing point:
+p_e and p_n are the ego's and car n's front distances to it (negative once on the shared lane;
+the car's is then how far ahead on the shared lane it is, in its own route's coordinates), delta
+the distance from the merge point back to where the junction (or the merge zone, if earlier)
+starts on each route. The conflict gaps take the merge zone: entered where the bodies can first
+touch, cleared with the rear on the shared lane (front L past the merge point).
+
 Beyond the paper (`ObservationConfig.time_to_cross`, off by default): two more features per
 slot, the ego's and car n's time to reach the crossing point at their current speed, d / v,
 divided by `time_scale_s` and clipped to [-1, 1] (a car at rest, or one that has passed the

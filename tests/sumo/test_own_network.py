@@ -113,8 +113,8 @@ def test_a_spec_names_the_route_that_is_wrong(tmp_path):
         (["S_J", "nope"], [["W_J", "J_E"]], "edge 'nope' does not exist"),
         (["S_J", "J_S"], [["W_J", "J_E"]], "edge 'S_J' has no connection to 'J_S'"),
         (["E_J", "J_W"], [["W_J", "J_E"]], "traffic route 0 ['W_J', 'J_E'] never meets"),
-        (["S_J", "J_W"], [["E_J", "J_W"]], "shares lane 'J_W_0' with the ego route"),
-        (["S_J", "J_W"], [["W_J", "J_E"], ["W_J", "J_S"]], "and traffic route 1 .* share lane"),
+        (["S_J", "J_W"], [["S_J", "J_E"]], "shares lane 'S_J_0' with the ego route from the start"),
+        (["S_J", "J_W"], [["W_J", "J_E"], ["W_J", "J_S"]], "traffic route 1 ['W_J', 'J_S'] never"),
     ]
     for k, (ego, traffic, message) in enumerate(cases):
         spec = resolve_spec(str(write_spec(tmp_path / str(k), T_NET, ego, traffic)))
