@@ -151,6 +151,13 @@ def _describe_own(spec, geo, folder: Path) -> None:
     """What `scenarios generate` measured on an own network, one line per conflict zone."""
     click.echo(f"{spec.name}: {folder} (ego route {geo.ego_route_length_m:.1f} m)")
     for c in geo.crossings:
+        if c.kind == "merge":
+            click.echo(
+                f"  crossing {c.index}: route {' '.join(c.route_edges)} joins the ego's lanes at "
+                f"{c.p_cross_ego_m:.2f} m, a merge (zone from {c.p_cross_ego_m - c.ego_enter_m:.2f}"
+                f" m of the ego's front; {c.p_cross_own_m:.2f} m along its own route)"
+            )
+            continue
         click.echo(
             f"  crossing {c.index}: route {' '.join(c.route_edges)} meets the ego at "
             f"{c.p_cross_ego_m:.2f} m (zone {c.p_cross_ego_m - c.ego_enter_m:.2f}-"

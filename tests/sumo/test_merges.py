@@ -184,3 +184,12 @@ def test_each_merge_example_simulates_trains_and_evaluates(tmp_path, name, rlmpc
                       "--episodes", 3, "--out", tmp_path / "eval")  # fmt: skip
     assert done.returncode == 0, done.stderr
     assert len(pd.read_csv(tmp_path / "eval" / "episodes.csv")) == 3
+
+
+def test_the_merge_examples_regenerate_unchanged(tmp_path, rlmpc_main):
+    for name in MERGES:
+        done = rlmpc_main("scenarios", "generate", EXAMPLES / f"{name}.toml", "--out", tmp_path)
+        assert done.returncode == 0, done.stderr
+        assert "a merge (zone from" in done.stdout
+        for committed in sorted((EXAMPLES / name).iterdir()):
+            assert (tmp_path / name / committed.name).read_bytes() == committed.read_bytes()
