@@ -3,6 +3,8 @@ measured (merge point, zone entry, offset), the MPC gives way behind or takes wa
 merge car with the gap, background cars follow the merged ego and cars of other routes on
 shared lanes, and the example networks run through simulate, train and evaluate."""
 
+from dataclasses import replace
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -24,6 +26,9 @@ from rlmpc_sumo.vehicle.kinematics import EgoState
 
 EXAMPLES = SCENARIO_DIR / "examples"
 MERGES = ("tjunction_right", "ramp_merge")
+# the default preset's constraints with the car's constant-velocity prediction: the car drives
+# at constant speed, so the ego's bound is its true rear minus the gap and the gap is exact
+EXACT = replace(chosen_constraints(), creep_speed_mps=0.0)
 
 
 def _geometry(name):
@@ -61,8 +66,9 @@ def _mpc_merge(geo, action, car, ego_state):
     """Drive the MPC ego under `action` against one car; (outcome, [(bumper gap [m], car speed
     [m/s])] on every step with the ego on the shared lane behind the car, the same ahead of
     it, min box gap [m]). Gaps along the route: the car's front mapped by the offset."""
-    sim = CoSimulation(geo, episode_cfg=chosen_episode())
-    ego = MPCEgo(chosen_mpc(), chosen_constraints(), geo.ego_speed_limit_mps(True))
+    episode = replace(chosen_episode(), goal_after_junction_m=100.0)  # time to close up
+    sim = CoSimulation(geo, episode_cfg=episode)
+    ego = MPCEgo(chosen_mpc(), EXACT, geo.ego_speed_limit_mps(True))
     c = geo.crossings[0]
     behind, ahead = [], []
     try:
@@ -87,7 +93,7 @@ def _mpc_merge(geo, action, car, ego_state):
 def test_forced_merge_give_way_ends_behind_the_car_with_the_gap_take_way_ahead(name):
     geo = _geometry(name)
     c = geo.crossings[0]
-    cfg = chosen_constraints()
+    cfg = EXACT
     start = EgoState(c.p_cross_ego_m - 30.0, 10.0, 0.0)
 
     def car():  # a take-way car: constant speed, it never yields
@@ -97,6 +103,7 @@ def test_forced_merge_give_way_ends_behind_the_car_with_the_gap_take_way_ahead(n
     assert outcome is Outcome.SUCCESS and min_gap > 0 and behind and not ahead
     need = [cfg.merge_standstill_gap_m + cfg.merge_time_gap_s * v for _, v in behind]
     assert min(g - n for (g, _), n in zip(behind, need, strict=True)) > -0.05
+    assert min(g - n for (g, _), n in zip(behind, need, strict=True)) < 4.0  # it closes up
     outcome, behind, ahead, min_gap = _mpc_merge(geo, TAKE_WAY, car(), start)
     assert outcome is Outcome.SUCCESS and min_gap > 0 and ahead and not behind
     assert min(g for g, _ in ahead) > cfg.merge_standstill_gap_m
