@@ -45,6 +45,15 @@ Rules (per step ``k = 1..N``; ``k = 0`` is the measured state and is never const
 * Bounds are combined per step: lower = max of the lower bounds, upper = min of the upper bounds,
   ``-inf`` / ``+inf`` where there are none. Contradictory bounds (lower > upper) are allowed: the
   MPC's slack turns them into ``p_crash = 1``.
+
+Merges (``CarPrediction.kind == "merge"``: the car's route joins the ego's; docs/design.md
+"Merges"): the car's front in ego-route coordinates is ``p_cross_ego - d``. From the step it
+is predicted to reach its merge zone, "behind" (give way; follow j for j and the cars j goes
+after) bounds the ego front above by the car's rear minus a gap (``merge_standstill_gap_m`` +
+``merge_time_gap_s`` x its speed), before it by the zone entry; "ahead" (take way; follow j for
+the cars j goes before) bounds the ego's rear below by the car's front plus the gap. A car that
+leads is followed and one the ego leads is kept behind under every action; crossings are
+unchanged.
 """
 
 from collections.abc import Sequence
