@@ -27,9 +27,8 @@ from rlmpc_sumo.scenario.paths import RoutePath
 from rlmpc_sumo.scenario.spec import SCENARIO_DIR, ScenarioSpec, spec_record
 from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M, CAR_WIDTH_M
 
-if TYPE_CHECKING:  # route_conflicts measures with conflicts.py, which imports this module
+if TYPE_CHECKING:
     from rlmpc_sumo.scenario.lane_shares import LaneShare
-    from rlmpc_sumo.scenario.route_conflicts import RouteConflict
 
 LEGACY_EGO_SPEED_LIMIT_MPS = 30.0  # [m/s] an own network's ego limit before lane speeds were read
 
@@ -107,6 +106,23 @@ class CrossingGeometry:
 
 
 @dataclass(frozen=True)
+class RouteConflict:
+    """One crossing of two traffic routes (measured by scenario/route_conflicts.py); each pair
+    is (route of `routes[0]`, of `routes[1]`)."""
+
+    routes: tuple[int, int]  # the two crossings' indices (CrossingGeometry.index), lower first
+    points_m: tuple[float, float]  # [m] where the centre lines cross, along each route
+    zones_m: tuple[tuple[float, float], tuple[float, float]]  # [m] (enter, clear) front
+    # positions along each route: between them the car's body can touch the other's path
+    junction_starts_m: tuple[float, float]  # [m] where the junction holding the point starts
+    # on each route (its first internal lane; the zone's entry where the point is on none)
+
+    def side(self, crossing_index: int) -> int:
+        """0 or 1: which of the pairs above belongs to the route of `crossing_index`."""
+        return self.routes.index(crossing_index)
+
+
+@dataclass(frozen=True)
 class ScenarioGeometry:
     """The ego route and all crossings of one generated scenario."""
 
@@ -121,7 +137,7 @@ class ScenarioGeometry:
     ego_start_lane: int = 0  # lane index the ego route starts on
     traffic_lights: tuple[str, ...] = ()  # signalised junctions, run with their lights off
     ego_spec_speed_limit_mps: float | None = None  # [m/s] the spec's [ego] speed_limit_mps
-    route_conflicts: tuple["RouteConflict", ...] = ()  # own networks: where two traffic
+    route_conflicts: tuple[RouteConflict, ...] = ()  # own networks: where two traffic
     # routes cross (scenario/route_conflicts.py); generated roads are parallel: none
     lane_shares: tuple["LaneShare", ...] = ()  # own networks: lanes two traffic routes share
     # (scenario/lane_shares.py): their cars follow each other there

@@ -5,33 +5,16 @@ Background cars see each other with these zones (sim/yielding.py): at a route-ro
 one car waits before its zone while the other is in it. On the generated networks the crossing
 roads are parallel, so there are none. Two routes whose centre lines never cross (say, two
 turns into adjacent lanes of one road) have no conflict here, nor have two whose zone would
-reach beyond 40 m (paths side by side: conflicts.zone_along refuses to measure it; the
+reach beyond 40 m (paths side by side: zones.zone_along refuses to measure it; the
 network loads as it did before); cosim's bg-bg overlap check counts their overlaps all the same.
 """
 
-from dataclasses import dataclass
 from itertools import combinations
 
 from rlmpc_sumo.errors import ScenarioError
-from rlmpc_sumo.scenario.conflicts import centre_crossings, junction_span, zone_along
-from rlmpc_sumo.scenario.geometry import CrossingGeometry
+from rlmpc_sumo.scenario.geometry import CrossingGeometry, RouteConflict
 from rlmpc_sumo.scenario.lane_shares import shared_run
-
-
-@dataclass(frozen=True)
-class RouteConflict:
-    """One crossing of two traffic routes; each pair is (route of `routes[0]`, of `routes[1]`)."""
-
-    routes: tuple[int, int]  # the two crossings' indices (CrossingGeometry.index), lower first
-    points_m: tuple[float, float]  # [m] where the centre lines cross, along each route
-    zones_m: tuple[tuple[float, float], tuple[float, float]]  # [m] (enter, clear) front
-    # positions along each route: between them the car's body can touch the other's path
-    junction_starts_m: tuple[float, float]  # [m] where the junction holding the point starts
-    # on each route (its first internal lane; the zone's entry where the point is on none)
-
-    def side(self, crossing_index: int) -> int:
-        """0 or 1: which of the pairs above belongs to the route of `crossing_index`."""
-        return self.routes.index(crossing_index)
+from rlmpc_sumo.scenario.zones import centre_crossings, junction_span, zone_along
 
 
 def measure_route_conflicts(net, crossings: tuple[CrossingGeometry, ...]):

@@ -23,13 +23,11 @@ only a further cap on the acceleration.
 
 import math
 from dataclasses import replace
-from typing import TYPE_CHECKING
 
+from rlmpc_sumo.scenario.geometry import RouteConflict
 from rlmpc_sumo.vehicle.sliding_mode import SlidingModeConfig, sm_command
 
-if TYPE_CHECKING:  # traffic.py calls this module
-    from rlmpc_sumo.scenario.route_conflicts import RouteConflict
-    from rlmpc_sumo.sim.traffic import BackgroundCar
+# a car is a sim/traffic.BackgroundCar (not imported: traffic.py calls this module)
 
 
 def stop_sm(sm: SlidingModeConfig) -> SlidingModeConfig:
@@ -40,7 +38,7 @@ def stop_sm(sm: SlidingModeConfig) -> SlidingModeConfig:
     return replace(sm, brake_envelope_mps2=envelope)
 
 
-def can_stop(car: "BackgroundCar", stop_m: float, sm: SlidingModeConfig) -> bool:
+def can_stop(car, stop_m: float, sm: SlidingModeConfig) -> bool:
     """True if the car stops before route position `stop_m` braking at the SM's limit."""
     return car.speed_mps**2 / (2 * -sm.a_min_mps2) <= stop_m - car.position_m
 
@@ -51,7 +49,7 @@ def _head(cars: list, route: int, clear_m: float):
     return max(waiting, key=lambda c: c.position_m, default=None)
 
 
-def _key(car: "BackgroundCar", held: bool, enter_m: float, sm: SlidingModeConfig, margin_m):
+def _key(car, held: bool, enter_m: float, sm: SlidingModeConfig, margin_m):
     """The rank at a conflict (module docstring; lower goes first)."""
     committed = not can_stop(car, enter_m - margin_m, sm)
     to_zone = max(enter_m - car.position_m, 0.0)
@@ -60,9 +58,7 @@ def _key(car: "BackgroundCar", held: bool, enter_m: float, sm: SlidingModeConfig
     return (not committed, not takes_way, held, arrival, to_zone, car.crossing.index)
 
 
-def _yield_accel(
-    car: "BackgroundCar", conflict: "RouteConflict", sm: SlidingModeConfig, margin_m: float
-) -> float:
+def _yield_accel(car, conflict: RouteConflict, sm: SlidingModeConfig, margin_m: float) -> float:
     """The SM stop before the junction, or before the zone if it is past the junction's start
     (+inf: it can stop at neither; only a committed pair gets here)."""
     k = conflict.side(car.crossing.index)
@@ -73,9 +69,9 @@ def _yield_accel(
 
 
 def yield_caps(
-    cars: list["BackgroundCar"],
+    cars: list,
     held: list[bool],
-    conflicts: tuple["RouteConflict", ...],
+    conflicts: tuple[RouteConflict, ...],
     sm: SlidingModeConfig,
     margin_m: float,
 ) -> list[float]:
