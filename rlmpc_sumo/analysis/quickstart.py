@@ -88,7 +88,7 @@ def analyse(run: Path, results: Path) -> tuple[str, bool]:
         f"timeout.\n\n| agent | training | first {n} test episodes, this run | all 300 test "
         "episodes, committed |\n|---|---|---|---|\n"
     )
-    table = "".join(f"| {' | '.join(r)} |\n" for r in rows)
+    table = "".join(f"| {' | '.join(r)} |\n" for r in rows) + _env_note(run)
     same = reproduced(mine, committed)
     check = (
         f"\nThe committed agent re-ran {same} of its {n} episodes exactly as committed "
@@ -97,6 +97,27 @@ def analyse(run: Path, results: Path) -> tuple[str, bool]:
         + "\n"
     )
     return head + table + check, same == n
+
+
+def _feasible_starts(evaluation: Path) -> bool:
+    """Did the evaluation's env have feasible starts (config.json; older records: no)?"""
+    path = evaluation / "config.json"
+    env = json.loads(path.read_text()).get("env", {}) if path.is_file() else {}
+    return bool(env.get("episode", {}).get("feasible_start", False))
+
+
+def _env_note(run: Path) -> str:
+    """A line under the table where the brief agent and the committed agent ran in different
+    envs: then the same seed is not the same episode for both."""
+    brief, committed = (_feasible_starts(run / n) for n in ("brief_eval", "committed_eval"))
+    if brief == committed:
+        return ""
+    names = {True: "the default env (feasible starts)", False: "protocol v3's env"}
+    return (
+        f"\nThe brief agent ran in {names[brief]}, the committed agent and always take way in "
+        f"{names[committed]}, the env each was trained in: the same seed there is a different "
+        'episode (docs/design.md, "Where episodes start").\n'
+    )
 
 
 def _layer(evaluation: Path) -> str:

@@ -100,3 +100,17 @@ def test_decision_sequences_are_compared_as_text(tmp_path):
         frame.to_csv(tmp_path / name / "episodes.csv", index=False)
     read = [quickstart._episodes(tmp_path / name) for name in ("mine", "committed")]
     assert quickstart.reproduced(*read) == 1
+
+
+def test_the_table_says_when_the_brief_agent_ran_in_another_env(tmp_path):
+    """The brief agent trains in the default env (feasible starts), the committed agent ran in
+    protocol v3's: the same seed is not the same episode, and the table says so."""
+    _main_job(tmp_path, 5)
+    text, _ = quickstart.analyse(tmp_path, RESULTS)
+    assert "different episode" not in text  # no config.json: the same (older) env for both
+    (tmp_path / "brief_eval" / "config.json").write_text(
+        '{"env": {"episode": {"feasible_start": true}}}'
+    )
+    text, _ = quickstart.analyse(tmp_path, RESULTS)
+    assert "The brief agent ran in the default env (feasible starts), the committed" in text
+    assert "in protocol v3's env, the env each was trained in" in text
