@@ -246,7 +246,13 @@ def report_lines(s: dict) -> list[str]:
         f"{', '.join(f'{v:g}' for v in sp['ego_speed_limit_mps'])} m/s; a stop from "
         f"{sp['ego_speed_mps'][1]:g} m/s at {abs(sp['a_min_mps2']):g} m/s^2 needs "
         f"{sp['ego_stop_distance_m']:.1f} m; feasible starts: "
-        f"{_on_off(sp.get('feasible_start', [False, False]))})",
+        f"{_on_off(sp.get('feasible_start', [False, False]))}"
+        + (
+            ", each drawn speed mapped under its road's limit and lowered where no stop is possible"
+            if any(sp.get("feasible_start", []))
+            else ""
+        )
+        + ")",
         f"background cars: {sp['cars'][0]}-{sp['cars'][1]}, {sp['car_speed_mps'][0]:g}-"
         f"{sp['car_speed_mps'][1]:g} m/s, {sp['car_distance_m'][0]:g}-"
         f"{sp['car_distance_m'][1]:g} m from the {_where(sp['car_measured_from'])}",
