@@ -121,7 +121,7 @@ def test_sb3_client_example_trains_and_evaluates(tmp_path, algo):
     assert summary["success"] + summary["collision"] + summary["timeout"] == pytest.approx(1.0)
     # Monitor: is_success per episode, as the env's outcome says
     monitor = pd.concat(pd.read_csv(f, skiprows=1) for f in (out / "monitor").glob("*.csv"))
-    assert len(monitor) >= 300 // 30  # episodes last at most ~25 s / 0.2 s decisions
+    assert len(monitor) >= 300 // 75  # episodes of 45-90 m approach: about 15 s / 0.2 s
     assert (monitor["is_success"] == (monitor["outcome"] == "success")).all()
     # EvalCallback: one success per evaluation episode, its mean logged as eval/success_rate
     successes = np.load(out / "eval" / "evaluations.npz")["successes"]

@@ -14,9 +14,10 @@ takes ~1,000-1,500 episodes (results/ablations/), too long for CI.
 from dataclasses import replace
 
 import pandas as pd
+from envs import env_before_issue_46
 
 from rlmpc_sumo.agent.network import QNetConfig
-from rlmpc_sumo.train.trainer import TrainConfig, chosen_dqn, chosen_env, train
+from rlmpc_sumo.train.trainer import TrainConfig, chosen_dqn, train
 
 SEED = 6  # its untrained network always gives way (asserted below)
 HALF = 40  # episodes of exploration before learning starts, then as many with learning
@@ -35,7 +36,7 @@ def learning_config() -> TrainConfig:
         eval_episodes=100,
         checkpoint_every=2 * HALF,
         eval_fixed_actions=("give_way",),
-        env=replace(chosen_env(), scenario="single", controller="sm"),
+        env=env_before_issue_46(scenario="single", controller="sm"),  # as measured
         dqn=replace(
             chosen_dqn(),
             learning_starts=1000,

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from envs import env_before_issue_46
 
 from rlmpc_sumo.agent.network import QNetConfig
 from rlmpc_sumo.errors import ConfigError
@@ -15,7 +16,6 @@ from rlmpc_sumo.train.trainer import (
     TrainConfig,
     Trainer,
     chosen_dqn,
-    chosen_env,
     resolved,
     train,
 )
@@ -39,7 +39,7 @@ def reference_config(**changes) -> TrainConfig:
         eval_episodes=3,
         checkpoint_every=4,
         eval_fixed_actions=("take_way",),
-        env=replace(chosen_env(), scenario="single", controller="sm"),
+        env=env_before_issue_46(scenario="single", controller="sm"),  # as recorded
         dqn=replace(chosen_dqn(), learning_starts=30, epsilon_decay_episodes=12),
         net=QNetConfig(hidden_1=16, hidden_2=16, hidden_3=16, lstm_size=16, ensemble_size=2),
         policy_lag=0,

@@ -57,7 +57,8 @@ def test_training_scalars_match_the_csvs_across_an_interrupted_run(tmp_path, mon
     assert list(got["train/updates"].values()) == rows["updates"].tolist()
     learned = rows.dropna(subset=["loss"])
     assert len(learned) > 0 and list(got["train/loss"]) == list(learned["episode"] + 1)
-    assert list(got["train/loss"].values()) == pytest.approx(learned["loss"], rel=1e-5)
+    # the CSV keeps 6 decimals (records.FLOAT_FORMAT): a small loss is rounded there
+    assert list(got["train/loss"].values()) == pytest.approx(learned["loss"], rel=1e-5, abs=1e-6)
     # per round (2 episodes with one worker): the learning rate it used, its update rate
     assert list(got["train/lr"]) == list(range(2, 13, 2))
     for end, lr in got["train/lr"].items():

@@ -3,6 +3,7 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+from envs import env_before_issue_46
 from gymnasium.utils.env_checker import check_env
 
 from rlmpc_sumo.env import ENV_ID, EnvConfig, IntersectionEnv
@@ -379,13 +380,10 @@ def test_infeasible_fallback_keeps_only_the_least_violation_action_when_all_are_
 
 
 def test_acting_on_the_infeasible_mask_avoids_collisions_of_always_take_way():
-    from dataclasses import replace
-
-    from rlmpc_sumo.train.trainer import chosen_env
 
     outcomes = {}
     for masked in (False, True):
-        env = IntersectionEnv(replace(chosen_env(), scenario="single", infeasible_mask=masked))
+        env = IntersectionEnv(env_before_issue_46(scenario="single", infeasible_mask=masked))
         try:  # take way unless the mask forbids it, then give way
             runs = [_masked_episode(env, s, [0, 1]) for s in range(40)]
         finally:

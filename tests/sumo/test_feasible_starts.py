@@ -7,6 +7,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
+from envs import env_before_issue_46
 
 from rlmpc_sumo.config import with_overrides
 from rlmpc_sumo.control.braking import shortest_stop
@@ -128,27 +129,16 @@ def _early_give_way_collisions(cfg, seeds) -> int:
 def test_give_way_always_never_collides_early_with_feasible_starts():
     """Also with the spawn range read from the crossing (the default env before issue 46, where
     'give way' collided within 2 s in about a quarter of the episodes)."""
-    cfg = replace(env_config(), scenario="single")
-    near = {"spawn_measured_from": "crossing"}
-    old_env = with_overrides(
-        cfg,
-        {
-            "episode": near | {"feasible_start": False},
-            "traffic": near | {"feasible_start": False},
-        },
-    )
+    old_env = env_before_issue_46(scenario="single")
     seeds = range(2000, 2010)
     assert _early_give_way_collisions(old_env, seeds) >= 1
-    assert (
-        _early_give_way_collisions(
-            with_overrides(
-                old_env, {"episode": {"feasible_start": True}, "traffic": {"feasible_start": True}}
-            ),
-            seeds,
-        )
-        == 0
+    feasible = {"feasible_start": True}
+    only_the_rule = with_overrides(  # the old env's distances and cars, with feasible starts
+        old_env,
+        {"episode": feasible, "traffic": feasible | {"sm": {"brake_envelope_mps2": 2.5}}},
     )
-    assert _early_give_way_collisions(cfg, seeds) == 0
+    assert _early_give_way_collisions(only_the_rule, seeds) == 0
+    assert _early_give_way_collisions(replace(env_config(), scenario="single"), seeds) == 0
 
 
 def test_an_own_networks_episode_succeeds_30_m_past_the_last_junction():

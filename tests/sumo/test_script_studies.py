@@ -7,6 +7,7 @@ from pathlib import Path
 from statistics import NormalDist
 
 import numpy as np
+from envs import env_before_issue_46
 
 from rlmpc_sumo.control.mpc import MPCController
 from rlmpc_sumo.env.intersection_env import EnvConfig, IntersectionEnv
@@ -121,10 +122,8 @@ def test_fallback_study_env_is_the_least_violation_fallback_and_overrides_one_de
     decision, and with an override allows only the given action at that one decision."""
     from dataclasses import replace
 
-    from rlmpc_sumo.train.trainer import chosen_env
-
     study = _script("fallback_study")
-    cfg = replace(chosen_env(), scenario="double", controller="mpc", infeasible_mask=True)
+    cfg = env_before_issue_46(scenario="double", controller="mpc", infeasible_mask=True)
     cfg = replace(cfg, infeasible_fallback="least_violation")
 
     def take_way(obs, mask):

@@ -292,8 +292,10 @@ def test_scenarios_list_in_natural_order_with_the_family():
     out, examples = lines[:at], lines[at + 1 :]
     assert [line.split()[0].split("/")[-1] for line in examples] == [
         "fourway_2lane.toml",
+        "ramp_merge.toml",
         "skewed_60.toml",
         "tjunction_left.toml",
+        "tjunction_right.toml",
     ]
     listed = [line.split()[0] for line in out]
     assert listed == [*names, "double", "double_between"]
