@@ -97,7 +97,22 @@ def _crossing(
     ego_start, ego_end = junction_span(net, ego, s_e, ego_enter, ego_clear)
     own_start, own_end = junction_span(net, path, s_c, own_enter, own_clear)
     _check_spawnable(net, path, own_start, who)
-    return s_e, CrossingGeometry(
+    return s_e, _geometry(
+        net, path, start_lane, (s_e, s_c), (ego_start, own_start),
+        ego_enter_m=ego_enter,
+        ego_clear_m=ego_clear,
+        own_enter_m=own_enter,
+        own_clear_m=own_clear,
+        delta_exit_ego_m=ego_end - s_e,
+        delta_exit_own_m=own_end - s_c,
+    )  # fmt: skip
+
+
+def _geometry(net, path: RoutePath, start_lane: int, points, starts, **zone) -> CrossingGeometry:
+    """A crossing's (or merge's) geometry from its point and junction start on each route
+    (ego's, own) and its zone fields; the index is set once crossings are ordered."""
+    (s_e, s_c), (ego_start, own_start) = points, starts
+    return CrossingGeometry(
         index=-1,
         p_cross_ego_m=s_e,
         p_cross_own_m=s_c,
@@ -106,14 +121,9 @@ def _crossing(
         route_length_m=path.length_m,
         route_edges=path.edges,
         width_m=net.getLane(path.lane_ids[path.lane_at(s_c)]).getWidth(),
-        ego_enter_m=ego_enter,
-        ego_clear_m=ego_clear,
-        own_enter_m=own_enter,
-        own_clear_m=own_clear,
-        delta_exit_ego_m=ego_end - s_e,
-        delta_exit_own_m=own_end - s_c,
         path=path,
         start_lane=start_lane,
+        **zone,
     )
 
 
@@ -146,26 +156,17 @@ def _merge(net, who, ego: RoutePath, path: RoutePath, start_lane: int, run):
     ego_start = min(junction_span(net, ego, s_e - 1e-6, ego_enter, 0.0)[0], s_e - ego_enter)
     own_start = min(junction_span(net, path, s_c - 1e-6, own_enter, 0.0)[0], s_c - own_enter)
     _check_spawnable(net, path, own_start, who)
-    return s_e, CrossingGeometry(
-        index=-1,
-        p_cross_ego_m=s_e,
-        p_cross_own_m=s_c,
-        delta_ego_m=s_e - ego_start,
-        delta_own_m=s_c - own_start,
-        route_length_m=path.length_m,
-        route_edges=path.edges,
-        width_m=net.getLane(path.lane_ids[k_c]).getWidth(),
+    return s_e, _geometry(
+        net, path, start_lane, (s_e, s_c), (ego_start, own_start),
         ego_enter_m=ego_enter,
         ego_clear_m=CAR_LENGTH_M,
         own_enter_m=own_enter,
         own_clear_m=CAR_LENGTH_M,
         delta_exit_ego_m=0.0,
         delta_exit_own_m=0.0,
-        path=path,
-        start_lane=start_lane,
         kind="merge",
         offset_m=s_c - s_e,
-    )
+    )  # fmt: skip
 
 
 def measure_own_geometry(spec: NetworkScenarioSpec, net_file: Path, sumocfg: Path):

@@ -105,7 +105,7 @@ class CoSimulation:
         self.collision_python = False
         self.colliders: set[str] = set()  # background cars the ego collided with
         self.bg_overlap_episodes = 0  # episodes in which cars of two traffic routes overlapped
-        self._bg_pairs: tuple[int, set] = (0, set())  # (episode `_resets`, its overlapping pairs)
+        self._bg_pairs: set[tuple[str, str]] = set()  # this episode's overlapping pairs
 
     def close(self) -> None:
         """Release the SUMO session (idempotent; a later reset() starts a new one)."""
@@ -182,6 +182,8 @@ class CoSimulation:
         self.colliders = set()
         self.track = EgoTrack()
         self.track.min_gap_m = self._min_gap()
+        self._bg_pairs = set()
+        self.goal_m = self._goal_m()  # [m] (constant over the episode)
 
     def _draw_ego_start(self, rng: np.random.Generator) -> EgoState:
         """The paper's draw of the ego's start (speed, then distance); with feasible_start the
@@ -207,8 +209,7 @@ class CoSimulation:
     def time_s(self) -> float:
         return self.step_count * self.dt_s
 
-    @property
-    def goal_m(self) -> float:
+    def _goal_m(self) -> float:
         """[m] ego front position at which the episode succeeds: its route's end, or on an own
         network with EpisodeConfig.goal_after_junction_m that far past its last junction."""
         end = self.geometry.ego_route_length_m - ARRIVAL_EPS_M
@@ -261,17 +262,14 @@ class CoSimulation:
     @property
     def bg_overlaps(self) -> int:
         """Pairs of background cars of different routes that overlapped in this episode."""
-        episode, pairs = self._bg_pairs
-        return len(pairs) if episode == self._resets else 0
+        return len(self._bg_pairs)
 
     def _note_bg_overlaps(self) -> None:
         """Python box check of every pair of cars of different routes, on own networks whose
         routes cross each other (elsewhere they never meet: nothing to check)."""
         if not self.geometry.route_conflicts:
             return
-        if self._bg_pairs[0] != self._resets:
-            self._bg_pairs = (self._resets, set())
-        pairs, had = self._bg_pairs[1], bool(self._bg_pairs[1])
+        pairs, had = self._bg_pairs, bool(self._bg_pairs)
         reach = 2 * CAR_LENGTH_M + CAR_WIDTH_M  # [m] fronts farther apart: bodies apart
         for a, b in combinations([c for c in self.cars if c.in_network], 2):
             if a.crossing.index == b.crossing.index or (a.veh_id, b.veh_id) in pairs:
