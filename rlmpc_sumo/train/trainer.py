@@ -25,6 +25,7 @@ deterministic for a fixed worker count; latest.pt also keeps the weights of the 
 rollouts, so a resumed run goes on exactly.
 """
 
+import contextlib
 import copy
 import csv
 import json
@@ -322,6 +323,8 @@ class Trainer:
             "rollout_s": 0.0,
             "learn_s": 0.0,
             "eval_s": 0.0,
+            "startup_s": 0.0,  # starting the rollout workers (each imports torch, starts SUMO)
+            "checkpoint_s": 0.0,  # writing latest.pt, best.pt and final.pt
             "updates": 0,
             "control_steps": 0,
             "episodes": 0,
@@ -390,7 +393,9 @@ class Trainer:
             self.scalars.close()
         self._tick_wall()
         # the final policy without the replay: small enough to commit and share
-        self.agent.save(self.ckpt_dir / "final.pt", self._checkpoint_extra(with_replay=False))
+        with self._timed("checkpoint_s"):
+            self.agent.save(self.ckpt_dir / "final.pt", self._checkpoint_extra(with_replay=False))
+        self._tick_wall()  # final.pt's write included
         (self.out / "timing.json").write_text(json.dumps(self.timing, indent=2) + "\n")
         if self.agent.n_updates == 0:
             announce(
@@ -404,7 +409,9 @@ class Trainer:
         """The rounds until cfg.episodes, the evaluations among them and the last one."""
         cfg = self.cfg
         args = (cfg.n_workers(), cfg.env, cfg.dqn, cfg.net, cfg.worker_niceness)
+        t0 = time.perf_counter()
         with WorkerPool(*args) as pool:
+            self.timing["startup_s"] += time.perf_counter() - t0
             self._pool = pool
             if cfg.policy_lag == 0:
                 self._rounds_in_turn(pool, bar)
@@ -678,7 +685,8 @@ class Trainer:
         if best:
             self.best_success = summary["success_rate"]
             extra = self._checkpoint_extra(with_replay=False)
-            self.agent.save(self.ckpt_dir / "best.pt", extra, state)
+            with self._timed("checkpoint_s"):
+                self.agent.save(self.ckpt_dir / "best.pt", extra, state)
 
     def _fixed_action_wins(self, pool: WorkerPool) -> np.ndarray:
         """Run each fixed action once on the evaluation episodes (eval_fixed_actions.csv, kept
@@ -752,7 +760,17 @@ class Trainer:
             self.memory_csv.append(
                 [memory_row(self.next_episode, self._pool.pids, self.replay.n_episodes)]
             )
-        self.agent.save(self.ckpt_dir / "latest.pt", self._checkpoint_extra(with_replay=True))
+        with self._timed("checkpoint_s"):
+            self.agent.save(self.ckpt_dir / "latest.pt", self._checkpoint_extra(with_replay=True))
+
+    @contextlib.contextmanager
+    def _timed(self, key: str):
+        """Add the block's wall time to ``timing[key]``."""
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.timing[key] += time.perf_counter() - t0
 
     def _restore(self) -> None:
         path = self.ckpt_dir / "latest.pt"

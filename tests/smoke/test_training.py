@@ -146,6 +146,11 @@ def test_resume_after_interruption_continues_without_gaps_or_duplicates(
     assert timing["episodes"] == whole["episodes"] == 12
     assert timing["control_steps"] == whole["control_steps"]
     assert timing["wall_s"] >= timing["rollout_s"] + timing["learn_s"] > 0
+    # the fixed costs are their own parts of the wall time (two starts: the resumed run's too)
+    parts = ("rollout_s", "learn_s", "eval_s", "startup_s", "checkpoint_s")
+    for t in (timing, whole):
+        assert t["startup_s"] > 0 and t["checkpoint_s"] > 0
+        assert t["wall_s"] >= sum(t[k] for k in parts)
 
 
 @pytest.mark.xdist_group("six_episodes")
