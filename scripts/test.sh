@@ -3,8 +3,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 # the optional extras are tested too: the SB3 client example and env checker, the Ray backend
-# of sweep / reproduce, TensorBoard logging
-EXTRAS=dev,sb3,ray,tensorboard bash scripts/setup.sh
+# of sweep / reproduce, TensorBoard logging, highway-env beside this env (bench_highway)
+EXTRAS=dev,sb3,ray,tensorboard,bench bash scripts/setup.sh
 .venv/bin/ruff check rlmpc_sumo tests scripts
 .venv/bin/ruff format --check rlmpc_sumo tests scripts
 # tiers: tests/unit (no SUMO), tests/sumo (a simulation), tests/smoke (end to end); all run
