@@ -1,0 +1,235 @@
+"""The intention-aware predictor: a belief over take way / give way / cautious from the car's
+observed accelerations, and each mode's motion over the horizon.
+
+Why a Bayes filter over a motion law, not a classifier on features: the three intentions differ
+in one thing an observer sees, how the car accelerates given where it is, how fast it goes and
+whether the ego has passed; a per-mode acceleration law says that directly, and the same law
+then rolls the mode out over the horizon, so the belief and the predicted motion can never
+disagree. The law is a generic speed-tracking model with a few physical parameters, fitted by
+least squares on recorded labelled accelerations (fit.py), not the simulator's sliding-mode law:
+
+    free driving (take way; any mode once the ego has passed):
+        a = clip(k_free (v_wish - v), -b_max, a_max)
+    approaching a target speed v_t at a point x ahead (give way: stop, v_t = 0, at stop_gap_m
+    before the junction start, until the car is late_m past it; cautious: v_t = max(creep_min,
+    creep_fraction v_wish) from slow_gap_m before the junction start on):
+        v_ref = min(v_wish, v_t + approach_rate x+, sqrt(v_t^2 + 2 approach_brake x+))
+        a = clip(k_track (v_ref - v), -b_max, a_max)
+
+with v_wish the highest speed seen (the car's wished speed is hidden), speeds kept >= 0 as the
+simulator keeps them. The belief is a tempered Bayes filter over the history window: prior times
+the product of Laplace likelihoods of each observed acceleration under each mode's law at the
+state before it, raised to a fitted temperature (the samples of one car are not independent:
+without it the belief is overconfident). Over the horizon the ego is assumed to pass this car's
+crossing at constant speed, unless the caller gives when it will (its plan).
+"""
+
+import math
+from dataclasses import asdict, dataclass, fields
+
+import numpy as np
+
+from rlmpc_sumo.errors import ConfigError
+from rlmpc_sumo.prediction.base import Mode, ZonePrediction, check_horizon, zone_times
+from rlmpc_sumo.prediction.calibration import Calibration
+from rlmpc_sumo.prediction.history import CarHistory
+
+INTENTIONS = ("take_way", "give_way", "cautious")
+TAKE, GIVE, CAUTIOUS = 0, 1, 2
+EGO_STILL_MPS = 0.1  # [m/s] an ego slower than this is not predicted to pass
+
+
+@dataclass(frozen=True)
+class MotionParams:
+    """The modes' acceleration law (module docstring); values from a fit (data/*.json)."""
+
+    k_free: float = 1.0  # [1/s] gain towards the wished speed when driving freely
+    a_max_mps2: float = 3.0  # [m/s^2] hardest acceleration
+    b_max_mps2: float = 3.0  # [m/s^2] hardest braking
+    stop_gap_m: float = 0.0  # [m] give way: stops this far before the junction start
+    late_m: float = 0.5  # [m] give way: this far past its stop point it drives on
+    slow_gap_m: float = 0.0  # [m] cautious: at its slow speed from this far before the junction
+    creep_fraction: float = 0.5  # [-] cautious: slow speed = this fraction of the wished one ...
+    creep_min_mps: float = 2.0  # [m/s] ... but never below this
+    approach_rate: float = 1.0  # [1/s] approach: v_ref <= v_t + rate * distance to the point
+    approach_brake_mps2: float = 3.0  # [m/s^2] approach: v_ref <= sqrt(v_t^2 + 2 b distance)
+    k_track: float = 2.0  # [1/s] approach: gain towards v_ref
+
+    def to_dict(self) -> dict:
+        return {k: round(v, 6) for k, v in asdict(self).items()}
+
+    @classmethod
+    def names(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in fields(cls))
+
+
+def mode_accel(p: MotionParams, mode, d, v, v_wish, junction_start, passed) -> np.ndarray:
+    """[m/s^2] each row's commanded acceleration under its mode (arrays broadcast together;
+    `mode` 0 take way, 1 give way, 2 cautious; `passed`: the ego has passed)."""
+    mode, v, v_wish = np.asarray(mode), np.asarray(v, dtype=float), np.asarray(v_wish, float)
+    free = np.clip(p.k_free * (v_wish - v), -p.b_max_mps2, p.a_max_mps2)
+    give = mode == GIVE
+    x = np.asarray(d) - np.asarray(junction_start) - np.where(give, p.stop_gap_m, p.slow_gap_m)
+    v_t = np.where(give, 0.0, np.maximum(p.creep_min_mps, p.creep_fraction * v_wish))
+    xp = np.maximum(x, 0.0)
+    v_ref = np.minimum(
+        np.minimum(v_wish, v_t + p.approach_rate * xp),
+        np.sqrt(v_t * v_t + 2.0 * p.approach_brake_mps2 * xp),
+    )
+    approach = np.clip(p.k_track * (v_ref - v), -p.b_max_mps2, p.a_max_mps2)
+    holds = ~np.asarray(passed, bool) & ((give & (x > -p.late_m)) | (mode == CAUTIOUS))
+    return np.where(holds, approach, free)
+
+
+def applied_accel(p: MotionParams, mode, d, v, v_wish, js, passed, dt_s: float) -> np.ndarray:
+    """The acceleration over one step as it shows: a car does not reverse (speed >= 0)."""
+    a = mode_accel(p, mode, d, v, v_wish, js, passed)
+    return np.maximum(a, -np.asarray(v, dtype=float) / dt_s)
+
+
+def rollout(p, mode, d0, v0, v_wish, js, pass_s, n_steps: int, dt_s: float) -> np.ndarray:
+    """[m] (batch, n_steps + 1) distances to the crossing point of each row's mode, semi-implicit
+    Euler as the simulator steps; the ego counts as passed from `pass_s` [s] on (inf: never)."""
+    d = np.array(d0, dtype=float, ndmin=1)
+    v = np.array(v0, dtype=float, ndmin=1)
+    mode, v_wish, js = np.broadcast_arrays(mode, v_wish, js)
+    pass_s = np.asarray(pass_s, dtype=float)
+    out = np.empty((len(d), n_steps + 1))
+    out[:, 0] = d
+    for k in range(1, n_steps + 1):
+        a = mode_accel(p, mode, d, v, v_wish, js, (k - 1) * dt_s >= pass_s)
+        v = np.maximum(v + a * dt_s, 0.0)
+        d = d - v * dt_s
+        out[:, k] = d
+    return out
+
+
+def ego_pass_time(passed_now, ego_to_pass_m, ego_speed_mps) -> np.ndarray:
+    """[s] from now until the ego has passed, at its constant speed (inf: it stands)."""
+    to_go, speed = np.asarray(ego_to_pass_m, float), np.asarray(ego_speed_mps, float)
+    moving = speed >= EGO_STILL_MPS
+    t = np.where(moving, np.maximum(to_go, 0.0) / np.where(moving, speed, 1.0), math.inf)
+    return np.where(np.asarray(passed_now, bool) | (to_go <= 0), 0.0, t)
+
+
+@dataclass(frozen=True)
+class BeliefParams:
+    """The tempered Bayes filter over the three intentions."""
+
+    prior: tuple[float, float, float] = (1 / 3, 1 / 3, 1 / 3)  # [-] take, give, cautious
+    scale_mps2: tuple[float, float, float] = (0.3, 0.3, 0.3)  # [m/s^2] Laplace scale per mode
+    temperature: float = 0.1  # [-] exponent of the likelihood product
+
+    def to_dict(self) -> dict:
+        return {
+            "prior": [round(x, 6) for x in self.prior],
+            "scale_mps2": [round(x, 6) for x in self.scale_mps2],
+            "temperature": round(self.temperature, 6),
+        }
+
+
+def row_loglik(b: BeliefParams, observed_mps2, predicted_mps2) -> np.ndarray:
+    """(rows, 3) Laplace log-likelihood of each observed acceleration under each mode."""
+    scale = np.asarray(b.scale_mps2)
+    r = np.abs(np.asarray(observed_mps2)[:, None] - predicted_mps2)
+    return -r / scale - np.log(2.0 * scale)
+
+
+def posterior(b: BeliefParams, loglik_sum: np.ndarray) -> np.ndarray:
+    """(rows, 3) belief from each row's summed log-likelihoods (tempered, with the prior)."""
+    z = np.log(np.asarray(b.prior)) + b.temperature * np.atleast_2d(loglik_sum)
+    z -= z.max(axis=1, keepdims=True)
+    w = np.exp(z)
+    return w / w.sum(axis=1, keepdims=True)
+
+
+def window_loglik(p: MotionParams, b: BeliefParams, w: dict, dt_s: float) -> np.ndarray:
+    """(samples, 3) summed log-likelihood of each window's accelerations: sample j's under each
+    mode's law at sample j - 1's state. `w`: (samples, W) arrays "dist_m", "speed_mps",
+    "accel_mps2", "ego_passed", "valid" (False: before the car was first seen) and (samples,)
+    arrays "v_wish_mps", "junction_start_m"."""
+    total = np.zeros((len(w["v_wish_mps"]), 3))
+    v_wish, js = w["v_wish_mps"], w["junction_start_m"]
+    for j in range(1, w["dist_m"].shape[1]):
+        prev = (w["dist_m"][:, j - 1], w["speed_mps"][:, j - 1])
+        passed = w["ego_passed"][:, j - 1]
+        pred = np.stack(
+            [applied_accel(p, m, *prev, v_wish, js, passed, dt_s) for m in range(3)], axis=1
+        )
+        ok = w["valid"][:, j - 1] & w["valid"][:, j]
+        total += np.where(ok[:, None], row_loglik(b, w["accel_mps2"][:, j], pred), 0.0)
+    return total
+
+
+def wished_speed(history: CarHistory) -> float:
+    """[m/s] the speed the car is taken to wish: the highest seen."""
+    return max(history.max_speed_mps, float(history.speed_mps.max()))
+
+
+def history_window(h: CarHistory) -> dict:
+    """`window_loglik`'s input for one history."""
+    w = {k: getattr(h, k)[None, :] for k in ("dist_m", "speed_mps", "accel_mps2", "ego_passed")}
+    w["valid"] = np.ones((1, len(h)), dtype=bool)
+    w["v_wish_mps"] = np.array([wished_speed(h)])
+    w["junction_start_m"] = np.array([h.junction_start_m])
+    return w
+
+
+class IntentionPredictor:
+    """Belief over the three intentions and each one's rolled-out motion (module docstring)."""
+
+    name = "intention"
+
+    def __init__(
+        self,
+        motion: MotionParams,
+        belief: BeliefParams,
+        calibration: Calibration | None = None,
+        delta: float = 0.05,
+    ):
+        self.motion, self.belief_params = motion, belief
+        self.calibration, self.delta = calibration, delta
+
+    def belief(self, history: CarHistory) -> np.ndarray:
+        """(3,) P(take way), P(give way), P(cautious) given the history."""
+        loglik = window_loglik(
+            self.motion, self.belief_params, history_window(history), history.dt_s
+        )
+        return posterior(self.belief_params, loglik)[0]
+
+    def predict(
+        self, history: CarHistory, horizon_steps: int, dt_s: float, ego_pass_s=None
+    ) -> ZonePrediction:
+        check_horizon(horizon_steps, dt_s)
+        if not isinstance(history, CarHistory):
+            raise ConfigError(f"predict takes a CarHistory, got {type(history).__name__}")
+        probs = self.belief(history)
+        d, v = history.now
+        if ego_pass_s is None:
+            ego_pass_s = float(
+                ego_pass_time(
+                    history.ego_passed[-1], history.ego_to_pass_m[-1], history.ego_speed_mps[-1]
+                )
+            )
+        v_wish = wished_speed(history)
+        dist = rollout(
+            self.motion,
+            np.arange(3),
+            np.full(3, d),
+            np.full(3, v),
+            v_wish,
+            history.junction_start_m,
+            ego_pass_s,
+            horizon_steps,
+            dt_s,
+        )
+        entry, exit_ = zone_times(dist, dt_s, history.zone_enter_m, history.zone_clear_m)
+        modes = []
+        for m, name in enumerate(INTENTIONS):
+            lower, upper = entry[m], exit_[m]
+            if self.calibration is not None:
+                lower, upper = self.calibration.window(name, entry[m], exit_[m], self.delta)
+            modes.append(
+                Mode(name, float(probs[m]), dist[m], float(entry[m]), float(exit_[m]), lower, upper)
+            )
+        return ZonePrediction(tuple(modes))
