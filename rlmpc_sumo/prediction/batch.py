@@ -44,7 +44,8 @@ def intention_times(pred: IntentionPredictor, s: Samples, n_steps: int, modes=(0
     rep = lambda a: np.repeat(a, m)  # noqa: E731  (sample-major, then mode)
     dist = rollout(
         pred.motion, np.tile(np.asarray(modes), n), rep(d), rep(v), rep(s.v_wish_mps),
-        rep(s.junction_start_m), rep(pass_s), n_steps, s.dt_s,
+        rep(s.junction_start_m), rep(pass_s),
+        (rep(w["lead_gap_m"][:, -1]), rep(w["lead_speed_mps"][:, -1])), n_steps, s.dt_s,
     )  # fmt: skip
     entry, exit_ = zone_times(
         dist, s.dt_s, rep(s.zone_enter_m)[:, None], rep(s.zone_clear_m)[:, None]

@@ -22,6 +22,8 @@ WINDOW_COLUMNS = (
     "ego_passed",
     "ego_to_pass_m",
     "ego_speed_mps",
+    "lead_gap_m",
+    "lead_speed_mps",
 )
 
 

@@ -30,10 +30,15 @@ from rlmpc_sumo.prediction.intention import (
     applied_accel,
 )
 
-TEMPERATURES = (0.01, 0.02, 0.05, 0.1, 0.2, 0.3, 0.5, 1.0)
+TEMPERATURES = (0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0)
 LOWER = dict(stop_gap_m=-3.0, slow_gap_m=-3.0)  # gaps may lie past the junction start
 UPPER = dict(stop_gap_m=10.0, slow_gap_m=10.0, late_m=5.0, creep_fraction=1.0)
 MAX_FIT_ROWS = 60_000
+START_RANGES = dict(  # generic ranges the approach's multi-start draws from
+    stop_gap_m=(-1.0, 5.0), slow_gap_m=(-1.0, 5.0), creep_fraction=(0.1, 0.8),
+    creep_min_mps=(0.5, 5.0), approach_rate=(0.2, 2.0), approach_brake_mps2=(1.0, 6.0),
+    k_track=(0.5, 10.0), b_max_mps2=(2.0, 8.0),
+)  # fmt: skip
 
 
 def accel_rows(tracks: pd.DataFrame) -> pd.DataFrame:
@@ -50,6 +55,8 @@ def accel_rows(tracks: pd.DataFrame) -> pd.DataFrame:
             "passed": t["ego_passed"].shift(fill_value=False).astype(bool),
             "v_wish": t.groupby(key)["speed_mps"].cummax().shift(),
             "js": t["junction_start_m"],
+            "gap": t["lead_gap_m"].shift(),
+            "v_lead": t["lead_speed_mps"].shift(),
             "a": t["accel_mps2"],
             "mode": t["intention"].map({name: k for k, name in enumerate(INTENTIONS)}),
         }
@@ -58,23 +65,39 @@ def accel_rows(tracks: pd.DataFrame) -> pd.DataFrame:
 
 
 FREE = ("k_free", "a_max_mps2", "b_max_mps2")
+FOLLOW = ("follow_gap_m", "follow_time_s", "k_gap", "k_rel")
+ALONE_M = 40.0  # [m] a car farther than this behind the next one drives by its intention
 
 
-def fit_motion(rows: pd.DataFrame, dt_s: float, seed: int = 0) -> MotionParams:
-    """Least-squares motion law over (a subsample of) the one-step rows, in two stages from
-    generic starting values (`MotionParams()`): the free-driving gains on the rows driven
-    freely (take way, or the ego passed), then the approach on the others."""
+def fit_motion(rows: pd.DataFrame, dt_s: float, seed: int = 0, starts: int = 8) -> MotionParams:
+    """Least-squares motion law over (a subsample of) the one-step rows, in stages from generic
+    starting values (`MotionParams()`): the free-driving gains on the cars driven freely (take
+    way, or the ego passed) with no car close ahead; the approach on the other cars with none
+    (the best of `starts` starting points drawn in START_RANGES: its min() branches make local
+    minima); then the following on the cars close behind another."""
     if len(rows) > MAX_FIT_ROWS:
         rows = rows.sample(MAX_FIT_ROWS, random_state=seed)
+    alone = rows["gap"] > ALONE_M
     free = (rows["mode"] == 0) | rows["passed"]
-    params = _least_squares(rows[free], FREE, MotionParams(), dt_s)
-    rest = tuple(n for n in MotionParams.names() if n not in FREE)
-    return _least_squares(rows[~free], rest, params, dt_s)
+    params, _ = _least_squares(rows[free & alone], FREE, MotionParams(), dt_s)
+    approach = ("b_max_mps2",) + tuple(n for n in MotionParams.names() if n not in FREE + FOLLOW)
+    rng = np.random.default_rng(seed)
+    best = None
+    for k in range(starts):
+        start = params
+        if k > 0:
+            draws = {n: float(rng.uniform(*START_RANGES[n])) for n in approach if n in START_RANGES}
+            start = replace(params, **draws)
+        fitted, cost = _least_squares(rows[~free & alone], approach, start, dt_s)
+        if best is None or cost < best[1]:
+            best = (fitted, cost)
+    return _least_squares(rows[~alone], FOLLOW, best[0], dt_s)[0]
 
 
-def _least_squares(rows: pd.DataFrame, names, start: MotionParams, dt_s: float) -> MotionParams:
-    """`start` with the parameters `names` fitted to the rows (soft-L1 loss)."""
+def _least_squares(rows: pd.DataFrame, names, start: MotionParams, dt_s: float):
+    """(`start` with the parameters `names` fitted to the rows (soft-L1 loss), its cost)."""
     cols = [rows[c].to_numpy() for c in ("mode", "d", "v", "v_wish", "js", "passed")]
+    cols.append((rows["gap"].to_numpy(), rows["v_lead"].to_numpy()))
     observed = rows["a"].to_numpy()
 
     def params(x) -> MotionParams:
@@ -86,12 +109,14 @@ def _least_squares(rows: pd.DataFrame, names, start: MotionParams, dt_s: float) 
     x0 = np.array([getattr(start, n) for n in names])
     lo = np.array([LOWER.get(n, 0.0) for n in names])
     hi = np.array([UPPER.get(n, 50.0) for n in names])
-    return params(least_squares(residual, x0, bounds=(lo, hi), loss="soft_l1", f_scale=1.0).x)
+    fit = least_squares(residual, x0, bounds=(lo, hi), loss="soft_l1", f_scale=1.0)
+    return params(fit.x), float(fit.cost)
 
 
 def fit_belief(motion: MotionParams, rows: pd.DataFrame, train: Samples) -> BeliefParams:
     """Laplace scales from the residuals, the prior from the labels, the temperature by grid."""
     cols = [rows[c].to_numpy() for c in ("d", "v", "v_wish", "js", "passed")]
+    cols.append((rows["gap"].to_numpy(), rows["v_lead"].to_numpy()))
     mode = rows["mode"].to_numpy()
     residual = np.abs(applied_accel(motion, mode, *cols, train.dt_s) - rows["a"].to_numpy())
     scales = tuple(max(0.05, float(residual[mode == m].mean())) for m in range(3))

@@ -27,6 +27,8 @@ class CarHistory:
     ego_to_pass_m: np.ndarray  # [m] the ego front's distance left until it has passed (<= 0 once
     # passed)
     ego_speed_mps: np.ndarray  # [m/s] the ego's speed
+    lead_gap_m: np.ndarray  # [m] bumper gap to the nearest car ahead on its route (inf: none)
+    lead_speed_mps: np.ndarray  # [m/s] that car's speed (0 where there is none)
     max_speed_mps: float  # [m/s] the highest speed seen since the car was first observed (a
     # tracker's running maximum; the car's wished speed is not observable)
     junction_start_m: float  # [m] map: the junction starts this far before the crossing point
@@ -36,7 +38,8 @@ class CarHistory:
     def __post_init__(self) -> None:
         n = len(self.dist_m)
         columns = (self.speed_mps, self.accel_mps2, self.ego_passed, self.ego_to_pass_m)
-        if n < 1 or any(len(c) != n for c in (*columns, self.ego_speed_mps)):
+        columns += (self.ego_speed_mps, self.lead_gap_m, self.lead_speed_mps)
+        if n < 1 or any(len(c) != n for c in columns):
             raise ConfigError(f"a car history needs >= 1 sample in every column, got {n}")
         if self.dt_s <= 0:
             raise ConfigError(f"history dt_s must be > 0, got {self.dt_s}")
@@ -62,8 +65,11 @@ class HistoryBuffer:
         self._rows: deque = deque(maxlen=window_steps)
         self.max_speed_mps = 0.0
 
-    def push(self, dist_m, speed_mps, accel_mps2, ego_passed, ego_to_pass_m, ego_speed_mps):
-        self._rows.append((dist_m, speed_mps, accel_mps2, ego_passed, ego_to_pass_m, ego_speed_mps))
+    def push(self, dist_m, speed_mps, accel_mps2, ego_passed, ego_to_pass_m, ego_speed_mps,
+             lead_gap_m=np.inf, lead_speed_mps=0.0):  # fmt: skip
+        """One sample, in CarHistory's order (a car with none ahead: the defaults)."""
+        row = (dist_m, speed_mps, accel_mps2, ego_passed, ego_to_pass_m, ego_speed_mps)
+        self._rows.append((*row, lead_gap_m, lead_speed_mps))
         self.max_speed_mps = max(self.max_speed_mps, speed_mps)
 
     def history(self) -> CarHistory:

@@ -14,7 +14,9 @@ least squares on recorded labelled accelerations (fit.py), not the simulator's s
     before the junction start, until the car is late_m past it; cautious: v_t = max(creep_min,
     creep_fraction v_wish) from slow_gap_m before the junction start on):
         v_ref = min(v_wish, v_t + approach_rate x+, sqrt(v_t^2 + 2 approach_brake x+))
-        a = clip(k_track (v_ref - v), -b_max, a_max)
+        a = clip(-v d v_ref / dx + k_track (v_ref - v), -b_max, a_max)
+    (the first term keeps a car on its reference as the reference falls), and always capped by
+    following the car ahead: clip(k_gap (gap - follow_gap - follow_time v) + k_rel (v_lead - v))
 
 with v_wish the highest speed seen (the car's wished speed is hidden), speeds kept >= 0 as the
 simulator keeps them. The belief is a tempered Bayes filter over the history window: prior times
@@ -33,10 +35,13 @@ from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.prediction.base import Mode, ZonePrediction, check_horizon, zone_times
 from rlmpc_sumo.prediction.calibration import Calibration
 from rlmpc_sumo.prediction.history import CarHistory
+from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M
 
 INTENTIONS = ("take_way", "give_way", "cautious")
 TAKE, GIVE, CAUTIOUS = 0, 1, 2
 EGO_STILL_MPS = 0.1  # [m/s] an ego slower than this is not predicted to pass
+OUTLIER_SHARE = 0.05  # [-] the belief's likelihood: share of accelerations no law explains ...
+OUTLIER_RANGE_MPS2 = 10.0  # [m/s^2] ... spread uniformly over +- this
 
 
 @dataclass(frozen=True)
@@ -54,6 +59,10 @@ class MotionParams:
     approach_rate: float = 1.0  # [1/s] approach: v_ref <= v_t + rate * distance to the point
     approach_brake_mps2: float = 3.0  # [m/s^2] approach: v_ref <= sqrt(v_t^2 + 2 b distance)
     k_track: float = 2.0  # [1/s] approach: gain towards v_ref
+    follow_gap_m: float = 3.0  # [m] following: bumper gap wished at standstill ...
+    follow_time_s: float = 1.5  # [s] ... plus this many seconds of own speed
+    k_gap: float = 0.5  # [1/s^2] following: gain on the gap error
+    k_rel: float = 1.0  # [1/s] following: gain on the leader's speed minus own
 
     def to_dict(self) -> dict:
         return {k: round(v, 6) for k, v in asdict(self).items()}
@@ -63,41 +72,70 @@ class MotionParams:
         return tuple(f.name for f in fields(cls))
 
 
-def mode_accel(p: MotionParams, mode, d, v, v_wish, junction_start, passed) -> np.ndarray:
+def mode_accel(p: MotionParams, mode, d, v, v_wish, junction_start, passed, lead) -> np.ndarray:
     """[m/s^2] each row's commanded acceleration under its mode (arrays broadcast together;
-    `mode` 0 take way, 1 give way, 2 cautious; `passed`: the ego has passed)."""
+    `mode` 0 take way, 1 give way, 2 cautious; `passed`: the ego has passed; `lead`: ([m] gap,
+    [m/s] speed) of the car ahead, gap inf where there is none): the mode's law, capped by
+    following the car ahead."""
     mode, v, v_wish = np.asarray(mode), np.asarray(v, dtype=float), np.asarray(v_wish, float)
     free = np.clip(p.k_free * (v_wish - v), -p.b_max_mps2, p.a_max_mps2)
     give = mode == GIVE
     x = np.asarray(d) - np.asarray(junction_start) - np.where(give, p.stop_gap_m, p.slow_gap_m)
     v_t = np.where(give, 0.0, np.maximum(p.creep_min_mps, p.creep_fraction * v_wish))
     xp = np.maximum(x, 0.0)
-    v_ref = np.minimum(
-        np.minimum(v_wish, v_t + p.approach_rate * xp),
-        np.sqrt(v_t * v_t + 2.0 * p.approach_brake_mps2 * xp),
+    linear = v_t + p.approach_rate * xp
+    braking = np.sqrt(v_t * v_t + 2.0 * p.approach_brake_mps2 * xp)
+    v_ref = np.minimum(np.minimum(v_wish, linear), braking)
+    # feed-forward: the reference speed falls as the car closes in (d v_ref / dt = -v d v_ref / dx)
+    slope = np.where(
+        linear <= braking, p.approach_rate, p.approach_brake_mps2 / np.maximum(braking, 0.1)
     )
-    approach = np.clip(p.k_track * (v_ref - v), -p.b_max_mps2, p.a_max_mps2)
+    slope = np.where((x > 0) & (v_ref < v_wish), slope, 0.0)
+    approach = np.clip(-slope * v + p.k_track * (v_ref - v), -p.b_max_mps2, p.a_max_mps2)
     holds = ~np.asarray(passed, bool) & ((give & (x > -p.late_m)) | (mode == CAUTIOUS))
-    return np.where(holds, approach, free)
+    return np.minimum(np.where(holds, approach, free), follow_accel(p, v, *lead))
 
 
-def applied_accel(p: MotionParams, mode, d, v, v_wish, js, passed, dt_s: float) -> np.ndarray:
-    """The acceleration over one step as it shows: a car does not reverse (speed >= 0)."""
-    a = mode_accel(p, mode, d, v, v_wish, js, passed)
+def follow_accel(p: MotionParams, v, gap_m, lead_speed_mps) -> np.ndarray:
+    """[m/s^2] the car-following cap (inf where no car is ahead)."""
+    gap = np.asarray(gap_m, dtype=float)
+    near = np.isfinite(gap)
+    wanted = p.follow_gap_m + p.follow_time_s * np.asarray(v, dtype=float)
+    err = np.where(near, gap, 0.0) - wanted
+    a = p.k_gap * err + p.k_rel * (np.asarray(lead_speed_mps, dtype=float) - v)
+    return np.where(near, np.clip(a, -p.b_max_mps2, p.a_max_mps2), np.inf)
+
+
+def applied_accel(p: MotionParams, mode, d, v, v_wish, js, passed, lead, dt_s: float):
+    """[m/s^2] the acceleration over one step as it shows: a car does not reverse."""
+    a = mode_accel(p, mode, d, v, v_wish, js, passed, lead)
     return np.maximum(a, -np.asarray(v, dtype=float) / dt_s)
 
 
-def rollout(p, mode, d0, v0, v_wish, js, pass_s, n_steps: int, dt_s: float) -> np.ndarray:
+def rollout(p, mode, d0, v0, v_wish, js, pass_s, lead0, n_steps: int, dt_s: float):
     """[m] (batch, n_steps + 1) distances to the crossing point of each row's mode, semi-implicit
-    Euler as the simulator steps; the ego counts as passed from `pass_s` [s] on (inf: never)."""
+    Euler as the simulator steps; the ego counts as passed from `pass_s` [s] on (inf: never).
+    `lead0`: ([m] gap, [m/s] speed) of the car ahead now (gap inf: none); it keeps its speed
+    until the ego has passed, then drives freely towards this car's wished speed."""
     d = np.array(d0, dtype=float, ndmin=1)
     v = np.array(v0, dtype=float, ndmin=1)
     mode, v_wish, js = np.broadcast_arrays(mode, v_wish, js)
+    gap0, lead_v = (np.broadcast_to(np.asarray(x, dtype=float), d.shape) for x in lead0)
+    has_lead = np.isfinite(gap0)
+    lead_d = d - np.where(has_lead, gap0, 0.0) - CAR_LENGTH_M  # the leader's front distance
+    lead_v = lead_v.copy()
     pass_s = np.asarray(pass_s, dtype=float)
     out = np.empty((len(d), n_steps + 1))
     out[:, 0] = d
     for k in range(1, n_steps + 1):
-        a = mode_accel(p, mode, d, v, v_wish, js, (k - 1) * dt_s >= pass_s)
+        passed = (k - 1) * dt_s >= pass_s
+        gap = np.where(has_lead, d - lead_d - CAR_LENGTH_M, np.inf)
+        a = mode_accel(p, mode, d, v, v_wish, js, passed, (gap, lead_v))
+        lead_a = np.where(
+            passed, np.clip(p.k_free * (v_wish - lead_v), -p.b_max_mps2, p.a_max_mps2), 0.0
+        )
+        lead_v = np.maximum(lead_v + lead_a * dt_s, 0.0)
+        lead_d = lead_d - lead_v * dt_s
         v = np.maximum(v + a * dt_s, 0.0)
         d = d - v * dt_s
         out[:, k] = d
@@ -129,10 +167,13 @@ class BeliefParams:
 
 
 def row_loglik(b: BeliefParams, observed_mps2, predicted_mps2) -> np.ndarray:
-    """(rows, 3) Laplace log-likelihood of each observed acceleration under each mode."""
+    """(rows, 3) log-likelihood of each observed acceleration under each mode: a Laplace
+    density around the mode's law, mixed with a small uniform one over +-OUTLIER_RANGE (what
+    the law does not model, a yield to another route, must not rule the belief out)."""
     scale = np.asarray(b.scale_mps2)
     r = np.abs(np.asarray(observed_mps2)[:, None] - predicted_mps2)
-    return -r / scale - np.log(2.0 * scale)
+    laplace = np.exp(-r / scale) / (2.0 * scale)
+    return np.log((1.0 - OUTLIER_SHARE) * laplace + OUTLIER_SHARE / (2.0 * OUTLIER_RANGE_MPS2))
 
 
 def posterior(b: BeliefParams, loglik_sum: np.ndarray) -> np.ndarray:
@@ -153,8 +194,9 @@ def window_loglik(p: MotionParams, b: BeliefParams, w: dict, dt_s: float) -> np.
     for j in range(1, w["dist_m"].shape[1]):
         prev = (w["dist_m"][:, j - 1], w["speed_mps"][:, j - 1])
         passed = w["ego_passed"][:, j - 1]
+        lead = (w["lead_gap_m"][:, j - 1], w["lead_speed_mps"][:, j - 1])
         pred = np.stack(
-            [applied_accel(p, m, *prev, v_wish, js, passed, dt_s) for m in range(3)], axis=1
+            [applied_accel(p, m, *prev, v_wish, js, passed, lead, dt_s) for m in range(3)], axis=1
         )
         ok = w["valid"][:, j - 1] & w["valid"][:, j]
         total += np.where(ok[:, None], row_loglik(b, w["accel_mps2"][:, j], pred), 0.0)
@@ -168,7 +210,8 @@ def wished_speed(history: CarHistory) -> float:
 
 def history_window(h: CarHistory) -> dict:
     """`window_loglik`'s input for one history."""
-    w = {k: getattr(h, k)[None, :] for k in ("dist_m", "speed_mps", "accel_mps2", "ego_passed")}
+    names = ("dist_m", "speed_mps", "accel_mps2", "ego_passed", "lead_gap_m", "lead_speed_mps")
+    w = {k: getattr(h, k)[None, :] for k in names}
     w["valid"] = np.ones((1, len(h)), dtype=bool)
     w["v_wish_mps"] = np.array([wished_speed(h)])
     w["junction_start_m"] = np.array([h.junction_start_m])
@@ -220,6 +263,7 @@ class IntentionPredictor:
             v_wish,
             history.junction_start_m,
             ego_pass_s,
+            (history.lead_gap_m[-1], history.lead_speed_mps[-1]),
             horizon_steps,
             dt_s,
         )

@@ -17,6 +17,7 @@ import pandas as pd
 from rlmpc_sumo.env.intersection_env import EnvConfig, IntersectionEnv
 from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.rollout.episodes import FixedPolicy, episode_rng, episode_seed
+from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M
 
 TRACK_COLUMNS = [
     "episode",  # index within the recording (seed episode_seed(seed, episode))
@@ -33,6 +34,8 @@ TRACK_COLUMNS = [
     "ego_passed",  # the ego's rear has left this car's lane
     "ego_to_pass_m",  # [m] the ego front's distance left until it has passed (<= 0: passed)
     "ego_speed_mps",  # [m/s]
+    "lead_gap_m",  # [m] bumper gap to the nearest car ahead on its route (inf: none)
+    "lead_speed_mps",  # [m/s] that car's speed (0: none)
     "junction_start_m",  # [m] map: the junction starts this far before the crossing point
     "zone_enter_m",  # [m] in its zone from dist <= this (the MPC's padding, margin included)
     "zone_clear_m",  # [m] ... until dist < -this
@@ -43,8 +46,22 @@ TRACK_COLUMNS = [
 ]
 
 
+def _leader(sim, car) -> tuple[float, float]:
+    """([m], [m/s]) bumper gap to the nearest car ahead on the same route, and its speed."""
+    ahead = [
+        (o.position_m, o.speed_mps)
+        for o in sim.cars
+        if o.in_network and o.crossing.index == car.crossing.index and o.position_m > car.position_m
+    ]
+    if not ahead:
+        return math.inf, 0.0
+    front, speed = min(ahead)
+    return front - CAR_LENGTH_M - car.position_m, speed
+
+
 def _car_row(sim, car, margin_m: float) -> dict:
     c = sim.geometry.crossings[car.crossing.index]
+    gap, lead_speed = _leader(sim, car)
     return {
         "car": car.veh_id,
         "crossing": c.index,
@@ -58,6 +75,8 @@ def _car_row(sim, car, margin_m: float) -> dict:
         "ego_passed": sim.ego_passed(c.index),
         "ego_to_pass_m": c.p_cross_ego_m + c.ego_clear_m - sim.ego.state.position_m,
         "ego_speed_mps": sim.ego.state.speed_mps,
+        "lead_gap_m": gap,
+        "lead_speed_mps": lead_speed,
         "junction_start_m": c.delta_own_m,
         "zone_enter_m": c.own_enter_m + margin_m,
         "zone_clear_m": c.own_clear_m + margin_m,
