@@ -320,3 +320,44 @@ def quickstart(run: Path, results: Path) -> None:
     click.echo(text, nl=False)
     if not reproduced:
         sys.exit(1)
+
+
+@analyze.command(short_help="Constant velocity beside the intention predictor (runs episodes).")
+@click.option(
+    "--scenario", default="single", show_default=True,
+    help="Scenario name, family (double) or an own network's .toml spec.",
+)  # fmt: skip
+@click.option("--episodes", type=click.IntRange(min=1), default=100, show_default=True)
+@click.option(
+    "--seed", type=int, default=7, show_default=True,
+    help="Episode seed set (7: the test set, 2019: validation; the fit used 100, its "
+    "calibration 200).",
+)  # fmt: skip
+@click.option(
+    "--fit", "fit_file", type=click.Path(path_type=Path), default=None, metavar="JSON",
+    help="Fitted parameters and calibration (default: the packaged default_fit.json).",
+)  # fmt: skip
+@click.option("--delta", type=float, default=0.05, show_default=True, help="Miscoverage.")
+@click.option(
+    "--threshold", type=float, default=0.1, show_default=True,
+    help="A mode binds once its probability reaches this.",
+)  # fmt: skip
+@out_option("summary.txt, errors.csv, coverage.csv, belief.csv, reliability.csv, prediction.png")
+@force_option
+def prediction(scenario, episodes, seed, fit_file, delta, threshold, out, force) -> None:
+    """Record the cars of held-out episodes of the default env (the MPC ego, a random allowed
+    action per decision) and score both predictors: zone entry/exit time error against the
+    look-ahead (median, p95), coverage of the calibrated windows against 1 - delta per
+    intention and horizon bucket, the belief's accuracy, Brier score and reliability. The
+    rate of decisions with every action infeasible needs the predictor in the MPC: not here."""
+    from rlmpc_sumo.analysis import prediction as analysis
+    from rlmpc_sumo.prediction import PredictionConfig
+
+    cfg = PredictionConfig(
+        model="intention", delta=delta, mode_threshold=threshold,
+        fit_file=None if fit_file is None else str(fit_file),
+    )  # fmt: skip
+    text, files, png = analysis.analyse(scenario, episodes, seed, cfg)
+    _emit(text, files, out, force)
+    if out is not None:
+        click.echo(f"wrote {analysis.write_figure(out, png, force)}", err=True)

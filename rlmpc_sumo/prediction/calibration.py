@@ -22,7 +22,7 @@ import numpy as np
 
 from rlmpc_sumo.errors import ConfigError
 
-N_LEVELS = 1001  # stored order statistics of the scores per mode (quantile levels 0..1)
+N_LEVELS = 401  # stored order statistics of the scores per mode (quantile levels 0..1)
 
 
 def clipped(t_s, horizon_s: float) -> np.ndarray:
