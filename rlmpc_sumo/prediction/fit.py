@@ -11,6 +11,7 @@
 Offline only (pandas, scipy); the predictors read the JSON (`load_fit`).
 """
 
+import itertools
 from dataclasses import replace
 
 import numpy as np
@@ -31,6 +32,7 @@ from rlmpc_sumo.prediction.intention import (
 )
 
 TEMPERATURES = (0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0)
+OUTLIER_SHARES = (0.01, 0.05, 0.2, 0.5)
 LOWER = dict(stop_gap_m=-3.0, slow_gap_m=-3.0)  # gaps may lie past the junction start
 UPPER = dict(stop_gap_m=10.0, slow_gap_m=10.0, late_m=5.0, creep_fraction=1.0)
 MAX_FIT_ROWS = 60_000
@@ -114,7 +116,8 @@ def _least_squares(rows: pd.DataFrame, names, start: MotionParams, dt_s: float):
 
 
 def fit_belief(motion: MotionParams, rows: pd.DataFrame, train: Samples) -> BeliefParams:
-    """Laplace scales from the residuals, the prior from the labels, the temperature by grid."""
+    """Laplace scales from the residuals, the prior from the labels, the temperature and the
+    outlier share by a grid (the smallest log loss of the belief on the training samples)."""
     cols = [rows[c].to_numpy() for c in ("d", "v", "v_wish", "js", "passed")]
     cols.append((rows["gap"].to_numpy(), rows["v_lead"].to_numpy()))
     mode = rows["mode"].to_numpy()
@@ -123,8 +126,8 @@ def fit_belief(motion: MotionParams, rows: pd.DataFrame, train: Samples) -> Beli
     labels = label_index(train)
     prior = tuple(float(np.mean(labels == m)) for m in range(3))
     best = None
-    for temp in TEMPERATURES:
-        b = BeliefParams(prior, scales, temp)
+    for temp, share in itertools.product(TEMPERATURES, OUTLIER_SHARES):
+        b = BeliefParams(prior, scales, temp, share)
         p = intention_beliefs(IntentionPredictor(motion, b), train)
         loss = -np.mean(np.log(np.maximum(p[np.arange(len(p)), labels], 1e-12)))
         if best is None or loss < best[0]:

@@ -51,7 +51,10 @@ def load_fit(path: str | Path | None = None) -> Fit:
         d = json.loads(text)
         motion = MotionParams(**d["motion"])
         b = d["belief"]
-        belief = BeliefParams(tuple(b["prior"]), tuple(b["scale_mps2"]), float(b["temperature"]))
+        belief = BeliefParams(
+            tuple(b["prior"]), tuple(b["scale_mps2"]), float(b["temperature"]),
+            float(b["outlier_share"]),
+        )  # fmt: skip
         cal = {k: Calibration.from_dict(c) for k, c in d["calibration"].items()}
     except (json.JSONDecodeError, KeyError, TypeError) as exc:
         known = ", ".join(f.name for f in fields(Fit))

@@ -40,7 +40,6 @@ from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M
 INTENTIONS = ("take_way", "give_way", "cautious")
 TAKE, GIVE, CAUTIOUS = 0, 1, 2
 EGO_STILL_MPS = 0.1  # [m/s] an ego slower than this is not predicted to pass
-OUTLIER_SHARE = 0.05  # [-] the belief's likelihood: share of accelerations no law explains ...
 OUTLIER_RANGE_MPS2 = 10.0  # [m/s^2] ... spread uniformly over +- this
 
 
@@ -157,23 +156,27 @@ class BeliefParams:
     prior: tuple[float, float, float] = (1 / 3, 1 / 3, 1 / 3)  # [-] take, give, cautious
     scale_mps2: tuple[float, float, float] = (0.3, 0.3, 0.3)  # [m/s^2] Laplace scale per mode
     temperature: float = 0.1  # [-] exponent of the likelihood product
+    outlier_share: float = 0.05  # [-] share of accelerations no mode's law explains (spread
+    # uniformly over +- OUTLIER_RANGE_MPS2)
 
     def to_dict(self) -> dict:
         return {
             "prior": [round(x, 6) for x in self.prior],
             "scale_mps2": [round(x, 6) for x in self.scale_mps2],
             "temperature": round(self.temperature, 6),
+            "outlier_share": round(self.outlier_share, 6),
         }
 
 
 def row_loglik(b: BeliefParams, observed_mps2, predicted_mps2) -> np.ndarray:
     """(rows, 3) log-likelihood of each observed acceleration under each mode: a Laplace
-    density around the mode's law, mixed with a small uniform one over +-OUTLIER_RANGE (what
-    the law does not model, a yield to another route, must not rule the belief out)."""
+    density around the mode's law, mixed with a uniform one over +-OUTLIER_RANGE_MPS2 (what
+    the law does not model, a yield to another route, must not rule a mode out)."""
     scale = np.asarray(b.scale_mps2)
     r = np.abs(np.asarray(observed_mps2)[:, None] - predicted_mps2)
     laplace = np.exp(-r / scale) / (2.0 * scale)
-    return np.log((1.0 - OUTLIER_SHARE) * laplace + OUTLIER_SHARE / (2.0 * OUTLIER_RANGE_MPS2))
+    eps = b.outlier_share
+    return np.log((1.0 - eps) * laplace + eps / (2.0 * OUTLIER_RANGE_MPS2))
 
 
 def posterior(b: BeliefParams, loglik_sum: np.ndarray) -> np.ndarray:
@@ -187,20 +190,32 @@ def posterior(b: BeliefParams, loglik_sum: np.ndarray) -> np.ndarray:
 def window_loglik(p: MotionParams, b: BeliefParams, w: dict, dt_s: float) -> np.ndarray:
     """(samples, 3) summed log-likelihood of each window's accelerations: sample j's under each
     mode's law at sample j - 1's state. `w`: (samples, W) arrays "dist_m", "speed_mps",
-    "accel_mps2", "ego_passed", "valid" (False: before the car was first seen) and (samples,)
-    arrays "v_wish_mps", "junction_start_m"."""
-    total = np.zeros((len(w["v_wish_mps"]), 3))
-    v_wish, js = w["v_wish_mps"], w["junction_start_m"]
-    for j in range(1, w["dist_m"].shape[1]):
-        prev = (w["dist_m"][:, j - 1], w["speed_mps"][:, j - 1])
-        passed = w["ego_passed"][:, j - 1]
-        lead = (w["lead_gap_m"][:, j - 1], w["lead_speed_mps"][:, j - 1])
-        pred = np.stack(
-            [applied_accel(p, m, *prev, v_wish, js, passed, lead, dt_s) for m in range(3)], axis=1
-        )
-        ok = w["valid"][:, j - 1] & w["valid"][:, j]
-        total += np.where(ok[:, None], row_loglik(b, w["accel_mps2"][:, j], pred), 0.0)
-    return total
+    "accel_mps2", "ego_passed", "lead_gap_m", "lead_speed_mps", "valid" (False: before the car
+    was first seen) and (samples,) arrays "v_wish_mps", "junction_start_m"."""
+    prev = {k: w[k][:, :-1] for k in ("dist_m", "speed_mps", "ego_passed", "lead_gap_m")}
+    lead = (prev["lead_gap_m"], w["lead_speed_mps"][:, :-1])
+    v_wish, js = w["v_wish_mps"][:, None], w["junction_start_m"][:, None]
+    ok = (w["valid"][:, :-1] & w["valid"][:, 1:]).ravel()
+    observed = w["accel_mps2"][:, 1:].ravel()
+    pred = np.stack(
+        [
+            applied_accel(
+                p,
+                m,
+                prev["dist_m"],
+                prev["speed_mps"],
+                v_wish,
+                js,
+                prev["ego_passed"],
+                lead,
+                dt_s,
+            ).ravel()
+            for m in range(3)
+        ],
+        axis=1,
+    )
+    rows = np.where(ok[:, None], row_loglik(b, observed, pred), 0.0)
+    return rows.reshape(len(w["v_wish_mps"]), -1, 3).sum(axis=1)
 
 
 def wished_speed(history: CarHistory) -> float:
