@@ -74,8 +74,8 @@ class MotionParams:
 def mode_accel(p: MotionParams, mode, d, v, v_wish, junction_start, passed, lead) -> np.ndarray:
     """[m/s^2] each row's commanded acceleration under its mode (arrays broadcast together;
     `mode` 0 take way, 1 give way, 2 cautious; `passed`: the ego has passed; `lead`: ([m] gap,
-    [m/s] speed) of the car ahead, gap inf where there is none): the mode's law, capped by
-    following the car ahead."""
+    [m/s] speed) of the car ahead, gap inf where there is none; None: no row has one): the
+    mode's law, capped by following the car ahead."""
     mode, v, v_wish = np.asarray(mode), np.asarray(v, dtype=float), np.asarray(v_wish, float)
     free = np.clip(p.k_free * (v_wish - v), -p.b_max_mps2, p.a_max_mps2)
     give = mode == GIVE
@@ -92,7 +92,8 @@ def mode_accel(p: MotionParams, mode, d, v, v_wish, junction_start, passed, lead
     slope = np.where((x > 0) & (v_ref < v_wish), slope, 0.0)
     approach = np.clip(-slope * v + p.k_track * (v_ref - v), -p.b_max_mps2, p.a_max_mps2)
     holds = ~np.asarray(passed, bool) & ((give & (x > -p.late_m)) | (mode == CAUTIOUS))
-    return np.minimum(np.where(holds, approach, free), follow_accel(p, v, *lead))
+    a = np.where(holds, approach, free)
+    return a if lead is None else np.minimum(a, follow_accel(p, v, *lead))
 
 
 def follow_accel(p: MotionParams, v, gap_m, lead_speed_mps) -> np.ndarray:
@@ -126,15 +127,19 @@ def rollout(p, mode, d0, v0, v_wish, js, pass_s, lead0, n_steps: int, dt_s: floa
     pass_s = np.asarray(pass_s, dtype=float)
     out = np.empty((len(d), n_steps + 1))
     out[:, 0] = d
+    any_lead = bool(has_lead.any())
     for k in range(1, n_steps + 1):
         passed = (k - 1) * dt_s >= pass_s
-        gap = np.where(has_lead, d - lead_d - CAR_LENGTH_M, np.inf)
-        a = mode_accel(p, mode, d, v, v_wish, js, passed, (gap, lead_v))
-        lead_a = np.where(
-            passed, np.clip(p.k_free * (v_wish - lead_v), -p.b_max_mps2, p.a_max_mps2), 0.0
-        )
-        lead_v = np.maximum(lead_v + lead_a * dt_s, 0.0)
-        lead_d = lead_d - lead_v * dt_s
+        if any_lead:
+            gap = np.where(has_lead, d - lead_d - CAR_LENGTH_M, np.inf)
+            a = mode_accel(p, mode, d, v, v_wish, js, passed, (gap, lead_v))
+            lead_a = np.where(
+                passed, np.clip(p.k_free * (v_wish - lead_v), -p.b_max_mps2, p.a_max_mps2), 0.0
+            )
+            lead_v = np.maximum(lead_v + lead_a * dt_s, 0.0)
+            lead_d = lead_d - lead_v * dt_s
+        else:  # the same law without the following cap (inf everywhere)
+            a = mode_accel(p, mode, d, v, v_wish, js, passed, None)
         v = np.maximum(v + a * dt_s, 0.0)
         d = d - v * dt_s
         out[:, k] = d
@@ -258,30 +263,32 @@ class IntentionPredictor:
     def predict(
         self, history: CarHistory, horizon_steps: int, dt_s: float, ego_pass_s=None
     ) -> ZonePrediction:
+        return self.predict_many([history], horizon_steps, dt_s, [ego_pass_s])[0]
+
+    def predict_many(
+        self, histories, horizon_steps: int, dt_s: float, ego_pass_s=None
+    ) -> list[ZonePrediction]:
+        """`predict` for several cars in one rollout (an MPC step's slots: faster than one
+        call per car); `ego_pass_s`: None or one value (or None) per history."""
         check_horizon(horizon_steps, dt_s)
-        if not isinstance(history, CarHistory):
-            raise ConfigError(f"predict takes a CarHistory, got {type(history).__name__}")
-        probs = self.belief(history)
-        d, v = history.now
-        if ego_pass_s is None:
-            ego_pass_s = float(
-                ego_pass_time(
-                    history.ego_passed[-1], history.ego_to_pass_m[-1], history.ego_speed_mps[-1]
-                )
-            )
-        v_wish = wished_speed(history)
+        for h in histories:
+            if not isinstance(h, CarHistory):
+                raise ConfigError(f"predict takes a CarHistory, got {type(h).__name__}")
+        passes = [None] * len(histories) if ego_pass_s is None else list(ego_pass_s)
+        rows = [_rollout_inputs(h, t) for h, t in zip(histories, passes, strict=True)]
+        cols = [np.repeat(np.array(c, dtype=float), 3) for c in zip(*rows, strict=True)]
+        d, v, v_wish, js, pass_s, gap, lead_v = cols
+        modes = np.tile(np.arange(3), len(histories))
         dist = rollout(
-            self.motion,
-            np.arange(3),
-            np.full(3, d),
-            np.full(3, v),
-            v_wish,
-            history.junction_start_m,
-            ego_pass_s,
-            (history.lead_gap_m[-1], history.lead_speed_mps[-1]),
-            horizon_steps,
-            dt_s,
+            self.motion, modes, d, v, v_wish, js, pass_s, (gap, lead_v), horizon_steps, dt_s
         )
+        out = []
+        for i, h in enumerate(histories):
+            out.append(self._prediction(h, dist[3 * i : 3 * i + 3], dt_s))
+        return out
+
+    def _prediction(self, history: CarHistory, dist: np.ndarray, dt_s: float) -> ZonePrediction:
+        probs = self.belief(history)
         entry, exit_ = zone_times(dist, dt_s, history.zone_enter_m, history.zone_clear_m)
         modes = []
         for m, name in enumerate(INTENTIONS):
@@ -292,3 +299,14 @@ class IntentionPredictor:
                 Mode(name, float(probs[m]), dist[m], float(entry[m]), float(exit_[m]), lower, upper)
             )
         return ZonePrediction(tuple(modes))
+
+
+def _rollout_inputs(h: CarHistory, ego_pass_s) -> tuple:
+    """(d, v, v_wish, junction start, ego pass time, lead gap, lead speed) of one history."""
+    if ego_pass_s is None:
+        ego_pass_s = float(
+            ego_pass_time(h.ego_passed[-1], h.ego_to_pass_m[-1], h.ego_speed_mps[-1])
+        )
+    d, v = h.now
+    return (d, v, wished_speed(h), h.junction_start_m, ego_pass_s, h.lead_gap_m[-1],
+            h.lead_speed_mps[-1])  # fmt: skip

@@ -165,3 +165,22 @@ def test_history_buffer_keeps_the_window_and_the_running_maximum():
     h = buf.history()
     assert list(h.speed_mps) == [4.0, 3.0, 2.0] and h.max_speed_mps == 9.0
     assert h.lead_gap_m[0] == np.inf
+
+
+def test_predict_many_is_predict_car_by_car_and_a_car_stops_behind_a_standing_one():
+    predictor = make_predictor(PredictionConfig(model="intention"))
+    free = _simulated_track(Intention.TAKE_WAY, 60)  # 37 m before its crossing at 12 m/s
+    n = len(free)
+    blocked = dataclasses.replace(free, lead_gap_m=np.full(n, 20.0), lead_speed_mps=np.zeros(n))
+    histories = [free, blocked, _simulated_track(Intention.GIVE_WAY, 150)]
+    passes = [None, np.inf, 1.0]  # the car ahead of `blocked` stands: the ego never passes
+    many = predictor.predict_many(histories, N, DT, passes)
+    for h, t, together in zip(histories, passes, many, strict=True):
+        alone = predictor.predict(h, N, DT, t)
+        for a, b in zip(alone.modes, together.modes, strict=True):
+            assert a.dist_m.tobytes() == b.dist_m.tobytes() and a.probability == b.probability
+    take_way = {m.name: m for m in many[0].modes}["take_way"]
+    assert take_way.entry_s < N * DT  # in its zone within 3.3 s
+    behind = {m.name: m for m in many[1].modes}["take_way"]
+    leader_m = free.dist_m[-1] - 20.0 - 4.0  # the standing car's front
+    assert behind.entry_s == np.inf and behind.dist_m[-1] > leader_m + 4.0
