@@ -322,7 +322,7 @@ def quickstart(run: Path, results: Path) -> None:
         sys.exit(1)
 
 
-@analyze.command(short_help="Constant velocity beside the intention predictor (runs episodes).")
+@analyze.command(short_help="Constant velocity against intention prediction (runs).")
 @click.option(
     "--scenario", default="single", show_default=True,
     help="Scenario name, family (double) or an own network's .toml spec.",

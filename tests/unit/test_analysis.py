@@ -237,6 +237,7 @@ SUBCOMMANDS = (
     "learning-speed",
     "mask",
     "memory",
+    "prediction",
     "quickstart",
     "safety",
     "table1",
