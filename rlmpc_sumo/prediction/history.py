@@ -1,9 +1,9 @@
 """A crossing car's observed history: what a sensor and a map give, never its intention.
 
 The samples run oldest first and end with the car's state now. Beside the car's own motion
-along its route the history holds what the car reacts to and an observer sees too: whether the
-ego has passed this car's crossing, how far the ego's front still has to go until it has, and
-the ego's speed. Map facts (where the junction starts on the car's route, the car's conflict
+along its route the history holds what the car reacts to and an observer sees too: the gap to
+and the speed of the car ahead on its route, whether the ego has passed this car's crossing,
+how far the ego's front still has to go until it has, and the ego's speed. Map facts (where the junction starts on the car's route, the car's conflict
 zone) come with it. Neither the car's intention nor its sliding-mode parameters are in it.
 """
 
