@@ -3,8 +3,9 @@
 The samples run oldest first and end with the car's state now. Beside the car's own motion
 along its route the history holds what the car reacts to and an observer sees too: the gap to
 and the speed of the car ahead on its route, whether the ego has passed this car's crossing,
-how far the ego's front still has to go until it has, and the ego's speed. Map facts (where the junction starts on the car's route, the car's conflict
-zone) come with it. Neither the car's intention nor its sliding-mode parameters are in it.
+how far the ego's front still has to go until it has, and the ego's speed. Map facts (where
+the junction starts on the car's route, the car's conflict zone) come with it. Neither the
+car's intention nor its sliding-mode parameters are in it.
 """
 
 from collections import deque

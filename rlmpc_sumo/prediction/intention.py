@@ -119,31 +119,62 @@ def rollout(p, mode, d0, v0, v_wish, js, pass_s, lead0, n_steps: int, dt_s: floa
     until the ego has passed, then drives freely towards this car's wished speed."""
     d = np.array(d0, dtype=float, ndmin=1)
     v = np.array(v0, dtype=float, ndmin=1)
-    mode, v_wish, js = np.broadcast_arrays(mode, v_wish, js)
+    mode, v_wish, js = (np.array(a, dtype=float) for a in np.broadcast_arrays(mode, v_wish, js))
     gap0, lead_v = (np.broadcast_to(np.asarray(x, dtype=float), d.shape) for x in lead0)
     has_lead = np.isfinite(gap0)
     lead_d = d - np.where(has_lead, gap0, 0.0) - CAR_LENGTH_M  # the leader's front distance
     lead_v = lead_v.copy()
     pass_s = np.asarray(pass_s, dtype=float)
+    law = _Law(p, mode, v_wish, js)
     out = np.empty((len(d), n_steps + 1))
     out[:, 0] = d
     any_lead = bool(has_lead.any())
     for k in range(1, n_steps + 1):
         passed = (k - 1) * dt_s >= pass_s
+        a = law.accel(d, v, passed)
         if any_lead:
             gap = np.where(has_lead, d - lead_d - CAR_LENGTH_M, np.inf)
-            a = mode_accel(p, mode, d, v, v_wish, js, passed, (gap, lead_v))
+            a = np.minimum(a, follow_accel(p, v, gap, lead_v))
             lead_a = np.where(
                 passed, np.clip(p.k_free * (v_wish - lead_v), -p.b_max_mps2, p.a_max_mps2), 0.0
             )
             lead_v = np.maximum(lead_v + lead_a * dt_s, 0.0)
             lead_d = lead_d - lead_v * dt_s
-        else:  # the same law without the following cap (inf everywhere)
-            a = mode_accel(p, mode, d, v, v_wish, js, passed, None)
         v = np.maximum(v + a * dt_s, 0.0)
         d = d - v * dt_s
         out[:, k] = d
     return out
+
+
+class _Law:
+    """`mode_accel` without the following cap, with what stays fixed over a rollout computed
+    once (the same operations in the same order: the same numbers, tested)."""
+
+    def __init__(self, p: MotionParams, mode, v_wish, js):
+        give = mode == GIVE
+        self.p, self.v_wish, self.js = p, v_wish, js
+        self.gap = np.where(give, p.stop_gap_m, p.slow_gap_m)
+        self.v_t = np.where(give, 0.0, np.maximum(p.creep_min_mps, p.creep_fraction * v_wish))
+        self.v_t2 = self.v_t * self.v_t
+        self.holding = give | (mode == CAUTIOUS)
+        self.late = np.where(give, -p.late_m, -np.inf)  # a cautious car holds at any x
+
+    def accel(self, d, v, passed) -> np.ndarray:
+        p, v_wish = self.p, self.v_wish
+        lo, hi = -p.b_max_mps2, p.a_max_mps2
+        free = np.minimum(np.maximum(p.k_free * (v_wish - v), lo), hi)
+        x = d - self.js - self.gap
+        xp = np.maximum(x, 0.0)
+        linear = self.v_t + p.approach_rate * xp
+        braking = np.sqrt(self.v_t2 + 2.0 * p.approach_brake_mps2 * xp)
+        v_ref = np.minimum(np.minimum(v_wish, linear), braking)
+        slope = np.where(
+            linear <= braking, p.approach_rate, p.approach_brake_mps2 / np.maximum(braking, 0.1)
+        )
+        slope = np.where((x > 0) & (v_ref < v_wish), slope, 0.0)
+        approach = np.minimum(np.maximum(-slope * v + p.k_track * (v_ref - v), lo), hi)
+        holds = self.holding & ~passed & (x > self.late)
+        return np.where(holds, approach, free)
 
 
 def ego_pass_time(passed_now, ego_to_pass_m, ego_speed_mps) -> np.ndarray:

@@ -184,3 +184,23 @@ def test_predict_many_is_predict_car_by_car_and_a_car_stops_behind_a_standing_on
     behind = {m.name: m for m in many[1].modes}["take_way"]
     leader_m = free.dist_m[-1] - 20.0 - 4.0  # the standing car's front
     assert behind.entry_s == np.inf and behind.dist_m[-1] > leader_m + 4.0
+
+
+def test_the_rollout_steps_the_belief_law_bit_for_bit():
+    """The rollout's precomputed law (_Law) is `mode_accel`, the belief's likelihood law."""
+    from rlmpc_sumo.prediction.intention import mode_accel, rollout
+
+    motion = load_fit().motion
+    rng = np.random.default_rng(3)
+    n = 300
+    mode = np.tile(np.arange(3), n // 3)
+    d, v = rng.uniform(-3, 60, n), rng.uniform(0, 20, n)
+    v_wish, js = v + rng.uniform(0, 5, n), np.full(n, JUNCTION_M)
+    pass_s = rng.choice([0.0, 0.5, np.inf], n)
+    got = rollout(motion, mode, d, v, v_wish, js, pass_s, (np.inf, 0.0), 40, DT)
+    for k in range(1, 41):
+        passed = (k - 1) * DT >= pass_s
+        a = mode_accel(motion, mode, d, v, v_wish, js, passed, None)
+        v = np.maximum(v + a * DT, 0.0)
+        d = d - v * DT
+        assert got[:, k].tobytes() == d.tobytes(), k
