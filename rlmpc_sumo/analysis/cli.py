@@ -342,7 +342,9 @@ def quickstart(run: Path, results: Path) -> None:
     "--threshold", type=float, default=0.1, show_default=True,
     help="A mode binds once its probability reaches this.",
 )  # fmt: skip
-@out_option("summary.txt, errors.csv, coverage.csv, belief.csv, reliability.csv, prediction.png")
+@out_option(
+    "summary.txt, prediction.png and CSVs (errors, coverage, belief, belief_distance, reliability)"
+)
 @force_option
 def prediction(scenario, episodes, seed, fit_file, delta, threshold, out, force) -> None:
     """Record the cars of held-out episodes of the default env (the MPC ego, a random allowed

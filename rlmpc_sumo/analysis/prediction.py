@@ -10,7 +10,8 @@ Every car every 0.2 s (each decision) before it has left its zone is a sample. R
   the horizon is known and not empty: constant velocity's window, the true intention's mode
   window (what each mode's calibration promises) and the union of the modes the MPC would
   bind (probability >= the threshold);
-- the belief: accuracy, Brier score and log loss per intention, and its reliability diagram.
+- the belief: accuracy, Brier score and log loss per intention and by the car's distance
+  before its junction, and its reliability diagram.
 The rate of decisions at which every allowed action is infeasible needs the predictor inside the
 MPC; it is not measured here.
 """
@@ -164,7 +165,26 @@ def belief_tables(s: Samples, belief: np.ndarray):
     return pd.DataFrame(rows), rel.reset_index(drop=True)
 
 
-def summary_text(errors, coverage, belief, cfg: PredictionConfig, header: str) -> str:
+DISTANCE_EDGES_M = (-np.inf, 0.0, 5.0, 15.0, 30.0, np.inf)  # before the junction start
+
+
+def belief_by_distance(s: Samples, belief: np.ndarray) -> pd.DataFrame:
+    """Accuracy and Brier score of the belief by the car's distance before its junction start
+    (far out every intention drives alike: the belief is the prior there)."""
+    true = label_index(s)
+    brier = ((belief - np.eye(3)[true]) ** 2).sum(axis=1)
+    right = belief.argmax(axis=1) == true
+    x = s.now[0] - s.junction_start_m
+    rows = []
+    for lo, hi in zip(DISTANCE_EDGES_M[:-1], DISTANCE_EDGES_M[1:], strict=True):
+        k = (x >= lo) & (x < hi)
+        if k.any():
+            rows.append(dict(from_m=lo, to_m=hi, n=int(k.sum()), accuracy=right[k].mean(),
+                             brier=brier[k].mean()))  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def summary_text(errors, coverage, belief, cfg, header: str, distance=None) -> str:
     """The printed table: the errors at REPORT_AT_S, coverage per intention, the belief."""
     lines = [header, "", f"zone entry / exit time error [s] at a {REPORT_AT_S:g} s look-ahead"]
     lines.append(f"{'predictor':<22}{'event':<7}{'n':>6}{'median':>9}{'p95':>8}")
@@ -186,6 +206,11 @@ def summary_text(errors, coverage, belief, cfg: PredictionConfig, header: str) -
         lines.append(
             f"{r.intention:<11}{r.n:>7}{r.accuracy:>10.3f}{r.brier:>8.3f}{r.log_loss:>10.3f}"
         )
+    if distance is not None:
+        lines += ["", "belief by distance before the junction start [m]"]
+        lines.append(f"{'from':>6}{'to':>6}{'n':>7}{'accuracy':>10}{'brier':>8}")
+        for r in distance.itertuples():
+            lines.append(f"{r.from_m:>6g}{r.to_m:>6g}{r.n:>7}{r.accuracy:>10.3f}{r.brier:>8.3f}")
     return "\n".join(lines) + "\n"
 
 
@@ -237,18 +262,20 @@ def analyse(scenario: str, episodes: int, seed: int, cfg: PredictionConfig, trac
     errors = error_table(s, times)
     coverage = coverage_table(fit, s, times, cfg, horizon_s)
     belief, reliability = belief_tables(s, times["belief"])
+    distance = belief_by_distance(s, times["belief"])
     header = (
         f"prediction on {scenario}: {episodes} episodes (seed {seed}), {len(s)} samples of "
         f"{tracks.groupby(['episode', 'car']).ngroups} cars; horizon {horizon_s:.2f} s, "
         f"delta {cfg.delta}, mode threshold {cfg.mode_threshold}"
     )
-    text = summary_text(errors, coverage, belief, cfg, header)
+    text = summary_text(errors, coverage, belief, cfg, header, distance)
     files = {
         "summary.txt": text,
         "errors.csv": errors.to_csv(index=False, float_format="%.4f"),
         "coverage.csv": coverage.to_csv(index=False, float_format="%.4f"),
         "belief.csv": belief.to_csv(index=False, float_format="%.4f"),
         "reliability.csv": reliability.to_csv(index=False, float_format="%.4f"),
+        "belief_distance.csv": distance.to_csv(index=False, float_format="%.4f"),
     }
     return text, files, figure_png(errors, coverage, reliability, cfg)
 

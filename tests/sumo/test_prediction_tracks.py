@@ -62,7 +62,8 @@ def test_analyze_prediction_writes_its_tables_and_figure(tmp_path, rlmpc_main):
     run = rlmpc_main("analyze", "prediction", "--episodes", 4, "--seed", SEED, "--out", out)
     assert run.returncode == 0, run.stderr
     assert "coverage of the windows" in run.stdout and "belief" in run.stdout
-    for name in ("errors.csv", "coverage.csv", "belief.csv", "reliability.csv", "prediction.png"):
+    files = ("errors.csv", "coverage.csv", "belief.csv", "belief_distance.csv", "reliability.csv")
+    for name in (*files, "prediction.png"):
         assert (out / name).stat().st_size > 0
     coverage = pd.read_csv(out / "coverage.csv")
     assert {"constant_velocity", "intention_true_mode", "intention_bound_modes"} <= set(
