@@ -300,7 +300,11 @@ def test_a_missing_results_folder_is_one_line_and_exit_code_2(tmp_path):
         "reproduce` folder\n"  # fmt: skip
 
 
-@pytest.mark.parametrize("command", SUBCOMMANDS)
+READS_RESULTS = [c for c in SUBCOMMANDS if c != "prediction"]  # prediction runs its own
+# episodes (no --results; its bad input: tests/sumo/test_prediction_tracks.py)
+
+
+@pytest.mark.parametrize("command", READS_RESULTS)
 def test_every_analysis_names_a_missing_or_wrong_folder_in_one_line(
     command, tmp_path, monkeypatch, capsys
 ):
