@@ -15,6 +15,7 @@ builds the input from the co-simulation (`control_input`), and a test can build 
 Both return a `ControlOutput`; only the MPC fills p_crash, p_comf and the solve time.
 """
 
+from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -28,6 +29,7 @@ from rlmpc_sumo.control.constraints import (
     ConstraintBuilder,
     ConstraintConfig,
 )
+from rlmpc_sumo.control.feasibility import Certifier, certificates_apply
 from rlmpc_sumo.control.mpc import MPCConfig, MPCController
 from rlmpc_sumo.control.scripted import accel_to_jerk
 from rlmpc_sumo.errors import ControllerError
@@ -99,6 +101,7 @@ class MPCEgo:
         self.mpc = MPCController(mpc_cfg, v_ref_mps)
         self.builder = ConstraintBuilder(constraint_cfg, mpc_cfg.horizon, mpc_cfg.dt_s)
         self._probe: MPCController | None = None  # what-if solves (`feasible`), built on use
+        self.mask_counts: Counter = Counter()  # `feasible_actions`: answers by how they came
 
     def reset(self) -> None:
         self.mpc.reset()
@@ -109,12 +112,69 @@ class MPCEgo:
         the car can do under the MPC's predictions). A second controller solves it from a cold
         start, so the driving controller keeps its warm start and an unmasked episode drives
         exactly as without the question."""
+        probe = self._probe_controller()
+        probe.reset()
+        lower, upper = self.builder.bounds(action, inp.ego.position_m, inp.cars)
+        res = probe.solve(inp.ego.as_array(), lower, upper)
+        return res.p_crash == 0.0, res.violation_m
+
+    def feasible_actions(self, inp: ControlInput, allowed) -> list[tuple[bool, float]]:
+        """`feasibility` of each allowed action ((False, inf) where not allowed): the same
+        mask at less cost. An action is feasible without a solve where a plan certifies it
+        (feasibility.py: the driving plan one step on, the hardest braking and acceleration,
+        the plans solved so far at this decision); actions with the same bounds share one
+        solve (a reset probe's solve depends on nothing else); and once an action is known
+        feasible the others' violations are never read (the mask falls back on them only when
+        none is), so their solves stop where p_crash = 1 is decided
+        (`MPCController.is_feasible`). Until then each solve is `feasibility`'s, violation
+        included. A certified action's violation reads 0.0 (a solved feasible one's is at most
+        ``feasibility_tol_m`` per step), a decided one's nan (not computed). `mask_counts`
+        counts the answers by how they came."""
+        if not certificates_apply(self.mpc.cfg):
+            return [
+                self.feasibility(inp, a) if ok else (False, np.inf) for a, ok in enumerate(allowed)
+            ]
+        x0 = inp.ego.as_array()
+        cert = Certifier(self.mpc, x0)
+        cert.add(self.mpc.last_plan_jerks(shift=1))  # the plan the ego drives, one step on
+        cert.add_extremes()
+        bounds = {
+            a: self.builder.bounds(a, inp.ego.position_m, inp.cars)
+            for a, ok in enumerate(allowed)
+            if ok
+        }
+        answers = [(False, np.inf)] * len(allowed)
+        for a, (lower, upper) in bounds.items():
+            if cert.certifies(lower, upper):
+                answers[a] = (True, 0.0)
+        solved = {}  # the answers of the solves so far, by the bounds they solved
+        for a, (lower, upper) in bounds.items():
+            key = lower.tobytes() + upper.tobytes()
+            if answers[a][0] or cert.certifies(lower, upper):  # (a plan solved since)
+                answers[a], how = (True, 0.0), "certified"
+            elif key in solved:
+                answers[a], how = solved[key], "repeated"
+            else:
+                answers[a], how = self._probe_answer(x0, lower, upper, any(ok for ok, _ in answers))
+                solved[key] = answers[a]
+                cert.add(self._probe.last_plan_jerks())
+            self.mask_counts[how] += 1
+        return answers
+
+    def _probe_answer(self, x0, lower, upper, decide_only: bool) -> tuple[tuple[bool, float], str]:
+        """(`feasibility`'s answer, "solved"), or with `decide_only` ((p_crash == 0, nan),
+        "decided")."""
+        probe = self._probe_controller()
+        probe.reset()
+        if decide_only:
+            return (probe.is_feasible(x0, lower, upper), np.nan), "decided"
+        res = probe.solve(x0, lower, upper)
+        return (res.p_crash == 0.0, res.violation_m), "solved"
+
+    def _probe_controller(self) -> MPCController:
         if self._probe is None:
             self._probe = MPCController(self.mpc.cfg, self.mpc.v_ref_mps)
-        self._probe.reset()
-        lower, upper = self.builder.bounds(action, inp.ego.position_m, inp.cars)
-        res = self._probe.solve(inp.ego.as_array(), lower, upper)
-        return res.p_crash == 0.0, res.violation_m
+        return self._probe
 
     def control(self, inp: ControlInput, action: int) -> ControlOutput:
         lower, upper = self.builder.bounds(action, inp.ego.position_m, inp.cars)

@@ -292,6 +292,7 @@ class MPCController:
         self._plan_jerks: np.ndarray | None = None
         self._steps_since_plan = 0
         self._last_infeasible = False  # the previous solve had p_crash = 1 (skip step 1)
+        self._decide_only = False  # `is_feasible`: no step 3 once step 2 shows p_crash = 1
         self._terminal_va: tuple[float, float] | None = None  # last plan's (v_N, a_N)
         a_hat = max(-cfg.a_min_mps2, cfg.a_max_mps2)
         self._comf_norm = (n + 1) * a_hat**2 + n * cfg.j_max_mps3**2  # sigma * N
@@ -349,6 +350,24 @@ class MPCController:
             terminal_gap_m=out.terminal_gap_m,
             undecided=out.undecided,
         )
+
+    def is_feasible(self, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> bool:
+        """``solve(x0, lower, upper).p_crash == 0``, without step 3 where step 2 has shown the
+        problem infeasible: p_crash is decided by then, step 3 only makes the plan to execute.
+        For what-if questions (the env's infeasible mask) on a controller that is reset before
+        each: its plan after a False is the least-violation one, not the executed one."""
+        self._decide_only = True
+        try:
+            return self.solve(x0, lower, upper).p_crash == 0.0
+        finally:
+            self._decide_only = False
+
+    def last_plan_jerks(self, shift: int = 0) -> np.ndarray | None:
+        """The jerks of the last solve's accepted plan (None after a fallback or a reset),
+        with ``shift`` steps dropped from the front and zeros appended."""
+        if self._plan_jerks is None or self._steps_since_plan:
+            return None
+        return np.r_[self._plan_jerks[shift:], np.zeros(shift)]
 
     def _solve_rule(self, x0, lower, upper) -> tuple[_Outcome, np.ndarray, int]:
         """The p_crash rule's outcome, the upper bounds it met and the solves it took (with
@@ -471,6 +490,9 @@ class MPCController:
             return _Outcome(None, False, "", f"{why}; feasibility {feas.status}", iters)
         p_crash = bool(np.any(least.violations > cfg.feasibility_tol_m))
         viol = least.violations if charge == 0.0 else self._violations(least, lower, upper)
+        if p_crash and self._decide_only:  # `is_feasible`: decided, no plan to execute
+            least.violations = viol
+            return _Outcome(least, True, "feasibility", feas.status, iters)
         widen = np.r_[0.0, viol + (cfg.relax_margin_m if p_crash else 0.0)]
         lo, up = lower - widen, upper + widen
         hard = self._backend.solve("hard", x0, lo, up, (least.jerks, np.zeros(self.n)))

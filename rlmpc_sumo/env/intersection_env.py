@@ -211,6 +211,10 @@ class IntersectionEnv(gym.Env):
 
     # "human" is declared only where a window can open (gymnasium's check_env tries each mode)
     metadata = {"render_modes": available_render_modes(), "render_fps": 5}
+    # infeasible_mask by one full solve per allowed action (`MPCEgo.feasibility`), the way
+    # before feasibility certificates (`MPCEgo.feasible_actions`, the same mask): for the test
+    # that compares the two (tests/sumo/test_mask_certificates.py)
+    full_solve_mask: ClassVar[bool] = False
 
     def __init__(
         self, config: EnvConfig | None = None, render_mode: str | None = None, **overrides
@@ -367,10 +371,13 @@ class IntersectionEnv(gym.Env):
         if not self.cfg.infeasible_mask or self.sim.outcome is not Outcome.RUNNING:
             return mask
         now = control_input(self.sim, self.slots)
-        answers = [
-            self.controller.feasibility(now, a) if ok else (False, np.inf)
-            for a, ok in enumerate(mask)
-        ]
+        if self.full_solve_mask:
+            answers = [
+                self.controller.feasibility(now, a) if ok else (False, np.inf)
+                for a, ok in enumerate(mask)
+            ]
+        else:
+            answers = self.controller.feasible_actions(now, mask)
         feasible = np.array([ok for ok, _ in answers])
         if not feasible.any():
             self.stats.infeasible_all += 1
