@@ -11,12 +11,19 @@ tangent plane of the shortest stop, braking rule "tangent"; docs/design.md, "MPC
 the egos of the braking rules before it, retired, run at 71f6c18); and
 `mpc-safe-mask`, `mpc-safe` with `infeasible_mask` (its what-if solves of every allowed action
 at each decision count in steps/s, not in the solve times, which are the driving solves).
-`--egos` picks a subset (the SM ego always runs: the ratio needs it).
+`--egos` picks a subset (the SM ego always runs: the ratio needs it), `--policies` the
+policies. `mpc-mask` is `mpc` with `infeasible_mask`; `--full-solve-mask` decides the masks as
+before feasibility certificates (one full solve per allowed action,
+`IntersectionEnv.full_solve_mask`), and the mask egos' "certified" column says which share of
+the allowed actions a certificate decided without a solve (control/feasibility.py). Run it
+from this checkout against another one with PYTHONPATH=<that checkout> (columns the other
+lacks read nan); steps/s per episode: median and the 10 % quantile (slow episodes).
 """
 
 import argparse
 import statistics
 import time
+from collections import Counter
 from dataclasses import replace
 
 import numpy as np
@@ -24,7 +31,8 @@ import numpy as np
 from rlmpc_sumo.env import EnvConfig, IntersectionEnv
 from rlmpc_sumo.train.trainer import chosen_env
 
-EGOS = ("sm", "mpc", "mpc-safe", "mpc-safe-mask")
+EGOS = ("sm", "mpc", "mpc-mask", "mpc-safe", "mpc-safe-mask")
+POLICIES = ("random", "take_way")
 
 
 def env_config(ego: str, scenario: str) -> EnvConfig:
@@ -33,11 +41,12 @@ def env_config(ego: str, scenario: str) -> EnvConfig:
     if ego.startswith("mpc-safe"):
         cfg = replace(chosen_env(), scenario=scenario, controller="mpc")
         return replace(cfg, infeasible_mask=ego == "mpc-safe-mask")
-    return EnvConfig(scenario=scenario, controller=ego)
+    return EnvConfig(scenario=scenario, controller=ego[:3], infeasible_mask=ego == "mpc-mask")
 
 
-def run(ego: str, scenario: str, episodes: int, policy: str) -> dict:
+def run(ego: str, scenario: str, episodes: int, policy: str, full_solve_mask=False) -> dict:
     env = IntersectionEnv(env_config(ego, scenario))
+    env.full_solve_mask = full_solve_mask
     rng = np.random.default_rng(0)
     rates, solves, counts = [], [], []
     try:
@@ -55,7 +64,13 @@ def run(ego: str, scenario: str, episodes: int, policy: str) -> dict:
             counts.extend(env.stats.solves)
     finally:
         env.close()
-    out = {"steps_per_s": statistics.median(rates)}
+    how = sum((getattr(c, "mask_counts", Counter()) for c in env._controllers.values()), Counter())
+    out = {
+        "steps_per_s": statistics.median(rates),
+        "steps_per_s_p10": float(np.quantile(rates, 0.1)),
+    }
+    if sum(how.values()):  # the mask's answers: certified, repeated, decided, solved
+        out["certified_share"] = how["certified"] / sum(how.values())
     if solves:
         ms = np.asarray(solves) * 1e3
         out.update(solve_median_ms=float(np.median(ms)), solve_p99_ms=float(np.percentile(ms, 99)))
@@ -68,28 +83,35 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=40)
     ap.add_argument("--scenario", default="double")
     ap.add_argument("--egos", default=",".join(EGOS), help=f"comma-separated subset of {EGOS}")
+    ap.add_argument("--policies", default=",".join(POLICIES), help=f"subset of {POLICIES}")
+    ap.add_argument(
+        "--full-solve-mask", action="store_true", help="the masks as before certificates"
+    )
     args = ap.parse_args()
+    policies = [p for p in POLICIES if p in args.policies.split(",")]
     egos = ["sm"] + [e for e in EGOS[1:] if e in args.egos.split(",")]
     unknown = set(args.egos.split(",")) - set(EGOS)
     if unknown:
         ap.error(f"unknown ego(s) {sorted(unknown)}; choose from {EGOS}")
-    print(f"scenario {args.scenario}, {args.episodes} episodes per row, 1 process")
+    mask = "full solves" if args.full_solve_mask else "certificates"
+    print(f"scenario {args.scenario}, {args.episodes} episodes per row, 1 process, masks by {mask}")
     print(
-        f"{'controller':>13} {'policy':>9} {'ctrl steps/s':>13} {'solve med ms':>13} "
-        f"{'solve p99 ms':>13} {'re-solved':>10}"
+        f"{'controller':>13} {'policy':>9} {'ctrl steps/s':>13} {'p10 steps/s':>12} "
+        f"{'solve med ms':>13} {'solve p99 ms':>13} {'re-solved':>10} {'certified':>10}"
     )
     results = {}
-    for policy in ("random", "take_way"):
+    nan = float("nan")
+    for policy in policies:
         for controller in egos:
-            r = run(controller, args.scenario, args.episodes, policy)
+            r = run(controller, args.scenario, args.episodes, policy, args.full_solve_mask)
             results[(controller, policy)] = r
             print(
                 f"{controller:>13} {policy:>9} {r['steps_per_s']:13,.0f} "
-                f"{r.get('solve_median_ms', float('nan')):13.3f} "
-                f"{r.get('solve_p99_ms', float('nan')):13.2f} "
-                f"{r.get('resolved_share', float('nan')):10.1%}"
+                f"{r['steps_per_s_p10']:12,.0f} {r.get('solve_median_ms', nan):13.3f} "
+                f"{r.get('solve_p99_ms', nan):13.2f} {r.get('resolved_share', nan):10.1%} "
+                f"{r.get('certified_share', nan):10.1%}"
             )
-    for policy in ("random", "take_way"):
+    for policy in policies:
         for mpc in egos[1:]:
             ratio = results[("sm", policy)]["steps_per_s"] / results[(mpc, policy)]["steps_per_s"]
             print(f"SM/{mpc} steps/s ratio ({policy}): {ratio:.1f}x")
