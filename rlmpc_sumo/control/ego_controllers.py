@@ -102,9 +102,21 @@ class MPCEgo:
         self.builder = ConstraintBuilder(constraint_cfg, mpc_cfg.horizon, mpc_cfg.dt_s)
         self._probe: MPCController | None = None  # what-if solves (`feasible`), built on use
         self.mask_counts: Counter = Counter()  # `feasible_actions`: answers by how they came
+        self._memo_key, self._memo = None, {}  # `bounds` of the last inputs, by action
 
     def reset(self) -> None:
         self.mpc.reset()
+
+    def bounds(self, inp: ControlInput, action: int) -> tuple[np.ndarray, np.ndarray]:
+        """The action's position bounds (`ConstraintBuilder.bounds`), kept for the inputs they
+        were built from: the mask builds them at the state where the decision's first control
+        step then drives (the same inputs, so the same arrays; no one writes into them)."""
+        key = (inp.ego.position_m, tuple(inp.cars))
+        if key != self._memo_key:
+            self._memo_key, self._memo = key, {}
+        if action not in self._memo:
+            self._memo[action] = self.builder.bounds(action, inp.ego.position_m, inp.cars)
+        return self._memo[action]
 
     def feasibility(self, inp: ControlInput, action: int) -> tuple[bool, float]:
         """Whether the action's problem from the ego's current state meets its bounds (p_crash
@@ -114,7 +126,7 @@ class MPCEgo:
         exactly as without the question."""
         probe = self._probe_controller()
         probe.reset()
-        lower, upper = self.builder.bounds(action, inp.ego.position_m, inp.cars)
+        lower, upper = self.bounds(inp, action)
         res = probe.solve(inp.ego.as_array(), lower, upper)
         return res.p_crash == 0.0, res.violation_m
 
@@ -138,11 +150,7 @@ class MPCEgo:
         cert = Certifier(self.mpc, x0)
         cert.add(self.mpc.last_plan_jerks(shift=1))  # the plan the ego drives, one step on
         cert.add_extremes()
-        bounds = {
-            a: self.builder.bounds(a, inp.ego.position_m, inp.cars)
-            for a, ok in enumerate(allowed)
-            if ok
-        }
+        bounds = {a: self.bounds(inp, a) for a, ok in enumerate(allowed) if ok}
         answers = [(False, np.inf)] * len(allowed)
         for a, (lower, upper) in bounds.items():
             if cert.certifies(lower, upper):
@@ -177,7 +185,7 @@ class MPCEgo:
         return self._probe
 
     def control(self, inp: ControlInput, action: int) -> ControlOutput:
-        lower, upper = self.builder.bounds(action, inp.ego.position_m, inp.cars)
+        lower, upper = self.bounds(inp, action)
         res = self.mpc.solve(inp.ego.as_array(), lower, upper)
         return ControlOutput(
             res.jerk_mps3,

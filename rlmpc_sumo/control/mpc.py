@@ -83,7 +83,7 @@ from typing import ClassVar
 import numpy as np
 
 from rlmpc_sumo.control.braking import shortest_stop
-from rlmpc_sumo.control.plan_check import bound_violations, rollout_check
+from rlmpc_sumo.control.plan_check import all_finite, any_nan, bound_violations, rollout_check
 from rlmpc_sumo.control.qp_osqp import OsqpBackend
 from rlmpc_sumo.errors import ConfigError, ControllerError
 from rlmpc_sumo.vehicle.kinematics import triple_integrator
@@ -367,7 +367,7 @@ class MPCController:
         with ``shift`` steps dropped from the front and zeros appended."""
         if self._plan_jerks is None or self._steps_since_plan:
             return None
-        return np.r_[self._plan_jerks[shift:], np.zeros(shift)]
+        return np.concatenate((self._plan_jerks[shift:], np.zeros(shift)))
 
     def _solve_rule(self, x0, lower, upper) -> tuple[_Outcome, np.ndarray, int]:
         """The p_crash rule's outcome, the upper bounds it met and the solves it took (with
@@ -493,7 +493,7 @@ class MPCController:
         if p_crash and self._decide_only:  # `is_feasible`: decided, no plan to execute
             least.violations = viol
             return _Outcome(least, True, "feasibility", feas.status, iters)
-        widen = np.r_[0.0, viol + (cfg.relax_margin_m if p_crash else 0.0)]
+        widen = np.concatenate(((0.0,), viol + (cfg.relax_margin_m if p_crash else 0.0)))
         lo, up = lower - widen, upper + widen
         hard = self._backend.solve("hard", x0, lo, up, (least.jerks, np.zeros(self.n)))
         iters += hard.iterations
@@ -520,7 +520,7 @@ class MPCController:
         """Where step 2 starts: the soft plan, or when step 1 was skipped the previous step's
         plan shifted by one step (a start changes the iterations, not the answer)."""
         if plan is None and self._plan_jerks is not None and self._steps_since_plan == 0:
-            plan = self._accept(x0, np.r_[self._plan_jerks[1:], 0.0], lower, upper)
+            plan = self._accept(x0, np.concatenate((self._plan_jerks[1:], (0.0,))), lower, upper)
         return None if plan is None else (plan.jerks, plan.violations + 1.0)
 
     def _checked(self, x0, lower, upper):
@@ -528,20 +528,20 @@ class MPCController:
         x0 = np.asarray(x0, dtype=float)
         lower = np.asarray(lower, dtype=float)
         upper = np.asarray(upper, dtype=float)
-        if x0.shape != (3,) or not np.all(np.isfinite(x0)):
+        if x0.shape != (3,) or not all_finite(x0):
             raise ControllerError(f"x0 must be a finite array of shape (3,), got {x0!r}")
         if lower.shape != (n + 1,) or upper.shape != (n + 1,):
             raise ControllerError(
                 f"bounds must have shape ({n + 1},), got {lower.shape} and {upper.shape}"
             )
-        if np.isnan(lower).any() or np.isnan(upper).any():
+        if any_nan(lower, upper):
             raise ControllerError("position bounds contain NaN")
         return x0, lower, upper
 
     def _accept(self, x0, jerks, lower, upper, tol=None, bounds=False) -> _Plan | None:
         """The rollout of ``jerks``, or None if there are none or it breaks a hard limit (or,
         with ``bounds``, a position bound) by more than ``tol`` (default ``accept_tol``)."""
-        if jerks is None or not np.all(np.isfinite(jerks)):
+        if jerks is None or not all_finite(jerks):
             return None
         tol = self.cfg.accept_tol if tol is None else tol
         u, X, worst, viol = rollout_check(

@@ -42,3 +42,25 @@ def bound_violations(X, w_v, w_a, lower, upper):
         top = X[k + 1, 0] + (w_v * X[k + 1, 1] + w_a * X[k + 1, 2] if k == n - 1 else 0.0)
         out[k] = max(lower[k + 1] - X[k + 1, 0], top - upper[k + 1], 0.0)
     return out
+
+
+@njit(cache=True, error_model="numpy")
+def all_finite(x):
+    """Whether every entry of the 1-D array ``x`` is finite (np.isfinite(x).all(), without its
+    temporaries: the controller asks it of every candidate plan)."""
+    for k in range(x.shape[0]):
+        if not np.isfinite(x[k]):
+            return False
+    return True
+
+
+@njit(cache=True, error_model="numpy")
+def any_nan(lower, upper):
+    """Whether a bound of ``lower`` or ``upper`` (1-D) is NaN."""
+    for k in range(lower.shape[0]):
+        if np.isnan(lower[k]):
+            return True
+    for k in range(upper.shape[0]):
+        if np.isnan(upper[k]):
+            return True
+    return False
