@@ -17,7 +17,8 @@ before feasibility certificates (one full solve per allowed action,
 `IntersectionEnv.full_solve_mask`), and the mask egos' "certified" column says which share of
 the allowed actions a certificate decided without a solve (control/feasibility.py). Run it
 from this checkout against another one with PYTHONPATH=<that checkout> (columns the other
-lacks read nan); steps/s per episode: median and the 10 % quantile (slow episodes).
+lacks read nan); steps/s per episode: median and the 10 % quantile (slow episodes), per wall
+second or with `--cpu-time` per CPU second of the process (on a shared machine).
 """
 
 import argparse
@@ -44,7 +45,14 @@ def env_config(ego: str, scenario: str) -> EnvConfig:
     return EnvConfig(scenario=scenario, controller=ego[:3], infeasible_mask=ego == "mpc-mask")
 
 
-def run(ego: str, scenario: str, episodes: int, policy: str, full_solve_mask=False) -> dict:
+def run(
+    ego: str,
+    scenario: str,
+    episodes: int,
+    policy: str,
+    full_solve_mask=False,
+    clock=time.perf_counter,
+) -> dict:
     env = IntersectionEnv(env_config(ego, scenario))
     env.full_solve_mask = full_solve_mask
     rng = np.random.default_rng(0)
@@ -52,14 +60,14 @@ def run(ego: str, scenario: str, episodes: int, policy: str, full_solve_mask=Fal
     try:
         for ep in range(episodes):
             _, info = env.reset(seed=ep)
-            t0 = time.perf_counter()
+            t0 = clock()
             while True:
                 mask = info["action_mask"]
                 action = int(rng.choice(np.flatnonzero(mask))) if policy == "random" else 0
                 _, _, term, trunc, info = env.step(action)
                 if term or trunc:
                     break
-            rates.append(env.sim.step_count / (time.perf_counter() - t0))
+            rates.append(env.sim.step_count / (clock() - t0))
             solves.extend(env.stats.solve_times_s)
             counts.extend(env.stats.solves)
     finally:
@@ -94,7 +102,11 @@ def main() -> None:
     if unknown:
         ap.error(f"unknown ego(s) {sorted(unknown)}; choose from {EGOS}")
     mask = "full solves" if args.full_solve_mask else "certificates"
-    print(f"scenario {args.scenario}, {args.episodes} episodes per row, 1 process, masks by {mask}")
+    per = "CPU" if args.cpu_time else "wall"
+    print(
+        f"scenario {args.scenario}, {args.episodes} episodes per row, 1 process, masks by {mask}, "
+        f"steps per {per} second"
+    )
     print(
         f"{'controller':>13} {'policy':>9} {'ctrl steps/s':>13} {'p10 steps/s':>12} "
         f"{'solve med ms':>13} {'solve p99 ms':>13} {'re-solved':>10} {'certified':>10}"
@@ -103,7 +115,8 @@ def main() -> None:
     nan = float("nan")
     for policy in policies:
         for controller in egos:
-            r = run(controller, args.scenario, args.episodes, policy, args.full_solve_mask)
+            clock = time.process_time if args.cpu_time else time.perf_counter
+            r = run(controller, args.scenario, args.episodes, policy, args.full_solve_mask, clock)
             results[(controller, policy)] = r
             print(
                 f"{controller:>13} {policy:>9} {r['steps_per_s']:13,.0f} "
