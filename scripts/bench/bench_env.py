@@ -95,6 +95,11 @@ def main() -> None:
     ap.add_argument(
         "--full-solve-mask", action="store_true", help="the masks as before certificates"
     )
+    ap.add_argument(
+        "--cpu-time",
+        action="store_true",
+        help="steps per CPU second of this process (SUMO runs in it): less moved by other load",
+    )
     args = ap.parse_args()
     policies = [p for p in POLICIES if p in args.policies.split(",")]
     egos = ["sm"] + [e for e in EGOS[1:] if e in args.egos.split(",")]
