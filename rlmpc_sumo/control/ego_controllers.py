@@ -130,18 +130,21 @@ class MPCEgo:
         res = probe.solve(inp.ego.as_array(), lower, upper)
         return res.p_crash == 0.0, res.violation_m
 
-    def feasible_actions(self, inp: ControlInput, allowed) -> list[tuple[bool, float]]:
+    def feasible_actions(
+        self, inp: ControlInput, allowed, violations: bool = True
+    ) -> list[tuple[bool, float]]:
         """`feasibility` of each allowed action ((False, inf) where not allowed): the same
         mask at less cost. An action is feasible without a solve where a plan certifies it
         (feasibility.py: the driving plan one step on, the hardest braking and acceleration,
         the plans solved so far at this decision); actions with the same bounds share one
-        solve (a reset probe's solve depends on nothing else); and once an action is known
-        feasible the others' violations are never read (the mask falls back on them only when
-        none is), so their solves stop where p_crash = 1 is decided
-        (`MPCController.is_feasible`). Until then each solve is `feasibility`'s, violation
-        included. A certified action's violation reads 0.0 (a solved feasible one's is at most
-        ``feasibility_tol_m`` per step), a decided one's nan (not computed). `mask_counts`
-        counts the answers by how they came."""
+        solve (a reset probe's solve depends on nothing else). The violations are read only
+        when no action is feasible (and only with ``violations``, the fallback's need), so once
+        one is known feasible (or without ``violations``) the others' solves stop where
+        p_crash = 1 is decided (`MPCController.is_feasible`), or are not run where the hardest
+        braking or acceleration already misses a bound (`Certifier.refutes`). Until then each
+        solve is `feasibility`'s, violation included. A certified action's violation reads 0.0
+        (a solved feasible one's is at most ``feasibility_tol_m`` per step), a decided or
+        refuted one's nan (not computed). `mask_counts` counts the answers by how they came."""
         if not certificates_apply(self.mpc.cfg):
             return [
                 self.feasibility(inp, a) if ok else (False, np.inf) for a, ok in enumerate(allowed)
@@ -163,9 +166,13 @@ class MPCEgo:
             elif key in solved:
                 answers[a], how = solved[key], "repeated"
             else:
-                answers[a], how = self._probe_answer(x0, lower, upper, any(ok for ok, _ in answers))
+                unread = not violations or any(ok for ok, _ in answers)  # p_crash alone counts
+                if unread and cert.refutes(lower, upper):
+                    answers[a], how = (False, np.nan), "refuted"
+                else:
+                    answers[a], how = self._probe_answer(x0, lower, upper, unread)
+                    cert.add(self._probe.last_plan_jerks())
                 solved[key] = answers[a]
-                cert.add(self._probe.last_plan_jerks())
             self.mask_counts[how] += 1
         return answers
 

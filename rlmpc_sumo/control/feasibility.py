@@ -37,6 +37,11 @@ point; a problem that holds a plan 1 cm inside its bounds is far from the bounda
 numerics could decide otherwise, and 1 cm is the terminal braking rule's own charge
 (``braking_tol_m``), so a plan the MPC itself drives with also certifies."""
 
+REFUTATION_MARGIN_M = 0.01
+"""[m] `Certifier.refutes` needs the extreme rollouts beyond a bound by this much: far above the
+solve's ``feasibility_tol_m`` and any rounding of the greedy rollouts against the true extremes
+(the braking rollout stops within 1 cm of the continuous shortest stop, tested)."""
+
 CUSHION = 1e-9
 """[m/s^2] the braking and acceleration rollouts aim this far inside the acceleration limits and
 the viability line, so that their rounding never breaks a hard limit (the check is exact)."""
@@ -131,11 +136,36 @@ class Certifier:
             self.plans.append(X)
 
     def add_extremes(self) -> None:
-        """The hardest-braking and the hardest-acceleration rollouts."""
+        """The hardest-braking and the hardest-acceleration rollouts (kept for `refutes`)."""
         c, cfg = self._ctrl, self._ctrl.cfg
         A, B, x0, n = c._A, c._B, self._x0, c.n
+        kept = len(self.plans)
         self.add(braking_jerks(A, B, x0, n, cfg.j_max_mps3, cfg.a_min_mps2, c._c_stop))
         self.add(accel_jerks(A, B, x0, n, cfg.j_max_mps3, cfg.a_max_mps2, cfg.v_max_mps))
+        self._extremes = self.plans[kept:] if len(self.plans) == kept + 2 else None
+
+    def refutes(self, lower: np.ndarray, upper: np.ndarray) -> bool:
+        """Whether no plan can meet the bounds: at some step k < N the hardest braking is still
+        beyond an upper bound, or the hardest acceleration (where it is the fastest plan) still
+        short of a lower bound, by more than `REFUTATION_MARGIN_M` (every plan is between the
+        two, so the least violation
+        at k exceeds ``feasibility_tol_m`` and the solve says p_crash = 1). The bound at N is
+        left to the solve (its tangent relaxation is not a plain position bound)."""
+        if getattr(self, "_extremes", None) is None:
+            return False
+        (slow, fast), m = self._extremes, REFUTATION_MARGIN_M
+        inner = slice(1, len(lower) - 1)
+        if np.any(slow[inner, 0] > upper[inner] + m):
+            return True
+        return self._fastest and bool(np.any(fast[inner, 0] < lower[inner] - m))
+
+    @property
+    def _fastest(self) -> bool:
+        """Whether the hardest-acceleration rollout is the fastest plan: it never ramped down
+        for v_max (that ramp starts early, on the safe side: a plan may pass it by cm)."""
+        cfg, (_, fast) = self._ctrl.cfg, self._extremes
+        a = np.maximum(fast[1:, 2], 0.0)
+        return bool(np.all(fast[1:, 1] + a * a / (2.0 * cfg.j_max_mps3) < cfg.v_max_mps - 0.1))
 
     def certifies(self, lower: np.ndarray, upper: np.ndarray) -> bool:
         """Whether a kept plan meets the action's bounds (the module docstring's certificate)."""

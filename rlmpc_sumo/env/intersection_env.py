@@ -377,13 +377,19 @@ class IntersectionEnv(gym.Env):
                 for a, ok in enumerate(mask)
             ]
         else:
-            answers = self.controller.feasible_actions(now, mask)
+            answers = self.controller.feasible_actions(now, mask, self._violations_read())
         feasible = np.array([ok for ok, _ in answers])
         if not feasible.any():
             self.stats.infeasible_all += 1
             return self.fallback_mask(mask, np.array([violation for _, violation in answers]))
         self.stats.infeasible_masked += int((feasible != mask).any())
         return feasible
+
+    def _violations_read(self) -> bool:
+        """Whether the fallback reads the actions' violations: "least_violation", or a
+        subclass's own `fallback_mask` ("all" here reads none: the mask needs p_crash only)."""
+        own = type(self).fallback_mask is IntersectionEnv.fallback_mask
+        return self.cfg.infeasible_fallback != "all" or not own
 
     def fallback_mask(self, mask: np.ndarray, violations_m: np.ndarray) -> np.ndarray:
         """The mask when no allowed action is feasible, from each action's total bound

@@ -15,7 +15,8 @@ at each decision count in steps/s, not in the solve times, which are the driving
 policies. `mpc-mask` is `mpc` with `infeasible_mask`; `--full-solve-mask` decides the masks as
 before feasibility certificates (one full solve per allowed action,
 `IntersectionEnv.full_solve_mask`), and the mask egos' "certified" column says which share of
-the allowed actions a certificate decided without a solve (control/feasibility.py). Run it
+the allowed actions a certificate decided without a solve (control/feasibility.py), "no solve"
+the share answered without any (certified, refuted, or the same bounds as one solved). Run it
 from this checkout against another one with PYTHONPATH=<that checkout> (columns the other
 lacks read nan); steps/s per episode: median and the 10 % quantile (slow episodes), per wall
 second or with `--cpu-time` per CPU second of the process (on a shared machine).
@@ -77,8 +78,11 @@ def run(
         "steps_per_s": statistics.median(rates),
         "steps_per_s_p10": float(np.quantile(rates, 0.1)),
     }
-    if sum(how.values()):  # the mask's answers: certified, repeated, decided, solved
+    if sum(how.values()):  # the mask's answers: certified, repeated, refuted, decided, solved
         out["certified_share"] = how["certified"] / sum(how.values())
+        out["no_solve_share"] = (how["certified"] + how["repeated"] + how["refuted"]) / sum(
+            how.values()
+        )
     if solves:
         ms = np.asarray(solves) * 1e3
         out.update(solve_median_ms=float(np.median(ms)), solve_p99_ms=float(np.percentile(ms, 99)))
@@ -114,7 +118,8 @@ def main() -> None:
     )
     print(
         f"{'controller':>13} {'policy':>9} {'ctrl steps/s':>13} {'p10 steps/s':>12} "
-        f"{'solve med ms':>13} {'solve p99 ms':>13} {'re-solved':>10} {'certified':>10}"
+        f"{'solve med ms':>13} {'solve p99 ms':>13} {'re-solved':>10} {'certified':>10} "
+        f"{'no solve':>9}"
     )
     results = {}
     nan = float("nan")
@@ -127,7 +132,7 @@ def main() -> None:
                 f"{controller:>13} {policy:>9} {r['steps_per_s']:13,.0f} "
                 f"{r['steps_per_s_p10']:12,.0f} {r.get('solve_median_ms', nan):13.3f} "
                 f"{r.get('solve_p99_ms', nan):13.2f} {r.get('resolved_share', nan):10.1%} "
-                f"{r.get('certified_share', nan):10.1%}"
+                f"{r.get('certified_share', nan):10.1%} {r.get('no_solve_share', nan):9.1%}"
             )
     for policy in policies:
         for mpc in egos[1:]:

@@ -42,12 +42,13 @@ def side_by_side(monkeypatch):
     new = MPCEgo.feasible_actions
     seen = Counter()
 
-    def both(self, inp, allowed):
-        answers = new(self, inp, allowed)
+    def both(self, inp, allowed, violations=True):
+        answers = new(self, inp, allowed, violations)
         old = [self.feasibility(inp, a) if ok else (False, np.inf) for a, ok in enumerate(allowed)]
         assert [ok for ok, _ in answers] == [ok for ok, _ in old]
         seen["decisions"] += 1
-        if not any(ok for ok, _ in old):
+        seen["violations_read"] += int(violations)
+        if violations and not any(ok for ok, _ in old):
             assert [v for _, v in answers] == [v for _, v in old]
             seen["none_feasible"] += 1
         return answers
@@ -81,6 +82,9 @@ def test_every_decision_masks_as_the_full_solves(name, side_by_side):
     assert side_by_side["decisions"] >= 100
     assert counts["certified"] > counts["solved"] + counts["decided"]  # most without a solve
     assert counts["decided"] > 0  # decide-only solves ran, and agreed
+    assert counts["refuted"] > 0  # refutations without a solve ran, and agreed
+    # the paper env's fallback ("all") reads no violation: none is asked for there
+    assert (side_by_side["violations_read"] == 0) == (name == "paper")
 
 
 def test_a_decision_where_no_action_is_feasible_keeps_its_violations(side_by_side):

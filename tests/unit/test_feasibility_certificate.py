@@ -127,3 +127,46 @@ def test_the_stop_point_rule_certifies_on_p_plus_v_over_c():
     for line, certifies in ((stop + 0.011, True), (stop + 0.009, False)):
         upper = np.r_[np.inf, np.full(ctrl.n, line)]
         assert cert.certifies(lower, upper) == certifies
+
+
+def test_a_refutation_means_the_solve_says_infeasible():
+    """Bounds put at a step k < N just beyond or short of the hardest braking (an upper bound)
+    or the hardest acceleration (a lower bound), from the sweep's states: where the extremes
+    refute, the cold solve says p_crash = 1; where the bound is the margin on the reachable
+    side, nothing is refuted and the solve finds a plan. (A lower bound short of the
+    acceleration ramped down for v_max is left to the solve: that ramp is not the fastest.)"""
+    refuted, kept = {"upper": 0, "lower": 0}, 0
+    for x0, _, _, v_ref, _ in list(sweep())[::12]:
+        ctrl = MPCController(CFG, float(v_ref))
+        cert = Certifier(ctrl, x0)
+        cert.add_extremes()
+        slow, fast = (rollout(ctrl, x0, jerks)[0] for jerks in _extreme_jerks(ctrl, x0))
+        for k in (10, 40, 80):
+            for side, shift in (
+                ("upper", -0.011),
+                ("upper", 0.011),
+                ("lower", 0.011),
+                ("lower", -0.011),
+            ):
+                lower = np.full(ctrl.n + 1, -np.inf)
+                upper = np.full(ctrl.n + 1, np.inf)
+                if side == "upper":
+                    upper[k] = slow[k, 0] + shift  # below the braking position: unreachable
+                else:
+                    lower[k] = fast[k, 0] + shift  # beyond the fastest position: unreachable
+                beyond = (side == "upper") == (shift < 0)
+                ctrl.reset()
+                infeasible = ctrl.solve(x0, lower, upper).p_crash == 1.0
+                if cert.refutes(lower, upper):
+                    refuted[side] += 1
+                    assert beyond and infeasible
+                elif not beyond:
+                    kept += 1
+                    assert not infeasible
+    assert min(refuted.values()) >= 10 and kept >= 20
+
+
+def _extreme_jerks(ctrl, x0):
+    c = ctrl.cfg
+    yield braking_jerks(ctrl._A, ctrl._B, x0, ctrl.n, J, A_MIN, ctrl._c_stop)
+    yield accel_jerks(ctrl._A, ctrl._B, x0, ctrl.n, J, c.a_max_mps2, c.v_max_mps)
