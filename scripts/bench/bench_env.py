@@ -5,13 +5,14 @@
 Two action policies: uniformly random over the allowed actions (many infeasible MPC problems)
 and always take way. Reports the median over episodes of control steps per wall second, and
 the MPC's solve-time median/p99 and the share of its control steps solved more than once.
-Four egos: SM; the MPC with the paper's give way (`mpc`); the MPC of `train` / `reproduce`
+The egos: SM; the MPC with the paper's give way (`mpc`); the MPC of `train` / `reproduce`
 (`mpc-safe`: the safe give way, whose braking terminal condition puts the bound at N on a
 tangent plane of the shortest stop, braking rule "tangent"; docs/design.md, "MPC give way";
 the egos of the braking rules before it, retired, run at 71f6c18); and
 `mpc-safe-mask`, `mpc-safe` with `infeasible_mask` (its what-if solves of every allowed action
-at each decision count in steps/s, not in the solve times, which are the driving solves).
-`--egos` picks a subset (the SM ego always runs: the ratio needs it), `--policies` the
+at each decision count in steps/s, not in the solve times, which are the driving solves;
+the fallback "all" reads no violation) and `mpc-safe-layer` (the mask with the least-violation
+fallback: the default evaluation layer). `--egos` picks a subset (the SM ego always runs: the ratio needs it), `--policies` the
 policies. `mpc-mask` is `mpc` with `infeasible_mask`; `--full-solve-mask` decides the masks as
 before feasibility certificates (one full solve per allowed action,
 `IntersectionEnv.full_solve_mask`), and the mask egos' "certified" column says which share of
@@ -33,13 +34,17 @@ import numpy as np
 from rlmpc_sumo.env import EnvConfig, IntersectionEnv
 from rlmpc_sumo.train.trainer import chosen_env
 
-EGOS = ("sm", "mpc", "mpc-mask", "mpc-safe", "mpc-safe-mask")
+EGOS = ("sm", "mpc", "mpc-mask", "mpc-safe", "mpc-safe-mask", "mpc-safe-layer")
 POLICIES = ("random", "take_way")
 
 
 def env_config(ego: str, scenario: str) -> EnvConfig:
     """sm, mpc: the paper's env; mpc-safe: the MPC with the train/reproduce defaults;
-    mpc-safe-mask: the same with `infeasible_mask`."""
+    mpc-safe-mask: the same with `infeasible_mask`; mpc-safe-layer: with the default
+    evaluation layer (the mask and the least-violation fallback, `SafetyConfig`)."""
+    if ego == "mpc-safe-layer":  # the default evaluation layer: the mask, least violation
+        cfg = replace(chosen_env(), scenario=scenario, controller="mpc")
+        return replace(cfg, infeasible_mask=True, infeasible_fallback="least_violation")
     if ego.startswith("mpc-safe"):
         cfg = replace(chosen_env(), scenario=scenario, controller="mpc")
         return replace(cfg, infeasible_mask=ego == "mpc-safe-mask")
