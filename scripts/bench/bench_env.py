@@ -3,25 +3,24 @@
     python scripts/bench/bench_env.py [--episodes 40] [--scenario double]
 
 Two action policies: uniformly random over the allowed actions (many infeasible MPC problems)
-and always take way. Reports the median over episodes of control steps per wall second, and
-the MPC's solve-time median/p99 and the share of its control steps solved more than once.
-The egos: SM; the MPC with the paper's give way (`mpc`); the MPC of `train` / `reproduce`
-(`mpc-safe`: the safe give way, whose braking terminal condition puts the bound at N on a
-tangent plane of the shortest stop, braking rule "tangent"; docs/design.md, "MPC give way";
-the egos of the braking rules before it, retired, run at 71f6c18); and
-`mpc-safe-mask`, `mpc-safe` with `infeasible_mask` (its what-if solves of every allowed action
-at each decision count in steps/s, not in the solve times, which are the driving solves;
-the fallback "all" reads no violation) and `mpc-safe-layer` (the mask with the least-violation
-fallback: the default evaluation layer). `--egos` picks a subset (the SM ego always runs: the ratio needs it), `--policies` the
-policies. `mpc-mask` is `mpc` with `infeasible_mask`; `--full-solve-mask` decides the masks as
-before feasibility certificates (one full solve per allowed action,
-`IntersectionEnv.full_solve_mask`), and the mask egos' "certified" column says which share of
-the allowed actions a certificate decided without a solve (control/feasibility.py), "no solve"
-the share answered without any (certified, refuted, or the same bounds as one solved). Run it
-from this checkout against another one with PYTHONPATH=<that checkout> (columns the other
-lacks read nan); steps/s per episode: median and the 10 % quantile (slow episodes), per wall
-second or with `--cpu-time` per CPU second of the process (on a shared machine).
-"""
+and always take way. Reports the median over episodes of control steps per wall second, and the
+MPC's solve-time median/p99 and the share of its control steps solved more than once. The egos:
+SM; the MPC with the paper's give way (`mpc`); the MPC of `train` / `reproduce` (`mpc-safe`: the
+safe give way, whose braking terminal condition puts the bound at N on a tangent plane of the
+shortest stop, braking rule "tangent"; docs/design.md, "MPC give way"; the egos of the braking
+rules before it, retired, run at 71f6c18); and `mpc-safe-mask`, `mpc-safe` with
+`infeasible_mask` (its what-if solves of every allowed action at each decision count in steps/s,
+not in the solve times, which are the driving solves; the fallback "all" reads no violation) and
+`mpc-safe-layer` (the mask with the least-violation fallback: the default evaluation layer).
+`--egos` picks a subset (the SM ego always runs: the ratio needs it), `--policies` the policies.
+`mpc-mask` is `mpc` with `infeasible_mask`; `--full-solve-mask` decides the masks as before
+feasibility certificates (one full solve per allowed action, `IntersectionEnv.full_solve_mask`),
+and the mask egos' "certified" column says which share of the allowed actions a certificate
+decided without a solve (control/feasibility.py), "no solve" the share answered without any
+(certified, refuted, or the same bounds as one solved). Run it from this checkout against
+another one with PYTHONPATH=<that checkout> (columns the other lacks read nan); steps/s per
+episode: median and the 10 % quantile (slow episodes), per wall second or with `--cpu-time` per
+CPU second of the process (on a shared machine)."""
 
 import argparse
 import statistics
