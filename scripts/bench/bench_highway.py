@@ -6,7 +6,8 @@ in one run, alternating, so both see the same machine load.
 Rows: highway-env's ``intersection-v0`` (its default config, random actions; skipped with a
 note when highway-env is not installed: ``pip install -e '.[bench]'``), and this env as
 `train` builds it (the default preset, MPC ego) without and with the infeasible mask (the
-default evaluation layer), random actions among the allowed ones. Each round runs every row for
+default evaluation layer: the mask with the least-violation fallback), random actions among the
+allowed ones. Each round runs every row for
 ``--episodes`` episodes; reported: the median over all episodes of simulated time / wall time
 (highway-env: 1 / policy_frequency s per step; here: the control steps times dt), the wall
 time per simulated second (median and p99) and each row's median over highway-env's.
@@ -69,7 +70,7 @@ def measure(episodes: int, rounds: int, scenario: str) -> dict[str, list[float]]
     envs = {
         "highway-env": highway_env(),
         "mpc": IntersectionEnv(env_config("mpc-safe", scenario)),
-        "mpc-mask": IntersectionEnv(env_config("mpc-safe-mask", scenario)),
+        "mpc-mask": IntersectionEnv(env_config("mpc-safe-layer", scenario)),
     }
     rates = {row: [] for row, env in envs.items() if env is not None}
     rng = np.random.default_rng(0)
