@@ -256,10 +256,16 @@ class StackedLSTM(nn.Module):
             self.register_parameter(name, nn.Parameter(stacked))
 
     def forward(
-        self, x: torch.Tensor, state: LSTMState, resets: torch.Tensor | None
+        self,
+        x: torch.Tensor,
+        state: LSTMState,
+        resets: torch.Tensor | None,
+        saved: dict | None = None,
     ) -> tuple[torch.Tensor, LSTMState]:
         """``x`` ``(K, B, T, in)``, state ``(K, B, H)`` each, resets ``(B, T)`` or None ->
-        the outputs ``(K, B, T, H)`` and the state after step T-1."""
+        the outputs ``(K, B, T, H)`` and the state after step T-1. With ``saved`` (a dict)
+        each step's state entering it, gates and tanh(c) are kept there for a hand-written
+        backward (ensemble_grad.py); the values computed are the same."""
         k, b, t, n_in = x.shape
         bias = (self.bias_ih_l0 + self.bias_hh_l0).unsqueeze(1)
         x_gates = torch.baddbmm(bias, x.reshape(k, b * t, n_in), self.weight_ih_l0.transpose(1, 2))
@@ -268,17 +274,27 @@ class StackedLSTM(nn.Module):
         keep = None if resets is None else (~resets.to(torch.bool)).to(x.dtype).t()[..., None]
         # zeroing only at the steps where some sequence resets (elsewhere keep is all ones)
         cut = [False] * t if resets is None else resets.to(torch.bool).any(dim=0).tolist()
+        keys = ("h_prev", "c_prev", "sig", "g", "tanh_c")
+        steps = None if saved is None else {key: [] for key in keys}
         h, c = state
         outs = []
         for step in range(t):
             if cut[step]:
                 h, c = h * keep[step], c * keep[step]
             gates = torch.baddbmm(x_gates[:, :, step], h, w_hh)
-            i, f, _, o = torch.sigmoid(gates).chunk(4, dim=-1)  # one call for three gates
+            sig = torch.sigmoid(gates)  # one call for three gates
+            i, f, _, o = sig.chunk(4, dim=-1)
             g = torch.tanh(gates.chunk(4, dim=-1)[2])
+            h_prev, c_prev = h, c
             c = f * c + i * g
-            h = o * torch.tanh(c)
+            tanh_c = torch.tanh(c)
+            h = o * tanh_c
             outs.append(h)
+            if steps is not None:
+                for key, value in zip(keys, (h_prev, c_prev, sig, g, tanh_c), strict=True):
+                    steps[key].append(value)
+        if saved is not None:
+            saved.update(steps, keep=keep, cut=cut)
         return torch.stack(outs, dim=2), (h, c)
 
 
@@ -314,6 +330,7 @@ class QEnsemble(nn.Module):
         self.lstm = StackedLSTM([m.lstm for m in members])
         self.head = StackedLinear([m.head for m in members])
         self.value = StackedLinear([m.value for m in members]) if cfg.dueling else None
+        self.hand_backward = True  # False: autograd's backward (the tests' reference)
         self.register_load_state_dict_pre_hook(_stack_member_keys)
 
     def member_q(
@@ -322,22 +339,61 @@ class QEnsemble(nn.Module):
         state: LSTMState | None = None,
         resets: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, LSTMState]:
-        """Every member's Q: ``(B, T, ensemble_size, n_actions)`` and the stacked state."""
+        """Every member's Q: ``(B, T, ensemble_size, n_actions)`` and the stacked state.
+
+        With gradients on (the learner's pass), the gradients come from a hand-written
+        backward (`ensemble_grad.EnsemblePass`): the same Q, at a fraction of autograd's
+        time over the step-by-step cell; its final state then carries no gradient."""
         if obs.dim() != 4:
             raise ValueError(f"obs must be (B, T, n_slots, n_features), got {tuple(obs.shape)}")
         c, k = self.cfg, self.cfg.ensemble_size
-        b, t = obs.shape[:2]
-        h1 = self._layer(self.slot_1.shared, obs.reshape(-1, c.n_features))  # (K, B*T*S, H1)
-        h2 = self._layer(self.slot_2, h1)  # (K, B*T*S, H2)
-        h3 = self._layer(self.merge, h2.reshape(k, b * t, c.n_slots * c.hidden_2))  # (K,B*T,H3)
+        b = obs.shape[0]
         if state is None:
             z = obs.new_zeros(k, b, c.lstm_size)
             state = (z, z.clone())
-        h4, state = self.lstm(h3.view(k, b, t, -1), state, resets)  # (K, B, T, lstm)
-        q = self.head(h4.reshape(k, b * t, -1))
+        if self._hand_backward(state):
+            from rlmpc_sumo.agent.ensemble_grad import EnsemblePass
+
+            q, h, c_state = EnsemblePass.apply(self, obs, state, resets, *self.parameters())
+            state = (h, c_state)
+        else:
+            q, state = self.member_q_stacked(obs, state, resets)
+        return q.permute(1, 2, 0, 3), state
+
+    def _hand_backward(self, state: LSTMState) -> bool:
+        """Whether this pass takes the hand-written backward: gradients on, the paper's tanh
+        (its derivative is written out), no gradient wanted into the entering state."""
+        return (
+            self.hand_backward
+            and torch.is_grad_enabled()
+            and self.cfg.activation == "tanh"
+            and not (state[0].requires_grad or state[1].requires_grad)
+            and self.head.weight.requires_grad
+        )
+
+    def member_q_stacked(
+        self,
+        obs: torch.Tensor,
+        state: LSTMState,
+        resets: torch.Tensor | None,
+        saved: dict | None = None,
+    ) -> tuple[torch.Tensor, LSTMState]:
+        """`member_q`'s values with the member axis first, ``(K, B, T, n_actions)``; with
+        ``saved`` (a dict) the layers' outputs are kept there for the backward."""
+        c, k = self.cfg, self.cfg.ensemble_size
+        b, t = obs.shape[:2]
+        x0 = obs.reshape(-1, c.n_features)
+        h1 = self._layer(self.slot_1.shared, x0)  # (K, B*T*S, H1)
+        h2 = self._layer(self.slot_2, h1)  # (K, B*T*S, H2)
+        h3 = self._layer(self.merge, h2.reshape(k, b * t, c.n_slots * c.hidden_2))  # (K,B*T,H3)
+        h4, state = self.lstm(h3.view(k, b, t, -1), state, resets, saved)  # (K, B, T, lstm)
+        h4 = h4.reshape(k, b * t, -1)
+        q = self.head(h4)
         if self.value is not None:
-            q = self.value(h4.reshape(k, b * t, -1)) + q - q.mean(dim=-1, keepdim=True)
-        return q.view(k, b, t, -1).permute(1, 2, 0, 3), state
+            q = self.value(h4) + q - q.mean(dim=-1, keepdim=True)
+        if saved is not None:
+            saved.update(x0=x0, h1=h1, h2=h2, h3=h3, h4=h4)
+        return q.view(k, b, t, -1), state
 
     def _layer(self, layer, x: torch.Tensor) -> torch.Tensor:
         """act(layer(x)); tanh as 2 sigmoid(2 z) - 1: the same function to float rounding
