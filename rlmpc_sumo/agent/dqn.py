@@ -41,6 +41,7 @@ import torch.nn.functional as F
 from rlmpc_sumo.agent.buffer import SequenceBatch
 from rlmpc_sumo.agent.network import (
     LSTMState,
+    QEnsemble,
     QNetConfig,
     build_q_network,
     masked_q,
@@ -524,10 +525,7 @@ class DQNAgent:
         obs, resets = batch.obs, batch.resets
         with torch.no_grad():
             q_tgt, _ = self.target.member_q(obs, resets=resets)  # (B, W+1, K, A)
-            state = None
-            if bi > 0:
-                _, state = self.online.member_q(obs[:, :bi], resets=resets[:, :bi])
-        q_on, _ = self.online.member_q(obs[:, bi:], state, resets=resets[:, bi:])  # (B,L+n,K,A)
+        q_on = self._online_q(obs, resets, bi)  # (B, L+n, K, A)
         actions = batch.actions[:, bi : bi + length, None, None].expand(-1, -1, q_on.shape[2], 1)
         q_sa = q_on[:, :length].gather(-1, actions).squeeze(-1)  # (B, L, K)
         with torch.no_grad():
@@ -546,6 +544,17 @@ class DQNAgent:
                 n,
             )
         return q_sa, targets, batch.valid[:, bi : bi + length]
+
+    def _online_q(self, obs: torch.Tensor, resets: torch.Tensor, bi: int) -> torch.Tensor:
+        """The online Q after the ``bi`` burn-in steps, with grad, from the state the burn-in
+        leaves (run under ``no_grad``); an ensemble does both in one pass (`learner_q`)."""
+        if isinstance(self.online, QEnsemble):
+            return self.online.learner_q(obs, resets, bi)
+        state = None
+        if bi > 0:
+            with torch.no_grad():
+                _, state = self.online.member_q(obs[:, :bi], resets=resets[:, :bi])
+        return self.online.member_q(obs[:, bi:], state, resets=resets[:, bi:])[0]
 
     def update(self, batch: SequenceBatch) -> dict[str, Any]:
         """One Double-DQN step on a batch of windows; returns ``loss`` and ``q_mean`` (means

@@ -18,13 +18,14 @@ import torch
 
 
 class EnsemblePass(torch.autograd.Function):
-    """``apply(net, obs, state, resets, *net.parameters())`` -> ``q`` ``(K, B, T, A)`` and the
-    final ``h``, ``c`` (no gradient through them)."""
+    """``apply(net, obs, state, resets, burn_in, *net.parameters())`` -> ``q`` ``(K, B,
+    T - burn_in, A)`` and the final ``h``, ``c`` (no gradient through them nor through the
+    burn-in steps)."""
 
     @staticmethod
-    def forward(ctx, net, obs, state, resets, *params):
+    def forward(ctx, net, obs, state, resets, burn_in, *params):
         saved: dict = {}
-        q, (h, c) = net.member_q_stacked(obs, state, resets, saved)
+        q, (h, c) = net.member_q_stacked(obs, state, resets, saved, burn_in)
         ctx.net, ctx.saved = net, saved
         ctx.save_for_backward(*params)  # the version check: no weight changed before backward
         ctx.mark_non_differentiable(h, c)
@@ -35,25 +36,30 @@ class EnsemblePass(torch.autograd.Function):
         ctx.saved_tensors  # noqa: B018 (raises if a weight changed in place since forward)
         grads = ensemble_grads(ctx.net, ctx.saved, dq)
         ctx.saved = None
-        return (None, None, None, None, *grads)
+        return (None, None, None, None, None, *grads)
 
 
 def ensemble_grads(net, saved: dict, dq: torch.Tensor) -> list[torch.Tensor]:
     """The gradients of every parameter of ``net`` (in `parameters()` order) from the
-    gradient ``dq`` ``(K, B, T, A)`` of the stacked Q of one `member_q_stacked` pass."""
-    k, b, t, n_actions = dq.shape
-    dq = dq.reshape(k, b * t, n_actions)
-    h4 = saved["h4"]
-    head_grads, dh4 = _head_grads(net, dq, h4)
-    d_h3, lstm_grads = _lstm_grads(net.lstm, saved, dh4.view(k, b, t, -1), saved["h3"])
-    d_pre3 = _tanh_grad(d_h3, saved["h3"])
-    h2 = saved["h2"]
-    merge_grads = _linear_grads(d_pre3, h2.view(k, b * t, -1))
+    gradient ``dq`` ``(K, T', B, A)`` of the stacked Q of one `member_q_stacked` pass over
+    T = T' + burn_in steps (rows in step-major order: those after the burn-in are the last
+    T' B of each layer's)."""
+    k, t, b, n_actions = dq.shape
+    n_rows = t * b  # the rows of the steps after the burn-in, per layer and slot
+    dq = dq.reshape(k, n_rows, n_actions)
+    head_grads, dh4 = _head_grads(net, dq, saved["h4"])
+    h3 = saved["h3"][:, -n_rows:]  # (K, T'*B, H3)
+    d_h3, lstm_grads = _lstm_grads(net.lstm, saved, dh4.view(k, t, b, -1), h3)
+    d_pre3 = _tanh_grad(d_h3, h3)
+    n_rows *= net.cfg.n_slots
+    h2 = saved["h2"][:, -n_rows:]  # (K, T'*B*S, H2)
+    merge_grads = _linear_grads(d_pre3, h2.reshape(k, t * b, -1))
     d_h2 = torch.bmm(d_pre3, net.merge.weight).view(h2.shape)
     d_pre2 = _tanh_grad(d_h2, h2)
-    slot_2_grads = _linear_grads(d_pre2, saved["h1"])
-    d_pre1 = _tanh_grad(torch.bmm(d_pre2, net.slot_2.weight), saved["h1"])
-    x0 = saved["x0"]
+    h1 = saved["h1"][:, -n_rows:].contiguous()  # (slot_1's rows come member-interleaved)
+    slot_2_grads = _linear_grads(d_pre2, h1)
+    d_pre1 = _tanh_grad(torch.bmm(d_pre2, net.slot_2.weight), h1)
+    x0 = saved["x0"][-n_rows:]  # (T'*B*S, F)
     slot_1_grads = _linear_grads(d_pre1, x0.expand(k, *x0.shape))
     return [*slot_1_grads, *slot_2_grads, *merge_grads, *lstm_grads, *head_grads]
 
@@ -80,40 +86,45 @@ def _head_grads(net, dq: torch.Tensor, h4: torch.Tensor):
 
 
 def _lstm_grads(lstm, saved: dict, dh4: torch.Tensor, x: torch.Tensor):
-    """Backward through time of `StackedLSTM`: the gradient of its input ``x`` ``(K, B*T,
-    in)`` and of its weights and biases, from the gradient of its outputs ``(K, B, T, H)``.
+    """Backward through time of `StackedLSTM`: the gradient of its input ``x`` ``(K, T*B,
+    in)`` and of its weights and biases, from the gradient of its outputs ``(K, T, B, H)``.
 
     The factors that do not depend on the recurrence (the gates' derivatives) are computed
     for all steps at once; the loop keeps what does: dh, dc and dh_prev = dgates W_hh."""
-    k, b, t, n_h = dh4.shape
-    sig = torch.stack(saved["sig"], dim=2).view(k, b, t, 4, n_h)
-    g, tanh_c = torch.stack(saved["g"], dim=2), torch.stack(saved["tanh_c"], dim=2)
+    k, t, b, n_h = dh4.shape
+    bi = saved["burn_in"]  # steps that get no gradient (their state enters detached)
+
+    def steps(key: str) -> torch.Tensor:
+        return torch.stack(saved[key][bi:], dim=1)
+
+    sig = steps("sig").view(k, t, b, 4, n_h)
+    g, tanh_c = steps("g"), steps("tanh_c")
     d_sig = sig * (1.0 - sig)  # sigmoid' of the gates (the cell slot unused)
     i, f, o = sig[:, :, :, 0], sig[:, :, :, 1], sig[:, :, :, 3]
     to_dc = o * (1.0 - tanh_c * tanh_c)  # dc += dh o tanh'(c)
     to_do = tanh_c * d_sig[:, :, :, 3]  # d o_pre = dh tanh(c) sigmoid'
-    to_difg = torch.empty(k, b, t, 3, n_h, dtype=dh4.dtype)  # d [i, f, g]_pre = dc [...]
+    to_difg = torch.empty(k, t, b, 3, n_h, dtype=dh4.dtype)  # d [i, f, g]_pre = dc [...]
     torch.mul(g, d_sig[:, :, :, 0], out=to_difg[:, :, :, 0])
-    torch.mul(torch.stack(saved["c_prev"], dim=2), d_sig[:, :, :, 1], out=to_difg[:, :, :, 1])
+    torch.mul(steps("c_prev"), d_sig[:, :, :, 1], out=to_difg[:, :, :, 1])
     torch.mul(i, 1.0 - g * g, out=to_difg[:, :, :, 2])
-    d_gates = torch.empty(k, b, t, 4, n_h, dtype=dh4.dtype)
+    d_gates = torch.empty(k, t, b, 4, n_h, dtype=dh4.dtype)
     w_hh, keep, cut = lstm.weight_hh_l0, saved["keep"], saved["cut"]
     dh_next = dc_next = None
     for step in reversed(range(t)):
-        dh = dh4[:, :, step] if dh_next is None else dh4[:, :, step] + dh_next
-        to_dc_t = to_dc[:, :, step]
+        dh = dh4[:, step] if dh_next is None else dh4[:, step] + dh_next
+        to_dc_t = to_dc[:, step]
         dc = dh * to_dc_t if dc_next is None else torch.addcmul(dc_next, dh, to_dc_t)
-        torch.mul(dc.unsqueeze(2), to_difg[:, :, step], out=d_gates[:, :, step, :3])
-        torch.mul(dh, to_do[:, :, step], out=d_gates[:, :, step, 3])
+        torch.mul(dc.unsqueeze(2), to_difg[:, step], out=d_gates[:, step, :, :3])
+        torch.mul(dh, to_do[:, step], out=d_gates[:, step, :, 3])
         if step == 0:
             break
-        dh_next = torch.bmm(d_gates[:, :, step].view(k, b, 4 * n_h), w_hh)
-        dc_next = dc * f[:, :, step]
-        if cut[step]:  # the state entering this step was zeroed where a sequence reset
-            dh_next.mul_(keep[step])
-            dc_next.mul_(keep[step])
-    d_gates = d_gates.view(k, b * t, 4 * n_h)
-    h_prev = torch.stack(saved["h_prev"], dim=2).view(k, b * t, n_h)
+        dh_next = torch.bmm(d_gates[:, step].view(k, b, 4 * n_h), w_hh)
+        dc_next = dc * f[:, step]
+        if cut[bi + step]:  # the state entering this step was zeroed where a sequence reset
+            dh_next.mul_(keep[bi + step])
+            dc_next.mul_(keep[bi + step])
+    d_gates = d_gates.view(k, t * b, 4 * n_h)
+    h_prev = steps("h_prev").view(k, t * b, n_h)
     d_gates_t = d_gates.transpose(1, 2)
     d_bias = d_gates.sum(dim=1)  # bias_ih + bias_hh enter as one sum
     grads = (torch.bmm(d_gates_t, x), torch.bmm(d_gates_t, h_prev), d_bias, d_bias.clone())

@@ -262,14 +262,15 @@ class StackedLSTM(nn.Module):
         resets: torch.Tensor | None,
         saved: dict | None = None,
     ) -> tuple[torch.Tensor, LSTMState]:
-        """``x`` ``(K, B, T, in)``, state ``(K, B, H)`` each, resets ``(B, T)`` or None ->
-        the outputs ``(K, B, T, H)`` and the state after step T-1. With ``saved`` (a dict)
+        """``x`` ``(K, T, B, in)`` (step-major: a step's rows are contiguous), state ``(K, B,
+        H)`` each, resets ``(B, T)`` or None -> the outputs ``(K, T, B, H)`` and the state
+        after step T-1. With ``saved`` (a dict)
         each step's state entering it, gates and tanh(c) are kept there for a hand-written
         backward (ensemble_grad.py); the values computed are the same."""
-        k, b, t, n_in = x.shape
+        k, t, b, n_in = x.shape
         bias = (self.bias_ih_l0 + self.bias_hh_l0).unsqueeze(1)
-        x_gates = torch.baddbmm(bias, x.reshape(k, b * t, n_in), self.weight_ih_l0.transpose(1, 2))
-        x_gates = x_gates.view(k, b, t, -1)
+        x_gates = torch.baddbmm(bias, x.reshape(k, t * b, n_in), self.weight_ih_l0.transpose(1, 2))
+        x_gates = x_gates.view(k, t, b, -1)
         w_hh = self.weight_hh_l0.transpose(1, 2)
         keep = None if resets is None else (~resets.to(torch.bool)).to(x.dtype).t()[..., None]
         # zeroing only at the steps where some sequence resets (elsewhere keep is all ones)
@@ -281,7 +282,7 @@ class StackedLSTM(nn.Module):
         for step in range(t):
             if cut[step]:
                 h, c = h * keep[step], c * keep[step]
-            gates = torch.baddbmm(x_gates[:, :, step], h, w_hh)
+            gates = torch.baddbmm(x_gates[:, step], h, w_hh)
             sig = torch.sigmoid(gates)  # one call for three gates
             i, f, _, o = sig.chunk(4, dim=-1)
             g = torch.tanh(gates.chunk(4, dim=-1)[2])
@@ -295,7 +296,7 @@ class StackedLSTM(nn.Module):
                     steps[key].append(value)
         if saved is not None:
             saved.update(steps, keep=keep, cut=cut)
-        return torch.stack(outs, dim=2), (h, c)
+        return torch.stack(outs, dim=1), (h, c)
 
 
 class QEnsemble(nn.Module):
@@ -352,13 +353,33 @@ class QEnsemble(nn.Module):
             z = obs.new_zeros(k, b, c.lstm_size)
             state = (z, z.clone())
         if self._hand_backward(state):
-            from rlmpc_sumo.agent.ensemble_grad import EnsemblePass
-
-            q, h, c_state = EnsemblePass.apply(self, obs, state, resets, *self.parameters())
-            state = (h, c_state)
+            q, state = self._ensemble_pass(obs, state, resets, 0)
         else:
             q, state = self.member_q_stacked(obs, state, resets)
-        return q.permute(1, 2, 0, 3), state
+        return q.permute(2, 1, 0, 3), state
+
+    def learner_q(self, obs: torch.Tensor, resets: torch.Tensor, burn_in: int) -> torch.Tensor:
+        """The learner's online Q ``(B, T - burn_in, K, n_actions)`` of windows whose first
+        ``burn_in`` steps only warm up the LSTM state (no Q, no gradient through them): one
+        pass over the whole window, the values of a no-grad `member_q` over the burn-in
+        followed by `member_q` from its state (dqn.py `DQNAgent.compute_td`)."""
+        k, b = self.cfg.ensemble_size, obs.shape[0]
+        z = obs.new_zeros(k, b, self.cfg.lstm_size)
+        state = (z, z.clone())
+        if not self._hand_backward(state):
+            if burn_in > 0:
+                with torch.no_grad():
+                    _, state = self.member_q(obs[:, :burn_in], resets=resets[:, :burn_in])
+            return self.member_q(obs[:, burn_in:], state, resets[:, burn_in:])[0]
+        q, _ = self._ensemble_pass(obs, state, resets, burn_in)
+        return q.permute(2, 1, 0, 3)
+
+    def _ensemble_pass(self, obs, state, resets, burn_in: int):
+        from rlmpc_sumo.agent.ensemble_grad import EnsemblePass
+
+        params = self.parameters()
+        q, h, c = EnsemblePass.apply(self, obs, state, resets, burn_in, *params)
+        return q, (h, c)
 
     def _hand_backward(self, state: LSTMState) -> bool:
         """Whether this pass takes the hand-written backward: gradients on, the paper's tanh
@@ -377,23 +398,27 @@ class QEnsemble(nn.Module):
         state: LSTMState,
         resets: torch.Tensor | None,
         saved: dict | None = None,
+        burn_in: int = 0,
     ) -> tuple[torch.Tensor, LSTMState]:
-        """`member_q`'s values with the member axis first, ``(K, B, T, n_actions)``; with
-        ``saved`` (a dict) the layers' outputs are kept there for the backward."""
+        """`member_q`'s values, step-major, ``(K, T - burn_in, B, n_actions)`` (no Q for the
+        first ``burn_in`` steps); with ``saved`` (a dict) the layers' outputs are kept there
+        for the backward. Every layer's rows are in (step, sequence, slot) order, so that a
+        step's rows (the LSTM's) and the rows after the burn-in (the backward's) are
+        contiguous blocks; a row's values do not depend on its place."""
         c, k = self.cfg, self.cfg.ensemble_size
         b, t = obs.shape[:2]
-        x0 = obs.reshape(-1, c.n_features)
-        h1 = self._layer(self.slot_1.shared, x0)  # (K, B*T*S, H1)
-        h2 = self._layer(self.slot_2, h1)  # (K, B*T*S, H2)
-        h3 = self._layer(self.merge, h2.reshape(k, b * t, c.n_slots * c.hidden_2))  # (K,B*T,H3)
-        h4, state = self.lstm(h3.view(k, b, t, -1), state, resets, saved)  # (K, B, T, lstm)
-        h4 = h4.reshape(k, b * t, -1)
+        x0 = obs.transpose(0, 1).reshape(-1, c.n_features)  # (T*B*S, F)
+        h1 = self._layer(self.slot_1.shared, x0)  # (K, T*B*S, H1)
+        h2 = self._layer(self.slot_2, h1)  # (K, T*B*S, H2)
+        h3 = self._layer(self.merge, h2.reshape(k, t * b, c.n_slots * c.hidden_2))  # (K,T*B,H3)
+        h4, state = self.lstm(h3.view(k, t, b, -1), state, resets, saved)  # (K, T, B, lstm)
+        h4 = h4[:, burn_in:].reshape(k, (t - burn_in) * b, -1)
         q = self.head(h4)
         if self.value is not None:
             q = self.value(h4) + q - q.mean(dim=-1, keepdim=True)
         if saved is not None:
-            saved.update(x0=x0, h1=h1, h2=h2, h3=h3, h4=h4)
-        return q.view(k, b, t, -1), state
+            saved.update(x0=x0, h1=h1, h2=h2, h3=h3, h4=h4, burn_in=burn_in)
+        return q.view(k, t - burn_in, b, -1), state
 
     def _layer(self, layer, x: torch.Tensor) -> torch.Tensor:
         """act(layer(x)); tanh as 2 sigmoid(2 z) - 1: the same function to float rounding

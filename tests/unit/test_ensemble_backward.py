@@ -51,6 +51,30 @@ def test_hand_backward_keeps_q_bitwise_and_gradients_to_rounding(dueling, seed):
         assert (g - g_ref[name]).abs().max() <= GRAD_RTOL * scale, name
 
 
+@pytest.mark.parametrize("burn_in", [0, 3])
+def test_the_learner_pass_is_the_burn_in_then_the_online_pass(burn_in):
+    """`QEnsemble.learner_q` (one pass over the window) against the no-grad burn-in pass
+    followed by the online pass from its state, under autograd: Q bitwise, gradients to
+    float rounding; no gradient reaches the burn-in steps' inputs."""
+    net = QEnsemble(CFG, torch.Generator().manual_seed(7))
+    gen = torch.Generator().manual_seed(8)
+    b, t = 32, 10
+    obs = torch.rand(b, t, 4, 12, generator=gen) * 2 - 1
+    resets = torch.rand(b, t, generator=gen) < 0.15
+    resets[0, burn_in] = resets[1, 1] = True  # at the first learning step, in the burn-in
+    weights = torch.rand(b, t - burn_in, 3, 6, generator=gen)
+    q = net.learner_q(obs, resets, burn_in)
+    (q * weights).sum().backward()
+    grads = {n: p.grad for n, p in net.named_parameters()}
+    net.hand_backward = False
+    net.zero_grad(set_to_none=True)
+    q_ref = net.learner_q(obs, resets, burn_in)  # the two passes, autograd's backward
+    (q_ref * weights).sum().backward()
+    assert q.shape == (b, t - burn_in, 3, 6) and torch.equal(q.detach(), q_ref.detach())
+    for name, p in net.named_parameters():
+        assert (grads[name] - p.grad).abs().max() <= GRAD_RTOL * p.grad.abs().max(), name
+
+
 def test_the_hand_backward_is_taken_only_where_it_applies():
     net = QEnsemble(CFG, torch.Generator().manual_seed(2))
     obs = torch.rand(2, 3, 4, 12)
