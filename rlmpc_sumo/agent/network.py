@@ -449,6 +449,8 @@ class QEnsemble(nn.Module):
         norms = torch.stack([torch.linalg.vector_norm(g.reshape(k, -1), dim=1) for g in grads])
         total = torch.linalg.vector_norm(norms, dim=0)  # (K,)
         coef = (max_norm / (total + 1e-6)).clamp(max=1.0)
+        if bool((coef == 1.0).all()):  # no member over the norm: x 1 changes nothing
+            return
         for g in grads:
             g.mul_(coef.view(k, *[1] * (g.dim() - 1)))
 

@@ -18,6 +18,55 @@ CFG = QNetConfig(n_features=12, ensemble_size=3)
 GRAD_RTOL = 2e-6  # of each gradient's largest entry; measured: below 6e-7
 
 
+def _reference_member_q(net: QEnsemble, obs, state, resets):
+    """`QEnsemble.member_q`'s forward as it was before the hand-written backward (at
+    532e5eb: rows in (sequence, step) order, the cell step by step), for the bitwise check."""
+    c, k = net.cfg, net.cfg.ensemble_size
+    b, t = obs.shape[:2]
+    h1 = net._layer(net.slot_1.shared, obs.reshape(-1, c.n_features))
+    h2 = net._layer(net.slot_2, h1)
+    h3 = net._layer(net.merge, h2.reshape(k, b * t, c.n_slots * c.hidden_2))
+    lstm = net.lstm
+    bias = (lstm.bias_ih_l0 + lstm.bias_hh_l0).unsqueeze(1)
+    x_gates = torch.baddbmm(bias, h3, lstm.weight_ih_l0.transpose(1, 2)).view(k, b, t, -1)
+    keep = (~resets).to(obs.dtype).t()[..., None]
+    cut = resets.any(dim=0).tolist()
+    h, cell = state
+    outs = []
+    for step in range(t):
+        if cut[step]:
+            h, cell = h * keep[step], cell * keep[step]
+        gates = torch.baddbmm(x_gates[:, :, step], h, lstm.weight_hh_l0.transpose(1, 2))
+        i, f, _, o = torch.sigmoid(gates).chunk(4, dim=-1)
+        g = torch.tanh(gates.chunk(4, dim=-1)[2])
+        cell = f * cell + i * g
+        h = o * torch.tanh(cell)
+        outs.append(h)
+    h4 = torch.stack(outs, dim=2).reshape(k, b * t, -1)
+    q = net.head(h4)
+    if net.value is not None:
+        q = net.value(h4) + q - q.mean(dim=-1, keepdim=True)
+    return q.view(k, b, t, -1).permute(1, 2, 0, 3), (h, cell)
+
+
+@pytest.mark.parametrize("dueling", [False, True])
+@pytest.mark.parametrize("shape", [(32, 10), (1, 1), (5, 7)])
+def test_q_and_states_are_bitwise_the_earlier_forward(dueling, shape):
+    """With and without gradients (learner, target pass, acting): the same bits as before."""
+    net = QEnsemble(replace(CFG, dueling=dueling), torch.Generator().manual_seed(11))
+    gen = torch.Generator().manual_seed(12)
+    b, t = shape
+    obs = torch.rand(b, t, 4, 12, generator=gen) * 2 - 1
+    resets = torch.rand(b, t, generator=gen) < 0.2
+    state = tuple(torch.rand(3, b, 64, generator=gen) - 0.5 for _ in range(2))
+    with torch.no_grad():
+        q_ref, (h_ref, c_ref) = _reference_member_q(net, obs, state, resets)
+        got = [net.member_q(obs, state, resets)]
+    got.append(net.member_q(obs, state, resets))  # the hand-written backward's pass
+    for q, (h, c) in got:
+        assert torch.equal(q.detach(), q_ref) and torch.equal(h, h_ref) and torch.equal(c, c_ref)
+
+
 def _pass(net: QEnsemble, hand: bool, obs, state, resets, weights):
     """Q, final state and every parameter's gradient of sum(weights * Q)."""
     net.hand_backward = hand
