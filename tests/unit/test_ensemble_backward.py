@@ -109,8 +109,9 @@ def test_the_learner_pass_is_the_burn_in_then_the_online_pass(burn_in):
     gen = torch.Generator().manual_seed(8)
     b, t = 32, 10
     obs = torch.rand(b, t, 4, 12, generator=gen) * 2 - 1
-    resets = torch.rand(b, t, generator=gen) < 0.15
+    resets = torch.zeros(b, t, dtype=torch.bool)  # a few steps: the others keep the state
     resets[0, burn_in] = resets[1, 1] = True  # at the first learning step, in the burn-in
+    resets[2, burn_in + 2] = resets[3, burn_in + 2] = resets[4, t - 1] = True  # after it
     weights = torch.rand(b, t - burn_in, 3, 6, generator=gen)
     q = net.learner_q(obs, resets, burn_in)
     (q * weights).sum().backward()
