@@ -6,6 +6,7 @@ real training run with evaluations at the protocol's ratio, extrapolated to the 
     python scripts/bench/bench_train.py --episodes 300 --workers 1 2 3 --policy-lag 0 1
     python scripts/bench/bench_train.py --episodes 400 --worker-niceness 0 19
     python scripts/bench/bench_train.py --updates 400 --episodes 0   # the learner only
+    python scripts/bench/bench_train.py --updates 300 --episodes 0 --repeat 3   # 3 x 300 each
     python scripts/bench/bench_train.py --config results/configs/protocol_v3_lag1.toml
 
 `--config` takes a reproduce TOML's ``[train]`` table (env, learner, network, policy lag) over
@@ -16,7 +17,8 @@ Learner: the default preset's learner (`train_config()`: 3-step targets, batch 3
 3 + 4 + 2 steps) on a replay of random episodes with the default observation; updates of one
 network and of the ensemble alternate, so both see the same machine load; each time is a
 replay draw plus one update, as in the trainer. Medians and p99 of the wall time and of the
-thread's CPU time (what the update costs without the other processes on the machine).
+thread's CPU time (what the update costs without the other processes on the machine);
+``--repeat`` runs the learner part again with new agents, printing each and the pooled times.
 
 Run: the default preset on the single crossing (`--controller`), learning from 2,000 stored
 transitions on, evaluations every episodes/2 with 0.6 x that many greedy episodes (the
@@ -113,13 +115,26 @@ def bench_acting(calls: int, base: TrainConfig) -> dict[int, list[float]]:
     return times
 
 
-def report_learner(updates: int, threads: int, base: TrainConfig) -> None:
+def report_learner(updates: int, threads: int, base: TrainConfig, repeat: int = 1) -> None:
     acting = bench_acting(20 * updates, base)
     print(f"acting, {20 * updates} decisions each, torch threads {threads}:")
     for k, t in acting.items():
         print(f"  {k} network(s): wall {_ms(t)}")
-    times = bench_learner(updates, threads, base)
-    print(f"learner, {updates} updates each, torch threads {threads}:")
+    pooled = {k: {"wall": [], "cpu": []} for k in (1, 3)}
+    for r in range(repeat):
+        times = bench_learner(updates, threads, base)
+        label = f" (repeat {r + 1} of {repeat})" if repeat > 1 else ""
+        print(f"learner, {updates} updates each, torch threads {threads}{label}:")
+        _print_learner(times)
+        for k, t in times.items():
+            for kind in t:
+                pooled[k][kind] += t[kind]
+    if repeat > 1:
+        print(f"learner, all {repeat} repeats pooled ({repeat * updates} updates each):")
+        _print_learner(pooled)
+
+
+def _print_learner(times: dict[int, dict[str, list[float]]]) -> None:
     for k, t in times.items():
         print(f"  {k} network(s): wall {_ms(t['wall'])}; CPU {_ms(t['cpu'])}")
     for kind in ("wall", "cpu"):
@@ -194,6 +209,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--updates", type=int, default=300, help="learner updates per network size")
     ap.add_argument("--threads", type=int, default=1, help="torch threads of the learner bench")
+    ap.add_argument("--repeat", type=int, default=1, help="learner measurements (new agents)")
     ap.add_argument("--episodes", type=int, default=200, help="training run (0: none)")
     ap.add_argument("--controller", default="mpc", choices=["mpc", "sm"])
     ap.add_argument("--scenario", default="single")
@@ -208,7 +224,7 @@ def main() -> None:
     base = base_config(args.config)
     if args.updates > 0:
         torch.set_num_threads(args.threads)
-        report_learner(args.updates, args.threads, base)
+        report_learner(args.updates, args.threads, base, max(args.repeat, 1))
     if args.episodes > 0:
         default_lag = getattr(base, "policy_lag", 0)
         runs = itertools.product(args.workers, args.policy_lag, args.worker_niceness)
