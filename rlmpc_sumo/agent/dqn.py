@@ -443,11 +443,17 @@ class DQNAgent:
         """Adam over the online network, made on first use: an agent that only acts (a rollout
         worker) never pays its first construction (torch imports its compiler then, ~2.5 s)."""
         if self._optimizer is None:
-            # foreach: one multi-tensor step for all parameters, bitwise the per-parameter loop's
-            # result at 0.66x its time (fused=True is faster still but rounds apart, 1 ulp)
             params = self.online.parameters()
-            self._optimizer = torch.optim.Adam(params, lr=self.cfg.lr, foreach=True)
+            self._optimizer = torch.optim.Adam(params, lr=self.cfg.lr, **self._adam_kernel())
         return self._optimizer
+
+    def _adam_kernel(self) -> dict[str, bool]:
+        """One network: foreach, one multi-tensor step for all parameters, bitwise the
+        per-parameter loop's result at 0.66x its time. The ensemble: fused, at 0.4x
+        foreach's time (-0.4 ms an update); it rounds apart from foreach (1 ulp), as the
+        ensemble's hand-written backward already does from autograd (ensemble_grad.py)."""
+        fused = isinstance(self.online, QEnsemble)
+        return {"fused": fused, "foreach": not fused}
 
     # ----------------------------------------------------------------- acting
     def reset_episode(self) -> None:
@@ -625,8 +631,8 @@ class DQNAgent:
         self.online.load_state_dict(state["online"])
         self.target.load_state_dict(state["target"])
         self.optimizer.load_state_dict(optimizer)
-        for group in self.optimizer.param_groups:  # a checkpoint saved before foreach: same step
-            group["foreach"] = True
+        for group in self.optimizer.param_groups:  # a checkpoint saved with another kernel
+            group.update(self._adam_kernel())
         self.set_lr(self.cfg.lr)  # the current config's lr wins (the trainer then follows lr_at)
         self.n_updates = int(state["n_updates"])
         self._update_credit = float(state["update_credit"])

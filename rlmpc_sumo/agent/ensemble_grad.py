@@ -42,26 +42,44 @@ class EnsemblePass(torch.autograd.Function):
 def ensemble_grads(net, saved: dict, dq: torch.Tensor) -> list[torch.Tensor]:
     """The gradients of every parameter of ``net`` (in `parameters()` order) from the
     gradient ``dq`` ``(K, T', B, A)`` of the stacked Q of one `member_q_stacked` pass over
-    T = T' + burn_in steps (rows in step-major order: those after the burn-in are the last
-    T' B of each layer's)."""
+    T = T' + burn_in steps. The layers below the LSTM go back chunk by chunk, as the
+    forward ran them (`network.step_chunks`), their weight gradients summed over the chunks."""
     k, t, b, n_actions = dq.shape
-    n_rows = t * b  # the rows of the steps after the burn-in, per layer and slot
-    dq = dq.reshape(k, n_rows, n_actions)
-    head_grads, dh4 = _head_grads(net, dq, saved["h4"])
-    h3 = saved["h3"][:, -n_rows:]  # (K, T'*B, H3)
-    d_h3, lstm_grads = _lstm_grads(net.lstm, saved, dh4.view(k, t, b, -1), h3)
-    d_pre3 = _tanh_grad(d_h3, h3)
-    n_rows *= net.cfg.n_slots
-    h2 = saved["h2"][:, -n_rows:]  # (K, T'*B*S, H2)
-    merge_grads = _linear_grads(d_pre3, h2.reshape(k, t * b, -1))
-    d_h2 = torch.bmm(d_pre3, net.merge.weight).view(h2.shape)
-    d_pre2 = _tanh_grad(d_h2, h2)
-    h1 = saved["h1"][:, -n_rows:].contiguous()  # (slot_1's rows come member-interleaved)
-    slot_2_grads = _linear_grads(d_pre2, h1)
-    d_pre1 = _tanh_grad(torch.bmm(d_pre2, net.slot_2.weight), h1)
-    x0 = saved["x0"][-n_rows:]  # (T'*B*S, F)
-    slot_1_grads = _linear_grads(d_pre1, x0.expand(k, *x0.shape))
-    return [*slot_1_grads, *slot_2_grads, *merge_grads, *lstm_grads, *head_grads]
+    bi = saved["burn_in"]
+    head_grads, dh4 = _head_grads(net, dq.reshape(k, t * b, n_actions), saved["h4"])
+    d_gates, (d_w_hh, d_bias) = _lstm_grads(net.lstm, saved, dh4.view(k, t, b, -1))
+    sums: dict[str, torch.Tensor] = {}
+    chunks = zip(*(saved[key] for key in ("x0", "h1", "h2", "h3")), strict=True)
+    for (start, x0), (_, h1), (_, h2), (_, h3) in chunks:
+        if start < bi:  # a burn-in chunk: no gradient
+            continue
+        first = (start - bi) * b
+        d_chunk = d_gates[:, first : first + h3.shape[1]]  # (K, n*B, 4H)
+        _add(sums, "w_ih", torch.bmm(d_chunk.transpose(1, 2), h3))
+        d_pre3 = _tanh_grad(torch.bmm(d_chunk, net.lstm.weight_ih_l0), h3)
+        _add_linear(sums, "merge", d_pre3, h2.view(k, h3.shape[1], -1))
+        d_pre2 = _tanh_grad(torch.bmm(d_pre3, net.merge.weight).view(h2.shape), h2)
+        h1 = h1.contiguous()  # slot_1's rows come member-interleaved
+        _add_linear(sums, "slot_2", d_pre2, h1)
+        d_pre1 = _tanh_grad(torch.bmm(d_pre2, net.slot_2.weight), h1)
+        _add_linear(sums, "slot_1", d_pre1, x0.expand(k, *x0.shape))
+    layers = [sums[f"{name}.{p}"] for name in ("slot_1", "slot_2", "merge") for p in "wb"]
+    lstm_grads = [sums["w_ih"], d_w_hh, d_bias, d_bias.clone()]  # b_ih + b_hh: one sum
+    return [*layers, *lstm_grads, *head_grads]
+
+
+def _add(sums: dict[str, torch.Tensor], key: str, value: torch.Tensor) -> None:
+    if key in sums:
+        sums[key].add_(value)
+    else:
+        sums[key] = value
+
+
+def _add_linear(sums: dict, name: str, d_out: torch.Tensor, x: torch.Tensor) -> None:
+    """Add a chunk's `_linear_grads` of layer ``name`` to ``sums``."""
+    d_w, d_b = _linear_grads(d_out, x)
+    _add(sums, f"{name}.w", d_w)
+    _add(sums, f"{name}.b", d_b)
 
 
 def _tanh_grad(dy: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
@@ -85,9 +103,10 @@ def _head_grads(net, dq: torch.Tensor, h4: torch.Tensor):
     return (*_linear_grads(d_adv, h4), *_linear_grads(d_value, h4)), dh4
 
 
-def _lstm_grads(lstm, saved: dict, dh4: torch.Tensor, x: torch.Tensor):
-    """Backward through time of `StackedLSTM`: the gradient of its input ``x`` ``(K, T*B,
-    in)`` and of its weights and biases, from the gradient of its outputs ``(K, T, B, H)``.
+def _lstm_grads(lstm, saved: dict, dh4: torch.Tensor):
+    """Backward through time of `StackedLSTM` over the steps after the burn-in: the gates'
+    gradient ``(K, T'*B, 4H)`` (step-major rows) and those of ``weight_hh`` and of the
+    biases, from the gradient of its outputs ``(K, T', B, H)``.
 
     The factors that do not depend on the recurrence (the gates' derivatives) are computed
     for all steps at once; the loop keeps what does: dh, dc and dh_prev = dgates W_hh."""
@@ -125,7 +144,4 @@ def _lstm_grads(lstm, saved: dict, dh4: torch.Tensor, x: torch.Tensor):
             dc_next.mul_(keep[bi + step])
     d_gates = d_gates.view(k, t * b, 4 * n_h)
     h_prev = steps("h_prev").view(k, t * b, n_h)
-    d_gates_t = d_gates.transpose(1, 2)
-    d_bias = d_gates.sum(dim=1)  # bias_ih + bias_hh enter as one sum
-    grads = (torch.bmm(d_gates_t, x), torch.bmm(d_gates_t, h_prev), d_bias, d_bias.clone())
-    return torch.bmm(d_gates, lstm.weight_ih_l0), grads
+    return d_gates, (torch.bmm(d_gates.transpose(1, 2), h_prev), d_gates.sum(dim=1))

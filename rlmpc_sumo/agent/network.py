@@ -264,22 +264,38 @@ class StackedLSTM(nn.Module):
     ) -> tuple[torch.Tensor, LSTMState]:
         """``x`` ``(K, T, B, in)`` (step-major: a step's rows are contiguous), state ``(K, B,
         H)`` each, resets ``(B, T)`` or None -> the outputs ``(K, T, B, H)`` and the state
-        after step T-1. With ``saved`` (a dict)
-        each step's state entering it, gates and tanh(c) are kept there for a hand-written
-        backward (ensemble_grad.py); the values computed are the same."""
+        after step T-1 (`input_gates`, then `run`)."""
+        keep, cut = reset_steps(resets, x.shape[1], x.dtype)
+        outs: list[torch.Tensor] = []
+        state = self.run(self.input_gates(x), state, keep, cut, outs, saved)
+        return torch.stack(outs, dim=1), state
+
+    def input_gates(self, x: torch.Tensor) -> torch.Tensor:
+        """The input's part of the gates with both biases: ``(K, T, B, in) -> (K, T, B, 4H)``."""
         k, t, b, n_in = x.shape
         bias = (self.bias_ih_l0 + self.bias_hh_l0).unsqueeze(1)
         x_gates = torch.baddbmm(bias, x.reshape(k, t * b, n_in), self.weight_ih_l0.transpose(1, 2))
-        x_gates = x_gates.view(k, t, b, -1)
-        w_hh = self.weight_hh_l0.transpose(1, 2)
-        keep = None if resets is None else (~resets.to(torch.bool)).to(x.dtype).t()[..., None]
-        # zeroing only at the steps where some sequence resets (elsewhere keep is all ones)
-        cut = [False] * t if resets is None else resets.to(torch.bool).any(dim=0).tolist()
+        return x_gates.view(k, t, b, -1)
+
+    def run(
+        self,
+        x_gates: torch.Tensor,
+        state: LSTMState,
+        keep: torch.Tensor | None,
+        cut: list[bool],
+        outs: list[torch.Tensor],
+        saved: dict | None = None,
+    ) -> LSTMState:
+        """The cell over the steps of ``x_gates`` (`input_gates`), from ``state``; each step's
+        output is appended to ``outs``, the state after the last step returned. ``keep``
+        ``(T, B, 1)`` and ``cut`` (`reset_steps`) zero a sequence's state before its step.
+        With ``saved`` (a dict) each step's entering state, gates and tanh(c) are appended
+        to its lists for a hand-written backward (ensemble_grad.py); the values are the same."""
         keys = ("h_prev", "c_prev", "sig", "g", "tanh_c")
-        steps = None if saved is None else {key: [] for key in keys}
+        steps = None if saved is None else [saved.setdefault(key, []) for key in keys]
+        w_hh = self.weight_hh_l0.transpose(1, 2)
         h, c = state
-        outs = []
-        for step in range(t):
+        for step in range(x_gates.shape[1]):
             if cut[step]:
                 h, c = h * keep[step], c * keep[step]
             gates = torch.baddbmm(x_gates[:, step], h, w_hh)
@@ -292,11 +308,20 @@ class StackedLSTM(nn.Module):
             h = o * tanh_c
             outs.append(h)
             if steps is not None:
-                for key, value in zip(keys, (h_prev, c_prev, sig, g, tanh_c), strict=True):
-                    steps[key].append(value)
-        if saved is not None:
-            saved.update(steps, keep=keep, cut=cut)
-        return torch.stack(outs, dim=1), (h, c)
+                for kept, value in zip(steps, (h_prev, c_prev, sig, g, tanh_c), strict=True):
+                    kept.append(value)
+        return h, c
+
+
+def reset_steps(
+    resets: torch.Tensor | None, t: int, dtype: torch.dtype
+) -> tuple[torch.Tensor | None, list[bool]]:
+    """``keep`` ``(T, B, 1)``, 0 where a sequence's state is zeroed before the step, and
+    ``cut``, the steps where some sequence is (elsewhere ``keep`` is all ones)."""
+    if resets is None:
+        return None, [False] * t
+    resets = resets.to(torch.bool)
+    return (~resets).to(dtype).t()[..., None], resets.any(dim=0).tolist()
 
 
 class QEnsemble(nn.Module):
@@ -407,17 +432,34 @@ class QEnsemble(nn.Module):
         contiguous blocks; a row's values do not depend on its place."""
         c, k = self.cfg, self.cfg.ensemble_size
         b, t = obs.shape[:2]
-        x0 = obs.transpose(0, 1).reshape(-1, c.n_features)  # (T*B*S, F)
-        h1 = self._layer(self.slot_1.shared, x0)  # (K, T*B*S, H1)
-        h2 = self._layer(self.slot_2, h1)  # (K, T*B*S, H2)
-        h3 = self._layer(self.merge, h2.reshape(k, t * b, c.n_slots * c.hidden_2))  # (K,T*B,H3)
-        h4, state = self.lstm(h3.view(k, t, b, -1), state, resets, saved)  # (K, T, B, lstm)
-        h4 = h4[:, burn_in:].reshape(k, (t - burn_in) * b, -1)
+        x_steps = obs.transpose(0, 1).reshape(t, b * c.n_slots, c.n_features)
+        keep, cut = reset_steps(resets, t, obs.dtype)
+        outs: list[torch.Tensor] = []
+        layers = None if saved is None else {key: [] for key in ("x0", "h1", "h2", "h3")}
+        for start, stop in step_chunks(t, burn_in, b * c.n_slots):
+            n = stop - start
+            x0 = x_steps[start:stop].reshape(-1, c.n_features)  # (n*B*S, F)
+            h1 = self._layer(self.slot_1.shared, x0)  # (K, n*B*S, H1)
+            h2 = self._layer(self.slot_2, h1)  # (K, n*B*S, H2)
+            h3 = self._layer(self.merge, h2.reshape(k, n * b, -1))  # (K, n*B, H3)
+            x_gates = self.lstm.input_gates(h3.view(k, n, b, -1))
+            state = self.lstm.run(
+                x_gates,
+                state,
+                keep[start:stop] if keep is not None else None,
+                cut[start:stop],
+                outs,
+                saved,
+            )
+            if layers is not None:
+                for key, value in zip(layers, (x0, h1, h2, h3), strict=True):
+                    layers[key].append((start, value))
+        h4 = torch.stack(outs[burn_in:], dim=1).view(k, (t - burn_in) * b, -1)  # (K, T'*B, H)
         q = self.head(h4)
         if self.value is not None:
             q = self.value(h4) + q - q.mean(dim=-1, keepdim=True)
         if saved is not None:
-            saved.update(x0=x0, h1=h1, h2=h2, h3=h3, h4=h4, burn_in=burn_in)
+            saved.update(layers, h4=h4, burn_in=burn_in, keep=keep, cut=cut)
         return q.view(k, t - burn_in, b, -1), state
 
     def _layer(self, layer, x: torch.Tensor) -> torch.Tensor:
@@ -492,6 +534,23 @@ def stacked_optimizer_state(state: dict, n_members: int) -> dict:
 
 def _is_array(value) -> bool:
     return isinstance(value, torch.Tensor) and value.dim() > 0
+
+
+CHUNK_ROWS = 512
+"""[rows] per member of the slot layers' batched products, in whole steps: on this CPU the
+layers' tensors then stay in the core's cache (a 10-step window of 32 sequences in one
+product took 1.7x the time of the same rows in chunks). A row's values do not depend on
+the chunk it is computed in."""
+
+
+def step_chunks(t: int, burn_in: int, rows_per_step: int) -> list[tuple[int, int]]:
+    """``(start, stop)`` step ranges covering ``0..t`` of at most `CHUNK_ROWS` rows (at
+    least one step each), none across the end of the burn-in."""
+    size = max(1, CHUNK_ROWS // rows_per_step)
+    chunks = []
+    for first, last in ((0, burn_in), (burn_in, t)):
+        chunks += [(a, min(a + size, last)) for a in range(first, last, size)]
+    return chunks
 
 
 def build_q_network(cfg: QNetConfig, generator: torch.Generator | None = None) -> nn.Module:
