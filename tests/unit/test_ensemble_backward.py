@@ -4,6 +4,7 @@ float rounding (random weights and batches, dueling, resets inside windows, a bu
 state), through the learner's whole update too."""
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ from rlmpc_sumo.agent.dqn import DQNAgent, DQNConfig
 from rlmpc_sumo.agent.network import QEnsemble, QNetConfig
 
 torch.set_num_threads(1)
+ROOT = Path(__file__).resolve().parents[2]
 CFG = QNetConfig(n_features=12, ensemble_size=3)
 GRAD_RTOL = 2e-6  # of each gradient's largest entry; measured: below 6e-7
 
@@ -169,3 +171,17 @@ def test_learner_updates_match_autograd_to_rounding(dueling):
     ours, ref = (dict(agent.online.named_parameters()) for agent in agents)
     apart = max(float((w - ref[name]).detach().abs().max()) for name, w in ours.items())
     assert 0 < apart <= 0.01 * dqn.lr * n_updates  # > 0: not the same path twice
+
+
+def test_the_ensemble_steps_fused_adam_and_one_network_foreach_also_after_loading():
+    """One network keeps foreach (its runs bitwise as before); the ensemble takes fused, also
+    when its checkpoint was saved without (the committed protocol-v3 agent)."""
+    one = DQNAgent(DQNConfig(), replace(CFG, ensemble_size=1))
+    assert one.optimizer.param_groups[0]["foreach"] is True
+    assert not one.optimizer.param_groups[0]["fused"]
+    committed = "results/protocol_v3/runs/mpc_single_s1/checkpoints/final.pt"
+    raw = torch.load(ROOT / committed, map_location="cpu", weights_only=False)
+    assert not raw["agent"]["optimizer"]["param_groups"][0].get("fused")  # saved unfused
+    agent, _ = DQNAgent.from_checkpoint(ROOT / committed)
+    group = agent.optimizer.param_groups[0]
+    assert group["fused"] is True and group["foreach"] is False
