@@ -128,17 +128,19 @@ def _lstm_grads(lstm, saved: dict, dh4: torch.Tensor):
     torch.mul(i, 1.0 - g * g, out=to_difg[:, :, :, 2])
     d_gates = torch.empty(k, t, b, 4, n_h, dtype=dh4.dtype)
     w_hh, keep, cut = lstm.weight_hh_l0, saved["keep"], saved["cut"]
+    per_step = zip(*(x.unbind(1) for x in (dh4, to_dc, to_difg, to_do, f, d_gates)), strict=True)
     dh_next = dc_next = None
-    for step in reversed(range(t)):
-        dh = dh4[:, step] if dh_next is None else dh4[:, step] + dh_next
-        to_dc_t = to_dc[:, step]
+    for step, (dh4_t, to_dc_t, to_difg_t, to_do_t, f_t, d_gates_t) in reversed(
+        list(enumerate(per_step))
+    ):
+        dh = dh4_t if dh_next is None else dh4_t + dh_next
         dc = dh * to_dc_t if dc_next is None else torch.addcmul(dc_next, dh, to_dc_t)
-        torch.mul(dc.unsqueeze(2), to_difg[:, step], out=d_gates[:, step, :, :3])
-        torch.mul(dh, to_do[:, step], out=d_gates[:, step, :, 3])
+        torch.mul(dc.unsqueeze(2), to_difg_t, out=d_gates_t[:, :, :3])
+        torch.mul(dh, to_do_t, out=d_gates_t[:, :, 3])
         if step == 0:
             break
-        dh_next = torch.bmm(d_gates[:, step].view(k, b, 4 * n_h), w_hh)
-        dc_next = dc * f[:, step]
+        dh_next = torch.bmm(d_gates_t.view(k, b, 4 * n_h), w_hh)
+        dc_next = dc * f_t
         if cut[bi + step]:  # the state entering this step was zeroed where a sequence reset
             dh_next.mul_(keep[bi + step])
             dc_next.mul_(keep[bi + step])

@@ -295,13 +295,14 @@ class StackedLSTM(nn.Module):
         steps = None if saved is None else [saved.setdefault(key, []) for key in keys]
         w_hh = self.weight_hh_l0.transpose(1, 2)
         h, c = state
-        for step in range(x_gates.shape[1]):
+        n_h = self.weight_hh_l0.shape[-1]
+        for step, x_step in enumerate(x_gates.unbind(1)):
             if cut[step]:
                 h, c = h * keep[step], c * keep[step]
-            gates = torch.baddbmm(x_gates[:, step], h, w_hh)
+            gates = torch.baddbmm(x_step, h, w_hh)
             sig = torch.sigmoid(gates)  # one call for three gates
             i, f, _, o = sig.chunk(4, dim=-1)
-            g = torch.tanh(gates.chunk(4, dim=-1)[2])
+            g = torch.tanh(gates[..., 2 * n_h : 3 * n_h])
             h_prev, c_prev = h, c
             c = f * c + i * g
             tanh_c = torch.tanh(c)
