@@ -41,6 +41,7 @@ import torch.nn.functional as F
 from rlmpc_sumo.agent.buffer import SequenceBatch
 from rlmpc_sumo.agent.network import (
     LSTMState,
+    QEnsemble,
     QNetConfig,
     build_q_network,
     masked_q,
@@ -442,11 +443,17 @@ class DQNAgent:
         """Adam over the online network, made on first use: an agent that only acts (a rollout
         worker) never pays its first construction (torch imports its compiler then, ~2.5 s)."""
         if self._optimizer is None:
-            # foreach: one multi-tensor step for all parameters, bitwise the per-parameter loop's
-            # result at 0.66x its time (fused=True is faster still but rounds apart, 1 ulp)
             params = self.online.parameters()
-            self._optimizer = torch.optim.Adam(params, lr=self.cfg.lr, foreach=True)
+            self._optimizer = torch.optim.Adam(params, lr=self.cfg.lr, **self._adam_kernel())
         return self._optimizer
+
+    def _adam_kernel(self) -> dict[str, bool]:
+        """One network: foreach, one multi-tensor step for all parameters, bitwise the
+        per-parameter loop's result at 0.66x its time. The ensemble: fused, at 0.4x
+        foreach's time (-0.4 ms an update); it rounds apart from foreach (1 ulp), as the
+        ensemble's hand-written backward already does from autograd (ensemble_grad.py)."""
+        fused = isinstance(self.online, QEnsemble)
+        return {"fused": fused, "foreach": not fused}
 
     # ----------------------------------------------------------------- acting
     def reset_episode(self) -> None:
@@ -524,10 +531,7 @@ class DQNAgent:
         obs, resets = batch.obs, batch.resets
         with torch.no_grad():
             q_tgt, _ = self.target.member_q(obs, resets=resets)  # (B, W+1, K, A)
-            state = None
-            if bi > 0:
-                _, state = self.online.member_q(obs[:, :bi], resets=resets[:, :bi])
-        q_on, _ = self.online.member_q(obs[:, bi:], state, resets=resets[:, bi:])  # (B,L+n,K,A)
+        q_on = self._online_q(obs, resets, bi)  # (B, L+n, K, A)
         actions = batch.actions[:, bi : bi + length, None, None].expand(-1, -1, q_on.shape[2], 1)
         q_sa = q_on[:, :length].gather(-1, actions).squeeze(-1)  # (B, L, K)
         with torch.no_grad():
@@ -546,6 +550,17 @@ class DQNAgent:
                 n,
             )
         return q_sa, targets, batch.valid[:, bi : bi + length]
+
+    def _online_q(self, obs: torch.Tensor, resets: torch.Tensor, bi: int) -> torch.Tensor:
+        """The online Q after the ``bi`` burn-in steps, with grad, from the state the burn-in
+        leaves (run under ``no_grad``); an ensemble does both in one pass (`learner_q`)."""
+        if isinstance(self.online, QEnsemble):
+            return self.online.learner_q(obs, resets, bi)
+        state = None
+        if bi > 0:
+            with torch.no_grad():
+                _, state = self.online.member_q(obs[:, :bi], resets=resets[:, :bi])
+        return self.online.member_q(obs[:, bi:], state, resets=resets[:, bi:])[0]
 
     def update(self, batch: SequenceBatch) -> dict[str, Any]:
         """One Double-DQN step on a batch of windows; returns ``loss`` and ``q_mean`` (means
@@ -616,8 +631,8 @@ class DQNAgent:
         self.online.load_state_dict(state["online"])
         self.target.load_state_dict(state["target"])
         self.optimizer.load_state_dict(optimizer)
-        for group in self.optimizer.param_groups:  # a checkpoint saved before foreach: same step
-            group["foreach"] = True
+        for group in self.optimizer.param_groups:  # a checkpoint saved with another kernel
+            group.update(self._adam_kernel())
         self.set_lr(self.cfg.lr)  # the current config's lr wins (the trainer then follows lr_at)
         self.n_updates = int(state["n_updates"])
         self._update_credit = float(state["update_credit"])

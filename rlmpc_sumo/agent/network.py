@@ -256,30 +256,73 @@ class StackedLSTM(nn.Module):
             self.register_parameter(name, nn.Parameter(stacked))
 
     def forward(
-        self, x: torch.Tensor, state: LSTMState, resets: torch.Tensor | None
+        self,
+        x: torch.Tensor,
+        state: LSTMState,
+        resets: torch.Tensor | None,
+        saved: dict | None = None,
     ) -> tuple[torch.Tensor, LSTMState]:
-        """``x`` ``(K, B, T, in)``, state ``(K, B, H)`` each, resets ``(B, T)`` or None ->
-        the outputs ``(K, B, T, H)`` and the state after step T-1."""
-        k, b, t, n_in = x.shape
+        """``x`` ``(K, T, B, in)`` (step-major: a step's rows are contiguous), state ``(K, B,
+        H)`` each, resets ``(B, T)`` or None -> the outputs ``(K, T, B, H)`` and the state
+        after step T-1 (`input_gates`, then `run`)."""
+        keep, cut = reset_steps(resets, x.shape[1], x.dtype)
+        outs: list[torch.Tensor] = []
+        state = self.run(self.input_gates(x), state, keep, cut, outs, saved)
+        return torch.stack(outs, dim=1), state
+
+    def input_gates(self, x: torch.Tensor) -> torch.Tensor:
+        """The input's part of the gates with both biases: ``(K, T, B, in) -> (K, T, B, 4H)``."""
+        k, t, b, n_in = x.shape
         bias = (self.bias_ih_l0 + self.bias_hh_l0).unsqueeze(1)
-        x_gates = torch.baddbmm(bias, x.reshape(k, b * t, n_in), self.weight_ih_l0.transpose(1, 2))
-        x_gates = x_gates.view(k, b, t, -1)
+        x_gates = torch.baddbmm(bias, x.reshape(k, t * b, n_in), self.weight_ih_l0.transpose(1, 2))
+        return x_gates.view(k, t, b, -1)
+
+    def run(
+        self,
+        x_gates: torch.Tensor,
+        state: LSTMState,
+        keep: torch.Tensor | None,
+        cut: list[bool],
+        outs: list[torch.Tensor],
+        saved: dict | None = None,
+    ) -> LSTMState:
+        """The cell over the steps of ``x_gates`` (`input_gates`), from ``state``; each step's
+        output is appended to ``outs``, the state after the last step returned. ``keep``
+        ``(T, B, 1)`` and ``cut`` (`reset_steps`) zero a sequence's state before its step.
+        With ``saved`` (a dict) each step's entering state, gates and tanh(c) are appended
+        to its lists for a hand-written backward (ensemble_grad.py); the values are the same."""
+        keys = ("h_prev", "c_prev", "sig", "g", "tanh_c")
+        steps = None if saved is None else [saved.setdefault(key, []) for key in keys]
         w_hh = self.weight_hh_l0.transpose(1, 2)
-        keep = None if resets is None else (~resets.to(torch.bool)).to(x.dtype).t()[..., None]
-        # zeroing only at the steps where some sequence resets (elsewhere keep is all ones)
-        cut = [False] * t if resets is None else resets.to(torch.bool).any(dim=0).tolist()
         h, c = state
-        outs = []
-        for step in range(t):
+        n_h = self.weight_hh_l0.shape[-1]
+        for step, x_step in enumerate(x_gates.unbind(1)):
             if cut[step]:
                 h, c = h * keep[step], c * keep[step]
-            gates = torch.baddbmm(x_gates[:, :, step], h, w_hh)
-            i, f, _, o = torch.sigmoid(gates).chunk(4, dim=-1)  # one call for three gates
-            g = torch.tanh(gates.chunk(4, dim=-1)[2])
+            gates = torch.baddbmm(x_step, h, w_hh)
+            sig = torch.sigmoid(gates)  # one call for three gates
+            i, f, _, o = sig.chunk(4, dim=-1)
+            g = torch.tanh(gates[..., 2 * n_h : 3 * n_h])
+            h_prev, c_prev = h, c
             c = f * c + i * g
-            h = o * torch.tanh(c)
+            tanh_c = torch.tanh(c)
+            h = o * tanh_c
             outs.append(h)
-        return torch.stack(outs, dim=2), (h, c)
+            if steps is not None:
+                for kept, value in zip(steps, (h_prev, c_prev, sig, g, tanh_c), strict=True):
+                    kept.append(value)
+        return h, c
+
+
+def reset_steps(
+    resets: torch.Tensor | None, t: int, dtype: torch.dtype
+) -> tuple[torch.Tensor | None, list[bool]]:
+    """``keep`` ``(T, B, 1)``, 0 where a sequence's state is zeroed before the step, and
+    ``cut``, the steps where some sequence is (elsewhere ``keep`` is all ones)."""
+    if resets is None:
+        return None, [False] * t
+    resets = resets.to(torch.bool)
+    return (~resets).to(dtype).t()[..., None], resets.any(dim=0).tolist()
 
 
 class QEnsemble(nn.Module):
@@ -314,6 +357,7 @@ class QEnsemble(nn.Module):
         self.lstm = StackedLSTM([m.lstm for m in members])
         self.head = StackedLinear([m.head for m in members])
         self.value = StackedLinear([m.value for m in members]) if cfg.dueling else None
+        self.hand_backward = True  # False: autograd's backward (the tests' reference)
         self.register_load_state_dict_pre_hook(_stack_member_keys)
 
     def member_q(
@@ -322,22 +366,102 @@ class QEnsemble(nn.Module):
         state: LSTMState | None = None,
         resets: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, LSTMState]:
-        """Every member's Q: ``(B, T, ensemble_size, n_actions)`` and the stacked state."""
+        """Every member's Q: ``(B, T, ensemble_size, n_actions)`` and the stacked state.
+
+        With gradients on (the learner's pass), the gradients come from a hand-written
+        backward (`ensemble_grad.EnsemblePass`): the same Q, at a fraction of autograd's
+        time over the step-by-step cell; its final state then carries no gradient."""
         if obs.dim() != 4:
             raise ValueError(f"obs must be (B, T, n_slots, n_features), got {tuple(obs.shape)}")
         c, k = self.cfg, self.cfg.ensemble_size
-        b, t = obs.shape[:2]
-        h1 = self._layer(self.slot_1.shared, obs.reshape(-1, c.n_features))  # (K, B*T*S, H1)
-        h2 = self._layer(self.slot_2, h1)  # (K, B*T*S, H2)
-        h3 = self._layer(self.merge, h2.reshape(k, b * t, c.n_slots * c.hidden_2))  # (K,B*T,H3)
+        b = obs.shape[0]
         if state is None:
             z = obs.new_zeros(k, b, c.lstm_size)
             state = (z, z.clone())
-        h4, state = self.lstm(h3.view(k, b, t, -1), state, resets)  # (K, B, T, lstm)
-        q = self.head(h4.reshape(k, b * t, -1))
+        if self._hand_backward(state):
+            q, state = self._ensemble_pass(obs, state, resets, 0)
+        else:
+            q, state = self.member_q_stacked(obs, state, resets)
+        return q.permute(2, 1, 0, 3), state
+
+    def learner_q(self, obs: torch.Tensor, resets: torch.Tensor, burn_in: int) -> torch.Tensor:
+        """The learner's online Q ``(B, T - burn_in, K, n_actions)`` of windows whose first
+        ``burn_in`` steps only warm up the LSTM state (no Q, no gradient through them): one
+        pass over the whole window, the values of a no-grad `member_q` over the burn-in
+        followed by `member_q` from its state (dqn.py `DQNAgent.compute_td`)."""
+        k, b = self.cfg.ensemble_size, obs.shape[0]
+        z = obs.new_zeros(k, b, self.cfg.lstm_size)
+        state = (z, z.clone())
+        if not self._hand_backward(state):
+            if burn_in > 0:
+                with torch.no_grad():
+                    _, state = self.member_q(obs[:, :burn_in], resets=resets[:, :burn_in])
+            return self.member_q(obs[:, burn_in:], state, resets[:, burn_in:])[0]
+        q, _ = self._ensemble_pass(obs, state, resets, burn_in)
+        return q.permute(2, 1, 0, 3)
+
+    def _ensemble_pass(self, obs, state, resets, burn_in: int):
+        from rlmpc_sumo.agent.ensemble_grad import EnsemblePass
+
+        params = self.parameters()
+        q, h, c = EnsemblePass.apply(self, obs, state, resets, burn_in, *params)
+        return q, (h, c)
+
+    def _hand_backward(self, state: LSTMState) -> bool:
+        """Whether this pass takes the hand-written backward: gradients on, the paper's tanh
+        (its derivative is written out), no gradient wanted into the entering state."""
+        return (
+            self.hand_backward
+            and torch.is_grad_enabled()
+            and self.cfg.activation == "tanh"
+            and not (state[0].requires_grad or state[1].requires_grad)
+            and self.head.weight.requires_grad
+        )
+
+    def member_q_stacked(
+        self,
+        obs: torch.Tensor,
+        state: LSTMState,
+        resets: torch.Tensor | None,
+        saved: dict | None = None,
+        burn_in: int = 0,
+    ) -> tuple[torch.Tensor, LSTMState]:
+        """`member_q`'s values, step-major, ``(K, T - burn_in, B, n_actions)`` (no Q for the
+        first ``burn_in`` steps); with ``saved`` (a dict) the layers' outputs are kept there
+        for the backward. Every layer's rows are in (step, sequence, slot) order, so that a
+        step's rows (the LSTM's) and the rows after the burn-in (the backward's) are
+        contiguous blocks; a row's values do not depend on its place."""
+        c, k = self.cfg, self.cfg.ensemble_size
+        b, t = obs.shape[:2]
+        x_steps = obs.transpose(0, 1).reshape(t, b * c.n_slots, c.n_features)
+        keep, cut = reset_steps(resets, t, obs.dtype)
+        outs: list[torch.Tensor] = []
+        layers = None if saved is None else {key: [] for key in ("x0", "h1", "h2", "h3")}
+        for start, stop in step_chunks(t, burn_in, b * c.n_slots):
+            n = stop - start
+            x0 = x_steps[start:stop].reshape(-1, c.n_features)  # (n*B*S, F)
+            h1 = self._layer(self.slot_1.shared, x0)  # (K, n*B*S, H1)
+            h2 = self._layer(self.slot_2, h1)  # (K, n*B*S, H2)
+            h3 = self._layer(self.merge, h2.reshape(k, n * b, -1))  # (K, n*B, H3)
+            x_gates = self.lstm.input_gates(h3.view(k, n, b, -1))
+            state = self.lstm.run(
+                x_gates,
+                state,
+                keep[start:stop] if keep is not None else None,
+                cut[start:stop],
+                outs,
+                saved,
+            )
+            if layers is not None:
+                for key, value in zip(layers, (x0, h1, h2, h3), strict=True):
+                    layers[key].append((start, value))
+        h4 = torch.stack(outs[burn_in:], dim=1).view(k, (t - burn_in) * b, -1)  # (K, T'*B, H)
+        q = self.head(h4)
         if self.value is not None:
-            q = self.value(h4.reshape(k, b * t, -1)) + q - q.mean(dim=-1, keepdim=True)
-        return q.view(k, b, t, -1).permute(1, 2, 0, 3), state
+            q = self.value(h4) + q - q.mean(dim=-1, keepdim=True)
+        if saved is not None:
+            saved.update(layers, h4=h4, burn_in=burn_in, keep=keep, cut=cut)
+        return q.view(k, t - burn_in, b, -1), state
 
     def _layer(self, layer, x: torch.Tensor) -> torch.Tensor:
         """act(layer(x)); tanh as 2 sigmoid(2 z) - 1: the same function to float rounding
@@ -368,6 +492,8 @@ class QEnsemble(nn.Module):
         norms = torch.stack([torch.linalg.vector_norm(g.reshape(k, -1), dim=1) for g in grads])
         total = torch.linalg.vector_norm(norms, dim=0)  # (K,)
         coef = (max_norm / (total + 1e-6)).clamp(max=1.0)
+        if bool((coef == 1.0).all()):  # no member over the norm: x 1 changes nothing
+            return
         for g in grads:
             g.mul_(coef.view(k, *[1] * (g.dim() - 1)))
 
@@ -409,6 +535,23 @@ def stacked_optimizer_state(state: dict, n_members: int) -> dict:
 
 def _is_array(value) -> bool:
     return isinstance(value, torch.Tensor) and value.dim() > 0
+
+
+CHUNK_ROWS = 512
+"""[rows] per member of the slot layers' batched products, in whole steps: on this CPU the
+layers' tensors then stay in the core's cache (a 10-step window of 32 sequences in one
+product took 1.7x the time of the same rows in chunks). A row's values do not depend on
+the chunk it is computed in."""
+
+
+def step_chunks(t: int, burn_in: int, rows_per_step: int) -> list[tuple[int, int]]:
+    """``(start, stop)`` step ranges covering ``0..t`` of at most `CHUNK_ROWS` rows (at
+    least one step each), none across the end of the burn-in."""
+    size = max(1, CHUNK_ROWS // rows_per_step)
+    chunks = []
+    for first, last in ((0, burn_in), (burn_in, t)):
+        chunks += [(a, min(a + size, last)) for a in range(first, last, size)]
+    return chunks
 
 
 def build_q_network(cfg: QNetConfig, generator: torch.Generator | None = None) -> nn.Module:
