@@ -83,7 +83,7 @@ from typing import ClassVar
 import numpy as np
 
 from rlmpc_sumo.control.braking import shortest_stop
-from rlmpc_sumo.control.plan_check import bound_violations, rollout_check
+from rlmpc_sumo.control.plan_check import all_finite, any_nan, bound_violations, rollout_check
 from rlmpc_sumo.control.qp_osqp import OsqpBackend
 from rlmpc_sumo.errors import ConfigError, ControllerError
 from rlmpc_sumo.vehicle.kinematics import triple_integrator
@@ -292,6 +292,7 @@ class MPCController:
         self._plan_jerks: np.ndarray | None = None
         self._steps_since_plan = 0
         self._last_infeasible = False  # the previous solve had p_crash = 1 (skip step 1)
+        self._decide_only = False  # `is_feasible`: no step 3 once step 2 shows p_crash = 1
         self._terminal_va: tuple[float, float] | None = None  # last plan's (v_N, a_N)
         a_hat = max(-cfg.a_min_mps2, cfg.a_max_mps2)
         self._comf_norm = (n + 1) * a_hat**2 + n * cfg.j_max_mps3**2  # sigma * N
@@ -349,6 +350,24 @@ class MPCController:
             terminal_gap_m=out.terminal_gap_m,
             undecided=out.undecided,
         )
+
+    def is_feasible(self, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> bool:
+        """``solve(x0, lower, upper).p_crash == 0``, without step 3 where step 2 has shown the
+        problem infeasible: p_crash is decided by then, step 3 only makes the plan to execute.
+        For what-if questions (the env's infeasible mask) on a controller that is reset before
+        each: its plan after a False is the least-violation one, not the executed one."""
+        self._decide_only = True
+        try:
+            return self.solve(x0, lower, upper).p_crash == 0.0
+        finally:
+            self._decide_only = False
+
+    def last_plan_jerks(self, shift: int = 0) -> np.ndarray | None:
+        """The jerks of the last solve's accepted plan (None after a fallback or a reset),
+        with ``shift`` steps dropped from the front and zeros appended."""
+        if self._plan_jerks is None or self._steps_since_plan:
+            return None
+        return np.concatenate((self._plan_jerks[shift:], np.zeros(shift)))
 
     def _solve_rule(self, x0, lower, upper) -> tuple[_Outcome, np.ndarray, int]:
         """The p_crash rule's outcome, the upper bounds it met and the solves it took (with
@@ -471,7 +490,10 @@ class MPCController:
             return _Outcome(None, False, "", f"{why}; feasibility {feas.status}", iters)
         p_crash = bool(np.any(least.violations > cfg.feasibility_tol_m))
         viol = least.violations if charge == 0.0 else self._violations(least, lower, upper)
-        widen = np.r_[0.0, viol + (cfg.relax_margin_m if p_crash else 0.0)]
+        if p_crash and self._decide_only:  # `is_feasible`: decided, no plan to execute
+            least.violations = viol
+            return _Outcome(least, True, "feasibility", feas.status, iters)
+        widen = np.concatenate(((0.0,), viol + (cfg.relax_margin_m if p_crash else 0.0)))
         lo, up = lower - widen, upper + widen
         hard = self._backend.solve("hard", x0, lo, up, (least.jerks, np.zeros(self.n)))
         iters += hard.iterations
@@ -498,7 +520,7 @@ class MPCController:
         """Where step 2 starts: the soft plan, or when step 1 was skipped the previous step's
         plan shifted by one step (a start changes the iterations, not the answer)."""
         if plan is None and self._plan_jerks is not None and self._steps_since_plan == 0:
-            plan = self._accept(x0, np.r_[self._plan_jerks[1:], 0.0], lower, upper)
+            plan = self._accept(x0, np.concatenate((self._plan_jerks[1:], (0.0,))), lower, upper)
         return None if plan is None else (plan.jerks, plan.violations + 1.0)
 
     def _checked(self, x0, lower, upper):
@@ -506,20 +528,20 @@ class MPCController:
         x0 = np.asarray(x0, dtype=float)
         lower = np.asarray(lower, dtype=float)
         upper = np.asarray(upper, dtype=float)
-        if x0.shape != (3,) or not np.all(np.isfinite(x0)):
+        if x0.shape != (3,) or not all_finite(x0):
             raise ControllerError(f"x0 must be a finite array of shape (3,), got {x0!r}")
         if lower.shape != (n + 1,) or upper.shape != (n + 1,):
             raise ControllerError(
                 f"bounds must have shape ({n + 1},), got {lower.shape} and {upper.shape}"
             )
-        if np.isnan(lower).any() or np.isnan(upper).any():
+        if any_nan(lower, upper):
             raise ControllerError("position bounds contain NaN")
         return x0, lower, upper
 
     def _accept(self, x0, jerks, lower, upper, tol=None, bounds=False) -> _Plan | None:
         """The rollout of ``jerks``, or None if there are none or it breaks a hard limit (or,
         with ``bounds``, a position bound) by more than ``tol`` (default ``accept_tol``)."""
-        if jerks is None or not np.all(np.isfinite(jerks)):
+        if jerks is None or not all_finite(jerks):
             return None
         tol = self.cfg.accept_tol if tol is None else tol
         u, X, worst, viol = rollout_check(
