@@ -62,6 +62,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rlmpc_sumo.errors import ControllerError
+from rlmpc_sumo.prediction.base import ZonePrediction
 
 N_SLOTS = 4
 """Number of observed-car slots (paper: at most four other cars)."""
@@ -88,6 +89,10 @@ class CarPrediction:
     kind: str = "crossing"  # "merge": this car's route joins the ego's (its "crossing point"
     # is where the shared lanes start; there, ego front = p_cross_ego_m - dist_to_cross_m is
     # this car's front in ego-route coordinates); the merge rules below apply
+    prediction: ZonePrediction | None = None  # its predicted zone occupancy as modes (the
+    # prediction layer, prediction/); None: constant velocity from dist_to_cross_m, speed_mps
+    mode_threshold: float = 0.1  # [-] with a prediction: the modes of at least this
+    # probability bind (the most likely always; ZonePrediction.bound_modes)
 
 
 @dataclass
@@ -151,16 +156,30 @@ class ConstraintBuilder:
         return car.dist_to_cross_m - car.speed_mps * self._t_s
 
     def occupancy(self, car: CarPrediction) -> np.ndarray:
-        """Boolean mask over k = 0..N: the car is predicted in its crossing."""
+        """Boolean mask over k = 0..N: the car is predicted in its crossing (with a
+        prediction: in the window of any bound mode, calibrated where the predictor is)."""
+        if car.prediction is not None:
+            return car.prediction.occupancy(self._t_s, car.mode_threshold)
         d = self.predicted_dist(car)
         enter, clear = self._own(car)
         return (d >= -clear) & (d <= enter)
 
     def not_passed(self, car: CarPrediction) -> np.ndarray:
         """Boolean mask over k = 0..N: the car has not yet left its crossing (at constant
-        velocity, or with ``creep_speed_mps`` at the latest it may: braking to a creep)."""
+        velocity, or with ``creep_speed_mps`` at the latest it may: braking to a creep; with a
+        prediction: until the latest bound mode's window ends)."""
+        if car.prediction is not None:
+            modes = car.prediction.bound_modes(car.mode_threshold)
+            return np.logical_or.reduce([self._mode_not_passed(car, m) for m in modes])
         d = self.predicted_dist(car) if self.cfg.creep_speed_mps <= 0 else self.creep_dist(car)
         return d >= -self._own(car)[1]
+
+    def _mode_not_passed(self, car: CarPrediction, mode) -> np.ndarray:
+        """k = 0..N before the mode's window ends; a mode with no window binds the whole
+        horizon if the car is still before its zone (it may yet come), nothing once past."""
+        if np.isfinite(mode.lower_s):
+            return self._t_s < mode.upper_s
+        return np.full(self.horizon + 1, bool(mode.dist_m[0] >= -self._own(car)[1]))
 
     def creep_dist(self, car: CarPrediction) -> np.ndarray:
         """[m] distance to the crossing point at k = 0..N of the car braking at
@@ -174,7 +193,10 @@ class ConstraintBuilder:
         return car.dist_to_cross_m - covered
 
     def _entry_key(self, car: CarPrediction) -> tuple[float, float]:
-        """Sort key: who enters the crossing first (earlier entry time, then deeper in)."""
+        """Sort key: who enters the crossing first (earlier entry time, then deeper in; with a
+        prediction: the most likely mode's window start)."""
+        if car.prediction is not None:
+            return (car.prediction.most_likely.lower_s, car.dist_to_cross_m)
         gap = car.dist_to_cross_m - self._own(car)[0]
         if gap <= 0:
             t_enter = 0.0
@@ -313,6 +335,9 @@ class ConstraintBuilder:
         entry, and never needs to be farther back than that entry. A car predicted not to
         reach the zone within the horizon (far, or waiting) holds nothing, but for "behind"
         with give_way_until_passed a moving car holds the ego before the entry until then."""
+        if car.prediction is not None:
+            self._predicted_merge_bound(car, order, lower, upper)
+            return
         d_cv = self.predicted_dist(car)
         reached = d_cv <= self._own(car)[0]
         held = self.cfg.give_way_until_passed and car.speed_mps > self.cfg.moving_speed_mps
@@ -327,6 +352,25 @@ class ConstraintBuilder:
             d, v = self.creep_dist(car), self._creep_speed(car)
         else:
             d, v = d_cv, np.full_like(d_cv, car.speed_mps)
+        entry = car.p_cross_ego_m - self.stop_at(car)
+        behind = np.maximum(entry, car.p_cross_ego_m - d - length - self.merge_gap_m(v))
+        np.minimum(upper, np.where(reached, behind, entry), out=upper)
+
+    def _predicted_merge_bound(self, car: CarPrediction, order: str, lower, upper) -> None:
+        """`_merge_bound` from the bound modes: "ahead" behind the most advanced of them (the
+        car's front farthest on), "behind" before the least advanced, each from the step that
+        mode reaches the merge zone, the gap at the mode's own speed."""
+        dists = np.array([m.dist_m for m in car.prediction.bound_modes(car.mode_threshold)])
+        d = dists.min(axis=0) if order == "ahead" else dists.max(axis=0)
+        v = np.r_[car.speed_mps, np.maximum(-np.diff(d), 0.0) / self.dt_s]
+        reached = d <= self._own(car)[0]
+        if not reached.any():
+            return
+        length = self.cfg.car_length_m
+        if order == "ahead":
+            bound = car.p_cross_ego_m - d + length + self.merge_gap_m(v)
+            np.maximum(lower, np.where(reached, bound, -np.inf), out=lower)
+            return
         entry = car.p_cross_ego_m - self.stop_at(car)
         behind = np.maximum(entry, car.p_cross_ego_m - d - length - self.merge_gap_m(v))
         np.minimum(upper, np.where(reached, behind, entry), out=upper)

@@ -53,6 +53,7 @@ from rlmpc_sumo.control.ego_controllers import (
     check_action,
 )
 from rlmpc_sumo.control.mpc import MPCConfig, check_braking_rule
+from rlmpc_sumo.env.car_history import CarHistories
 from rlmpc_sumo.env.observation import (
     ObservationConfig,
     action_mask,
@@ -62,6 +63,8 @@ from rlmpc_sumo.env.observation import (
 )
 from rlmpc_sumo.env.reward import RewardConfig, shaping_reward, terminal_reward
 from rlmpc_sumo.errors import ConfigError, SimulationError
+from rlmpc_sumo.prediction import PredictionConfig, make_predictor
+from rlmpc_sumo.prediction.decision import predict_decision
 from rlmpc_sumo.scenario.catalog import load_scenarios
 from rlmpc_sumo.sim.cosim import CoSimulation, EpisodeConfig, Outcome
 from rlmpc_sumo.sim.sumo_session import SumoConfig, check_outputs, episode_output_name
@@ -95,6 +98,9 @@ class EnvConfig:
     mpc: MPCConfig = field(default_factory=MPCConfig)  # MPC ego
     constraints: ConstraintConfig = field(default_factory=ConstraintConfig)  # MPC bounds
     sm_ego: SMEgoConfig = field(default_factory=SMEgoConfig)  # SM ego (baseline)
+    prediction: PredictionConfig = field(default_factory=PredictionConfig)  # the crossing
+    # cars' predicted zone occupancy the MPC's bounds come from (default: constant velocity,
+    # the paper's; docs/design.md "Prediction")
 
     # configs saved before these fields existed ran with these values (config.from_dict); each
     # entry is kept for the committed runs whose saved config lacks the key
@@ -122,6 +128,11 @@ def validate_config(cfg: EnvConfig) -> None:
             f"unknown invalid_action {cfg.invalid_action!r}; choose from "
             f"{', '.join(INVALID_ACTION_MODES)}"
         )
+    if not is_constant_velocity(cfg.prediction) and cfg.controller != "mpc":
+        raise ConfigError(
+            f"prediction.model = {cfg.prediction.model!r} (or calibrated) binds the MPC's "
+            "bounds: it needs the MPC ego (controller = 'mpc')"
+        )
     if cfg.infeasible_mask and cfg.controller != "mpc":
         raise ConfigError("infeasible_mask needs the MPC ego (controller = 'mpc')")
     if cfg.controller == "mpc":  # the SM ego never runs the MPC: its mpc settings are a record
@@ -143,6 +154,12 @@ def validate_config(cfg: EnvConfig) -> None:
         raise ConfigError(
             f"MPC step {cfg.mpc.dt_s} s must equal the SUMO step {cfg.sumo.step_length_s} s"
         )
+
+
+def is_constant_velocity(cfg: PredictionConfig) -> bool:
+    """Today's prediction (the paper's): the bounds read each car's distance and speed, no
+    history is kept and no predictor runs."""
+    return cfg.model == "constant_velocity" and not cfg.calibrated
 
 
 SPAWN_FRAMES = ("crossing", "route_start")
@@ -250,6 +267,15 @@ class IntersectionEnv(gym.Env):
         self.slots = []
         self._mask = np.ones(N_ACTIONS, dtype=bool)
         self.stats = EpisodeStats()
+        self._predictor = self._histories = None  # constant velocity: neither
+        if not is_constant_velocity(self.cfg.prediction):
+            self._predictor = make_predictor(self.cfg.prediction)
+            dt = self.cfg.sumo.step_length_s
+            self._histories = CarHistories(
+                self.cfg.prediction.history_s, dt, self.cfg.constraints.margin_m
+            )
+        self._decision_prediction = None  # the slot cars' prediction made at this decision
+        self._aged = {}  # age -> that prediction read then (one age kept)
 
     # --- gymnasium API ---------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -260,6 +286,10 @@ class IntersectionEnv(gym.Env):
         episode = (options or {}).get("episode")
         name = None if episode is None else episode_output_name(int(episode))
         self.sim.reset(rng, geometry=geometry, output_name=name)
+        if self._histories is not None:
+            self._histories.clear()
+            self._histories.note(self.sim)
+        self._decision_prediction = None
         self.controller = self._controller_for(geometry)
         self.controller.reset()
         self.slots = car_slots(self.sim)
@@ -285,7 +315,7 @@ class IntersectionEnv(gym.Env):
         p_crash, p_comf, solve_times = 0.0, 0.0, []
         steps = 0
         while steps < self.cfg.decision_steps and self.sim.outcome is Outcome.RUNNING:
-            out = self.controller.control(control_input(self.sim, decided_on), action)
+            out = self.controller.control(self._control_input(decided_on, steps), action)
             p_crash = max(p_crash, out.p_crash)
             p_comf += out.p_comf
             if self.cfg.controller == "mpc":
@@ -295,8 +325,11 @@ class IntersectionEnv(gym.Env):
             if self.trace is not None:
                 self.trace.append(step_record(self.sim, action, out, len(self.stats.actions) - 1))
             self.sim.step(out.jerk_mps3)
+            if self._histories is not None:
+                self._histories.note(self.sim)
             steps += 1
         self.slots = car_slots(self.sim)
+        self._decision_prediction = None
         self._mask = self._decision_mask()
         p_comf /= steps
         reward = shaping_reward(
@@ -370,7 +403,7 @@ class IntersectionEnv(gym.Env):
         mask = action_mask(self.slots)
         if not self.cfg.infeasible_mask or self.sim.outcome is not Outcome.RUNNING:
             return mask
-        now = control_input(self.sim, self.slots)
+        now = self._control_input(self.slots)
         if self.full_solve_mask:
             answers = [
                 self.controller.feasibility(now, a) if ok else (False, np.inf)
@@ -396,6 +429,25 @@ class IntersectionEnv(gym.Env):
             least[int(np.argmin(violations_m))] = True
             return least
         return mask
+
+    def _control_input(self, slots: list, age: int = 0) -> ControlInput:
+        """`control_input` with, beyond constant velocity, the slot cars' predictions made at
+        this decision read `age` control steps after it (prediction/decision.py)."""
+        if self._predictor is None:
+            return control_input(self.sim, slots)
+        if self._decision_prediction is None:  # once per decision: the mask's probes reuse it
+            cars = [c for c in slots if c is not None]
+            histories = [self._histories.history(c) for c in cars]
+            self._aged = {}
+            self._decision_prediction = predict_decision(
+                self._predictor, histories, self.cfg.mpc.horizon, self.cfg.decision_steps,
+                self.sim.dt_s,
+            )  # fmt: skip
+        if age not in self._aged:  # the same objects for the mask and the first step
+            self._aged = {age: self._decision_prediction.at(age)}
+        preds = iter(self._aged[age])
+        per_slot = [None if c is None else next(preds) for c in slots]
+        return control_input(self.sim, slots, per_slot, self.cfg.prediction.mode_threshold)
 
     def _controller_for(self, geometry):
         """One controller per speed reference: scenarios of a family share its solver setup
@@ -468,10 +520,14 @@ class EpisodeStats:
         self.undecided += int(out.undecided)
 
 
-def control_input(sim: CoSimulation, slots: list) -> ControlInput:
-    """The controller's view now: the ego's state, the slot cars' constant-velocity
-    predictions (their current distances and speeds), the next uncleared intersection."""
+def control_input(
+    sim: CoSimulation, slots: list, predictions: list | None = None, mode_threshold: float = 0.1
+) -> ControlInput:
+    """The controller's view now: the ego's state, the slot cars (their current distances and
+    speeds: constant velocity; with `predictions`, one ZonePrediction or None per slot, whose
+    modes of probability >= `mode_threshold` bind instead), the next uncleared intersection."""
     own = sim.geometry.any_angle  # own networks: each car's measured conflict zone
+    preds = predictions or [None] * len(slots)
     cars = [
         None
         if c is None
@@ -481,8 +537,10 @@ def control_input(sim: CoSimulation, slots: list) -> ControlInput:
             c.speed_mps,
             c.crossing.zone_m if own else None,
             c.crossing.kind,
+            pred,
+            mode_threshold,
         )
-        for c in slots
+        for c, pred in zip(slots, preds, strict=True)
     ]
     ahead = [c for c in sim.geometry.crossings if not sim.ego_passed(c.index)]
     junction = ahead[0].p_cross_ego_m - ahead[0].delta_ego_m if ahead else None

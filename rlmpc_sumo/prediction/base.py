@@ -66,9 +66,10 @@ class Mode:
         return (t_s >= self.lower_s) & (t_s < self.upper_s)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ZonePrediction:
-    """A car's predicted occupancy of its conflict zone, as modes."""
+    """A car's predicted occupancy of its conflict zone, as modes. Equal only to itself (its
+    modes hold arrays): an MPC input that carries it compares by identity."""
 
     modes: tuple[Mode, ...]
 

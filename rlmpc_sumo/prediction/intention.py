@@ -116,7 +116,23 @@ def rollout(p, mode, d0, v0, v_wish, js, pass_s, lead0, n_steps: int, dt_s: floa
     """[m] (batch, n_steps + 1) distances to the crossing point of each row's mode, semi-implicit
     Euler as the simulator steps; the ego counts as passed from `pass_s` [s] on (inf: never).
     `lead0`: ([m] gap, [m/s] speed) of the car ahead now (gap inf: none); it keeps its speed
-    until the ego has passed, then drives freely towards this car's wished speed."""
+    until the ego has passed, then drives freely towards this car's wished speed. Compiled
+    (rollout_kernel.py): `rollout_numpy`'s numbers, one row at a time."""
+    from rlmpc_sumo.prediction.rollout_kernel import rollout_rows
+
+    d = np.array(d0, dtype=float, ndmin=1)
+    shape = d.shape
+    as_rows = lambda a: np.ascontiguousarray(np.broadcast_to(np.asarray(a, float), shape))  # noqa: E731
+    params = np.array([getattr(p, name) for name in MotionParams.names()], dtype=float)
+    gap0, lead_v = lead0
+    return rollout_rows(
+        params, as_rows(mode), d, as_rows(v0), as_rows(v_wish), as_rows(js), as_rows(pass_s),
+        as_rows(gap0), as_rows(lead_v), int(n_steps), float(dt_s),
+    )  # fmt: skip
+
+
+def rollout_numpy(p, mode, d0, v0, v_wish, js, pass_s, lead0, n_steps: int, dt_s: float):
+    """`rollout` with numpy over all rows at once (the reference the kernel is tested on)."""
     d = np.array(d0, dtype=float, ndmin=1)
     v = np.array(v0, dtype=float, ndmin=1)
     mode, v_wish, js = (np.array(a, dtype=float) for a in np.broadcast_arrays(mode, v_wish, js))

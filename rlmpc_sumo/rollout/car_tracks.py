@@ -14,10 +14,10 @@ from dataclasses import replace
 import numpy as np
 import pandas as pd
 
+from rlmpc_sumo.env.car_history import car_sample
 from rlmpc_sumo.env.intersection_env import EnvConfig, IntersectionEnv
 from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.rollout.episodes import FixedPolicy, episode_rng, episode_seed
-from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M
 
 TRACK_COLUMNS = [
     "episode",  # index within the recording (seed episode_seed(seed, episode))
@@ -46,41 +46,18 @@ TRACK_COLUMNS = [
 ]
 
 
-def _leader(sim, car) -> tuple[float, float]:
-    """([m], [m/s]) bumper gap to the nearest car ahead on the same route, and its speed."""
-    ahead = [
-        (o.position_m, o.speed_mps)
-        for o in sim.cars
-        if o.in_network and o.crossing.index == car.crossing.index and o.position_m > car.position_m
-    ]
-    if not ahead:
-        return math.inf, 0.0
-    front, speed = min(ahead)
-    return front - CAR_LENGTH_M - car.position_m, speed
-
-
 def _car_row(sim, car, margin_m: float) -> dict:
     c = sim.geometry.crossings[car.crossing.index]
-    gap, lead_speed = _leader(sim, car)
-    return {
+    row = {
         "car": car.veh_id,
         "crossing": c.index,
         "kind": c.kind,
         "intention": car.intention.value,
         "step": sim.step_count,
         "time_s": sim.time_s,
-        "dist_m": car.dist_to_cross_m,
-        "speed_mps": car.speed_mps,
-        "accel_mps2": car.accel_mps2,
-        "ego_passed": sim.ego_passed(c.index),
-        "ego_to_pass_m": c.p_cross_ego_m + c.ego_clear_m - sim.ego.state.position_m,
-        "ego_speed_mps": sim.ego.state.speed_mps,
-        "lead_gap_m": gap,
-        "lead_speed_mps": lead_speed,
-        "junction_start_m": c.delta_own_m,
-        "zone_enter_m": c.own_enter_m + margin_m,
-        "zone_clear_m": c.own_clear_m + margin_m,
     }
+    row.update(car_sample(sim, car, margin_m))  # the env's history buffers read the same
+    return row
 
 
 def true_zone_times(track: pd.DataFrame) -> tuple[float, float]:

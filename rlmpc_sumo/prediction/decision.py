@@ -1,0 +1,100 @@
+"""Predict once per decision, read at every control step of it.
+
+An intention prediction costs milliseconds (the belief over the history window and a rollout
+per mode), an MPC step a fraction of one; so the env predicts the slot cars once per decision,
+over the MPC horizon plus the decision's remaining control steps, and each control step reads
+the same rollouts `age` steps on: the modes' distances from step `age`, their zone entry and
+exit times from then (`zone_times` of the shifted distances: what a fresh prediction from the
+predicted state would give) and the windows padded from those times as the calibration pads a
+fresh one. The belief stays as it was at the decision. Between decisions the MPC therefore
+believes the car moves as each mode's rollout said at the decision, with the decision's
+probabilities: it does not see what the car did meanwhile (as constant velocity does, which
+re-reads the car's distance and speed every step).
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from rlmpc_sumo.errors import ConfigError
+from rlmpc_sumo.prediction.base import Mode, ZonePrediction, zone_times
+from rlmpc_sumo.prediction.calibration import padded
+
+
+@dataclass(frozen=True)
+class DecisionPrediction:
+    """Every mode of the cars predicted at a decision, one row a mode (cars in order)."""
+
+    dt_s: float  # [s] control step
+    horizon_steps: int  # N: the steps a prediction read at any age covers (k = 0..N)
+    car_of_row: np.ndarray  # (rows,) which car (index into the predicted list) a row is
+    names: tuple[str, ...]  # (rows,) mode names
+    probability: np.ndarray  # (rows,) the belief at the decision
+    dist_m: np.ndarray  # (rows, N + ages) predicted distance to the crossing point
+    enter_m: np.ndarray  # (rows,) zone: in it from dist <= enter_m ...
+    clear_m: np.ndarray  # (rows,) ... until dist < -clear_m
+    padding: np.ndarray | None  # (rows,) calibrated padding q per row; None: raw windows
+    horizon_s: float = math.inf  # [s] the calibration's horizon (windows clipped to it)
+    scale_offset_s: float = 0.5  # [s] the calibration's s0
+    n_cars: int = 0
+
+    @property
+    def ages(self) -> int:
+        """How many control steps the prediction can be read at (age 0 .. ages - 1)."""
+        return self.dist_m.shape[1] - self.horizon_steps
+
+    def at(self, age: int) -> list[ZonePrediction]:
+        """The cars' predictions `age` control steps after the decision (k = 0..N from then)."""
+        if not 0 <= age < self.ages:
+            raise ConfigError(f"prediction read at age {age}; it was made for 0..{self.ages - 1}")
+        d = self.dist_m[:, age : age + self.horizon_steps + 1]
+        entry, exit_ = zone_times(d, self.dt_s, self.enter_m[:, None], self.clear_m[:, None])
+        entry, exit_ = np.atleast_1d(entry), np.atleast_1d(exit_)
+        lower, upper = entry, exit_
+        if self.padding is not None:
+            lower, upper = padded(entry, exit_, self.padding, self.horizon_s, self.scale_offset_s)
+        gone = d[:, 0] < -self.clear_m  # past its zone: binds nothing (never calibrated there)
+        lower = np.where(gone, math.inf, lower)
+        upper = np.where(gone, math.inf, upper)
+        modes: list[list[Mode]] = [[] for _ in range(self.n_cars)]
+        for r, car in enumerate(self.car_of_row):
+            modes[car].append(
+                Mode(self.names[r], float(self.probability[r]), d[r], float(entry[r]),
+                     float(exit_[r]), float(lower[r]), float(upper[r]))
+            )  # fmt: skip
+        return [ZonePrediction(tuple(m)) for m in modes]
+
+
+def predict_decision(predictor, histories, horizon_steps: int, ages: int, dt_s: float):
+    """The `DecisionPrediction` of `histories` (CarHistory each) for reading at ages
+    0..ages - 1 over a horizon of `horizon_steps` (the ego at constant speed, as the
+    predictors assume without a plan)."""
+    if ages < 1:
+        raise ConfigError(f"a decision prediction needs >= 1 age, got {ages}")
+    steps = horizon_steps + ages - 1
+    if hasattr(predictor, "predict_many"):
+        preds = predictor.predict_many(histories, steps, dt_s) if histories else []
+    else:
+        preds = [predictor.predict(h, steps, dt_s) for h in histories]
+    rows = [
+        (i, m, h) for i, (p, h) in enumerate(zip(preds, histories, strict=True)) for m in p.modes
+    ]
+    cal = getattr(predictor, "calibration", None)
+    n1 = steps + 1
+    return DecisionPrediction(
+        dt_s,
+        horizon_steps,
+        np.array([i for i, _, _ in rows], dtype=int),
+        tuple(m.name for _, m, _ in rows),
+        np.array([m.probability for _, m, _ in rows]),
+        np.array([m.dist_m for _, m, _ in rows]).reshape(len(rows), n1),
+        np.array([h.zone_enter_m for _, _, h in rows]),
+        np.array([h.zone_clear_m for _, _, h in rows]),
+        None
+        if cal is None
+        else np.array([cal.modes[m.name].padding(predictor.delta) for _, m, _ in rows]),
+        math.inf if cal is None else cal.horizon_s,
+        0.5 if cal is None else cal.scale_offset_s,
+        len(histories),
+    )
