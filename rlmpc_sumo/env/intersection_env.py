@@ -441,13 +441,31 @@ class IntersectionEnv(gym.Env):
             self._aged = {}
             self._decision_prediction = predict_decision(
                 self._predictor, histories, self.cfg.mpc.horizon, self.cfg.decision_steps,
-                self.sim.dt_s,
+                self.sim.dt_s, self._plan_pass_times(cars),
             )  # fmt: skip
         if age not in self._aged:  # the same objects for the mask and the first step
             self._aged = {age: self._decision_prediction.at(age)}
         preds = iter(self._aged[age])
         per_slot = [None if c is None else next(preds) for c in slots]
         return control_input(self.sim, slots, per_slot, self.cfg.prediction.mode_threshold)
+
+    def _plan_pass_times(self, cars: list) -> list | None:
+        """[s] from now, per car: when the driving MPC's last plan has the ego past the car's
+        crossing (its rear beyond the car's lane, as `sim.ego_passed`); 0 once passed, inf if
+        not within the plan. None (the predictor's constant ego speed) before the first plan.
+        The plan is the previous control step's: its p_k is at (k - 1) dt from now."""
+        plan = None if self.last_control is None else self.last_control.plan_positions_m
+        if plan is None:
+            return None
+        out = []
+        for car in cars:
+            c = self.sim.geometry.crossings[car.crossing.index]
+            if self.sim.ego_passed(c.index):
+                out.append(0.0)
+                continue
+            past = np.flatnonzero(plan > c.p_cross_ego_m + c.ego_clear_m)
+            out.append(max(int(past[0]) - 1, 0) * self.sim.dt_s if len(past) else np.inf)
+        return out
 
     def _controller_for(self, geometry):
         """One controller per speed reference: scenarios of a family share its solver setup

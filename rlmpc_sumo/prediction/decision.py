@@ -54,7 +54,11 @@ class DecisionPrediction:
         lower, upper = entry, exit_
         if self.padding is not None:
             lower, upper = padded(entry, exit_, self.padding, self.horizon_s, self.scale_offset_s)
-        gone = d[:, 0] < -self.clear_m  # past its zone: binds nothing (never calibrated there)
+        # past its zone (never calibrated there), or not in it within the horizon: nothing. The
+        # calibration would pad the latter to [H - q (s0 + H), inf): "it may come after all",
+        # learnt from egos that went on; a give-way car waiting for an ego whose plan waits for
+        # it then holds both for ever (docs/design.md "Prediction", "The MPC's bounds")
+        gone = (d[:, 0] < -self.clear_m) | ~np.isfinite(entry)
         lower = np.where(gone, math.inf, lower)
         upper = np.where(gone, math.inf, upper)
         modes: list[list[Mode]] = [[] for _ in range(self.n_cars)]
@@ -66,17 +70,23 @@ class DecisionPrediction:
         return [ZonePrediction(tuple(m)) for m in modes]
 
 
-def predict_decision(predictor, histories, horizon_steps: int, ages: int, dt_s: float):
+def predict_decision(
+    predictor, histories, horizon_steps: int, ages: int, dt_s: float, ego_pass_s=None
+):
     """The `DecisionPrediction` of `histories` (CarHistory each) for reading at ages
-    0..ages - 1 over a horizon of `horizon_steps` (the ego at constant speed, as the
-    predictors assume without a plan)."""
+    0..ages - 1 over a horizon of `horizon_steps`; `ego_pass_s`: per history, when the ego
+    will have passed that car's crossing [s] (e.g. from the MPC's plan), or None: the ego at
+    constant speed (the predictors' assumption without a plan)."""
     if ages < 1:
         raise ConfigError(f"a decision prediction needs >= 1 age, got {ages}")
     steps = horizon_steps + ages - 1
     if hasattr(predictor, "predict_many"):
-        preds = predictor.predict_many(histories, steps, dt_s) if histories else []
+        preds = predictor.predict_many(histories, steps, dt_s, ego_pass_s) if histories else []
     else:
-        preds = [predictor.predict(h, steps, dt_s) for h in histories]
+        passes = ego_pass_s or [None] * len(histories)
+        preds = [
+            predictor.predict(h, steps, dt_s, t) for h, t in zip(histories, passes, strict=True)
+        ]
     rows = [
         (i, m, h) for i, (p, h) in enumerate(zip(preds, histories, strict=True)) for m in p.modes
     ]

@@ -1,0 +1,122 @@
+"""Does the MPC with the prediction layer give way safely? Hold "give way" on every decision in
+the default env (the default preset, with its infeasible mask and least-violation fallback,
+which only count here: the held action is executed as it is) under each prediction, on the
+same episodes; per prediction: collisions and timeouts with Wilson 95 % intervals, and the
+share of decisions at which every allowed action was infeasible.
+
+    python scripts/studies/prediction_closed_loop.py --scenario single --episodes 200 --seed 9 \
+        --out results/prediction_closed_loop/single
+
+Writes OUT.csv (one row an episode) and OUT.md (the table); --variants picks predictions.
+"""
+
+import argparse
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import pandas as pd
+
+from rlmpc_sumo.control.constraints import GIVE_WAY
+from rlmpc_sumo.env.intersection_env import IntersectionEnv
+from rlmpc_sumo.prediction import PredictionConfig
+from rlmpc_sumo.rollout.episodes import episode_seed
+from rlmpc_sumo.train.metrics import wilson
+from rlmpc_sumo.train.trainer import chosen_env
+
+VARIANTS = {
+    "constant_velocity": PredictionConfig(),
+    "intention": PredictionConfig(model="intention"),
+    "intention_calibrated": PredictionConfig(model="intention", calibrated=True),
+}
+
+
+def episode(env: IntersectionEnv, seed: int) -> dict:
+    env.reset(seed=seed)
+    decisions = 0
+    while True:
+        _, _, terminated, truncated, info = env.step(GIVE_WAY)
+        decisions += 1
+        if terminated or truncated:
+            break
+    s = env.stats
+    return {
+        "outcome": info["outcome"],
+        "time_s": round(info["time_s"], 3),
+        "decisions": decisions + 1,  # the reset's mask is a decision's too
+        "infeasible_all": s.infeasible_all,
+        "infeasible_masked": s.infeasible_masked,
+        "p_crash_decisions": s.p_crash_decisions,
+    }
+
+
+def run(scenario: str, variant: str, episodes: int, seed: int) -> pd.DataFrame:
+    cfg = replace(chosen_env(), scenario=scenario, prediction=VARIANTS[variant])
+    env = IntersectionEnv(cfg)
+    t0 = time.perf_counter()
+    try:
+        rows = [
+            {"variant": variant, "episode": k, **episode(env, episode_seed(seed, k))}
+            for k in range(episodes)
+        ]
+    finally:
+        env.close()
+    out = pd.DataFrame(rows)
+    out.attrs["wall_s"] = time.perf_counter() - t0
+    return out
+
+
+def pct(k: int, n: int) -> str:
+    p, lo, hi = wilson(k, n)
+    return f"{100 * p:.1f} [{100 * lo:.1f}, {100 * hi:.1f}]"
+
+
+def table(parts: list[pd.DataFrame], scenario: str, seed: int) -> str:
+    """The markdown table of the variants' runs (each part one variant, attrs["wall_s"])."""
+    lines = [
+        f"Always give way, default env, {scenario}, seed set {seed} ({len(parts[0])} episodes "
+        "per row); % with Wilson 95 %.",
+        "",
+        "| prediction | collision % | timeout % | all-infeasible decisions % | "
+        "all-infeasible vs constant velocity | wall s |",
+        "|---|---|---|---|---|---|",
+    ]
+    base = None
+    for g in parts:
+        n, col = len(g), int((g["outcome"] == "collision").sum())
+        to = int((g["outcome"] == "timeout").sum())
+        k, dec = int(g["infeasible_all"].sum()), int(g["decisions"].sum())
+        rate = k / dec
+        base = rate if base is None else base
+        ratio = f"{rate / base:.2f}x" if base > 0 else "n/a"
+        lines.append(
+            f"| {g['variant'].iloc[0]} | {pct(col, n)} | {pct(to, n)} | {pct(k, dec)} "
+            f"({k} of {dec}) | {ratio} | {g.attrs['wall_s']:.0f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--scenario", default="single")
+    ap.add_argument("--episodes", type=int, default=200)
+    ap.add_argument("--seed", type=int, default=9)
+    ap.add_argument("--variants", default=",".join(VARIANTS))
+    ap.add_argument("--out", type=Path, required=True)
+    args = ap.parse_args(argv)
+    unknown = [v for v in args.variants.split(",") if v not in VARIANTS]
+    if unknown:
+        ap.error(f"unknown variant(s) {unknown}; choose from {', '.join(VARIANTS)}")
+    parts = []
+    for v in args.variants.split(","):
+        parts.append(run(args.scenario, v, args.episodes, args.seed))
+        print(f"{v}: {parts[-1]['outcome'].value_counts().to_dict()}", flush=True)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    pd.concat(parts, ignore_index=True).to_csv(args.out.with_suffix(".csv"), index=False)
+    text = table(parts, args.scenario, args.seed)
+    args.out.with_suffix(".md").write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
