@@ -21,6 +21,7 @@ from rlmpc_sumo.env.chosen import (
 )
 from rlmpc_sumo.env.intersection_env import EnvConfig, IntersectionEnv
 from rlmpc_sumo.errors import ConfigError, announce
+from rlmpc_sumo.prediction import PredictionConfig
 from rlmpc_sumo.record.records import (
     EPISODE_COLUMNS,
     TRIP_COLUMNS,
@@ -61,6 +62,8 @@ class SimulateConfig:
     # for mpc: the MPC and its position bounds, as `train` runs them by default
     mpc: MPCConfig = field(default_factory=chosen_mpc)
     constraints: ConstraintConfig = field(default_factory=chosen_constraints)
+    # for mpc: the crossing cars' prediction its bounds come from (default: constant velocity)
+    prediction: PredictionConfig = field(default_factory=PredictionConfig)
 
 
 def run_scripted_episode(sim: CoSimulation, scenarios, cfg: SimulateConfig, episode: int):
@@ -93,6 +96,7 @@ def simulation_env(cfg: SimulateConfig) -> EnvConfig:
         episode=cfg.episode,
         mpc=cfg.mpc,
         constraints=cfg.constraints,
+        prediction=cfg.prediction,
     )
 
 
