@@ -94,8 +94,9 @@ def test_follow_j_holds_until_the_latest_bound_mode_has_left_and_orders_by_the_l
     # at the same crossing: i enters first by its most likely mode -> i is ahead of j: upper
     i = car(40.0, [mode("take_way", 0.8, 0.3, 0.6), mode("give_way", 0.2, 3.0, 3.2)])
     j_late = car(40.0, [mode("take_way", 0.9, 1.5, 1.8)])
-    _, upper = builder().bounds(FOLLOW_0 + 1, 0.0, [i, j_late, None, None])
-    assert np.isfinite(upper[window(0.3, 0.6)]).all()
+    lower, upper = builder().bounds(FOLLOW_0 + 1, 0.0, [i, j_late, None, None])
+    assert not np.isfinite(lower).any()  # i goes first: upper bounds only ...
+    assert np.isfinite(upper[window(3.0, 3.2)]).all()  # ... also past j's hold (to 1.8 s)
     i_late = car(40.0, [mode("take_way", 0.8, 2.5, 2.8), mode("give_way", 0.2, 0.1, 0.2)])
     lower, _ = builder().bounds(FOLLOW_0 + 1, 0.0, [i_late, j_late, None, None])
     # behind j (its likeliest mode enters later): lower bounds over both its bound windows
