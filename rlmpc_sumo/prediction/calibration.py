@@ -16,7 +16,7 @@ the cars of its own kind.
 """
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -91,12 +91,23 @@ class Calibration:
     horizon_s: float  # [s] the horizon the windows were clipped to (the MPC's N dt)
     scale_offset_s: float  # [s] s0 of the score's scale s0 + entry
     modes: dict  # mode name -> ModeCalibration
+    _paddings: dict = field(default_factory=dict, compare=False, repr=False)  # (mode, delta)
+    # -> q, read once (the MPC pads every car's windows every control step)
+
+    def padding(self, mode: str, delta: float) -> float:
+        """q of `mode` at `delta`."""
+        key = (mode, delta)
+        if key not in self._paddings:
+            if mode not in self.modes:
+                raise ConfigError(
+                    f"no calibration for mode {mode!r}; calibrated: {list(self.modes)}"
+                )
+            self._paddings[key] = self.modes[mode].padding(delta)
+        return self._paddings[key]
 
     def window(self, mode: str, entry_s: float, exit_s: float, delta: float):
         """([s], [s]) the calibrated window of `mode` for a raw one."""
-        if mode not in self.modes:
-            raise ConfigError(f"no calibration for mode {mode!r}; calibrated: {list(self.modes)}")
-        q = self.modes[mode].padding(delta)
+        q = self.padding(mode, delta)
         lower, upper = padded(entry_s, exit_s, q, self.horizon_s, self.scale_offset_s)
         return float(lower), float(upper)
 

@@ -103,7 +103,7 @@ def predict_decision(
         np.array([h.zone_clear_m for _, _, h in rows]),
         None
         if cal is None
-        else np.array([cal.modes[m.name].padding(predictor.delta) for _, m, _ in rows]),
+        else np.array([cal.padding(m.name, predictor.delta) for _, m, _ in rows]),
         math.inf if cal is None else cal.horizon_s,
         0.5 if cal is None else cal.scale_offset_s,
         len(histories),

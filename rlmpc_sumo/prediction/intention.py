@@ -329,13 +329,32 @@ class IntentionPredictor:
         dist = rollout(
             self.motion, modes, d, v, v_wish, js, pass_s, (gap, lead_v), horizon_steps, dt_s
         )
+        beliefs = self.beliefs(histories)
         out = []
         for i, h in enumerate(histories):
-            out.append(self._prediction(h, dist[3 * i : 3 * i + 3], dt_s))
+            out.append(self._prediction(h, dist[3 * i : 3 * i + 3], dt_s, beliefs[i]))
         return out
 
-    def _prediction(self, history: CarHistory, dist: np.ndarray, dt_s: float) -> ZonePrediction:
-        probs = self.belief(history)
+    def beliefs(self, histories) -> np.ndarray:
+        """(histories, 3) `belief` of each, in one likelihood pass (the shorter windows padded
+        in front and masked out, as the offline batch does: batch.intention_beliefs)."""
+        if len(histories) <= 1:
+            return np.array([self.belief(h) for h in histories]).reshape(-1, 3)
+        width = max(len(h) for h in histories)
+        ws = [history_window(h) for h in histories]
+        w = {}
+        for k in ws[0]:
+            if k in ("v_wish_mps", "junction_start_m"):
+                w[k] = np.concatenate([x[k] for x in ws])
+            else:
+                fill = False if k == "valid" else None  # the padding is not seen
+                w[k] = np.concatenate([_pad_front(x[k], width, fill) for x in ws])
+        loglik = window_loglik(self.motion, self.belief_params, w, histories[0].dt_s)
+        return posterior(self.belief_params, loglik)
+
+    def _prediction(
+        self, history: CarHistory, dist: np.ndarray, dt_s: float, probs: np.ndarray
+    ) -> ZonePrediction:
         entry, exit_ = zone_times(dist, dt_s, history.zone_enter_m, history.zone_clear_m)
         modes = []
         for m, name in enumerate(INTENTIONS):
@@ -346,6 +365,15 @@ class IntentionPredictor:
                 Mode(name, float(probs[m]), dist[m], float(entry[m]), float(exit_[m]), lower, upper)
             )
         return ZonePrediction(tuple(modes))
+
+
+def _pad_front(a: np.ndarray, width: int, fill=None) -> np.ndarray:
+    """(1, W) -> (1, width): `fill` (None: the first sample repeated) in front."""
+    n = width - a.shape[1]
+    if n == 0:
+        return a
+    pad = np.repeat(a[:, :1], n, axis=1) if fill is None else np.full((1, n), fill, a.dtype)
+    return np.concatenate([pad, a], axis=1)
 
 
 def _rollout_inputs(h: CarHistory, ego_pass_s) -> tuple:

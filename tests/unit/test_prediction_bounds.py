@@ -188,3 +188,38 @@ def test_the_env_config_takes_the_prediction_and_says_what_is_wrong():
         with pytest.raises(ConfigError, match=says) as err:
             with_overrides(EnvConfig(), {"prediction": bad}, "--set")
         assert "\n" not in str(err.value)
+
+
+def test_the_beliefs_of_many_cars_in_one_pass_are_each_ones_belief():
+    fit = load_fit()
+    pred = IntentionPredictor(fit.motion, fit.belief)
+    hs = _histories()
+    short = hs[1]
+    hs[1] = CarHistory(
+        DT,
+        *(
+            getattr(short, k)[-20:]
+            for k in (
+                "dist_m",
+                "speed_mps",
+                "accel_mps2",
+                "ego_passed",
+                "ego_to_pass_m",
+                "ego_speed_mps",
+                "lead_gap_m",
+                "lead_speed_mps",
+            )
+        ),
+        short.max_speed_mps,
+        short.junction_start_m,
+        ENTER,
+        CLEAR,
+    )  # fmt: skip  (a car seen for less than the window)
+    hs[2] = CarHistory(DT, *(getattr(hs[2], k) for k in ("dist_m", "speed_mps")),
+                       np.linspace(-3, 1, 61), *(getattr(hs[2], k) for k in (
+                           "ego_passed", "ego_to_pass_m", "ego_speed_mps", "lead_gap_m",
+                           "lead_speed_mps")), 14.0, 2.0, ENTER, CLEAR)  # fmt: skip
+    together = pred.beliefs(hs)
+    for h, b in zip(hs, together, strict=True):
+        assert np.allclose(pred.belief(h), b, rtol=0, atol=1e-12)
+    assert len({tuple(np.round(b, 3)) for b in together}) == 3  # the cars differ
