@@ -12,13 +12,14 @@ probabilities: it does not see what the car did meanwhile (as constant velocity 
 re-reads the car's distance and speed every step).
 """
 
+import functools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from rlmpc_sumo.errors import ConfigError
-from rlmpc_sumo.prediction.base import Mode, ZonePrediction, zone_times
+from rlmpc_sumo.prediction.base import Mode, ZonePrediction
 from rlmpc_sumo.prediction.calibration import padded
 
 
@@ -39,6 +40,33 @@ class DecisionPrediction:
     scale_offset_s: float = 0.5  # [s] the calibration's s0
     n_cars: int = 0
 
+    def _zone_times(self, age: int):
+        """`zone_times` of the distances from step `age` on (N + 1 steps), from the steps of
+        the whole rollout: a car never reverses, so its steps in the zone are contiguous (the
+        same numbers, tested; one pass at the decision instead of one per control step)."""
+        k_in, k_out = self._zone_steps
+        n = self.horizon_steps
+        now_in = (k_in >= 0) & (k_in <= age) & ((k_out < 0) | (k_out > age))
+        enters = (k_in > age) & (k_in - age <= n)
+        e = np.where(now_in, 0, k_in - age)
+        entry = np.where(now_in | enters, e * self.dt_s, math.inf)
+        leaves = (now_in | enters) & (k_out >= 0) & (k_out - age <= n)
+        exit_ = np.where(leaves, (k_out - age) * self.dt_s, math.inf)
+        return entry, exit_
+
+    @functools.cached_property
+    def _zone_steps(self) -> tuple[np.ndarray, np.ndarray]:
+        """(rows,) first step in the zone and first step out after it over the whole rollout
+        (-1: none)."""
+        d = self.dist_m
+        inside = (d >= -self.clear_m[:, None]) & (d <= self.enter_m[:, None])
+        k_in = np.where(inside.any(axis=1), inside.argmax(axis=1), -1)
+        after = (d < -self.clear_m[:, None]) & (
+            np.arange(d.shape[1]) >= np.maximum(k_in, 0)[:, None]
+        )
+        k_out = np.where(after.any(axis=1) & (k_in >= 0), after.argmax(axis=1), -1)
+        return k_in, k_out
+
     @property
     def ages(self) -> int:
         """How many control steps the prediction can be read at (age 0 .. ages - 1)."""
@@ -49,8 +77,7 @@ class DecisionPrediction:
         if not 0 <= age < self.ages:
             raise ConfigError(f"prediction read at age {age}; it was made for 0..{self.ages - 1}")
         d = self.dist_m[:, age : age + self.horizon_steps + 1]
-        entry, exit_ = zone_times(d, self.dt_s, self.enter_m[:, None], self.clear_m[:, None])
-        entry, exit_ = np.atleast_1d(entry), np.atleast_1d(exit_)
+        entry, exit_ = self._zone_times(age)
         lower, upper = entry, exit_
         if self.padding is not None:
             lower, upper = padded(entry, exit_, self.padding, self.horizon_s, self.scale_offset_s)

@@ -125,7 +125,9 @@ def test_one_constant_velocity_mode_is_todays_bounds_bit_for_bit():
 
 def _histories():
     out = []
-    for d, v, a in ((30.0, 9.0, -1.5), (12.0, 4.0, -2.0), (50.0, 12.0, 0.0)):
+    # approaching (entering within the horizon or not), in the zone, leaving it during the decision
+    for d, v, a in ((30.0, 9.0, -1.5), (12.0, 4.0, -2.0), (50.0, 12.0, 0.0), (1.0, 8.0, 0.0),
+                    (-5.3, 3.0, 0.0)):  # fmt: skip
         n = 61
         dist = d + v * DT * np.arange(n)[::-1]
         out.append(CarHistory(DT, dist, np.full(n, v), np.full(n, a), np.zeros(n, bool),
@@ -142,7 +144,7 @@ def test_a_decision_prediction_read_later_is_the_shifted_rollout(calibrated):
     hs = _histories()
     dec = predict_decision(pred, hs, N, 6, DT)
     whole = pred.predict_many(hs, N + 5, DT)
-    for age in (0, 3, 5):
+    for age in range(6):
         for car_pred, full in zip(dec.at(age), whole, strict=True):
             for m, f in zip(car_pred.modes, full.modes, strict=True):
                 d = f.dist_m[age : age + N + 1]
@@ -193,7 +195,7 @@ def test_the_env_config_takes_the_prediction_and_says_what_is_wrong():
 def test_the_beliefs_of_many_cars_in_one_pass_are_each_ones_belief():
     fit = load_fit()
     pred = IntentionPredictor(fit.motion, fit.belief)
-    hs = _histories()
+    hs = _histories()[:3]
     short = hs[1]
     hs[1] = CarHistory(
         DT,
