@@ -441,7 +441,7 @@ class IntersectionEnv(gym.Env):
             self._aged = {}
             self._decision_prediction = predict_decision(
                 self._predictor, histories, self.cfg.mpc.horizon, self.cfg.decision_steps,
-                self.sim.dt_s, self._plan_pass_times(cars),
+                self.sim.dt_s, self._pass_times(cars),
             )  # fmt: skip
         if age not in self._aged:  # the same objects for the mask and the first step
             self._aged = {age: self._decision_prediction.at(age)}
@@ -449,23 +449,13 @@ class IntersectionEnv(gym.Env):
         per_slot = [None if c is None else next(preds) for c in slots]
         return control_input(self.sim, slots, per_slot, self.cfg.prediction.mode_threshold)
 
-    def _plan_pass_times(self, cars: list) -> list | None:
-        """[s] from now, per car: when the driving MPC's last plan has the ego past the car's
-        crossing (its rear beyond the car's lane, as `sim.ego_passed`); 0 once passed, inf if
-        not within the plan. None (the predictor's constant ego speed) before the first plan.
-        The plan is the previous control step's: its p_k is at (k - 1) dt from now."""
-        plan = None if self.last_control is None else self.last_control.plan_positions_m
-        if plan is None:
-            return None
-        out = []
-        for car in cars:
-            c = self.sim.geometry.crossings[car.crossing.index]
-            if self.sim.ego_passed(c.index):
-                out.append(0.0)
-                continue
-            past = np.flatnonzero(plan > c.p_cross_ego_m + c.ego_clear_m)
-            out.append(max(int(past[0]) - 1, 0) * self.sim.dt_s if len(past) else np.inf)
-        return out
+    def _pass_times(self, cars: list) -> list[float]:
+        """[s] when the ego will have passed each car's crossing, as the predictions assume: 0
+        once it has, else never (inf). A car that waits for the ego then waits over the whole
+        horizon and binds nothing, as a standing car under constant velocity; the plan's pass
+        time (tried) predicts it to go just after the ego passes, and a held give way then
+        waits for a car that waits for it (docs/design.md "Prediction")."""
+        return [0.0 if self.sim.ego_passed(c.crossing.index) else np.inf for c in cars]
 
     def _controller_for(self, geometry):
         """One controller per speed reference: scenarios of a family share its solver setup
