@@ -1,8 +1,10 @@
-"""Does the MPC with the prediction layer give way safely? Hold "give way" on every decision in
-the default env (the default preset, with its infeasible mask and least-violation fallback,
-which only count here: the held action is executed as it is) under each prediction, on the
-same episodes; per prediction: collisions and timeouts with Wilson 95 % intervals, and the
-share of decisions at which every allowed action was infeasible.
+"""Does the MPC with the prediction layer give way safely? Hold "give way" on every decision
+(`--policy give_way`; or a random allowed action, `random`) in the default env (the default
+preset, with its infeasible mask and least-violation fallback: under a held action they only
+count, the action is executed as it is) or protocol v3's (`--env protocol_v3`, the same mask
+and fallback) under each prediction, on the same episodes; per prediction: collisions and
+timeouts with Wilson 95 % intervals, and the share of decisions at which every allowed action
+was infeasible.
 
     python scripts/studies/prediction_closed_loop.py --scenario single --episodes 200 --seed 9 \
         --out results/prediction_closed_loop/single
@@ -15,12 +17,14 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
+from rlmpc_sumo.config import with_env_of
 from rlmpc_sumo.control.constraints import GIVE_WAY
-from rlmpc_sumo.env.intersection_env import IntersectionEnv
+from rlmpc_sumo.env.intersection_env import EnvConfig, IntersectionEnv
 from rlmpc_sumo.prediction import PredictionConfig
-from rlmpc_sumo.rollout.episodes import episode_seed
+from rlmpc_sumo.rollout.episodes import episode_rng, episode_seed
 from rlmpc_sumo.train.metrics import wilson
 from rlmpc_sumo.train.trainer import chosen_env
 
@@ -31,11 +35,26 @@ VARIANTS = {
 }
 
 
-def episode(env: IntersectionEnv, seed: int) -> dict:
-    env.reset(seed=seed)
+PROTOCOL_V3 = Path(__file__).resolve().parents[2] / "results/configs/protocol_v3.toml"
+ENVS = {
+    "default": lambda: replace(chosen_env()),
+    "protocol_v3": lambda: replace(
+        with_env_of(EnvConfig(), PROTOCOL_V3),
+        infeasible_mask=True,
+        infeasible_fallback="least_violation",
+    ),
+}
+POLICIES = ("give_way", "random")
+
+
+def episode(env: IntersectionEnv, seed: int, rng) -> dict:
+    """One episode; `rng` None: give way at every decision, else a random allowed action."""
+    _, info = env.reset(seed=seed)
     decisions = 0
     while True:
-        _, _, terminated, truncated, info = env.step(GIVE_WAY)
+        mask = info["action_mask"]
+        action = GIVE_WAY if rng is None else int(rng.choice(np.flatnonzero(mask)))
+        _, _, terminated, truncated, info = env.step(action)
         decisions += 1
         if terminated or truncated:
             break
@@ -50,15 +69,17 @@ def episode(env: IntersectionEnv, seed: int) -> dict:
     }
 
 
-def run(scenario: str, variant: str, episodes: int, seed: int) -> pd.DataFrame:
-    cfg = replace(chosen_env(), scenario=scenario, prediction=VARIANTS[variant])
+def run(scenario, variant, episodes, seed, env_name="default", policy="give_way"):
+    cfg = replace(ENVS[env_name](), scenario=scenario, prediction=VARIANTS[variant])
     env = IntersectionEnv(cfg)
     t0 = time.perf_counter()
     try:
-        rows = [
-            {"variant": variant, "episode": k, **episode(env, episode_seed(seed, k))}
-            for k in range(episodes)
-        ]
+        rows = []
+        for k in range(episodes):
+            rng = None if policy == "give_way" else episode_rng(seed, k)
+            rows.append(
+                {"variant": variant, "episode": k, **episode(env, episode_seed(seed, k), rng)}
+            )
     finally:
         env.close()
     out = pd.DataFrame(rows)
@@ -71,10 +92,11 @@ def pct(k: int, n: int) -> str:
     return f"{100 * p:.1f} [{100 * lo:.1f}, {100 * hi:.1f}]"
 
 
-def table(parts: list[pd.DataFrame], scenario: str, seed: int) -> str:
+def table(parts, scenario, seed, env_name="default", policy="give_way") -> str:
     """The markdown table of the variants' runs (each part one variant, attrs["wall_s"])."""
+    what = "Always give way" if policy == "give_way" else "A random allowed action"
     lines = [
-        f"Always give way, default env, {scenario}, seed set {seed} ({len(parts[0])} episodes "
+        f"{what}, {env_name} env, {scenario}, seed set {seed} ({len(parts[0])} episodes "
         "per row); % with Wilson 95 %.",
         "",
         "| prediction | collision % | timeout % | all-infeasible decisions % | "
@@ -102,6 +124,8 @@ def main(argv=None) -> None:
     ap.add_argument("--episodes", type=int, default=200)
     ap.add_argument("--seed", type=int, default=9)
     ap.add_argument("--variants", default=",".join(VARIANTS))
+    ap.add_argument("--env", default="default", choices=list(ENVS))
+    ap.add_argument("--policy", default="give_way", choices=POLICIES)
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args(argv)
     unknown = [v for v in args.variants.split(",") if v not in VARIANTS]
@@ -109,11 +133,11 @@ def main(argv=None) -> None:
         ap.error(f"unknown variant(s) {unknown}; choose from {', '.join(VARIANTS)}")
     parts = []
     for v in args.variants.split(","):
-        parts.append(run(args.scenario, v, args.episodes, args.seed))
+        parts.append(run(args.scenario, v, args.episodes, args.seed, args.env, args.policy))
         print(f"{v}: {parts[-1]['outcome'].value_counts().to_dict()}", flush=True)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     pd.concat(parts, ignore_index=True).to_csv(args.out.with_suffix(".csv"), index=False)
-    text = table(parts, args.scenario, args.seed)
+    text = table(parts, args.scenario, args.seed, args.env, args.policy)
     args.out.with_suffix(".md").write_text(text)
     print(text)
 
