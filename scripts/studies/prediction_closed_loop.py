@@ -1,10 +1,10 @@
 """Does the MPC with the prediction layer give way safely? Hold "give way" on every decision
 (`--policy give_way`; or a random allowed action, `random`) in the default env (the default
-preset, with its infeasible mask and least-violation fallback: under a held action they only
-count, the action is executed as it is) or protocol v3's (`--env protocol_v3`, the same mask
-and fallback) under each prediction, on the same episodes; per prediction: collisions and
-timeouts with Wilson 95 % intervals, and the share of decisions at which every allowed action
-was infeasible.
+preset with the default safety layer, the infeasible mask and least-violation fallback: under
+a held action they only count, the action is executed as it is) or protocol v3's (`--env
+protocol_v3`, the same mask and fallback) under each prediction, on the same episodes; per
+prediction: collisions and timeouts with Wilson 95 % intervals, and the share of decisions at
+which every allowed action was infeasible.
 
     python scripts/studies/prediction_closed_loop.py --scenario single --episodes 200 --seed 9 \
         --out results/prediction_closed_loop/single
@@ -37,7 +37,11 @@ VARIANTS = {
 
 PROTOCOL_V3 = Path(__file__).resolve().parents[2] / "results/configs/protocol_v3.toml"
 ENVS = {
-    "default": lambda: replace(chosen_env()),
+    # the default preset's env with the default safety layer (presets.chosen_safety: how a
+    # trained agent is scored; chosen_env() itself has the mask off)
+    "default": lambda: replace(
+        chosen_env(), infeasible_mask=True, infeasible_fallback="least_violation"
+    ),
     "protocol_v3": lambda: replace(
         with_env_of(EnvConfig(), PROTOCOL_V3),
         infeasible_mask=True,
