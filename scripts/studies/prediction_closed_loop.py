@@ -22,7 +22,7 @@ import pandas as pd
 
 from rlmpc_sumo.config import with_env_of
 from rlmpc_sumo.control.constraints import GIVE_WAY
-from rlmpc_sumo.env.intersection_env import EnvConfig, IntersectionEnv
+from rlmpc_sumo.env.intersection_env import IntersectionEnv
 from rlmpc_sumo.prediction import PredictionConfig
 from rlmpc_sumo.rollout.episodes import episode_rng, episode_seed
 from rlmpc_sumo.train.metrics import wilson
@@ -42,8 +42,9 @@ ENVS = {
     "default": lambda: replace(
         chosen_env(), infeasible_mask=True, infeasible_fallback="least_violation"
     ),
+    # as `reproduce` ran it: the default preset's env with the TOML's [train.env] on top
     "protocol_v3": lambda: replace(
-        with_env_of(EnvConfig(), PROTOCOL_V3),
+        with_env_of(chosen_env(), PROTOCOL_V3),
         infeasible_mask=True,
         infeasible_fallback="least_violation",
     ),
