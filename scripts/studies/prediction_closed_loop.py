@@ -74,8 +74,11 @@ def episode(env: IntersectionEnv, seed: int, rng) -> dict:
     }
 
 
-def run(scenario, variant, episodes, seed, env_name="default", policy="give_way"):
-    cfg = replace(ENVS[env_name](), scenario=scenario, prediction=VARIANTS[variant])
+def run(scenario, variant, episodes, seed, env_name="default", policy="give_way", threshold=None):
+    pred = VARIANTS[variant]
+    if threshold is not None:
+        pred = replace(pred, mode_threshold=threshold)
+    cfg = replace(ENVS[env_name](), scenario=scenario, prediction=pred)
     env = IntersectionEnv(cfg)
     t0 = time.perf_counter()
     try:
@@ -131,6 +134,9 @@ def main(argv=None) -> None:
     ap.add_argument("--variants", default=",".join(VARIANTS))
     ap.add_argument("--env", default="default", choices=list(ENVS))
     ap.add_argument("--policy", default="give_way", choices=POLICIES)
+    ap.add_argument(
+        "--mode-threshold", type=float, help="PredictionConfig.mode_threshold (default: its own)"
+    )
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args(argv)
     unknown = [v for v in args.variants.split(",") if v not in VARIANTS]
@@ -138,11 +144,16 @@ def main(argv=None) -> None:
         ap.error(f"unknown variant(s) {unknown}; choose from {', '.join(VARIANTS)}")
     parts = []
     for v in args.variants.split(","):
-        parts.append(run(args.scenario, v, args.episodes, args.seed, args.env, args.policy))
+        parts.append(
+            run(args.scenario, v, args.episodes, args.seed, args.env, args.policy,
+                args.mode_threshold)
+        )  # fmt: skip
         print(f"{v}: {parts[-1]['outcome'].value_counts().to_dict()}", flush=True)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     pd.concat(parts, ignore_index=True).to_csv(args.out.with_suffix(".csv"), index=False)
     text = table(parts, args.scenario, args.seed, args.env, args.policy)
+    if args.mode_threshold is not None:
+        text += f"\nmode_threshold = {args.mode_threshold}\n"
     args.out.with_suffix(".md").write_text(text)
     print(text)
 
