@@ -116,7 +116,23 @@ def rollout(p, mode, d0, v0, v_wish, js, pass_s, lead0, n_steps: int, dt_s: floa
     """[m] (batch, n_steps + 1) distances to the crossing point of each row's mode, semi-implicit
     Euler as the simulator steps; the ego counts as passed from `pass_s` [s] on (inf: never).
     `lead0`: ([m] gap, [m/s] speed) of the car ahead now (gap inf: none); it keeps its speed
-    until the ego has passed, then drives freely towards this car's wished speed."""
+    until the ego has passed, then drives freely towards this car's wished speed. Compiled
+    (rollout_kernel.py): `rollout_numpy`'s numbers, one row at a time."""
+    from rlmpc_sumo.prediction.rollout_kernel import rollout_rows
+
+    d = np.array(d0, dtype=float, ndmin=1)
+    shape = d.shape
+    as_rows = lambda a: np.ascontiguousarray(np.broadcast_to(np.asarray(a, float), shape))  # noqa: E731
+    params = np.array([getattr(p, name) for name in MotionParams.names()], dtype=float)
+    gap0, lead_v = lead0
+    return rollout_rows(
+        params, as_rows(mode), d, as_rows(v0), as_rows(v_wish), as_rows(js), as_rows(pass_s),
+        as_rows(gap0), as_rows(lead_v), int(n_steps), float(dt_s),
+    )  # fmt: skip
+
+
+def rollout_numpy(p, mode, d0, v0, v_wish, js, pass_s, lead0, n_steps: int, dt_s: float):
+    """`rollout` with numpy over all rows at once (the reference the kernel is tested on)."""
     d = np.array(d0, dtype=float, ndmin=1)
     v = np.array(v0, dtype=float, ndmin=1)
     mode, v_wish, js = (np.array(a, dtype=float) for a in np.broadcast_arrays(mode, v_wish, js))
@@ -313,13 +329,32 @@ class IntentionPredictor:
         dist = rollout(
             self.motion, modes, d, v, v_wish, js, pass_s, (gap, lead_v), horizon_steps, dt_s
         )
+        beliefs = self.beliefs(histories)
         out = []
         for i, h in enumerate(histories):
-            out.append(self._prediction(h, dist[3 * i : 3 * i + 3], dt_s))
+            out.append(self._prediction(h, dist[3 * i : 3 * i + 3], dt_s, beliefs[i]))
         return out
 
-    def _prediction(self, history: CarHistory, dist: np.ndarray, dt_s: float) -> ZonePrediction:
-        probs = self.belief(history)
+    def beliefs(self, histories) -> np.ndarray:
+        """(histories, 3) `belief` of each, in one likelihood pass (the shorter windows padded
+        in front and masked out, as the offline batch does: batch.intention_beliefs)."""
+        if len(histories) <= 1:
+            return np.array([self.belief(h) for h in histories]).reshape(-1, 3)
+        width = max(len(h) for h in histories)
+        ws = [history_window(h) for h in histories]
+        w = {}
+        for k in ws[0]:
+            if k in ("v_wish_mps", "junction_start_m"):
+                w[k] = np.concatenate([x[k] for x in ws])
+            else:
+                fill = False if k == "valid" else None  # the padding is not seen
+                w[k] = np.concatenate([_pad_front(x[k], width, fill) for x in ws])
+        loglik = window_loglik(self.motion, self.belief_params, w, histories[0].dt_s)
+        return posterior(self.belief_params, loglik)
+
+    def _prediction(
+        self, history: CarHistory, dist: np.ndarray, dt_s: float, probs: np.ndarray
+    ) -> ZonePrediction:
         entry, exit_ = zone_times(dist, dt_s, history.zone_enter_m, history.zone_clear_m)
         modes = []
         for m, name in enumerate(INTENTIONS):
@@ -330,6 +365,15 @@ class IntentionPredictor:
                 Mode(name, float(probs[m]), dist[m], float(entry[m]), float(exit_[m]), lower, upper)
             )
         return ZonePrediction(tuple(modes))
+
+
+def _pad_front(a: np.ndarray, width: int, fill=None) -> np.ndarray:
+    """(1, W) -> (1, width): `fill` (None: the first sample repeated) in front."""
+    n = width - a.shape[1]
+    if n == 0:
+        return a
+    pad = np.repeat(a[:, :1], n, axis=1) if fill is None else np.full((1, n), fill, a.dtype)
+    return np.concatenate([pad, a], axis=1)
 
 
 def _rollout_inputs(h: CarHistory, ego_pass_s) -> tuple:
