@@ -50,6 +50,20 @@ def env_config(ego: str, scenario: str) -> EnvConfig:
     return EnvConfig(scenario=scenario, controller=ego[:3], infeasible_mask=ego == "mpc-mask")
 
 
+def episode_rate(env: IntersectionEnv, seed: int, rng, policy: str, clock) -> float:
+    """Control steps per `clock` second of one episode from `seed`: random allowed actions
+    drawn from `rng`, or always take way."""
+    _, info = env.reset(seed=seed)
+    t0 = clock()
+    while True:
+        mask = info["action_mask"]
+        action = int(rng.choice(np.flatnonzero(mask))) if policy == "random" else 0
+        _, _, term, trunc, info = env.step(action)
+        if term or trunc:
+            break
+    return env.sim.step_count / (clock() - t0)
+
+
 def run(
     ego: str,
     scenario: str,
@@ -64,15 +78,7 @@ def run(
     rates, solves, counts = [], [], []
     try:
         for ep in range(episodes):
-            _, info = env.reset(seed=ep)
-            t0 = clock()
-            while True:
-                mask = info["action_mask"]
-                action = int(rng.choice(np.flatnonzero(mask))) if policy == "random" else 0
-                _, _, term, trunc, info = env.step(action)
-                if term or trunc:
-                    break
-            rates.append(env.sim.step_count / (clock() - t0))
+            rates.append(episode_rate(env, ep, rng, policy, clock))
             solves.extend(env.stats.solve_times_s)
             counts.extend(env.stats.solves)
     finally:

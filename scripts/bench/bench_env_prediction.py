@@ -15,6 +15,7 @@ import statistics
 import time
 from dataclasses import replace
 
+import bench_env
 import numpy as np
 from bench_env import POLICIES, env_config
 
@@ -30,16 +31,7 @@ PREDICTIONS = {
 
 def episode_rate(env: IntersectionEnv, seed: int, policy: str, clock) -> float:
     """Control steps per second of one episode (random actions drawn from `seed`)."""
-    rng = np.random.default_rng(seed)
-    _, info = env.reset(seed=seed)
-    t0 = clock()
-    while True:
-        mask = info["action_mask"]
-        action = int(rng.choice(np.flatnonzero(mask))) if policy == "random" else 0
-        _, _, term, trunc, info = env.step(action)
-        if term or trunc:
-            break
-    rate = env.sim.step_count / (clock() - t0)
+    rate = bench_env.episode_rate(env, seed, np.random.default_rng(seed), policy, clock)
     env.close()
     return rate
 

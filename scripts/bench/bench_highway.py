@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench_env beside this script
-from bench_env import env_config  # noqa: E402
+from bench_env import env_config, episode_rate  # noqa: E402
 
 from rlmpc_sumo.env import IntersectionEnv  # noqa: E402
 
@@ -56,13 +56,7 @@ def _highway_episode(env, seed: int) -> float:
 
 def _own_episode(env: IntersectionEnv, seed: int, rng: np.random.Generator) -> float:
     """Simulated seconds per wall second of one episode of this env, random allowed actions."""
-    _, info = env.reset(seed=seed)
-    t0, done = clock(), False
-    while not done:
-        action = int(rng.choice(np.flatnonzero(info["action_mask"])))
-        _, _, term, trunc, info = env.step(action)
-        done = term or trunc
-    return env.sim.step_count * env.sim.dt_s / (clock() - t0)
+    return episode_rate(env, seed, rng, "random", clock) * env.sim.dt_s
 
 
 def measure(episodes: int, rounds: int, scenario: str) -> dict[str, list[float]]:

@@ -24,6 +24,7 @@ from rlmpc_sumo.env.intersection_env import EnvConfig
 from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.prediction.base import Mode, ZonePrediction, zone_times
 from rlmpc_sumo.prediction.constant_velocity import ConstantVelocityPredictor
+from rlmpc_sumo.prediction.dataset import WINDOW_COLUMNS
 from rlmpc_sumo.prediction.decision import predict_decision
 from rlmpc_sumo.prediction.fit_file import load_fit
 from rlmpc_sumo.prediction.history import CarHistory
@@ -201,16 +202,7 @@ def test_the_beliefs_of_many_cars_in_one_pass_are_each_ones_belief():
         DT,
         *(
             getattr(short, k)[-20:]
-            for k in (
-                "dist_m",
-                "speed_mps",
-                "accel_mps2",
-                "ego_passed",
-                "ego_to_pass_m",
-                "ego_speed_mps",
-                "lead_gap_m",
-                "lead_speed_mps",
-            )
+            for k in WINDOW_COLUMNS  # CarHistory's per-step fields, in its order
         ),
         short.max_speed_mps,
         short.junction_start_m,
