@@ -363,3 +363,44 @@ def prediction(scenario, episodes, seed, fit_file, delta, threshold, out, force)
     _emit(text, files, out, force)
     if out is not None:
         click.echo(f"wrote {analysis.write_figure(out, png, force)}", err=True)
+
+
+@analyze.command(short_help="The committed agents under each prediction (runs evaluations).")
+@results_option("A `rlmpc-sumo reproduce` output folder with final MPC checkpoints (only read).")
+@click.option(
+    "--out",
+    type=click.Path(path_type=Path),
+    default=None,
+    metavar="FOLDER",
+    help="(Needed.) The study folder: <prediction>/agents/, <prediction>/rules/ (the missing "
+    "evaluations are run, the finished kept) and the tables.",
+)
+@click.option(
+    "--predictions",
+    default="constant_velocity,intention,intention_calibrated",
+    show_default=True,
+    help="Comma-separated; constant_velocity (what the others are paired against) must be one.",
+)
+@click.option(
+    "--episodes", type=click.IntRange(min=1), default=None,
+    help="Test episodes per seed. Default: the reproduction's eval_episodes (300).",
+)  # fmt: skip
+@click.option(
+    "--workers", type=click.IntRange(min=1, max=MAX_WORKERS), default=1, show_default=True,
+    help="Rollout processes per evaluation.",
+)  # fmt: skip
+@force_option
+def rescore(results, out, predictions, episodes, workers, force) -> None:
+    """The final MPC checkpoints with the default safety layer (the infeasible mask, the
+    least-violation fallback) and the rules "take way unless masked" and a random allowed
+    action, on the test episodes under each prediction (EnvConfig.prediction), paired against
+    constant velocity (rescore.md, rescore.csv, paired.csv). No retraining."""
+    from rlmpc_sumo.analysis import rescore as analysis
+    from rlmpc_sumo.analysis.output import require_folder
+
+    require_folder(results, "a `rlmpc-sumo reproduce` output folder", ("config.json",))
+    if out is None:
+        raise ConfigError("give --out FOLDER: the study's evaluations are run and kept there")
+    chosen = tuple(p.strip() for p in predictions.split(",") if p.strip())
+    text, files = analysis.study(results, out, chosen, episodes, workers)
+    _emit(text, files, out, force)

@@ -167,11 +167,17 @@ class ConstraintBuilder:
     def not_passed(self, car: CarPrediction) -> np.ndarray:
         """Boolean mask over k = 0..N: the car has not yet left its crossing (at constant
         velocity, or with ``creep_speed_mps`` at the latest it may: braking to a creep; with a
-        prediction: until the latest bound mode's window ends)."""
+        prediction: until the latest bound mode's window ends, and with ``creep_speed_mps``
+        also while the creeping car has not: the hedge for a car whose belief is still wrong,
+        e.g. a fast give-way car far away read as take way)."""
+        creeping = self.cfg.creep_speed_mps > 0
         if car.prediction is not None:
             modes = car.prediction.bound_modes(car.mode_threshold)
-            return np.logical_or.reduce([self._mode_not_passed(car, m) for m in modes])
-        d = self.predicted_dist(car) if self.cfg.creep_speed_mps <= 0 else self.creep_dist(car)
+            masks = [self._mode_not_passed(car, m) for m in modes]
+            if creeping:
+                masks.append(self.creep_dist(car) >= -self._own(car)[1])
+            return np.logical_or.reduce(masks)
+        d = self.creep_dist(car) if creeping else self.predicted_dist(car)
         return d >= -self._own(car)[1]
 
     def _mode_not_passed(self, car: CarPrediction, mode) -> np.ndarray:

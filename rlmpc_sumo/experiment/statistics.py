@@ -46,15 +46,17 @@ def episode_outcomes(results: Path, controller: str, scenario: str, which: str) 
     return table
 
 
-def paired_difference(a: np.ndarray, b: np.ndarray, n: int, rng: np.random.Generator) -> tuple:
+def paired_difference(
+    a: np.ndarray, b: np.ndarray, n: int, rng: np.random.Generator, same_seeds: bool = False
+) -> tuple:
     """Mean of a minus mean of b, with a 95 % interval. ``a``, ``b``: (episodes x seeds) 0/1
     arrays over the same episodes; each draw resamples the episodes once for both, then each
-    array's seeds."""
+    array's seeds (`same_seeds`: once for both, where column i of each is the same agent)."""
     diffs = np.empty(n)
     for i in range(n):
         rows = rng.integers(a.shape[0], size=a.shape[0])
         seeds_a = rng.integers(a.shape[1], size=a.shape[1])
-        seeds_b = rng.integers(b.shape[1], size=b.shape[1])
+        seeds_b = seeds_a if same_seeds else rng.integers(b.shape[1], size=b.shape[1])
         diffs[i] = a[rows][:, seeds_a].mean() - b[rows][:, seeds_b].mean()
     return float(a.mean() - b.mean()), *np.percentile(diffs, [2.5, 97.5]).tolist()
 

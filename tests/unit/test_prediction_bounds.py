@@ -6,6 +6,7 @@ bit; one prediction per decision read at a later control step is the shifted rol
 compiled intention rollout is the numpy one bit for bit; the config says what is wrong."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -102,6 +103,33 @@ def test_follow_j_holds_until_the_latest_bound_mode_has_left_and_orders_by_the_l
     lower, _ = builder().bounds(FOLLOW_0 + 1, 0.0, [i_late, j_late, None, None])
     # behind j (its likeliest mode enters later): lower bounds over both its bound windows
     assert np.array_equal(np.isfinite(lower), window(2.5, 2.8) | window(0.1, 0.2))
+
+
+def test_a_held_give_way_also_holds_while_the_creeping_car_has_not_passed():
+    """The hedge: with creep_speed_mps a moving car binds a held give way until its creep
+    prediction (braking at creep_brake_mps2, then creeping) has passed too, however sure the
+    belief is that it takes its way now (a far give-way car read as take way)."""
+    cfg = ConstraintConfig(give_way_until_passed=True, creep_speed_mps=3.0)
+    b = ConstraintBuilder(cfg, N, DT)
+    # 30 m out at 12 m/s, believed to take its way with its window [2.2, 2.6) s
+    c = car(40.0, [mode("take_way", 0.95, 2.2, 2.6), mode("give_way", 0.05, 5.0, 5.2)], d=30.0,
+            v=12.0)  # fmt: skip
+    _, upper = b.bounds(GIVE_WAY, 0.0, [c, None, None, None])
+    # the creeping car: 1.8 s braking (12 -> 3 m/s) covers 13.5 m, then 3 m/s: 30 + 4 m of
+    # zone take it past at t = 1.8 + (34 - 13.5) / 3 = 8.6 s > the 3.3 s horizon
+    assert np.isfinite(upper[1:]).all()
+    # without the creep (or a car below moving_speed_mps) the belief's window alone binds
+    no_creep = ConstraintBuilder(replace(cfg, creep_speed_mps=0.0), N, DT)
+    _, upper = no_creep.bounds(GIVE_WAY, 0.0, [c, None, None, None])
+    held = T < 2.6
+    held[0] = False
+    assert np.array_equal(np.isfinite(upper), held)
+    # a near car creeping on passes within the horizon: held until then, free after it
+    near = car(40.0, [mode("take_way", 0.95, 0.1, 0.4)], d=2.0, v=3.0)
+    _, upper = b.bounds(GIVE_WAY, 0.0, [near, None, None, None])
+    gone = (2.0 + CFG.pass_padding_m) / 3.0  # creep speed = its speed: never brakes
+    assert np.isfinite(upper[1:][T[1:] < gone - DT]).all()
+    assert not np.isfinite(upper[T > gone + DT]).any()
 
 
 def test_one_constant_velocity_mode_is_todays_bounds_bit_for_bit():
