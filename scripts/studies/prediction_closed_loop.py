@@ -3,8 +3,9 @@
 preset with the default safety layer, the infeasible mask and least-violation fallback: under
 a held action they only count, the action is executed as it is) or protocol v3's (`--env
 protocol_v3`, the same mask and fallback) under each prediction, on the same episodes; per
-prediction: collisions and timeouts with Wilson 95 % intervals, and the share of decisions at
-which every allowed action was infeasible.
+prediction: collisions (and how many of them started where the ego could not stop:
+scripts/studies/infeasible_starts.py) and timeouts with Wilson 95 % intervals, and the share of
+decisions at which every allowed action was infeasible.
 
     python scripts/studies/prediction_closed_loop.py --scenario single --episodes 200 --seed 9 \
         --out results/prediction_closed_loop/single
@@ -19,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from infeasible_starts import infeasible
 
 from rlmpc_sumo.config import with_env_of
 from rlmpc_sumo.control.constraints import GIVE_WAY
@@ -55,6 +57,7 @@ POLICIES = ("give_way", "random")
 def episode(env: IntersectionEnv, seed: int, rng) -> dict:
     """One episode; `rng` None: give way at every decision, else a random allowed action."""
     _, info = env.reset(seed=seed)
+    ego_cannot_stop = infeasible(env)[0]  # a start no prediction saves
     decisions = 0
     while True:
         mask = info["action_mask"]
@@ -71,6 +74,7 @@ def episode(env: IntersectionEnv, seed: int, rng) -> dict:
         "infeasible_all": s.infeasible_all,
         "infeasible_masked": s.infeasible_masked,
         "p_crash_decisions": s.p_crash_decisions,
+        "ego_start_infeasible": ego_cannot_stop,
     }
 
 
@@ -107,20 +111,21 @@ def table(parts, scenario, seed, env_name="default", policy="give_way") -> str:
         f"{what}, {env_name} env, {scenario}, seed set {seed} ({len(parts[0])} episodes "
         "per row); % with Wilson 95 %.",
         "",
-        "| prediction | collision % | timeout % | all-infeasible decisions % | "
-        "all-infeasible vs constant velocity | wall s |",
-        "|---|---|---|---|---|---|",
+        "| prediction | collision % | of them from an infeasible ego start | timeout % | "
+        "all-infeasible decisions % | all-infeasible vs constant velocity | wall s |",
+        "|---|---|---|---|---|---|---|",
     ]
     base = None
     for g in parts:
         n, col = len(g), int((g["outcome"] == "collision").sum())
+        unsaved = int(((g["outcome"] == "collision") & g["ego_start_infeasible"]).sum())
         to = int((g["outcome"] == "timeout").sum())
         k, dec = int(g["infeasible_all"].sum()), int(g["decisions"].sum())
         rate = k / dec
         base = rate if base is None else base
         ratio = f"{rate / base:.2f}x" if base > 0 else "n/a"
         lines.append(
-            f"| {g['variant'].iloc[0]} | {pct(col, n)} | {pct(to, n)} | {pct(k, dec)} "
+            f"| {g['variant'].iloc[0]} | {pct(col, n)} | {unsaved} | {pct(to, n)} | {pct(k, dec)} "
             f"({k} of {dec}) | {ratio} | {g.attrs['wall_s']:.0f} |"
         )
     return "\n".join(lines) + "\n"
