@@ -25,6 +25,8 @@ import pandas as pd
 from rlmpc_sumo.analysis.mask import reproduce_config
 from rlmpc_sumo.analysis.safety import MASK, RULES, agents
 from rlmpc_sumo.config import to_dict
+from rlmpc_sumo.env.intersection_env import IntersectionEnv
+from rlmpc_sumo.env.start_check import unstoppable_start
 from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.experiment.protocol import run_name
 from rlmpc_sumo.experiment.statistics import (
@@ -33,6 +35,7 @@ from rlmpc_sumo.experiment.statistics import (
     paired_difference,
 )
 from rlmpc_sumo.prediction import PredictionConfig
+from rlmpc_sumo.rollout.episodes import episode_seed
 from rlmpc_sumo.rollout.simulate import run_action_batch
 from rlmpc_sumo.train.evaluate import deployed, evaluate, load_policy
 
@@ -121,13 +124,33 @@ def _matrix(frames: list[pd.DataFrame], outcome: str, where: str) -> np.ndarray:
     return table.to_numpy(float)
 
 
-def _row(s: Scored, frames: list[pd.DataFrame]) -> dict:
+def unstoppable_starts(results: Path, scenario: str, episodes: int) -> dict[int, bool]:
+    """{test episode: its ego starts where it cannot stop} in the reproduction's env."""
+    cfg = reproduce_config(results)
+    env = IntersectionEnv(replace(cfg.train.env, scenario=scenario, controller="sm"))
+    flags = {}
+    try:
+        for i in range(episodes):
+            env.reset(seed=episode_seed(cfg.test_seed, i))
+            flags[i] = unstoppable_start(env)[0]
+    finally:
+        env.close()
+    return flags
+
+
+def _row(s: Scored, frames: list[pd.DataFrame], unstoppable: dict[int, bool] | None) -> dict:
     row = {"scenario": s.scenario, "agent": s.agent, "prediction": s.prediction}
     row |= {"seeds": len(frames), "episodes": int(sum(len(f) for f in frames))}
     for outcome in ("success", "collision", "timeout"):
         m = _matrix(frames, outcome, str(s.folders[0]))
         rate, lo, hi = bootstrap_rate(list(m.T), BOOTSTRAP, np.random.default_rng(0))
         row |= {f"{outcome}_rate": rate, f"{outcome}_rate_lo": lo, f"{outcome}_rate_hi": hi}
+        row[f"{outcome}s"] = int(m.sum())
+    if unstoppable is not None:  # collisions no prediction could have saved
+        lost = np.array([unstoppable[e] for e in frames[0].index.get_level_values("episode")])
+        row["collisions_unstoppable_start"] = int(
+            (_matrix(frames, "collision", "") * lost[:, None]).sum()
+        )
     decisions = sum(int(f["n_decisions"].sum()) for f in frames)
     all_infeasible = sum(int(f["infeasible_all"].sum()) for f in frames)
     row |= {"decisions": decisions, "all_infeasible": all_infeasible,
@@ -156,10 +179,14 @@ def _paired(s: Scored, frames, base: Scored, base_frames) -> dict:
     return row
 
 
-def tables(scored: list[Scored]) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """(rates per scenario, agent and prediction; paired differences against BASE)."""
+def tables(
+    scored: list[Scored], unstoppable: dict[str, dict[int, bool]] | None = None
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """(rates per scenario, agent and prediction; paired differences against BASE);
+    `unstoppable`: per scenario, `unstoppable_starts`."""
     frames = {s: _episodes(s) for s in scored}
-    rates = pd.DataFrame([_row(s, frames[s]) for s in scored])
+    flags = unstoppable or {}
+    rates = pd.DataFrame([_row(s, frames[s], flags.get(s.scenario)) for s in scored])
     bases = {(s.scenario, s.agent): s for s in scored if s.prediction == BASE}
     paired = []
     for s in scored:
@@ -180,7 +207,8 @@ def markdown(rates: pd.DataFrame, paired: pd.DataFrame, episodes: int) -> str:
         "# The committed agents re-scored with each prediction (no retraining)", "",
         f"Final checkpoints with the infeasible mask and least-violation fallback, {episodes} "
         "test episodes per seed; % with two-level bootstrap 95 % intervals; paired: the same "
-        "checkpoints on the same episodes, minus constant velocity.", "",
+        "checkpoints on the same episodes, minus constant velocity. Collisions (count; of them "
+        "from a start where the ego could not stop: no prediction saves those).", "",
     ]  # fmt: skip
     pairs = paired.set_index(["scenario", "agent", "prediction"]) if len(paired) else None
     for scenario, group in rates.groupby("scenario", sort=False):
@@ -193,9 +221,12 @@ def markdown(rates: pd.DataFrame, paired: pd.DataFrame, episodes: int) -> str:
             infeasible = f"{100 * r['all_infeasible_share']:.2f} % ({r['all_infeasible']})"
             if p is not None and np.isfinite(p["all_infeasible_ratio"]):
                 infeasible += f", {p['all_infeasible_ratio']:.2f}x"
+            collisions = f"{_pct(r, 'collision_rate')} ({r['collisions']}"
+            if "collisions_unstoppable_start" in r and pd.notna(r["collisions_unstoppable_start"]):
+                collisions += f"; {int(r['collisions_unstoppable_start'])} unstoppable"
             lines.append(
                 f"| {r['agent']} | {r['prediction']} | {r['seeds']} | {_pct(r, 'success_rate')} "
-                f"| {_pct(r, 'collision_rate')} | {_pct(r, 'timeout_rate')} | {infeasible} | "
+                f"| {collisions}) | {_pct(r, 'timeout_rate')} | {infeasible} | "
                 + (f"{_pct(p, 'collision_diff')} | {_pct(p, 'success_diff')} |" if p is not None
                    else "- | - |")
             )  # fmt: skip
@@ -222,7 +253,8 @@ def study(
     scored = plan(results, out, predictions)
     for s in scored:
         run(results, s, n, workers, show_progress)
-    rates, paired = tables(scored)
+    unstoppable = {sc: unstoppable_starts(results, sc, n) for sc in {s.scenario for s in scored}}
+    rates, paired = tables(scored, unstoppable)
     text = markdown(rates, paired, n)
     files = {
         "rescore.csv": rates.to_csv(index=False, float_format="%.5f"),

@@ -11,30 +11,13 @@ episode_seed(seed, i), as an evaluation does (seed 7: a reproduction's test set)
 """
 
 import argparse
-import math
 from dataclasses import replace
 
 from rlmpc_sumo.config import with_env_of
-from rlmpc_sumo.control.braking import shortest_stop
 from rlmpc_sumo.env.intersection_env import IntersectionEnv
+from rlmpc_sumo.env.start_check import unstoppable_start as infeasible
 from rlmpc_sumo.presets import env_config
 from rlmpc_sumo.rollout.episodes import episode_seed
-
-
-def infeasible(env) -> tuple[bool, bool]:
-    """(ego, any background car) of the env's current episode start where no stop is possible."""
-    cfg, sim = env.cfg, env.sim
-    ego, first = sim.ego.state, sim.geometry.crossings[0]
-    room = first.p_cross_ego_m - first.ego_enter_m - ego.position_m
-    need = shortest_stop(ego.speed_mps, 0.0, cfg.mpc.j_max_mps3, cfg.mpc.a_min_mps2)[0]
-    limit = sim.geometry.ego_speed_limit_mps(cfg.episode.network_speed_limit)
-    ego_bad = need > room + 1e-9 or ego.speed_mps > limit + 1e-9
-    cars_bad = False
-    for car in sim.cars:
-        car_room = car.stop_line_m - cfg.traffic.stop_margin_m - car.position_m
-        v_max = math.sqrt(2 * cfg.traffic.spawn_brake_mps2 * max(car_room, 0.0))
-        cars_bad |= car.speed_mps > min(v_max, car.crossing.speed_limit_mps) + 1e-9
-    return ego_bad, cars_bad
 
 
 def count(cfg, seed: int, episodes: int) -> dict:

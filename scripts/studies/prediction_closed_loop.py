@@ -4,7 +4,7 @@ preset with the default safety layer, the infeasible mask and least-violation fa
 a held action they only count, the action is executed as it is) or protocol v3's (`--env
 protocol_v3`, the same mask and fallback) under each prediction, on the same episodes; per
 prediction: collisions (and how many of them started where the ego could not stop:
-scripts/studies/infeasible_starts.py) and timeouts with Wilson 95 % intervals, and the share of
+env/start_check.py) and timeouts with Wilson 95 % intervals, and the share of
 decisions at which every allowed action was infeasible.
 
     python scripts/studies/prediction_closed_loop.py --scenario single --episodes 200 --seed 9 \
@@ -20,11 +20,11 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from infeasible_starts import infeasible
 
 from rlmpc_sumo.config import with_env_of
 from rlmpc_sumo.control.constraints import GIVE_WAY
 from rlmpc_sumo.env.intersection_env import IntersectionEnv
+from rlmpc_sumo.env.start_check import unstoppable_start
 from rlmpc_sumo.prediction import PredictionConfig
 from rlmpc_sumo.rollout.episodes import episode_rng, episode_seed
 from rlmpc_sumo.train.metrics import wilson
@@ -57,7 +57,7 @@ POLICIES = ("give_way", "random")
 def episode(env: IntersectionEnv, seed: int, rng) -> dict:
     """One episode; `rng` None: give way at every decision, else a random allowed action."""
     _, info = env.reset(seed=seed)
-    ego_cannot_stop = infeasible(env)[0]  # a start no prediction saves
+    ego_cannot_stop = unstoppable_start(env)[0]  # a start no prediction saves
     decisions = 0
     while True:
         mask = info["action_mask"]

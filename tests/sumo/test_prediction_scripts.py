@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from rlmpc_sumo.env.start_check import unstoppable_start
 from rlmpc_sumo.prediction.fit_file import load_fit
 from rlmpc_sumo.prediction.intention import IntentionPredictor
 
@@ -25,10 +26,8 @@ def _script(path: Path):
     return module
 
 
-def test_closed_loop_study_rows_infeasible_starts_and_table(tmp_path, monkeypatch):
-    monkeypatch.syspath_prepend(str(STUDIES))
+def test_closed_loop_study_rows_infeasible_starts_and_table(tmp_path):
     study = _script(STUDIES / "prediction_closed_loop.py")
-    from infeasible_starts import infeasible
 
     out = tmp_path / "v3"
     study.main(["--scenario", "single", "--episodes", "4", "--env", "protocol_v3",
@@ -37,7 +36,7 @@ def test_closed_loop_study_rows_infeasible_starts_and_table(tmp_path, monkeypatc
     assert list(rows["variant"]) == ["constant_velocity"] * 4 + ["intention"] * 4
     assert set(rows["outcome"]) <= {"success", "collision", "timeout"}
     assert (rows["decisions"] > 1).all() and (rows["infeasible_all"] >= 0).all()
-    # the start is the episode's, not the prediction's; and it is infeasible_starts.py's flag
+    # the start is the episode's, not the prediction's; and it is start_check's flag
     by = rows.pivot(index="episode", columns="variant", values="ego_start_infeasible")
     assert (by["constant_velocity"] == by["intention"]).all()
     env = study.IntersectionEnv(study.replace(study.ENVS["protocol_v3"](), scenario="single"))
@@ -45,7 +44,7 @@ def test_closed_loop_study_rows_infeasible_starts_and_table(tmp_path, monkeypatc
         flags = []
         for k in range(4):
             env.reset(seed=study.episode_seed(9, k))
-            flags.append(infeasible(env)[0])
+            flags.append(unstoppable_start(env)[0])
     finally:
         env.close()
     assert list(by["constant_velocity"]) == flags

@@ -35,8 +35,12 @@ def test_rates_and_the_paired_difference_against_constant_velocity(tmp_path):
     cv = _scored(tmp_path, "constant_velocity", [["collision"] * 2 + ["success"] * 8] * 2, 8)
     better = [["collision"] + ["success"] * 9, ["success"] * 9 + ["timeout"]]
     intention = _scored(tmp_path, "intention", better, 2)
-    rates, paired = rescore.tables([cv, intention])
+    unstoppable = {"single": {k: k == 0 for k in range(10)}}  # episode 0 lost from the start
+    rates, paired = rescore.tables([cv, intention], unstoppable)
     r = rates.set_index("prediction")
+    assert r.loc["constant_velocity", "collisions"] == 4  # episodes 0 and 1, both seeds
+    assert r.loc["constant_velocity", "collisions_unstoppable_start"] == 2  # episode 0's
+    assert r.loc["intention", "collisions_unstoppable_start"] == 1
     assert r.loc["constant_velocity", "collision_rate"] == pytest.approx(0.2)
     assert r.loc["intention", "collision_rate"] == pytest.approx(0.05)
     assert r.loc["intention", "timeout_rate"] == pytest.approx(0.05)
@@ -51,6 +55,7 @@ def test_rates_and_the_paired_difference_against_constant_velocity(tmp_path):
     assert p["all_infeasible_ratio"] == pytest.approx(4 / 16)
     text = rescore.markdown(rates, paired, 10)
     assert "| MPC agent + mask | intention | 2 | 90.0 [" in text
+    assert " (1; 1 unstoppable) |" in text
     assert "2.00 % (4), 0.25x | -15.0 [" in text
 
 
