@@ -33,6 +33,27 @@ def out_option(files: str):
     )
 
 
+def study_out_option(contents: str):
+    """--out of a study that runs its evaluations there (needed)."""
+    return click.option(
+        "--out",
+        type=click.Path(path_type=Path),
+        default=None,
+        metavar="FOLDER",
+        help=f"(Needed.) The study folder: {contents}.",
+    )
+
+
+def workers_option(default: int):
+    return click.option(
+        "--workers",
+        type=click.IntRange(min=1, max=MAX_WORKERS),
+        default=default,
+        show_default=True,
+        help="Rollout processes per evaluation.",
+    )
+
+
 force_option = click.option(
     "--force",
     is_flag=True,
@@ -254,21 +275,11 @@ def mask(results, which, workers, no_baselines, fallback, trained_with_mask, out
 
 @analyze.command(short_help="Safety layers in and out of distribution (runs evaluations).")
 @results_option("A `rlmpc-sumo reproduce` output folder with final checkpoints (only read).")
-@click.option(
-    "--out",
-    type=click.Path(path_type=Path),
-    default=None,
-    metavar="FOLDER",
-    help="(Needed.) The study folder: its evaluations (validation/, test/, rules/; the "
-    "missing ones are run, the finished kept), thresholds.json and the tables.",
+@study_out_option(
+    "its evaluations (validation/, test/, rules/; the missing ones are run, the finished "
+    "kept), thresholds.json and the tables"
 )
-@click.option(
-    "--workers",
-    type=click.IntRange(min=1, max=MAX_WORKERS),
-    default=2,
-    show_default=True,
-    help="Rollout processes per evaluation.",
-)
+@workers_option(2)
 @click.option(
     "--validation-episodes", type=click.IntRange(min=1), default=200, show_default=True,
     help="Per seed and gate threshold (validation seed 2019).",
@@ -367,13 +378,9 @@ def prediction(scenario, episodes, seed, fit_file, delta, threshold, out, force)
 
 @analyze.command(short_help="The committed agents under each prediction (runs evaluations).")
 @results_option("A `rlmpc-sumo reproduce` output folder with final MPC checkpoints (only read).")
-@click.option(
-    "--out",
-    type=click.Path(path_type=Path),
-    default=None,
-    metavar="FOLDER",
-    help="(Needed.) The study folder: <prediction>/agents/, <prediction>/rules/ (the missing "
-    "evaluations are run, the finished kept) and the tables.",
+@study_out_option(
+    "<prediction>/agents/, <prediction>/rules/ (the missing evaluations are run, the finished "
+    "kept) and the tables"
 )
 @click.option(
     "--predictions",
@@ -385,10 +392,7 @@ def prediction(scenario, episodes, seed, fit_file, delta, threshold, out, force)
     "--episodes", type=click.IntRange(min=1), default=None,
     help="Test episodes per seed. Default: the reproduction's eval_episodes (300).",
 )  # fmt: skip
-@click.option(
-    "--workers", type=click.IntRange(min=1, max=MAX_WORKERS), default=1, show_default=True,
-    help="Rollout processes per evaluation.",
-)  # fmt: skip
+@workers_option(1)
 @force_option
 def rescore(results, out, predictions, episodes, workers, force) -> None:
     """The final MPC checkpoints with the default safety layer (the infeasible mask, the
