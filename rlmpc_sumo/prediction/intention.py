@@ -11,7 +11,8 @@ least squares on recorded labelled accelerations (fit.py), not the simulator's s
     free driving (take way; any mode once the ego has passed):
         a = clip(k_free (v_wish - v), -b_max, a_max)
     approaching a target speed v_t at a point x ahead (give way: stop, v_t = 0, at stop_gap_m
-    before the junction start, until the car is late_m past it; cautious: v_t = max(creep_min,
+    before the junction start, until the car is late_m past it, unless it stands there already;
+    cautious: v_t = max(creep_min,
     creep_fraction v_wish) from slow_gap_m before the junction start on):
         v_ref = min(v_wish, v_t + approach_rate x+, sqrt(v_t^2 + 2 approach_brake x+))
         a = clip(-v d v_ref / dx + k_track (v_ref - v), -b_max, a_max)
@@ -35,6 +36,7 @@ from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.prediction.base import Mode, ZonePrediction, check_horizon, zone_times
 from rlmpc_sumo.prediction.calibration import Calibration
 from rlmpc_sumo.prediction.history import CarHistory
+from rlmpc_sumo.prediction.rollout_kernel import STANDING_MPS
 from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M
 
 INTENTIONS = ("take_way", "give_way", "cautious")
@@ -91,7 +93,8 @@ def mode_accel(p: MotionParams, mode, d, v, v_wish, junction_start, passed, lead
     )
     slope = np.where((x > 0) & (v_ref < v_wish), slope, 0.0)
     approach = np.clip(-slope * v + p.k_track * (v_ref - v), -p.b_max_mps2, p.a_max_mps2)
-    holds = ~np.asarray(passed, bool) & ((give & (x > -p.late_m)) | (mode == CAUTIOUS))
+    waits = (x > -p.late_m) | (v < STANDING_MPS)  # a give-way car that stands waits anywhere
+    holds = ~np.asarray(passed, bool) & ((give & waits) | (mode == CAUTIOUS))
     a = np.where(holds, approach, free)
     return a if lead is None else np.minimum(a, follow_accel(p, v, *lead))
 
@@ -173,6 +176,7 @@ class _Law:
         self.v_t = np.where(give, 0.0, np.maximum(p.creep_min_mps, p.creep_fraction * v_wish))
         self.v_t2 = self.v_t * self.v_t
         self.holding = give | (mode == CAUTIOUS)
+        self.give = give
         self.late = np.where(give, -p.late_m, -np.inf)  # a cautious car holds at any x
 
     def accel(self, d, v, passed) -> np.ndarray:
@@ -189,7 +193,7 @@ class _Law:
         )
         slope = np.where((x > 0) & (v_ref < v_wish), slope, 0.0)
         approach = np.minimum(np.maximum(-slope * v + p.k_track * (v_ref - v), lo), hi)
-        holds = self.holding & ~passed & (x > self.late)
+        holds = self.holding & ~passed & ((x > self.late) | (self.give & (v < STANDING_MPS)))
         return np.where(holds, approach, free)
 
 

@@ -10,6 +10,9 @@ from numba import njit
 from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M
 
 GIVE, CAUTIOUS = 1, 2
+# [m/s] a give-way car this slow waits wherever it stands: the "late" rule (late_m past its stop
+# point it drives on) is for a car that can no longer stop, not one that already has
+STANDING_MPS = 0.5
 
 
 @njit(cache=True)
@@ -45,7 +48,8 @@ def rollout_rows(p, mode, d0, v0, v_wish, js, pass_s, gap0, lead_v0, n_steps, dt
             if not (x > 0 and v_ref < vw):
                 slope = 0.0
             approach = min(max(-slope * v + k_track * (v_ref - v), lo), hi)
-            a = approach if (holding and not passed and x > late) else free
+            waits = x > late or (give and v < STANDING_MPS)
+            a = approach if (holding and not passed and waits) else free
             if has_lead:
                 g = d - lead_d - CAR_LENGTH_M
                 err = g - (follow_gap + follow_time * v)

@@ -88,6 +88,27 @@ def test_the_belief_finds_the_intention_of_a_car_near_its_junction(intention):
     assert belief[intention.value] > 0.8, belief
 
 
+def test_a_give_way_car_standing_past_its_stop_point_is_read_and_predicted_as_waiting():
+    """A give-way car that braked late stands 0.35 m before its junction (protocol v3's starts),
+    1.2 m past the fitted stop point: past the law's late point, where a moving one would drive
+    on. Standing for 2 s it is a
+    give-way car (not cautious: a cautious one creeps on) and waits until the ego passes; read
+    as cautious it would be predicted into the crossing, and the ego would wait for a car that
+    waits for it (the deadlocks of results/prediction_rescore before this rule)."""
+    predictor = make_predictor(PredictionConfig(model="intention"))
+    buf = HistoryBuffer(61, DT, JUNCTION_M, ZONE)
+    d = JUNCTION_M + 0.35  # as in protocol v3's test episode 195 (single crossing)
+    buf.push(d + 20.0, 12.0, -4.0, False, 30.0, 0.0)  # how fast it came (its wished speed)
+    for _ in range(61):
+        buf.push(d, 0.0, 0.0, False, 30.0, 0.0)
+    prediction = predictor.predict(buf.history(), N, DT, ego_pass_s=np.inf)
+    belief = prediction.probabilities()
+    assert belief["give_way"] > 0.8, belief
+    give_way = prediction.most_likely
+    assert give_way.name == "give_way" and give_way.entry_s == np.inf
+    assert np.all(give_way.dist_m == d)  # it stays where it stands
+
+
 def test_a_waiting_give_way_car_is_predicted_to_wait_and_to_go_once_the_ego_passed():
     predictor = make_predictor(PredictionConfig(model="intention"))
     history = _simulated_track(Intention.GIVE_WAY, 300)

@@ -195,8 +195,10 @@ def test_the_compiled_rollout_is_the_numpy_one_bit_for_bit():
     motion = load_fit().motion
     rng = np.random.default_rng(1)
     n = 600
+    speeds = rng.uniform(0, 15, n)
+    speeds[:100] = 0.0  # standing cars, give-way ones past their stop point among them
     args = (
-        rng.integers(0, 3, n), rng.uniform(-5, 60, n), rng.uniform(0, 15, n),
+        rng.integers(0, 3, n), rng.uniform(-5, 60, n), speeds,
         rng.uniform(8, 20, n), rng.uniform(1, 12, n),
         np.where(rng.random(n) < 0.3, np.inf, rng.uniform(0, 3, n)),
         (np.where(rng.random(n) < 0.5, np.inf, rng.uniform(0, 20, n)), rng.uniform(0, 12, n)),
