@@ -12,11 +12,22 @@ from pathlib import Path
 import pandas as pd
 
 from rlmpc_sumo.config import to_dict
+from rlmpc_sumo.env.intersection_env import EnvConfig
 from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.experiment.protocol import baseline_name, is_finished, run_name
+from rlmpc_sumo.prediction import PredictionConfig
 from rlmpc_sumo.rollout.simulate import run_action_batch
 from rlmpc_sumo.train.evaluate import evaluate, trained_episodes
 from rlmpc_sumo.train.trainer import train
+
+
+def run_env(env: EnvConfig, scenario: str, controller: str) -> EnvConfig:
+    """A reproduction's env for one run or baseline: its scenario and ego controller; the SM
+    ego has no MPC to predict for, so a [train.env.prediction] applies to the MPC runs only."""
+    env = replace(env, scenario=scenario, controller=controller)
+    if controller != "mpc":
+        env = replace(env, prediction=PredictionConfig())
+    return env
 
 
 def train_one(cfg, out, controller, scenario, seed, show_progress) -> None:
@@ -27,7 +38,7 @@ def train_one(cfg, out, controller, scenario, seed, show_progress) -> None:
         seed=seed,
         workers=cfg.workers,
         eval_seed=cfg.eval_seed,
-        env=replace(cfg.train.env, scenario=scenario, controller=controller),
+        env=run_env(cfg.train.env, scenario, controller),
     )
     if is_finished(run, cfg.episodes):
         return
@@ -77,7 +88,7 @@ def baseline_one(cfg, out, controller, scenario, action, show_progress) -> None:
         return
     if dest.exists():
         shutil.rmtree(dest)
-    env = replace(cfg.train.env, scenario=scenario, controller=controller)
+    env = run_env(cfg.train.env, scenario, controller)
     info = {"env": to_dict(env), "action": action, "episodes": cfg.eval_episodes}
     run_action_batch(env, action, cfg.eval_episodes, cfg.test_seed, dest, info, show_progress)
 
