@@ -148,8 +148,10 @@ def _row(s: Scored, frames: list[pd.DataFrame], unstoppable: dict[int, bool] | N
         row[f"{outcome}s"] = int(m.sum())
     if unstoppable is not None:  # collisions no prediction could have saved
         lost = np.array([unstoppable[e] for e in frames[0].index.get_level_values("episode")])
-        row["collisions_unstoppable_start"] = int(
-            (_matrix(frames, "collision", "") * lost[:, None]).sum()
+        hit = _matrix(frames, "collision", str(s.folders[0]))
+        row["collisions_unstoppable_start"] = int((hit * lost[:, None]).sum())
+        row["all_infeasible_unstoppable_start"] = sum(
+            int(f["infeasible_all"].to_numpy()[lost].sum()) for f in frames
         )
     decisions = sum(int(f["n_decisions"].sum()) for f in frames)
     all_infeasible = sum(int(f["infeasible_all"].sum()) for f in frames)
@@ -207,8 +209,9 @@ def markdown(rates: pd.DataFrame, paired: pd.DataFrame, episodes: int) -> str:
         "# The committed agents re-scored with each prediction (no retraining)", "",
         f"Final checkpoints with the infeasible mask and least-violation fallback, {episodes} "
         "test episodes per seed; % with two-level bootstrap 95 % intervals; paired: the same "
-        "checkpoints on the same episodes, minus constant velocity. Collisions (count; of them "
-        "from a start where the ego could not stop: no prediction saves those).", "",
+        "checkpoints on the same episodes, minus constant velocity. Collisions and decisions "
+        "with every allowed action infeasible (count; of them in episodes that start where the "
+        "ego cannot stop: no prediction saves those).", "",
     ]  # fmt: skip
     pairs = paired.set_index(["scenario", "agent", "prediction"]) if len(paired) else None
     for scenario, group in rates.groupby("scenario", sort=False):
@@ -218,7 +221,10 @@ def markdown(rates: pd.DataFrame, paired: pd.DataFrame, episodes: int) -> str:
         for _, r in group.iterrows():
             key = (scenario, r["agent"], r["prediction"])
             p = pairs.loc[key] if pairs is not None and key in pairs.index else None
-            infeasible = f"{100 * r['all_infeasible_share']:.2f} % ({r['all_infeasible']})"
+            infeasible = f"{100 * r['all_infeasible_share']:.2f} % ({r['all_infeasible']}"
+            if pd.notna(r.get("all_infeasible_unstoppable_start")):
+                infeasible += f"; {int(r['all_infeasible_unstoppable_start'])} unstoppable"
+            infeasible += ")"
             if p is not None and np.isfinite(p["all_infeasible_ratio"]):
                 infeasible += f", {p['all_infeasible_ratio']:.2f}x"
             collisions = f"{_pct(r, 'collision_rate')} ({r['collisions']}"

@@ -41,6 +41,7 @@ def test_rates_and_the_paired_difference_against_constant_velocity(tmp_path):
     assert r.loc["constant_velocity", "collisions"] == 4  # episodes 0 and 1, both seeds
     assert r.loc["constant_velocity", "collisions_unstoppable_start"] == 2  # episode 0's
     assert r.loc["intention", "collisions_unstoppable_start"] == 1
+    assert r.loc["constant_velocity", "all_infeasible_unstoppable_start"] == 16  # 8 per seed
     assert r.loc["constant_velocity", "collision_rate"] == pytest.approx(0.2)
     assert r.loc["intention", "collision_rate"] == pytest.approx(0.05)
     assert r.loc["intention", "timeout_rate"] == pytest.approx(0.05)
@@ -56,7 +57,7 @@ def test_rates_and_the_paired_difference_against_constant_velocity(tmp_path):
     text = rescore.markdown(rates, paired, 10)
     assert "| MPC agent + mask | intention | 2 | 90.0 [" in text
     assert " (1; 1 unstoppable) |" in text
-    assert "2.00 % (4), 0.25x | -15.0 [" in text
+    assert "2.00 % (4; 4 unstoppable), 0.25x | -15.0 [" in text
 
 
 def test_evaluations_of_other_episodes_are_refused(tmp_path):
