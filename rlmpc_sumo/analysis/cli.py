@@ -376,7 +376,7 @@ def prediction(scenario, episodes, seed, fit_file, delta, threshold, out, force)
         click.echo(f"wrote {analysis.write_figure(out, png, force)}", err=True)
 
 
-@analyze.command(short_help="The committed agents under each prediction (runs evaluations).")
+@analyze.command(short_help="Agents and rules under each prediction (runs them).")
 @results_option("A `rlmpc-sumo reproduce` output folder with final MPC checkpoints (only read).")
 @study_out_option(
     "<prediction>/agents/, <prediction>/rules/ (the missing evaluations are run, the finished "

@@ -239,6 +239,7 @@ SUBCOMMANDS = (
     "memory",
     "prediction",
     "quickstart",
+    "rescore",
     "safety",
     "table1",
 )
