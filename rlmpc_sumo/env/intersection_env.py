@@ -323,7 +323,7 @@ class IntersectionEnv(gym.Env):
                 self.stats.record_solve(out)
             self.last_control = out
             if self.trace is not None:
-                self.trace.append(step_record(self.sim, action, out, len(self.stats.actions) - 1))
+                self.trace.append(self._trace_row(action, out, decided_on, steps))
             self.sim.step(out.jerk_mps3)
             if self._histories is not None:
                 self._histories.note(self.sim)
@@ -454,6 +454,16 @@ class IntersectionEnv(gym.Env):
         preds = iter(self._aged[age])
         per_slot = [None if c is None else next(preds) for c in slots]
         return control_input(self.sim, slots, per_slot, self.cfg.prediction.mode_threshold)
+
+    def _trace_row(self, action: int, out, slots: list, age: int) -> dict:
+        """The trace's row of this control step, with the predicted windows it was bound by."""
+        predictions = None
+        if self._predictor is not None and age in self._aged:
+            cars = [c for c in slots if c is not None]
+            predictions = {c.veh_id: p for c, p in zip(cars, self._aged[age], strict=True)}
+        decision = len(self.stats.actions) - 1
+        threshold = self.cfg.prediction.mode_threshold
+        return step_record(self.sim, action, out, decision, predictions, threshold)
 
     def _pass_times(self, cars: list) -> list[float]:
         """[s] when the ego will have passed each car's crossing, as the predictions assume: 0

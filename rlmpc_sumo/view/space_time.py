@@ -5,9 +5,10 @@ its crossing while its front is past the start of the intersection and its rear 
 its end; the ego is in the intersection while its front lies in [p_cross - delta_ego,
 p_cross + delta_ego + car length]. So each car's occupancy is a rectangle in this plane, and
 the ego's trajectory crossing a rectangle is a collision. Drawn: the actual rectangles
-(filled), the constant-velocity prediction of each window made at every decision (hatched,
-what the MPC's bounds are built from), the MPC's lower/upper bounds one step ahead, the
-chosen action per decision as a colour band, p_crash steps, and the outcome.
+(filled), the window of each car predicted at every decision (hatched, what the MPC's bounds
+are built from: constant speed, or with a prediction layer the hull of its bound modes'), the
+MPC's lower/upper bounds one step ahead, the chosen action per decision as a colour band,
+p_crash steps, and the outcome.
 """
 
 from pathlib import Path
@@ -24,6 +25,7 @@ from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M  # noqa: E402
 from rlmpc_sumo.view.colours import INTENTION_COLOURS  # noqa: E402
 from rlmpc_sumo.view.frame import ACTION_LABELS  # noqa: E402
 
+PREDICTED_BY = {False: "constant speed", True: "prediction layer: its bound modes"}
 ACTION_COLOURS = ("tab:red", "tab:green", "tab:purple", "tab:brown", "tab:pink", "tab:cyan")
 
 
@@ -43,18 +45,35 @@ def _window_rect(ax, t0, t1, crossing, colour, **kw) -> None:
     ax.fill_between([t0, t1], lo, hi, color=colour, lw=0, **kw)
 
 
-def _predicted_windows(ax, trace, car_j, crossing, colour, t_end: float = np.inf) -> bool:
-    """At each decision: enter/leave times of car j under constant speed (as the MPC assumes);
-    whether any starts before `t_end` (the diagram's end)."""
+def _constant_speed_window(row, car_j, crossing) -> tuple[float, float] | None:
+    """([s], [s]) enter/leave times of car j at the row's time under constant speed."""
+    d, v = row[f"car{car_j}_dist_m"], row[f"car{car_j}_speed_mps"]
+    if np.isnan(d) or d < -crossing.delta_own_m - CAR_LENGTH_M:
+        return None
+    v = max(v, 0.1)
+    t_in = row.time_s + max(d - crossing.delta_own_m, 0.0) / v
+    return t_in, row.time_s + (d + crossing.delta_own_m + CAR_LENGTH_M) / v
+
+
+def _model_window(row, car_j) -> tuple[float, float] | None:
+    """([s], [s]) the prediction layer's window hull of car j at the row (trace.py)."""
+    lo, hi = row[f"car{car_j}_window_from_s"], row[f"car{car_j}_window_to_s"]
+    return None if np.isnan(lo) else (row.time_s + lo, row.time_s + hi)
+
+
+def _predicted_windows(ax, trace, car_j, crossing, colour, t_end=np.inf, model=False) -> bool:
+    """At each decision: the window of car j the MPC was bound by, under constant speed or
+    (`model`) the prediction layer's bound modes; whether any starts before `t_end` (the
+    diagram's end)."""
     drawn = False
     starts = trace.groupby("decision").head(1)
     for _, row in starts.iterrows():
-        d, v = row[f"car{car_j}_dist_m"], row[f"car{car_j}_speed_mps"]
-        if np.isnan(d) or d < -crossing.delta_own_m - CAR_LENGTH_M:
+        window = (
+            _model_window(row, car_j) if model else _constant_speed_window(row, car_j, crossing)
+        )
+        if window is None:
             continue
-        v = max(v, 0.1)
-        t_in = row.time_s + max(d - crossing.delta_own_m, 0.0) / v
-        t_out = row.time_s + (d + crossing.delta_own_m + CAR_LENGTH_M) / v
+        t_in, t_out = window
         lo, hi = _zone(crossing)
         h = hi - lo
         ax.add_patch(
@@ -80,6 +99,7 @@ def draw_space_time(trace: pd.DataFrame, env, episode_label: str, out: Path) -> 
         2, 1, figsize=(10, 6.5), sharex=True, gridspec_kw={"height_ratios": [12, 1]}
     )
     t = trace.time_s.to_numpy()
+    model = env.cfg.prediction.model != "constant_velocity" or env.cfg.prediction.calibrated
     shown = set()  # the intentions of the cars drawn (the legend's colours)
     for j, car in enumerate(sim.cars):
         c = car.crossing
@@ -94,7 +114,7 @@ def draw_space_time(trace: pd.DataFrame, env, episode_label: str, out: Path) -> 
                 f"car {j + 1} ({car.intention.value.replace('_', ' ')})",
                 fontsize=8,
             )
-        if _predicted_windows(ax, trace, j, c, colour, sim.time_s) or occ.any():
+        if _predicted_windows(ax, trace, j, c, colour, sim.time_s, model) or occ.any():
             shown.add(car.intention.value)
     for i, c in enumerate(sim.geometry.crossings):
         label = "ego front enters the intersection" if i == 0 else None
@@ -116,7 +136,7 @@ def draw_space_time(trace: pd.DataFrame, env, episode_label: str, out: Path) -> 
             hatch="///",
             edgecolor="0.4",
             lw=0.6,
-            label="its occupancy predicted at each decision (constant speed)",
+            label=(f"the window the MPC was bound by at each decision ({PREDICTED_BY[model]})"),
         )
     )
     p = trace.ego_position_m

@@ -20,14 +20,29 @@ TRACE_COLUMNS = [
     "lower_max_m",  # [m] the largest lower bound over the horizon: be past here (MPC only)
     "upper_min_m",  # [m] the smallest upper bound over the horizon: stop before here (MPC)
 ] + [f"car{j}_{q}" for j in range(N_SLOTS) for q in ("position_m", "speed_mps", "dist_m")]
+# with a prediction layer (EnvConfig.prediction): per car, the hull of its bound modes' windows
+# [s from now] as the MPC reads them at this step, cut at the horizon (NaN under constant
+# velocity, or no window)
+TRACE_COLUMNS += [f"car{j}_{q}" for j in range(N_SLOTS) for q in ("window_from_s", "window_to_s")]
 
 
 def _finite_or_nan(x: float) -> float:
     return float(x) if math.isfinite(x) else math.nan
 
 
-def step_record(sim, action: int, out, decision: int) -> dict:
-    """One row of the trace: the state before the step and what the controller commanded."""
+def _window_hull(prediction, threshold: float, dt_s: float) -> tuple[float, float]:
+    """([s], [s]) earliest start and latest end of the bound modes' windows, an open end cut
+    at the horizon (the prediction says nothing beyond it); NaN: no bound mode has one."""
+    modes = [m for m in prediction.bound_modes(threshold) if math.isfinite(m.lower_s)]
+    if not modes:
+        return math.nan, math.nan
+    horizon_s = (len(modes[0].dist_m) - 1) * dt_s
+    return min(m.lower_s for m in modes), min(max(m.upper_s for m in modes), horizon_s)
+
+
+def step_record(sim, action: int, out, decision: int, predictions=None, threshold=0.1) -> dict:
+    """One row of the trace: the state before the step and what the controller commanded;
+    `predictions`: {veh_id: its ZonePrediction at this step} (a prediction layer's)."""
     e = sim.ego.state
     row = {
         "time_s": sim.time_s,
@@ -51,4 +66,7 @@ def step_record(sim, action: int, out, decision: int) -> dict:
         row[f"car{j}_position_m"] = car.position_m if present else math.nan
         row[f"car{j}_speed_mps"] = car.speed_mps if present else math.nan
         row[f"car{j}_dist_m"] = car.dist_to_cross_m if present else math.nan
+        pred = (predictions or {}).get(car.veh_id) if present else None
+        hull = _window_hull(pred, threshold, sim.dt_s) if pred is not None else (math.nan, math.nan)
+        row[f"car{j}_window_from_s"], row[f"car{j}_window_to_s"] = hull
     return row

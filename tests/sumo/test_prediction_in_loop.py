@@ -112,3 +112,45 @@ def test_simulate_and_a_reproduce_toml_take_the_prediction(tmp_path, rlmpc_main)
     toml.write_text('[train.env.prediction]\nmodel = "intention"\nmode_threshold = 0.2\n')
     cfg = with_env_of(EnvConfig(), toml)
     assert (cfg.prediction.model, cfg.prediction.mode_threshold) == ("intention", 0.2)
+
+
+def test_the_trace_records_the_windows_the_mpc_was_bound_by():
+    """With the intention model each traced step holds, per car, the hull of its bound modes'
+    windows as the MPC read them then (what the replay's space-time diagram draws); under
+    constant velocity those columns are empty."""
+    from rlmpc_sumo.view.trace import TRACE_COLUMNS
+
+    for model in ("intention", "constant_velocity"):
+        env = IntersectionEnv(replace(chosen_env(), scenario="single",
+                                      prediction=PredictionConfig(model=model)))  # fmt: skip
+        env.trace = []
+        try:
+            env.reset(seed=9)
+            expected = {}  # the first decision's predictions: its mask and first step read them
+            if model == "intention":
+                env._control_input(env.slots, 0)  # what the first step reads (made once)
+                cars = [c for c in env.slots if c is not None]
+                for car, pred in zip(cars, env._aged[0], strict=True):
+                    bound = [m for m in pred.bound_modes(0.1) if np.isfinite(m.lower_s)]
+                    if bound:
+                        hi = min(max(m.upper_s for m in bound), 100 * env.sim.dt_s)
+                        expected[car.veh_id] = (min(m.lower_s for m in bound), hi)
+            for _ in range(12):
+                _, _, term, trunc, _ = env.step(GIVE_WAY)
+                if term or trunc:
+                    break
+            first = env.trace[0]
+            assert set(first) == set(TRACE_COLUMNS)
+            for j, car in enumerate(env.sim.cars[:4]):
+                got = (first[f"car{j}_window_from_s"], first[f"car{j}_window_to_s"])
+                if car.veh_id in expected:
+                    assert got == pytest.approx(expected[car.veh_id])
+                else:
+                    assert np.isnan(got).all()
+            windows = [r[f"car{j}_window_from_s"] for r in env.trace for j in range(4)]
+            if model == "intention":
+                assert expected and np.isfinite(windows).any()
+            else:
+                assert np.isnan(windows).all()
+        finally:
+            env.close()
