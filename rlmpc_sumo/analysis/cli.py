@@ -23,25 +23,21 @@ def results_option(what: str = "A `rlmpc-sumo reproduce` output folder."):
     )
 
 
-def out_option(files: str):
+def _folder_option(name: str, help_text: str):
     return click.option(
-        "--out",
-        type=click.Path(path_type=Path),
-        default=None,
-        metavar="FOLDER",
-        help=f"Also write {files} into this folder (created if missing). Default: print only.",
+        name, type=click.Path(path_type=Path), default=None, metavar="FOLDER", help=help_text
+    )
+
+
+def out_option(files: str):
+    return _folder_option(
+        "--out", f"Also write {files} into this folder (created if missing). Default: print only."
     )
 
 
 def study_out_option(contents: str):
     """--out of a study that runs its evaluations there (needed)."""
-    return click.option(
-        "--out",
-        type=click.Path(path_type=Path),
-        default=None,
-        metavar="FOLDER",
-        help=f"(Needed.) The study folder: {contents}.",
-    )
+    return _folder_option("--out", f"(Needed.) The study folder: {contents}.")
 
 
 def workers_option(default: int):
