@@ -25,7 +25,7 @@ from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M  # noqa: E402
 from rlmpc_sumo.view.colours import INTENTION_COLOURS  # noqa: E402
 from rlmpc_sumo.view.frame import ACTION_LABELS  # noqa: E402
 
-PREDICTED_BY = {False: "constant speed", True: "prediction layer: its bound modes"}
+PREDICTED_BY = {False: "constant speed", True: "the prediction layer's bound modes"}
 ACTION_COLOURS = ("tab:red", "tab:green", "tab:purple", "tab:brown", "tab:pink", "tab:cyan")
 
 
@@ -136,7 +136,7 @@ def draw_space_time(trace: pd.DataFrame, env, episode_label: str, out: Path) -> 
             hatch="///",
             edgecolor="0.4",
             lw=0.6,
-            label=(f"the window the MPC was bound by at each decision ({PREDICTED_BY[model]})"),
+            label=f"its occupancy predicted at each decision ({PREDICTED_BY[model]})",
         )
     )
     p = trace.ego_position_m
