@@ -128,7 +128,7 @@ def validate_config(cfg: EnvConfig) -> None:
             f"unknown invalid_action {cfg.invalid_action!r}; choose from "
             f"{', '.join(INVALID_ACTION_MODES)}"
         )
-    if not is_constant_velocity(cfg.prediction) and cfg.controller != "mpc":
+    if not cfg.prediction.is_constant_velocity and cfg.controller != "mpc":
         raise ConfigError(
             f"prediction.model = {cfg.prediction.model!r} (or calibrated) binds the MPC's "
             "bounds: it needs the MPC ego (controller = 'mpc')"
@@ -154,12 +154,6 @@ def validate_config(cfg: EnvConfig) -> None:
         raise ConfigError(
             f"MPC step {cfg.mpc.dt_s} s must equal the SUMO step {cfg.sumo.step_length_s} s"
         )
-
-
-def is_constant_velocity(cfg: PredictionConfig) -> bool:
-    """Today's prediction (the paper's): the bounds read each car's distance and speed, no
-    history is kept and no predictor runs."""
-    return cfg.model == "constant_velocity" and not cfg.calibrated
 
 
 SPAWN_FRAMES = ("crossing", "route_start")
@@ -268,7 +262,7 @@ class IntersectionEnv(gym.Env):
         self._mask = np.ones(N_ACTIONS, dtype=bool)
         self.stats = EpisodeStats()
         self._predictor = self._histories = None  # constant velocity: neither
-        if not is_constant_velocity(self.cfg.prediction):
+        if not self.cfg.prediction.is_constant_velocity:
             self._predictor = make_predictor(self.cfg.prediction)
             dt = self.cfg.sumo.step_length_s
             self._histories = CarHistories(

@@ -48,6 +48,12 @@ class PredictionConfig:
         if self.history_s <= 0.0:
             raise ConfigError(f"prediction.history_s must be > 0, got {self.history_s}")
 
+    @property
+    def is_constant_velocity(self) -> bool:
+        """Today's prediction (the paper's): the bounds read each car's distance and speed, no
+        history is kept and no predictor runs."""
+        return self.model == "constant_velocity" and not self.calibrated
+
 
 @dataclass(frozen=True)
 class Mode:
