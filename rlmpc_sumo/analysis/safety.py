@@ -117,7 +117,7 @@ def test_plan(
     plan = []
     for controller, scenario, seed in agents(results):
         layers = LAYERS if controller == "mpc" else ("none",)
-        for test_set in sets_for(scenario):
+        for test_set in sets_for(scenario, sumo_drivers=False):  # theirs: analyze sumo-drivers
             n = study.test_episodes if test_set == "in_distribution" else study.ood_episodes
             for layer in layers:
                 t = thresholds[scenario] if layer == "gate" else 0.0

@@ -135,12 +135,26 @@ def conflict_gaps(
 
 
 def car_slots(sim: CoSimulation) -> list[BackgroundCar | None]:
-    """Car j in slot j while it is in the network; None otherwise."""
+    """The car each slot holds, None for an empty one. A car keeps its slot while it is in the
+    network: the spawned cars take slots 0.. in spawn order, so car j is in slot j; a slot a
+    car left goes to the next car, in the order they appeared, that has not yet cleared its
+    crossing (SUMO's flows bring cars during an episode; scripted episodes have none)."""
     slots: list[BackgroundCar | None] = [None] * N_SLOTS
-    for j, car in enumerate(sim.cars[:N_SLOTS]):
-        if car.in_network:
-            slots[j] = car
+    used = {car.slot for car in sim.cars if car.slot is not None and car.in_network}
+    for car in sim.cars:
+        if not car.in_network:
+            continue
+        if car.slot is None and len(used) < N_SLOTS and _not_cleared(car):
+            car.slot = min(set(range(N_SLOTS)) - used)
+            used.add(car.slot)
+        if car.slot is not None:
+            slots[car.slot] = car
     return slots
+
+
+def _not_cleared(car: BackgroundCar) -> bool:
+    """Has its front not yet cleared its conflict zone with the ego's route?"""
+    return car.dist_to_cross_m > -car.crossing.own_clear_m
 
 
 def _next_crossing(sim: CoSimulation):

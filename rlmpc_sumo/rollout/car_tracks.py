@@ -52,7 +52,7 @@ def _car_row(sim, car, margin_m: float) -> dict:
         "car": car.veh_id,
         "crossing": c.index,
         "kind": c.kind,
-        "intention": car.intention.value,
+        "intention": car.label,
         "step": sim.step_count,
         "time_s": sim.time_s,
     }

@@ -47,12 +47,31 @@ TEST_SETS: dict[str, EvaluationSet] = {
         {},
         {"double": "triple_d12"},
     ),
+    "sumo_drivers": EvaluationSet(
+        "SUMO's own drivers (Krauss car following, its junction model, sigma 0.5) drive the "
+        "background cars from the spawns of training (traffic.model = 'sumo')",
+        {"model": "sumo"},
+        {},
+    ),
+    "sumo_impatient": EvaluationSet(
+        "SUMO's drivers as in sumo_drivers, impatient: impatience 1 (they force their way "
+        "in after waiting) and jmTimegapMinor 0.5 s (half SUMO's gap before crossing a car "
+        "with priority)",
+        {"model": "sumo", "driver": {"impatience": 1.0, "jmTimegapMinor": 0.5}},
+        {},
+    ),
 }
 
 
-def sets_for(scenario: str) -> list[str]:
-    """The test sets that apply to an agent trained on `scenario`."""
-    return [n for n, t in TEST_SETS.items() if not t.scenario or scenario in t.scenario]
+def sets_for(scenario: str, sumo_drivers: bool = True) -> list[str]:
+    """The test sets that apply to an agent trained on `scenario` (without those of SUMO's
+    drivers unless `sumo_drivers`)."""
+    return [
+        n
+        for n, t in TEST_SETS.items()
+        if (not t.scenario or scenario in t.scenario)
+        and (sumo_drivers or t.traffic.get("model") != "sumo")
+    ]
 
 
 def apply_test_set(cfg, name: str):

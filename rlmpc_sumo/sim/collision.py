@@ -70,3 +70,14 @@ def box_gap_m(a: np.ndarray, b: np.ndarray) -> float:
     if depth > 0:
         return -depth
     return min(_vertex_edge_distance(a, b), _vertex_edge_distance(b, a))
+
+
+def pose_box(
+    x_m: float, y_m: float, heading_deg: float, length_m=CAR_LENGTH_M, width_m=CAR_WIDTH_M
+) -> np.ndarray:
+    """[m] (4, 2) the body rectangle of a car whose front bumper is at (x, y), heading
+    counter-clockwise from the x axis (SumoSession.pose): as RoutePath.box orders it."""
+    axis = np.array([math.cos(math.radians(heading_deg)), math.sin(math.radians(heading_deg))])
+    front, back = np.array([x_m, y_m]), np.array([x_m, y_m]) - length_m * axis
+    left = np.array([-axis[1], axis[0]]) * (width_m / 2)
+    return np.stack([front + left, front - left, back - left, back + left])

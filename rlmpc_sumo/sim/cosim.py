@@ -16,9 +16,16 @@ import numpy as np
 
 from rlmpc_sumo.errors import SimulationError
 from rlmpc_sumo.scenario.geometry import ScenarioGeometry
-from rlmpc_sumo.sim.collision import box_gap_m, crossing_gap_m
+from rlmpc_sumo.sim.collision import box_gap_m, crossing_gap_m, pose_box
 from rlmpc_sumo.sim.starts import ego_stoppable_speed, within_limit
-from rlmpc_sumo.sim.sumo_session import SumoConfig, SumoSession
+from rlmpc_sumo.sim.sumo_drivers import (
+    DEFAULT_DRIVER,
+    DRIVER_VTYPE_ID,
+    check_routes_file,
+    driver_vtype_xml,
+    flows_xml,
+)
+from rlmpc_sumo.sim.sumo_session import DriverStart, SumoConfig, SumoSession
 from rlmpc_sumo.sim.traffic import (
     BackgroundCar,
     TrafficConfig,
@@ -106,6 +113,15 @@ class CoSimulation:
         self.colliders: set[str] = set()  # background cars the ego collided with
         self.bg_overlap_episodes = 0  # episodes in which cars of two traffic routes overlapped
         self._bg_pairs: set[tuple[str, str]] = set()  # this episode's overlapping pairs
+        self.sumo_drives = self.traffic_cfg.model == "sumo"  # SUMO's own drivers (below)
+        self._routes_file = (
+            check_routes_file(self.traffic_cfg.routes_file)
+            if self.traffic_cfg.routes_file
+            else None
+        )
+        self._drivers_for = None  # the geometry SUMO's drivers' files were written for
+        self._driver = DEFAULT_DRIVER | self.traffic_cfg.driver  # their vType attributes
+        self.unobserved: set[str] = set()  # SUMO-driven cars on no traffic route of the spec
 
     def close(self) -> None:
         """Release the SUMO session (idempotent; a later reset() starts a new one)."""
@@ -149,6 +165,10 @@ class CoSimulation:
                 lane_shares=self.geometry.lane_shares,
             )
         )
+        for car in self.cars:
+            car.slot = car.pose = None  # the observation assigns slots afresh
+        if self.sumo_drives:
+            self._reload_for_drivers(rng)
         self.ego = EgoModel(self.dt_s, ego_state)
         self._ego_depart_m = ego_state.position_m
         # ([m/s], [m]): spawn speed and front distance to the first crossing point
@@ -173,9 +193,13 @@ class CoSimulation:
                 car.position_m,
                 car.speed_mps,
                 car.crossing.start_lane if own else None,
+                self._driver_start(car),
             )
+        self.unobserved = set()
         self.session.step()  # insertion step: cars appear at their spawn spots, not moved
         self.session.check_inserted([EGO_ID] + [c.veh_id for c in self.cars])
+        if self.sumo_drives:
+            self._sync_driven()
         self.step_count = 0
         self.outcome = Outcome.RUNNING
         self.collision_sumo = self.collision_python = False
@@ -184,6 +208,73 @@ class CoSimulation:
         self.track.min_gap_m = self._min_gap()
         self._bg_pairs = set()
         self.goal_m = self._goal_m()  # [m] (constant over the episode)
+
+    # --- SUMO's own drivers (traffic.model "sumo") -----------------------------------------
+    def _reload_for_drivers(self, rng: np.random.Generator) -> None:
+        """Load the scenario afresh with this episode's SUMO seed (drawn after the spawns, so
+        the cars start where the scripted ones would) and the drivers' files."""
+        if self._drivers_for is not self.geometry:
+            cfg = self.traffic_cfg
+            routes = [f"x{c.index}_route" for c in self.geometry.crossings]
+            self.session.use_sumo_drivers(
+                driver_vtype_xml(cfg.driver),
+                flows_xml(cfg.flow, routes, self.episode_cfg.timeout_s + 1.0),
+                self._routes_file,
+            )
+            self._drivers_for = self.geometry
+        self.session.reload(int(rng.integers(2**31 - 1)))
+        for car in self.cars:
+            car.intention = None  # SUMO drives it: no scripted intention
+
+    def _driver_start(self, car: BackgroundCar) -> DriverStart | None:
+        """SUMO drives a spawned car at the speed it was drawn with as its desired speed."""
+        if not self.sumo_drives:
+            return None
+        factor = car.set_speed_mps / car.crossing.speed_limit_mps
+        return DriverStart(DRIVER_VTYPE_ID, factor, float(self._driver["minGap"]))
+
+    def _sync_driven(self) -> None:
+        """Read the cars SUMO drives: their route positions, speeds and accelerations (and on
+        an own network their poses: they may change lanes); add the cars SUMO departed."""
+        present = set(self.session.vehicle_ids())
+        for veh_id in self.session.departed_ids():
+            if veh_id != EGO_ID and veh_id not in self._car_depart_m:
+                self._add_departed(veh_id)
+        for car in self.cars:
+            if not car.in_network:
+                continue
+            if car.veh_id not in present:
+                car.in_network = False  # SUMO removed it at its route end
+                continue
+            odometer, car.speed_mps, car.accel_mps2 = self.session.driven_state(car.veh_id)
+            car.position_m = self._car_depart_m[car.veh_id] + odometer
+            if self.geometry.any_angle:
+                car.pose = self.session.pose(car.veh_id)
+
+    def _add_departed(self, veh_id: str) -> None:
+        """A car of SUMO's flows or of the route file: on a traffic route of the spec it is
+        observed like a spawned car; on any other route SUMO drives it unobserved."""
+        route_id, edges = self.session.route_of(veh_id)
+        crossing = next(
+            (
+                c
+                for c in self.geometry.crossings
+                if route_id.split("@")[0] == f"x{c.index}_route" or edges == c.route_edges
+            ),
+            None,
+        )
+        if crossing is None:
+            self.unobserved.add(veh_id)
+            self._car_depart_m[veh_id] = math.nan
+            return
+        lane, lane_pos = self.session.lane_position(veh_id)
+        lanes = crossing.path.lane_ids if crossing.path is not None else ()
+        start = crossing.path.lane_starts_m[lanes.index(lane)] if lane in lanes else 0.0
+        position = start + lane_pos - self.session.distance_driven(veh_id)
+        self._car_depart_m[veh_id] = position
+        car = BackgroundCar(veh_id, crossing, None, position, 0.0, 0.0, crossing.p_cross_own_m)
+        car.set_speed_mps = car.spawn_distance_m = math.nan  # SUMO's: unknown here
+        self.cars.append(car)
 
     def _draw_ego_start(self, rng: np.random.Generator) -> EgoState:
         """The paper's draw of the ego's start (speed, then distance); with feasible_start the
@@ -238,6 +329,8 @@ class CoSimulation:
         self._move_traffic()
         self.session.step()
         self.step_count += 1
+        if self.sumo_drives:
+            self._sync_driven()
         gaps = self._gaps()  # once per step: used by the track and the collision check
         self._note_bg_overlaps()
         self._update_track(ego_jerk_mps3, gaps)
@@ -245,6 +338,8 @@ class CoSimulation:
         return self.outcome
 
     def _move_traffic(self) -> None:
+        if self.sumo_drives:
+            return  # SUMO moves them (read back in _sync_driven)
         active = [c for c in self.cars if c.in_network]
         passed = {c.index: self.ego_passed(c.index) for c in self.geometry.crossings}
         accels = traffic_accels(
@@ -274,10 +369,10 @@ class CoSimulation:
         for a, b in combinations([c for c in self.cars if c.in_network], 2):
             if a.crossing.index == b.crossing.index or (a.veh_id, b.veh_id) in pairs:
                 continue
-            pa, pb = a.crossing.path, b.crossing.path
-            if np.linalg.norm(pa.xy(a.position_m) - pb.xy(b.position_m)) > reach:
+            box_a, box_b = _car_box(a), _car_box(b)
+            if np.linalg.norm(box_a[0] - box_b[0]) > reach:
                 continue
-            if box_gap_m(pa.box(a.position_m), pb.box(b.position_m)) < 0:
+            if box_gap_m(box_a, box_b) < 0:
                 pairs.add((a.veh_id, b.veh_id))
         self.bg_overlap_episodes += bool(pairs) and not had
 
@@ -306,11 +401,7 @@ class CoSimulation:
         ego_p = self.ego.state.position_m
         if self.geometry.any_angle:
             ego_box = self.geometry.ego_path.box(ego_p)
-            return [
-                (c, box_gap_m(ego_box, c.crossing.path.box(c.position_m)))
-                for c in self.cars
-                if c.in_network
-            ]
+            return [(c, box_gap_m(ego_box, _car_box(c))) for c in self.cars if c.in_network]
         return [
             (c, crossing_gap_m(c.crossing.p_cross_ego_m - ego_p, c.dist_to_cross_m))
             for c in self.cars
@@ -350,10 +441,18 @@ class CoSimulation:
                     f"{ego_p:.6f} m (tolerance {tol} m)"
                 )
         for car in self.cars:
-            if not car.in_network:
+            if not car.in_network or car.intention is None:  # SUMO drives it: nothing to check
                 continue
             if car.position_m >= car.crossing.route_length_m - ARRIVAL_EPS_M:
                 car.in_network = False  # SUMO removes it at its route end
                 continue
             if car.veh_id not in present:
                 raise self.session.error(f"car {car.veh_id} vanished from SUMO")
+
+
+def _car_box(car: BackgroundCar) -> np.ndarray:
+    """[m] (4, 2) a car's body on an own network: from SUMO's pose for a car SUMO drives (it
+    may have changed lanes), else from its route's lanes."""
+    if car.pose is not None:
+        return pose_box(*car.pose)
+    return car.crossing.path.box(car.position_m)

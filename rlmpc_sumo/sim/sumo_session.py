@@ -21,7 +21,9 @@ tests/test_cosim.py):
 
 import contextlib
 import io
+import tempfile
 import warnings
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
@@ -34,6 +36,7 @@ from rlmpc_sumo.scenario.names import VTYPE_ID
 from rlmpc_sumo.scenario.paths import RoutePath
 
 SPEED_MODE_IGNORE_ALL = 32  # no safe speed, no accel/decel limits, no right of way
+SPEED_MODE_SUMO = 31  # SUMO's default: safe speed, its limits, right of way (SUMO drives)
 LANE_CHANGE_MODE_NONE = 0  # a car stays on the lanes of its route (own multi-lane networks)
 
 
@@ -121,6 +124,23 @@ def depart_on(path: RoutePath, s_m: float) -> Departure:
     )
 
 
+@dataclass(frozen=True)
+class DriverStart:
+    """A car SUMO drives from its insertion on (SumoSession.add_car)."""
+
+    vtype_id: str  # its SUMO vType
+    speed_factor: float  # its desired speed over its lane's speed limit
+    min_gap_m: float  # [m] its vType's minGap (waived for the insertion step)
+
+
+def _route_files(sumocfg: Path) -> list[Path]:
+    """The route files a scenario's .sumocfg names (its folder's paths)."""
+    node = ET.parse(sumocfg).getroot().find("input/route-files")
+    if node is None:
+        return []
+    return [Path(sumocfg).parent / name for name in node.get("value", "").split(",") if name]
+
+
 def _lane_index(lane_id: str) -> str:
     """The index of a normal lane from its id (EDGE_INDEX), as SUMO's departLane takes it."""
     return lane_id.rsplit("_", 1)[1]
@@ -146,6 +166,11 @@ class SumoSession:
         self._trimmed_routes: set[str] = set()  # routes added for later departures (per load)
         self._held: dict[str, float] = {}  # cars moved onto the network: their speed after
         # the insertion step
+        self._released: dict[str, tuple[float, float]] = {}  # cars SUMO drives from the next
+        # step on: ([m/s] their speed then, [m] their driver's minGap)
+        self._seed: int | None = None  # this episode's SUMO seed (SUMO's drivers); None: cfg's
+        self._drivers_dir: tempfile.TemporaryDirectory | None = None  # their files (below)
+        self._drivers_files: tuple[Path | None, Path | None, Path | None] = (None, None, None)
 
     # --- lifecycle -------------------------------------------------------------------------
     def _args(self) -> list[str]:
@@ -155,7 +180,7 @@ class SumoSession:
             "--step-length",
             f"{self.cfg.step_length_s}",
             "--seed",
-            str(self.cfg.seed),
+            str(self.cfg.seed if self._seed is None else self._seed),
             "--collision.check-junctions",
             "true",
             "--collision.action",
@@ -171,6 +196,28 @@ class SumoSession:
             "--duration-log.disable",
             "true",
             *self._output_args(),
+            *self._drivers_args(),
+        ]
+
+    def use_sumo_drivers(self, vtype_xml: str, flows_xml: str, routes_file: Path | None) -> None:
+        """SUMO's own drivers (traffic.model "sumo", sim/sumo_drivers.py): from the next (re)load
+        on, SUMO loads their vType, their flows and a user's route file beside the scenario's."""
+        self._drivers_dir = self._drivers_dir or tempfile.TemporaryDirectory(prefix="rlmpc_")
+        folder = Path(self._drivers_dir.name)
+        (folder / "drivers.add.xml").write_text(vtype_xml)
+        (folder / "flows.rou.xml").write_text(flows_xml)
+        self._drivers_files = (folder / "drivers.add.xml", folder / "flows.rou.xml", routes_file)
+
+    def _drivers_args(self) -> list[str]:
+        vtype, flows, user = self._drivers_files
+        if vtype is None:
+            return []
+        routes = [*_route_files(self.geometry.sumocfg_file), flows] + ([user] if user else [])
+        return [
+            "--additional-files",
+            str(vtype),
+            "--route-files",
+            ",".join(str(Path(r).resolve()) for r in routes),
         ]
 
     def _output_args(self) -> list[str]:
@@ -228,7 +275,7 @@ class SumoSession:
         traffic lights are switched off (scenarios generate says so when it prepares one).
         Called after every (re)load, which also drops the routes added on the fly."""
         self._trimmed_routes = set()
-        self._held = {}
+        self._held, self._released = {}, {}
         for tls in self.geometry.traffic_lights:
             self._api.trafficlight.setProgram(tls, "off")
 
@@ -265,7 +312,23 @@ class SumoSession:
             raise self.error(f"cannot load the network for SUMO outputs: {exc}") from None
         self._lights_off()
 
+    def reload(self, seed: int) -> None:
+        """Load the scenario afresh (time 0, no cars) with SUMO's random seed `seed`, so that
+        an episode of SUMO's drivers depends on its own seed only, not on the ones before it."""
+        self._seed = seed
+        if not self._started:
+            self.start()
+            return
+        try:
+            self._api.load(self._args())
+        except self._errors as exc:
+            raise self.error(f"cannot reload the network: {exc}") from None
+        self._lights_off()
+
     def close(self) -> None:
+        if self._drivers_dir is not None:
+            self._drivers_dir.cleanup()
+            self._drivers_dir, self._drivers_files = None, (None, None, None)
         if self._started:
             try:
                 self._api.close()
@@ -285,7 +348,7 @@ class SumoSession:
     def clear(self) -> None:
         """Remove every vehicle: a reset without reloading the network (~0.2 ms)."""
         self._require()
-        self._held = {}
+        self._held, self._released = {}, {}
         for veh in self._api.vehicle.getIDList():
             self._api.vehicle.remove(veh)
         for veh in self._api.simulation.getPendingVehicles():
@@ -298,9 +361,13 @@ class SumoSession:
         depart_pos_m: float,
         speed_mps: float,
         lane: int | None = None,
+        driver: "DriverStart | None" = None,
     ) -> None:
         """Queue a car with its front at depart_pos_m on the route; inserted at the next step.
         `lane` (own networks): the start lane's index; the car then never changes lanes.
+        `driver`: SUMO drives the car once it is inserted (its vType and desired speed); it
+        keeps `speed_mps` through the insertion step as a commanded car does, then goes on
+        from that speed as SUMO's model says (lane changes included).
 
         SUMO inserts it at speed 0: with its real speed, SUMO's junction insertion check refuses
         cars that could not yield to crossing traffic, which is exactly what some intentions
@@ -315,12 +382,19 @@ class SumoSession:
         path = self._route_path(route_id)
         where = depart_on(path, depart_pos_m) if path is not None else None
         try:
+            vtype = VTYPE_ID if driver is None else driver.vtype_id
             if where is None or where.lane_id == path.lane_ids[0]:  # the first edge: as always
-                self._add(veh_id, route_id, "first" if lane is None else str(lane), depart_pos_m)
+                depart_lane = "first" if lane is None else str(lane)
+                self._add(veh_id, route_id, depart_lane, depart_pos_m, vtype)
             else:
-                self._add_later(veh_id, route_id, path, where)
+                self._add_later(veh_id, route_id, path, where, vtype)
             self._api.vehicle.setSpeedMode(veh_id, SPEED_MODE_IGNORE_ALL)
-            if lane is not None or where is not None:
+            if driver is not None:
+                self._api.vehicle.setSpeedFactor(veh_id, driver.speed_factor)
+                # inserted where it was drawn, closer to its leader than SUMO's minGap may be
+                self._api.vehicle.setMinGap(veh_id, 0.0)
+                self._released[veh_id] = (speed_mps, driver.min_gap_m)
+            elif lane is not None or where is not None:
                 self._api.vehicle.setLaneChangeMode(veh_id, LANE_CHANGE_MODE_NONE)
             if veh_id in self._held:  # on the network already: still until the step
                 self._held[veh_id] = speed_mps
@@ -330,18 +404,22 @@ class SumoSession:
         except self._errors as exc:
             raise self.error(f"cannot add car {veh_id!r} on {route_id!r}: {exc}") from None
 
-    def _add(self, veh_id: str, route_id: str, depart_lane: str, depart_pos_m: float) -> None:
+    def _add(
+        self, veh_id: str, route_id: str, depart_lane: str, depart_pos_m: float, vtype: str
+    ) -> None:
         self._api.vehicle.add(
             veh_id,
             route_id,
-            typeID=VTYPE_ID,
+            typeID=vtype,
             depart="now",
             departLane=depart_lane,
             departPos=f"{depart_pos_m:.9f}",
             departSpeed="0",
         )
 
-    def _add_later(self, veh_id: str, route_id: str, path: RoutePath, where: "Departure"):
+    def _add_later(
+        self, veh_id: str, route_id: str, path: RoutePath, where: "Departure", vtype: str
+    ):
         """A car departing beyond its route's first edge: on the route's remaining edges (a
         route added once per load); on an internal lane, moved there (SUMO departs no car on
         an internal lane, but moveTo places one exactly, its odometer counting from there)."""
@@ -350,9 +428,9 @@ class SumoSession:
             self._api.route.add(trimmed, list(path.edges[where.edge_index :]))
             self._trimmed_routes.add(trimmed)
         if not where.lane_id.startswith(":"):
-            self._add(veh_id, trimmed, _lane_index(where.lane_id), where.lane_pos_m)
+            self._add(veh_id, trimmed, _lane_index(where.lane_id), where.lane_pos_m, vtype)
             return
-        self._add(veh_id, trimmed, _lane_index(where.edge_lane_id), 0.0)
+        self._add(veh_id, trimmed, _lane_index(where.edge_lane_id), 0.0, vtype)
         self._api.vehicle.moveTo(veh_id, where.lane_id, where.lane_pos_m)
         self._held[veh_id] = 0.0
 
@@ -391,13 +469,42 @@ class SumoSession:
 
     def step(self) -> None:
         held, self._held = self._held, {}
+        released, self._released = self._released, {}
         try:
             self._api.simulationStep()
             for veh_id, speed_mps in held.items():
                 self._api.vehicle.setSpeed(veh_id, speed_mps)
+            for veh_id, (speed_mps, min_gap_m) in released.items():
+                self._release(veh_id, speed_mps, min_gap_m)
         except self._errors as exc:
             raise self.error(f"simulation step failed: {exc}") from None
         self.step_index += 1
+
+    def _release(self, veh_id: str, speed_mps: float, min_gap_m: float) -> None:
+        """Hand an inserted car to SUMO's model, going on from `speed_mps`."""
+        vehicle = self._api.vehicle
+        vehicle.setMinGap(veh_id, min_gap_m)
+        vehicle.setPreviousSpeed(veh_id, speed_mps)
+        vehicle.setSpeed(veh_id, -1.0)  # SUMO's model from now on
+        vehicle.setSpeedMode(veh_id, SPEED_MODE_SUMO)
+
+    def driven_state(self, veh_id: str) -> tuple[float, float, float]:
+        """([m] odometer, [m/s] speed, [m/s^2] acceleration) of a car SUMO drives."""
+        vehicle = self._api.vehicle
+        return (
+            vehicle.getDistance(veh_id),
+            vehicle.getSpeed(veh_id),
+            vehicle.getAcceleration(veh_id),
+        )
+
+    def departed_ids(self) -> tuple[str, ...]:
+        """Cars SUMO inserted in the last step (its flows and route files among them)."""
+        return self._api.simulation.getDepartedIDList()
+
+    def route_of(self, veh_id: str) -> tuple[str, tuple[str, ...]]:
+        """(route id, its edges) of a car."""
+        vehicle = self._api.vehicle
+        return vehicle.getRouteID(veh_id), tuple(vehicle.getRoute(veh_id))
 
     def collisions(self) -> list[tuple[str, str]]:
         """(collider, victim) pairs SUMO detected in the last step."""

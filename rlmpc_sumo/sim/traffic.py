@@ -21,6 +21,7 @@ import numpy as np
 from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.scenario.geometry import CrossingGeometry
 from rlmpc_sumo.sim.starts import car_stoppable_speed, within_limit
+from rlmpc_sumo.sim.sumo_drivers import TRAFFIC_MODELS, check_driver, check_flow
 from rlmpc_sumo.sim.yielding import yield_caps
 from rlmpc_sumo.vehicle.dimensions import CAR_LENGTH_M
 from rlmpc_sumo.vehicle.sliding_mode import (
@@ -64,8 +65,28 @@ class TrafficConfig:
     intention_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)  # relative odds of take
     # way, give way, cautious (paper: equal); another mix is an out-of-distribution test set
     sm: SlidingModeConfig = field(default_factory=SlidingModeConfig)  # SM gains
+    model: str = "intentions"  # who drives the background cars: "intentions" (the paper's
+    # scripted cars, SM speed profiles) or "sumo" (SUMO's own drivers, sim/sumo_drivers.py;
+    # the spawned cars start as drawn above, then SUMO drives them)
+    driver: dict = field(default_factory=dict)  # model "sumo": SUMO vType attributes of its
+    # drivers over sumo_drivers.DEFAULT_DRIVER (e.g. {sigma = 0.9, impatience = 1.0})
+    flow: dict = field(default_factory=dict)  # model "sumo": SUMO flow attributes, one flow per
+    # traffic route from the episode's start (e.g. {vehsPerHour = 600}); {}: no flow
+    routes_file: str = ""  # model "sumo": a user's SUMO route file (.rou.xml) loaded as well,
+    # departures counted from each episode's start; "": none
 
     def __post_init__(self) -> None:
+        if self.model not in TRAFFIC_MODELS:
+            raise ConfigError(
+                f"traffic.model must be one of {', '.join(TRAFFIC_MODELS)}, got {self.model!r}"
+            )
+        check_driver(self.driver)
+        check_flow(self.flow)
+        if self.model != "sumo" and (self.driver or self.flow or self.routes_file):
+            raise ConfigError(
+                "traffic.driver, traffic.flow and traffic.routes_file are for SUMO's drivers: "
+                'set traffic.model = "sumo" too'
+            )
         w = self.intention_weights
         if len(w) != 3 or min(w) < 0 or sum(w) <= 0:
             raise ConfigError(
@@ -88,11 +109,12 @@ class TrafficConfig:
 
 @dataclass
 class BackgroundCar:
-    """One background car: true intention, state along its own route, trip bookkeeping."""
+    """One background car: true intention (None: SUMO drives it), state along its own route,
+    trip bookkeeping."""
 
     veh_id: str
     crossing: CrossingGeometry
-    intention: Intention
+    intention: Intention | None
     position_m: float  # [m] front bumper along its route
     speed_mps: float  # [m/s]
     set_speed_mps: float  # [m/s] the speed it wants to drive
@@ -101,6 +123,14 @@ class BackgroundCar:
     in_network: bool = True  # False once it reached the end of its route
     entered_s: float | None = None  # [s] front reached the intersection
     left_s: float | None = None  # [s] rear left the intersection
+    slot: int | None = None  # the observation slot it holds (env/observation.py); None: unseen
+    pose: tuple[float, float, float] | None = None  # SUMO-driven on an own network: SUMO's
+    # ([m] x, [m] y, [deg] heading) of its front (it may change lanes); None: from its route
+
+    @property
+    def label(self) -> str:
+        """Its intention's name, or "sumo" for a car SUMO drives (records, plots)."""
+        return "sumo" if self.intention is None else self.intention.value
 
     @property
     def dist_to_cross_m(self) -> float:

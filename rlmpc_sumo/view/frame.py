@@ -98,7 +98,7 @@ def _own_network(ax, env) -> None:
     ax.add_patch(Polygon(ego_box, color="tab:blue", zorder=4, label="ego"))
     for j, car in enumerate(sim.cars):
         if car.in_network:
-            colour = INTENTION_COLOURS[car.intention.value] if env.show_intentions else "0.3"
+            colour = INTENTION_COLOURS[car.label] if env.show_intentions else "0.3"
             box = car.crossing.path.box(car.position_m)
             ax.add_patch(Polygon(box, color=colour, zorder=4))
             ax.text(*box.mean(axis=0) + 2.5, f"car {j + 1}", fontsize=7, zorder=5)
@@ -163,7 +163,7 @@ def _right_angle(ax, env, spec) -> None:
     for j, car in enumerate(sim.cars):
         if not car.in_network:
             continue
-        colour = INTENTION_COLOURS[car.intention.value] if env.show_intentions else "0.3"
+        colour = INTENTION_COLOURS[car.label] if env.show_intentions else "0.3"
         x, y, w, h = _car_box(car, spec.crossings[car.crossing.index])
         ax.add_patch(Rectangle((x, y), w, h, color=colour, zorder=4))
         ax.text(

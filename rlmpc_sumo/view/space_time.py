@@ -103,7 +103,7 @@ def draw_space_time(trace: pd.DataFrame, env, episode_label: str, out: Path) -> 
     shown = set()  # the intentions of the cars drawn (the legend's colours)
     for j, car in enumerate(sim.cars):
         c = car.crossing
-        colour = INTENTION_COLOURS[car.intention.value]
+        colour = INTENTION_COLOURS[car.label]
         occ = _occupied(trace[f"car{j}_dist_m"].to_numpy(), c.delta_own_m)
         if occ.any():
             ts = t[occ]
@@ -111,11 +111,11 @@ def draw_space_time(trace: pd.DataFrame, env, episode_label: str, out: Path) -> 
             ax.text(
                 ts.min(),
                 c.p_cross_ego_m + c.delta_ego_m + CAR_LENGTH_M + 0.5,
-                f"car {j + 1} ({car.intention.value.replace('_', ' ')})",
+                f"car {j + 1} ({car.label.replace('_', ' ')})",
                 fontsize=8,
             )
         if _predicted_windows(ax, trace, j, c, colour, sim.time_s, model) or occ.any():
-            shown.add(car.intention.value)
+            shown.add(car.label)
     for i, c in enumerate(sim.geometry.crossings):
         label = "ego front enters the intersection" if i == 0 else None
         ax.axhline(c.p_cross_ego_m - c.delta_ego_m, color="0.6", lw=0.8, ls="--", label=label)

@@ -127,6 +127,8 @@ def test_every_figure_takes_the_intention_colours_from_one_table(tmp_path, monke
         curves.plot_intentions(tmp_path / "i.png")
         lines = {line.get_label(): line.get_color() for line in drawn.pop().axes[0].lines}
         for name, colour in table.items():
+            if name == "sumo":  # a car SUMO drives: no scripted profile to plot
+                continue
             got = matplotlib.colors.to_rgb(lines[name.replace("_", " ")])
             assert got == matplotlib.colors.to_rgb(colour), name
 
