@@ -404,3 +404,36 @@ def rescore(results, out, predictions, episodes, workers, force) -> None:
     chosen = tuple(p.strip() for p in predictions.split(",") if p.strip())
     text, files = analysis.study(results, out, chosen, episodes, workers)
     _emit(text, files, out, force)
+
+
+@analyze.command("sumo-drivers", short_help="Agents and rules among SUMO's drivers (runs them).")
+@results_option("A `rlmpc-sumo reproduce` output folder with final checkpoints (only read).")
+@_folder_option(
+    "--safety",
+    "(Needed.) Its safety study (`rlmpc-sumo analyze safety`): the in-distribution episodes "
+    "each evaluation is paired with (only read).",
+)
+@study_out_option(
+    "its evaluations (test/, rules/; the missing ones are run, the finished kept) and the tables"
+)
+@click.option(
+    "--episodes", type=click.IntRange(min=1), default=100, show_default=True,
+    help="Test episodes per seed and test set (the first of the safety study's).",
+)  # fmt: skip
+@workers_option(1)
+@force_option
+def sumo_drivers(results, safety, out, episodes, workers, force) -> None:
+    """The final checkpoints (MPC with the infeasible mask and the least-violation fallback, SM
+    as trained) and the rules "take way unless masked" and a random allowed action among SUMO's
+    own drivers (the test sets sumo_drivers and sumo_impatient), paired with the same episodes
+    under the scripted cars (sumo_drivers.md, sumo_drivers.csv). No retraining."""
+    from rlmpc_sumo.analysis import sumo_drivers as analysis
+    from rlmpc_sumo.analysis.output import require_folder
+
+    require_folder(results, "a `rlmpc-sumo reproduce` output folder", ("config.json",))
+    if out is None or safety is None:
+        raise ConfigError(
+            "give --safety FOLDER and --out FOLDER (the study runs its evaluations there)"
+        )
+    text, files = analysis.study(results, safety, out, episodes, workers)
+    _emit(text, files, out, force)
