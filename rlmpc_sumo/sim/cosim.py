@@ -177,7 +177,8 @@ class CoSimulation:
             self.geometry.crossings[0].p_cross_ego_m - ego_state.position_m,
         )
         self._car_depart_m = {c.veh_id: c.position_m for c in self.cars}
-        self.session.clear()
+        if not self.sumo_drives:  # (reloaded afresh: its route files' cars are to come)
+            self.session.clear()
         own = self.geometry.any_angle  # own networks: start lanes given, no lane changes
         self.session.add_car(
             EGO_ID,
