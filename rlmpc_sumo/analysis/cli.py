@@ -404,3 +404,34 @@ def rescore(results, out, predictions, episodes, workers, force) -> None:
     chosen = tuple(p.strip() for p in predictions.split(",") if p.strip())
     text, files = analysis.study(results, out, chosen, episodes, workers)
     _emit(text, files, out, force)
+
+
+@analyze.command(short_help="Agent against a random allowed action (runs them).")
+@results_option("A `rlmpc-sumo reproduce` output folder with final MPC checkpoints (only read).")
+@study_out_option(
+    "runs/ (one folder per scenario's random rule and seed's agent; the missing ones are run, "
+    "the finished kept), the tables and the record of the command"
+)
+@click.option(
+    "--episodes", type=click.IntRange(min=1), default=None,
+    help="Test episodes per seed. Default: the reproduction's eval_episodes (300).",
+)  # fmt: skip
+@workers_option(1)
+@force_option
+def learned(results, out, episodes, workers, force) -> None:
+    """The final MPC checkpoints (greedy) and a random allowed action, both with the default
+    safety layer, on the same test episodes: per decision the action, the allowed set and the
+    state (decisions.csv.gz), per episode the outcome (outcomes.csv), and learned.md (action
+    mix, where the agent leaves take way, paired outcomes and time to cross)."""
+    from rlmpc_sumo.analysis import learned as analysis
+    from rlmpc_sumo.analysis.output import require_folder
+
+    require_folder(results, "a `rlmpc-sumo reproduce` output folder", ("config.json",))
+    if out is None:
+        raise ConfigError("give --out FOLDER: the episodes are run and kept there")
+    text, files, decisions = analysis.study(results, out, episodes, workers)
+    _emit(text, files, out, force)
+    state = (
+        "wrote" if analysis.write_bytes(out / "decisions.csv.gz", decisions, force) else "unchanged"
+    )
+    click.echo(f"{state} {out / 'decisions.csv.gz'}", err=True)

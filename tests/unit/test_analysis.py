@@ -234,6 +234,7 @@ SUBCOMMANDS = (
     "baselines",
     "compare",
     "failures",
+    "learned",
     "learning-speed",
     "mask",
     "memory",
