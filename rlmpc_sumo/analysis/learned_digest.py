@@ -24,6 +24,7 @@ BOOTSTRAP = 2000  # resamples per interval
 GAP_BINS_S = (-np.inf, -4.0, -2.0, 0.0, 2.0, 4.0, np.inf)  # [s] car minus ego time to cross
 ZONE_BINS_M = (-np.inf, 0.0, 10.0, 25.0, 50.0, np.inf)  # [m] ego front to the next zone
 NO_CAR = "no car ahead"
+AGENT_SHARES = ("not_take_way", "give_way", "follow", "follow_nearest")  # learned.md's (b)
 SAME_TIME_S = 1e-6  # [s] two times to cross this close are the same simulation step
 
 
@@ -60,19 +61,22 @@ def _label(lo: float, hi: float, unit: str) -> str:
 def departures(decisions: pd.DataFrame, feature: str, edges, unit: str) -> pd.DataFrame:
     """Decisions with take way and another action allowed (a choice), binned by `feature`: per
     scenario, bin and policy, their number and the share that chose give way, a follow action,
-    anything but take way."""
+    following the nearest car (`decision_features`), anything but take way."""
     allowed = decisions["allowed"]
     d = decisions[allowed.str.contains("T", regex=False) & allowed.str.len().gt(1)].copy()
     d["bin"] = _bin(d[feature], edges, unit)
     d["not_take_way"] = d["action"].ne("take_way")
     d["give_way"] = d["action"].eq("give_way")
     d["follow"] = d["action"].str.startswith("follow")
+    nearest = "follow_" + d["car_slot"].fillna(0).astype(int).astype(str)  # 0: no car ahead
+    d["follow_nearest"] = d["action"].eq(nearest)
     grouped = d.groupby(["scenario", "bin", "policy"], observed=True, sort=True)
     table = grouped.agg(
         decisions=("action", "size"),
         not_take_way=("not_take_way", "mean"),
         give_way=("give_way", "mean"),
         follow=("follow", "mean"),
+        follow_nearest=("follow_nearest", "mean"),
     )
     return table.reset_index()
 
@@ -205,18 +209,17 @@ def _mix_lines(mix: pd.DataFrame) -> list[str]:
 
 def _departure_lines(table: pd.DataFrame, what: str) -> list[str]:
     lines = [f"| {what} | agent decisions | agent: not take way % | agent: give way % | "
-             "agent: follow % | random decisions | random: not take way % |",
-             "|---" * 7 + "|"]  # fmt: skip
+             "agent: follow % | agent: follow the nearest car % | random decisions | "
+             "random: not take way % |", "|---" * 8 + "|"]  # fmt: skip
     for b, group in table.groupby("bin", observed=True, sort=True):
         by = group.set_index("policy")
-        a = by.loc[AGENT] if AGENT in by.index else None
-        r = by.loc[RANDOM] if RANDOM in by.index else None
-        cells = ["-"] * 5 if a is None else [
-            str(a["decisions"]), _pct(a["not_take_way"]), _pct(a["give_way"]),
-            _pct(a["follow"]),
-        ]  # fmt: skip
-        cells = cells[:4] + (["-", "-"] if r is None else
-                             [str(r["decisions"]), _pct(r["not_take_way"])])  # fmt: skip
+        cells = []
+        for policy, shares in ((AGENT, AGENT_SHARES), (RANDOM, ("not_take_way",))):
+            if policy not in by.index:
+                cells += ["-"] * (1 + len(shares))
+                continue
+            r = by.loc[policy]
+            cells += [str(r["decisions"])] + [_pct(r[c]) for c in shares]
         lines.append(f"| {b} | " + " | ".join(cells) + " |")
     return lines
 

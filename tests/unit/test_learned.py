@@ -20,20 +20,19 @@ S, C, T = "success", "collision", "timeout"
 
 
 def _decisions() -> pd.DataFrame:
-    rows = [  # policy, action, allowed, ttc gap [s], distance to the zone [m]
-        ("agent", "take_way", "TG1", 3.0, 30.0),
-        ("agent", "give_way", "TG1", -3.0, 20.0),
-        ("agent", "follow_1", "TG1", -3.0, 5.0),
-        ("agent", "take_way", "T", -3.0, 5.0),  # no choice: not in (b)
-        ("agent", "give_way", "G1", np.nan, 40.0),  # take way masked: not in (b)
-        ("agent", "take_way", "TG", np.nan, np.nan),  # past the last zone: dropped
-        ("random", "follow_1", "TG1", 3.0, 30.0),
-        ("random", "take_way", "TG1", -3.0, 20.0),
-        ("random", "give_way", "TG", np.nan, -1.0),
+    rows = [  # policy, action, allowed, ttc gap [s], distance to the zone [m], nearest car
+        ("agent", "take_way", "TG1", 3.0, 30.0, 1),
+        ("agent", "give_way", "TG12", -3.0, 20.0, 2),
+        ("agent", "follow_1", "TG12", -3.0, 5.0, 2),  # not the nearest car
+        ("agent", "take_way", "T", -3.0, 5.0, 1),  # no choice: not in (b)
+        ("agent", "give_way", "G1", np.nan, 40.0, np.nan),  # take way masked: not in (b)
+        ("agent", "take_way", "TG", np.nan, np.nan, np.nan),  # past the last zone: dropped
+        ("random", "follow_1", "TG1", 3.0, 30.0, 1),  # the nearest car
+        ("random", "take_way", "TG1", -3.0, 20.0, 1),
+        ("random", "give_way", "TG", np.nan, -1.0, np.nan),
     ]
-    frame = pd.DataFrame(
-        rows, columns=["policy", "action", "allowed", "ttc_gap_s", "ego_to_zone_m"]
-    )
+    columns = ["policy", "action", "allowed", "ttc_gap_s", "ego_to_zone_m", "car_slot"]
+    frame = pd.DataFrame(rows, columns=columns)
     return frame.assign(scenario="single")
 
 
@@ -66,6 +65,8 @@ def test_departures_from_take_way_by_gap_only_where_there_was_a_choice():
     assert by.loc[("[-4, -2) s", "agent"), "not_take_way"] == 1.0
     assert by.loc[("[-4, -2) s", "agent"), "give_way"] == 0.5
     assert by.loc[("[-4, -2) s", "agent"), "follow"] == 0.5
+    assert by.loc[("[-4, -2) s", "agent"), "follow_nearest"] == 0.0
+    assert by.loc[("[2, 4) s", "random"), "follow_nearest"] == 1.0
     assert by.loc[("[2, 4) s", "agent"), "not_take_way"] == 0.0
     assert by.loc[("[2, 4) s", "random"), "not_take_way"] == 1.0
     assert by.loc[("[-4, -2) s", "random"), "not_take_way"] == 0.0
