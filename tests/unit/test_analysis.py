@@ -234,6 +234,7 @@ SUBCOMMANDS = (
     "baselines",
     "compare",
     "failures",
+    "learned",
     "learning-speed",
     "mask",
     "memory",
@@ -241,6 +242,7 @@ SUBCOMMANDS = (
     "quickstart",
     "rescore",
     "safety",
+    "sumo-drivers",
     "table1",
 )
 
