@@ -125,3 +125,18 @@ def test_a_route_file_departs_its_vehicles_and_on_a_spec_route_they_are_observed
     mine = [c for c in sim.cars if c.veh_id == "mine"]
     assert len(mine) == 1 and mine[0].crossing.index == 0 and mine[0].speed_mps > 5.0
     assert sim.unobserved == {"ego_follower"}  # on the ego's route: SUMO's, not a slot's
+
+
+def test_sumos_tripinfo_holds_every_car_of_trips_csv_flows_included(tmp_path):
+    from rlmpc_sumo.sim.sumo_session import SumoConfig
+
+    cfg = SimulateConfig(
+        scenario="single", episodes=2, seed=1, sumo=SumoConfig(outputs=("tripinfo",)),
+        traffic=replace(SUMO, flow={"vehsPerHour": 1800}),
+    )  # fmt: skip
+    simulate(cfg, tmp_path / "run", show_progress=False)
+    trips = pd.read_csv(tmp_path / "run" / "trips.csv")
+    for episode, rows in trips.groupby("episode"):
+        xml = (tmp_path / "run" / "sumo" / f"episode_{episode:06d}.tripinfo.xml").read_text()
+        assert xml.count("<tripinfo ") == rows["car_id"].nunique() > 2  # the ego, spawns, flow
+        assert all(f'id="{car}"' in xml for car in rows["car_id"])
