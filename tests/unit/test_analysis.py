@@ -38,6 +38,27 @@ def test_policy_report_leaves_switches_out_for_evaluations_without_the_column():
     assert "switches_mean" not in row and row["share_take_way"] == pytest.approx(8 / 28)
 
 
+def test_policy_report_pairs_each_fixed_action_on_an_own_network_scenario_name(tmp_path):
+    # a scenario name with "_" (own networks): the fixed action's name must still be whole
+    def write(folder, outcomes):
+        folder.mkdir(parents=True)
+        frame = pd.DataFrame({"episode": range(20), "seed": range(20), "outcome": outcomes})
+        frame.assign(actions="take_way:3").to_csv(folder / "episodes.csv", index=False)
+
+    write(tmp_path / "evals" / "mpc_tjunction_left_s1_final", ["success"] * 20)
+    write(
+        tmp_path / "baselines" / "mpc_tjunction_left_give_way", ["success"] * 10 + ["timeout"] * 10
+    )
+    write(tmp_path / "baselines" / "mpc_tjunction_left_take_way", ["success"] * 19 + ["collision"])
+    text = baselines.report(tmp_path)
+    assert "wins_vs_give_way" in text and "left_give_way" not in text
+    rows = {line.split()[0]: line for line in text.splitlines()}
+    diff, lo, hi = (float(x) for x in re.findall(r"[+-]\d\.\d+", rows["success_vs_give_way"]))
+    assert diff == pytest.approx(0.5) and 0.25 < lo < 0.5 < hi <= 0.75  # clear of 0
+    diff, lo, _ = (float(x) for x in re.findall(r"[+-]\d\.\d+", rows["success_vs_take_way"]))
+    assert diff == pytest.approx(0.05) and lo == 0.0  # one episode: not clear of 0
+
+
 def test_memory_report_reads_growth_after_the_replay_is_full(tmp_path, monkeypatch, capsys):
     run = tmp_path / "run"
     run.mkdir()
