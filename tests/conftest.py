@@ -114,3 +114,18 @@ def make_sim():
 @pytest.fixture
 def rng():
     return np.random.default_rng(0)
+
+
+@pytest.fixture
+def v3_single_run(tmp_path) -> Path:
+    """A reproduction folder in tmp_path/v3 holding protocol v3's config and its mpc_single_s1
+    final checkpoint (what the studies that run committed agents are tested on)."""
+    import shutil
+
+    v3 = TESTS.parent / "results" / "protocol_v3"
+    results = tmp_path / "v3"
+    ckpt = results / "runs/mpc_single_s1/checkpoints/final.pt"
+    ckpt.parent.mkdir(parents=True)
+    shutil.copy(v3 / "runs/mpc_single_s1/checkpoints/final.pt", ckpt)
+    shutil.copy(v3 / "config.json", results / "config.json")
+    return results

@@ -292,10 +292,14 @@ class SumoSession:
         """Load another scenario's network into the running simulation (~4 ms)."""
         self._require()
         self.geometry = geometry
+        self._load("cannot load network")
+
+    def _load(self, failure: str) -> None:
+        """Load the scenario afresh with today's arguments (the time is 0, no car is left)."""
         try:
             self._api.load(self._args())
         except self._errors as exc:
-            raise self.error(f"cannot load network: {exc}") from None
+            raise self.error(f"{failure}: {exc}") from None
         self._lights_off()
 
     def open_outputs(self, name: str) -> None:
@@ -306,11 +310,7 @@ class SumoSession:
         if not self._started:
             self.start()
             return
-        try:
-            self._api.load(self._args())
-        except self._errors as exc:
-            raise self.error(f"cannot load the network for SUMO outputs: {exc}") from None
-        self._lights_off()
+        self._load("cannot load the network for SUMO outputs")
 
     def reload(self, seed: int) -> None:
         """Load the scenario afresh (time 0, no cars) with SUMO's random seed `seed`, so that
@@ -319,11 +319,7 @@ class SumoSession:
         if not self._started:
             self.start()
             return
-        try:
-            self._api.load(self._args())
-        except self._errors as exc:
-            raise self.error(f"cannot reload the network: {exc}") from None
-        self._lights_off()
+        self._load("cannot reload the network")
 
     def close(self) -> None:
         if self._drivers_dir is not None:

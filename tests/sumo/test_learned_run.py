@@ -4,7 +4,6 @@ batch's, every decision row is one of the episode's decisions with its action am
 ones, the record names the command, and a second call runs nothing."""
 
 import json
-import shutil
 import sys
 from pathlib import Path
 
@@ -26,12 +25,7 @@ SAME = ["outcome", "episode_time_s", "time_to_cross_s", "n_decisions", "action_s
 LETTER = {"take_way": "T", "give_way": "G"} | {f"follow_{j}": str(j) for j in range(1, 5)}
 
 
-def test_learned_replays_the_committed_episodes_and_resumes(tmp_path, monkeypatch):
-    results = tmp_path / "v3"
-    ckpt = results / "runs/mpc_single_s1/checkpoints/final.pt"
-    ckpt.parent.mkdir(parents=True)
-    shutil.copy(V3 / "runs/mpc_single_s1/checkpoints/final.pt", ckpt)
-    shutil.copy(V3 / "config.json", results / "config.json")
+def test_learned_replays_the_committed_episodes_and_resumes(tmp_path, monkeypatch, v3_single_run):
     monkeypatch.chdir(tmp_path)
     args = ["analyze", "learned", "--results", "v3", "--out", "out", "--episodes", "2"]
     monkeypatch.setattr(sys, "argv", ["rlmpc-sumo", *args])  # what run.json records

@@ -4,7 +4,6 @@ nothing), the intention model's evaluation records its prediction in config.json
 run, and a second call runs nothing again."""
 
 import json
-import shutil
 from pathlib import Path
 
 import pandas as pd
@@ -18,12 +17,7 @@ COMMITTED = V3 / "infeasible_mask_least_violation/evals/mpc_single_s1_final/epis
 SAME = ["outcome", "episode_time_s", "action_sequence", "n_decisions", "infeasible_all"]
 
 
-def test_rescore_runs_replays_constant_velocity_and_resumes(tmp_path, monkeypatch):
-    results = tmp_path / "v3"
-    ckpt = results / "runs/mpc_single_s1/checkpoints/final.pt"
-    ckpt.parent.mkdir(parents=True)
-    shutil.copy(V3 / "runs/mpc_single_s1/checkpoints/final.pt", ckpt)
-    shutil.copy(V3 / "config.json", results / "config.json")
+def test_rescore_runs_replays_constant_velocity_and_resumes(tmp_path, monkeypatch, v3_single_run):
     monkeypatch.chdir(tmp_path)
     args = ["analyze", "rescore", "--results", "v3", "--out", "out", "--episodes", "2",
             "--predictions", "constant_velocity,intention"]  # fmt: skip

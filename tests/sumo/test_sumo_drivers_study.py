@@ -13,7 +13,7 @@ from rlmpc_sumo.analysis import sumo_drivers
 from rlmpc_sumo.errors import ConfigError
 
 REPO = Path(__file__).resolve().parents[2]
-V3, SAFETY = REPO / "results" / "protocol_v3", REPO / "results" / "safety"
+SAFETY = REPO / "results" / "safety"
 
 
 def _copy(src: Path, dst: Path) -> None:
@@ -22,13 +22,9 @@ def _copy(src: Path, dst: Path) -> None:
 
 
 @pytest.fixture
-def folders(tmp_path):
+def folders(tmp_path, v3_single_run):
     """A reproduction with one MPC run (protocol v3's mpc_single_s1) and its safety study."""
-    results, safety = tmp_path / "v3", tmp_path / "safety"
-    _copy(V3 / "config.json", results / "config.json")
-    run = "runs/mpc_single_s1"
-    for name in ("config.json", "checkpoints/final.pt"):
-        _copy(V3 / run / name, results / run / name)
+    results, safety = v3_single_run, tmp_path / "safety"
     _copy(SAFETY / "test/in_distribution/mpc_single_s1_mask",
           safety / "test/in_distribution/mpc_single_s1_mask")  # fmt: skip
     for rule in ("take_way", "random"):
