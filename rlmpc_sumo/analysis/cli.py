@@ -468,3 +468,21 @@ def learned(results, out, episodes, workers, force) -> None:
         "wrote" if analysis.write_bytes(out / "decisions.csv.gz", decisions, force) else "unchanged"
     )
     click.echo(f"{state} {out / 'decisions.csv.gz'}", err=True)
+
+
+@analyze.command(short_help="Agents against rules and fixed actions (runs the rules).")
+@results_option("A `rlmpc-sumo reproduce` output folder with final MPC evaluations (only read).")
+@study_out_option("rules/ (the rule batches; the missing ones are run, the finished kept), tables")
+@force_option
+def rules(results, out, force) -> None:
+    """The final MPC agents against "take way unless masked", a random allowed action (behind
+    the reproduction's safety layer) and every fixed action, paired on its test episodes
+    (rules.md, rules.csv)."""
+    from rlmpc_sumo.analysis import rules as analysis
+    from rlmpc_sumo.analysis.output import require_folder
+
+    require_folder(results, "a `rlmpc-sumo reproduce` output folder", ("config.json",))
+    if out is None:
+        raise ConfigError("give --out FOLDER: the rule batches are run and kept there")
+    text, files = analysis.study(results, out)
+    _emit(text, files, out, force)

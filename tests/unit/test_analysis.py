@@ -262,6 +262,7 @@ SUBCOMMANDS = (
     "prediction",
     "quickstart",
     "rescore",
+    "rules",
     "safety",
     "sumo-drivers",
     "table1",

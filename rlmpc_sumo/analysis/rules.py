@@ -1,0 +1,162 @@
+"""A reproduction's final MPC agents against the rules and every fixed action, paired on its
+test episodes.
+
+The rules ("take way unless masked", a random allowed action; safety.RULES) run behind the
+reproduction's own safety layer (`deployed`: its mask and fallback, its predictor) on its test
+episodes (seed set `test_seed`, `eval_episodes` of them); the fixed actions are its
+`baselines/` (reproduce runs them, without the mask). Per scenario: each policy's rates with
+two-level bootstrap intervals (seeds, then episodes), and the final agents (seeds pooled)
+minus each policy, paired on the same episodes (the episodes resampled once for both).
+
+    rlmpc-sumo analyze rules --results results/own_tjunction_sumo --out results/own_tjunction_sumo
+
+Resumable: a rule batch with all its episodes is kept. Writes OUT/rules/ and rules.md / .csv.
+"""
+
+import shutil
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from rlmpc_sumo.analysis.mask import reproduce_config
+from rlmpc_sumo.analysis.safety import RULES
+from rlmpc_sumo.config import to_dict
+from rlmpc_sumo.errors import ConfigError
+from rlmpc_sumo.experiment.protocol import baseline_name, run_name
+from rlmpc_sumo.experiment.statistics import bootstrap_rate, paired_difference
+from rlmpc_sumo.rollout.simulate import run_action_batch
+from rlmpc_sumo.train.evaluate import deployed
+
+PAIR_ON = ["episode", "n_cars"]  # what makes two rows one episode
+OUTCOMES = ("success", "collision", "timeout")
+FIXED = ("take_way", "give_way", "follow_1", "follow_2", "follow_3", "follow_4")
+BOOTSTRAP = 2000  # resamples per interval
+AGENT = "MPC agent (final)"
+
+
+def _agent_folders(results: Path, scenario: str, seeds) -> list[Path]:
+    folders = [results / "evals" / f"{run_name('mpc', scenario, s)}_final" for s in seeds]
+    return [f for f in folders if (f / "episodes.csv").is_file()]
+
+
+def rule_folder(out: Path, scenario: str, rule: str) -> Path:
+    return out / "rules" / baseline_name("mpc", scenario, RULES[rule])
+
+
+def run_rules(results: Path, out: Path, show_progress: bool = True) -> None:
+    """Each rule behind the reproduction's safety layer on its test episodes (resumable)."""
+    cfg = reproduce_config(results)
+    for scenario in cfg.scenarios:
+        env, _ = deployed(replace(cfg.train, env=replace(cfg.train.env, scenario=scenario,
+                                                         controller="mpc")))  # fmt: skip
+        for rule, action in RULES.items():
+            dest = rule_folder(out, scenario, rule)
+            path = dest / "episodes.csv"
+            if path.is_file() and len(pd.read_csv(path)) == cfg.eval_episodes:
+                continue
+            shutil.rmtree(dest, ignore_errors=True)
+            info = {"env": to_dict(env), "action": action, "episodes": cfg.eval_episodes}
+            run_action_batch(
+                env, action, cfg.eval_episodes, cfg.test_seed, dest, info, show_progress
+            )
+
+
+def outcome_matrix(folders: list[Path], outcome: str) -> pd.DataFrame:
+    """(episodes x folders) 1 where the episode ended in `outcome`, indexed by PAIR_ON."""
+    columns = [
+        pd.read_csv(f / "episodes.csv").set_index(PAIR_ON)["outcome"].eq(outcome).astype(float)
+        for f in folders
+    ]
+    table = pd.concat(columns, axis=1)
+    if table.isna().any().any():
+        raise ConfigError(f"{folders[0].parent}: these evaluations are not the same episodes")
+    return table
+
+
+def policies(results: Path, out: Path, scenario: str, seeds) -> dict[str, list[Path]]:
+    """{policy: its folders}: the agents, the rules, the fixed actions found on disk."""
+    found = {AGENT: _agent_folders(results, scenario, seeds)}
+    found |= {rule: [rule_folder(out, scenario, rule)] for rule in RULES}
+    for action in FIXED:
+        folder = results / "baselines" / baseline_name("mpc", scenario, action)
+        if (folder / "episodes.csv").is_file():
+            found[f"always {action}"] = [folder]
+    return found
+
+
+def table(results: Path, out: Path) -> pd.DataFrame:
+    """Per scenario and policy: rates with intervals and the agents' paired differences."""
+    cfg = reproduce_config(results)
+    rows = []
+    for scenario in cfg.scenarios:
+        found = policies(results, out, scenario, cfg.seeds)
+        if not found[AGENT]:
+            raise ConfigError(f"{results}/evals: no final MPC evaluation of {scenario!r}")
+        agent = {o: outcome_matrix(found[AGENT], o) for o in OUTCOMES}
+        for name, folders in found.items():
+            row = {"scenario": scenario, "policy": name, "seeds": len(folders)}
+            for outcome in OUTCOMES:
+                m = outcome_matrix(folders, outcome)
+                rate, lo, hi = bootstrap_rate(
+                    [m[c].to_numpy() for c in m.columns], BOOTSTRAP, np.random.default_rng(0)
+                )
+                row |= {f"{outcome}_rate": rate, f"{outcome}_lo": lo, f"{outcome}_hi": hi}
+                if name == AGENT or outcome == "timeout":
+                    continue
+                a = agent[outcome]
+                if not a.index.equals(m.index):
+                    raise ConfigError(f"{folders[0]}: not the agents' test episodes")
+                diff = paired_difference(
+                    a.to_numpy(), m.to_numpy(), BOOTSTRAP, np.random.default_rng(0)
+                )
+                row |= dict(zip((f"agent_{outcome}_minus", f"agent_{outcome}_lo",
+                                 f"agent_{outcome}_hi"), diff, strict=True))  # fmt: skip
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _cell(r, name: str) -> str:
+    return f"{r[f'{name}_rate']:.3f} [{r[f'{name}_lo']:.3f}, {r[f'{name}_hi']:.3f}]"
+
+
+def _paired(r, name: str) -> str:
+    if pd.isna(r.get(f"agent_{name}_minus")):
+        return "-"
+    lo, hi = r[f"agent_{name}_lo"], r[f"agent_{name}_hi"]
+    clear = " (clear of 0)" if lo > 0 or hi < 0 else ""
+    return f"{r[f'agent_{name}_minus']:+.3f} [{lo:+.3f}, {hi:+.3f}]{clear}"
+
+
+def markdown(tab: pd.DataFrame) -> str:
+    lines = [
+        "# The final MPC agents against the rules and the fixed actions",
+        "",
+        "The same test episodes; rates with two-level bootstrap 95 % intervals; 'agent minus': "
+        "the final agents (seeds pooled) minus the policy, paired on the episodes. The rules "
+        "run behind the reproduction's safety layer, the fixed actions without it.",
+        "",
+    ]
+    for scenario, group in tab.groupby("scenario", sort=False):
+        lines += [f"## {scenario}", ""]
+        lines.append(
+            "| policy | seeds | success | collision | timeout | agent minus: success | "
+            "agent minus: collision |"
+        )
+        lines.append("|---" * 7 + "|")
+        for _, r in group.iterrows():
+            lines.append(
+                f"| {r.policy} | {r.seeds} | {_cell(r, 'success')} | {_cell(r, 'collision')} "
+                f"| {_cell(r, 'timeout')} | {_paired(r, 'success')} | {_paired(r, 'collision')} |"
+            )
+        lines.append("")
+    return "\n".join(lines)
+
+
+def study(results: Path, out: Path, show_progress: bool = True) -> tuple[str, dict[str, str]]:
+    """Run the missing rule batches into `out`, then the tables ({name: text})."""
+    run_rules(results, out, show_progress)
+    tab = table(results, out)
+    text = markdown(tab)
+    return text, {"rules.md": text, "rules.csv": tab.to_csv(index=False, float_format="%.5f")}
