@@ -29,7 +29,8 @@ from rlmpc_sumo.experiment.statistics import bootstrap_rate, paired_difference
 from rlmpc_sumo.rollout.simulate import run_action_batch
 from rlmpc_sumo.train.evaluate import deployed
 
-PAIR_ON = ["episode", "n_cars"]  # what makes two rows one episode
+PAIR_ON = ["episode", "seed"]  # one episode: its index in the seed set (n_cars counts the
+# cars of SUMO's flows too, which depend on how long the episode lasts)
 OUTCOMES = ("success", "collision", "timeout")
 FIXED = ("take_way", "give_way", "follow_1", "follow_2", "follow_3", "follow_4")
 BOOTSTRAP = 2000  # resamples per interval

@@ -14,9 +14,9 @@ from rlmpc_sumo.experiment.protocol import ReproduceConfig
 N = 40
 
 
-def _write(folder, outcomes, n_cars=1):
+def _write(folder, outcomes, seed=7):
     folder.mkdir(parents=True)
-    frame = pd.DataFrame({"episode": range(N), "n_cars": n_cars, "outcome": outcomes})
+    frame = pd.DataFrame({"episode": range(N), "seed": seed, "outcome": outcomes})
     frame.to_csv(folder / "episodes.csv", index=False)
 
 
@@ -51,6 +51,6 @@ def test_the_agents_are_paired_with_every_rule_and_fixed_action_on_disk(results)
 def test_other_episodes_than_the_agents_are_refused(results):
     (results / "baselines/mpc_single_take_way/episodes.csv").unlink()
     (results / "baselines/mpc_single_take_way").rmdir()
-    _write(results / "baselines/mpc_single_take_way", ["success"] * N, n_cars=2)
+    _write(results / "baselines/mpc_single_take_way", ["success"] * N, seed=2019)
     with pytest.raises(ConfigError, match="not the agents' test episodes"):
         rules.table(results, results)
