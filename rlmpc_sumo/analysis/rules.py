@@ -13,7 +13,6 @@ minus each policy, paired on the same episodes (the episodes resampled once for 
 Resumable: a rule batch with all its episodes is kept. Writes OUT/rules/ and rules.md / .csv.
 """
 
-import shutil
 from dataclasses import replace
 from pathlib import Path
 
@@ -21,12 +20,10 @@ import numpy as np
 import pandas as pd
 
 from rlmpc_sumo.analysis.mask import reproduce_config
-from rlmpc_sumo.analysis.safety import RULES
-from rlmpc_sumo.config import to_dict
+from rlmpc_sumo.analysis.safety import RULES, run_rule_batch
 from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.experiment.protocol import baseline_name, run_name
 from rlmpc_sumo.experiment.statistics import bootstrap_rate, paired_difference
-from rlmpc_sumo.rollout.simulate import run_action_batch
 from rlmpc_sumo.train.evaluate import deployed
 
 PAIR_ON = ["episode", "seed"]  # one episode: its index in the seed set (n_cars counts the
@@ -54,14 +51,7 @@ def run_rules(results: Path, out: Path, show_progress: bool = True) -> None:
                                                          controller="mpc")))  # fmt: skip
         for rule, action in RULES.items():
             dest = rule_folder(out, scenario, rule)
-            path = dest / "episodes.csv"
-            if path.is_file() and len(pd.read_csv(path)) == cfg.eval_episodes:
-                continue
-            shutil.rmtree(dest, ignore_errors=True)
-            info = {"env": to_dict(env), "action": action, "episodes": cfg.eval_episodes}
-            run_action_batch(
-                env, action, cfg.eval_episodes, cfg.test_seed, dest, info, show_progress
-            )
+            run_rule_batch(env, action, cfg.eval_episodes, cfg.test_seed, dest, show_progress)
 
 
 def outcome_matrix(folders: list[Path], outcome: str) -> pd.DataFrame:

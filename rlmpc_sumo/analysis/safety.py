@@ -164,17 +164,23 @@ def run_rules(results: Path, out: Path, study: StudyConfig, show_progress: bool)
     """The rules with the mask on the in-distribution test episodes (resumable)."""
     cfg = reproduce_config(results)
     for scenario in sorted({s for c, s, _ in agents(results) if c == "mpc"}):
+        env = replace(cfg.train.env, scenario=scenario, controller="mpc", **MASK)
         for rule, action in RULES.items():
             dest = rule_folder(out, scenario, rule)
-            path = dest / "episodes.csv"
-            if path.is_file() and len(pd.read_csv(path)) == study.test_episodes:
-                continue
-            shutil.rmtree(dest, ignore_errors=True)
-            env = replace(cfg.train.env, scenario=scenario, controller="mpc", **MASK)
-            info = {"env": to_dict(env), "action": action, "episodes": study.test_episodes}
-            run_action_batch(
-                env, action, study.test_episodes, cfg.test_seed, dest, info, show_progress
-            )
+            run_rule_batch(env, action, study.test_episodes, cfg.test_seed, dest, show_progress)
+
+
+def run_rule_batch(
+    env, action: str, episodes: int, seed: int, dest: Path, show_progress: bool, **info
+) -> None:
+    """One rule's episodes into `dest`, unless all of them are there (a batch with fewer starts
+    over); config.json records the env, the action and `info`."""
+    path = dest / "episodes.csv"
+    if path.is_file() and len(pd.read_csv(path)) == episodes:
+        return
+    shutil.rmtree(dest, ignore_errors=True)
+    record = {"env": to_dict(env), "action": action, "episodes": episodes} | info
+    run_action_batch(env, action, episodes, seed, dest, record, show_progress)
 
 
 def _episodes(folder: Path) -> pd.DataFrame:

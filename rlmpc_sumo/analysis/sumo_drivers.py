@@ -14,7 +14,6 @@ Resumable: an evaluation with its summary.json, a rule batch with all its episod
 Writes sumo_drivers.md and sumo_drivers.csv into --out.
 """
 
-import shutil
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -22,13 +21,18 @@ import numpy as np
 import pandas as pd
 
 from rlmpc_sumo.analysis.mask import reproduce_config
-from rlmpc_sumo.analysis.safety import MASK, RULES, Evaluation, agents, rule_folder
+from rlmpc_sumo.analysis.safety import (
+    MASK,
+    RULES,
+    Evaluation,
+    agents,
+    rule_folder,
+    run_rule_batch,
+)
 from rlmpc_sumo.analysis.safety import run_evaluation as run_agent
-from rlmpc_sumo.config import to_dict
 from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.experiment.protocol import run_name
 from rlmpc_sumo.experiment.statistics import bootstrap_rate, paired_difference
-from rlmpc_sumo.rollout.simulate import run_action_batch
 from rlmpc_sumo.scenario.ood_sets import TEST_SETS, apply_test_set
 
 SETS = ("sumo_drivers", "sumo_impatient")
@@ -98,17 +102,13 @@ def run_rules(results: Path, out: Path, episodes: int, show_progress: bool) -> N
     cfg = reproduce_config(results)
     for scenario in sorted({s for c, s, _ in agents(results) if c == "mpc"}):
         for test_set in SETS:
+            env = replace(cfg.train.env, scenario=scenario, controller="mpc", **MASK)
+            env = apply_test_set(env, test_set)
             for rule, action in RULES.items():
                 dest = _rule_folder(out, scenario, test_set, rule)
-                path = dest / "episodes.csv"
-                if path.is_file() and len(pd.read_csv(path)) == episodes:
-                    continue
-                shutil.rmtree(dest, ignore_errors=True)
-                env = replace(cfg.train.env, scenario=scenario, controller="mpc", **MASK)
-                env = apply_test_set(env, test_set)
-                info = {"env": to_dict(env), "action": action, "episodes": episodes,
-                        "test_set": test_set}  # fmt: skip
-                run_action_batch(env, action, episodes, cfg.test_seed, dest, info, show_progress)
+                run_rule_batch(
+                    env, action, episodes, cfg.test_seed, dest, show_progress, test_set=test_set
+                )
 
 
 def outcome_matrix(folders: tuple[Path, ...], outcome: str, episodes: int) -> pd.DataFrame:
