@@ -9,7 +9,8 @@ both agents fail and those only one does.
 
 With `--against FOLDER` (another `reproduce` folder scored on the same test episodes) it
 compares each agent with itself instead: this folder's checkpoints minus FOLDER's, per agent
-and scenario (e.g. what protocol v3 changed against protocol v2).
+and scenario (e.g. what protocol v3 changed against protocol v2), and its median time to cross
+over the episodes both succeed in, the change in % with a 95 % interval.
 
     rlmpc-sumo analyze compare --results results/protocol_v2 [--which final] [--out FOLDER]
     rlmpc-sumo analyze compare --results results/protocol_v3 --against results/protocol_v2
@@ -62,8 +63,32 @@ def compare_against(
     for name, table in ((results.name, new), (against.name, old)):
         row[f"success {name}"] = f"{(table == 'success').to_numpy().mean():.3f}"
     row.update(_differences(new, old, "difference", n))
+    times = [
+        episode_outcomes(f, agent, scenario, which, "time_to_cross_s").where(t == "success")
+        for f, t in ((results, new), (against, old))
+    ]
+    row.update(_time_change(*times, n))
     row["test episodes"] = len(new)
     return row
+
+
+def _time_change(new, old, n: int) -> dict:
+    """The median time to cross over the episodes both succeed in (each episode: its seeds'
+    mean over their successes), new over old - 1 in %, with a 95 % interval resampling them."""
+    a, b = new.mean(axis=1).to_numpy(), old.mean(axis=1).to_numpy()  # NaN: no seed succeeded
+    both = ~(np.isnan(a) | np.isnan(b))
+    a, b = a[both], b[both]
+    if not len(a):
+        return {"time to cross": "-"}
+    rng = np.random.default_rng(0)
+    draws = [rng.integers(len(a), size=len(a)) for _ in range(n)]
+    ratios = [np.median(a[i]) / np.median(b[i]) - 1 for i in draws]
+    lo, hi = np.percentile(ratios, [2.5, 97.5])
+    change = np.median(a) / np.median(b) - 1
+    return {
+        "median time to cross": f"{np.median(a):.2f} s vs {np.median(b):.2f} s",
+        "time change": f"{100 * change:+.1f} % [{100 * lo:+.1f}, {100 * hi:+.1f}]",
+    }
 
 
 def _check_same_episodes(a, b, what: str) -> None:

@@ -27,19 +27,23 @@ def bootstrap_rate(per_seed: list[np.ndarray], n: int, rng: np.random.Generator)
 SAME_EPISODE_COLUMNS = ("episode", "n_cars", "intentions")  # what makes two rows one episode
 
 
-def episode_outcomes(results: Path, controller: str, scenario: str, which: str) -> pd.DataFrame:
-    """(test episodes x seeds) outcomes of one agent's `which` checkpoints; no seed: empty."""
+def episode_outcomes(
+    results: Path, controller: str, scenario: str, which: str, column: str = "outcome"
+) -> pd.DataFrame:
+    """(test episodes x seeds) outcomes (or another episodes.csv `column`) of one agent's
+    `which` checkpoints; no seed: empty."""
     columns = {}
     for folder in sorted(
         (results / "evals").glob(f"{run_name(controller, scenario, '*')}_{which}")
     ):
         frame = pd.read_csv(folder / "episodes.csv").set_index(list(SAME_EPISODE_COLUMNS))
         seed = folder.name.removesuffix(f"_{which}").rsplit("_s", 1)[1]
-        columns[int(seed)] = frame["outcome"]
+        missing = pd.Series(np.nan, frame.index)  # evaluations from before the column
+        columns[int(seed)] = frame[column] if column in frame else missing
     if not columns:
         return pd.DataFrame()
     table = pd.DataFrame(columns)
-    if table.isna().any().any():
+    if column == "outcome" and table.isna().any().any():
         raise ConfigError(
             f"{controller} {scenario}: the seeds' evaluations are not the same episodes"
         )

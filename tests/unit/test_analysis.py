@@ -112,6 +112,17 @@ def test_compare_agents_pairs_the_same_test_episodes(tmp_path):
     row = study.compare_against(tmp_path, tmp_path / "other", "sm", "single", "final", n=200)
     assert row["success difference"].startswith("-0.625 [")  # 3/8 - 4/4
     assert (row["success other"], row[f"seeds ({tmp_path.name}, other)"]) == ("1.000", "2, 1")
+    assert row["time to cross"] == "-"  # no time column: nothing to compare
+    for folder, times in ((other, [2.0, 2.0, 2.0, 2.0]), (tmp_path / "evals/sm_single_s1_final",
+                          [2.2, 9.0, 2.2, 2.2]), (tmp_path / "evals/sm_single_s2_final",
+                          [2.4, 2.4, 2.4, 2.4])):  # fmt: skip
+        path = folder / "episodes.csv"
+        pd.read_csv(path).assign(time_to_cross_s=times).to_csv(path, index=False)
+    row = study.compare_against(tmp_path, tmp_path / "other", "sm", "single", "final", n=200)
+    # episodes 0 and 2 succeed in both: (2.2 + 2.4) / 2 and 2.2 against 2.0; the 9.0 s of
+    # episode 1 is a collision's and does not count
+    assert row["median time to cross"] == "2.25 s vs 2.00 s"
+    assert row["time change"].startswith("+12.5 % [")
     assert study.compare_against(tmp_path, tmp_path / "other", "mpc", "single", "final") is None
 
     moved = tmp_path / "evals" / "sm_single_s2_final" / "episodes.csv"
