@@ -8,6 +8,7 @@ jmIgnoreFoeProb ...); its attributes are SUMO's own names, written verbatim. A f
 episode's start. A route file is a user's .rou.xml, loaded as SUMO loads route files.
 """
 
+import xml.etree.ElementTree as ET
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
@@ -82,13 +83,39 @@ def check_routes_file(path: str) -> Path:
             f"traffic.routes_file {path!r} does not exist (it is read relative to the folder "
             "the command runs in)"
         )
-    head = file.read_text(errors="replace")[:4096]
-    if "<routes" not in head:
+    try:
+        root = ET.parse(file).getroot()
+    except ET.ParseError as exc:
+        raise ConfigError(f"traffic.routes_file {path!r} is not valid XML: {exc}") from None
+    if root.tag != "routes":
         raise ConfigError(
-            f"traffic.routes_file {path!r} is not a SUMO route file (no <routes> element); make "
-            "one with randomTrips.py, duarouter or netedit"
+            f"traffic.routes_file {path!r} is not a SUMO route file (its root is <{root.tag}>, "
+            "not <routes>); make one with randomTrips.py, duarouter or netedit"
         )
+    _check_sorted(root, path)
     return file.resolve()
+
+
+def _check_sorted(root, path: str) -> None:
+    """SUMO skips (with a warning this tool keeps off) a departure earlier than the one before
+    it: refuse such a file instead of losing its vehicles silently."""
+    last, last_id = -1.0, None
+    for element in root:
+        when = element.get("depart") if element.tag in ("vehicle", "trip") else None
+        when = element.get("begin", "0") if element.tag == "flow" else when
+        try:
+            t = float(when) if when is not None else None
+        except ValueError:
+            continue  # "triggered" and the like: SUMO's own rules
+        if t is None:
+            continue
+        if t < last:
+            raise ConfigError(
+                f"traffic.routes_file {path!r}: {element.tag} {element.get('id')!r} departs at "
+                f"{t:g} s, before {last_id!r} above it ({last:g} s); SUMO needs a route file "
+                "sorted by departure time and would skip it"
+            )
+        last, last_id = t, element.get("id")
 
 
 def _xml_value(value) -> str:

@@ -47,6 +47,16 @@ def test_a_missing_or_foreign_route_file_is_refused(tmp_path):
     page.write_text("<html><body>a saved web page</body></html>")
     with pytest.raises(ConfigError, match="is not a SUMO route file"):
         check_routes_file(str(page))
+    unsorted = tmp_path / "unsorted.rou.xml"
+    unsorted.write_text(
+        '<routes>\n  <vehicle id="a" route="x0_route" depart="2"/>\n'
+        '  <flow id="f" route="x0_route" begin="0" end="9" number="2"/>\n</routes>\n'
+    )
+    with pytest.raises(ConfigError, match="flow 'f' departs at 0 s, before 'a' above it"):
+        check_routes_file(str(unsorted))
+    sorted_file = tmp_path / "sorted.rou.xml"
+    sorted_file.write_text(unsorted.read_text().replace('depart="2"', 'depart="0"'))
+    assert check_routes_file(str(sorted_file)) == sorted_file.resolve()
 
 
 def test_the_driver_type_is_sumos_passenger_car_with_our_size_and_the_users_changes():
