@@ -23,7 +23,7 @@ from rlmpc_sumo.analysis.mask import reproduce_config
 from rlmpc_sumo.analysis.safety import RULES, run_rule_batch
 from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.experiment.protocol import baseline_name, run_name
-from rlmpc_sumo.experiment.statistics import bootstrap_rate, paired_difference
+from rlmpc_sumo.experiment.statistics import bootstrap_rate, outcome_matrix, paired_difference
 from rlmpc_sumo.train.evaluate import deployed
 
 PAIR_ON = ["episode", "seed"]  # one episode: its index in the seed set (n_cars counts the
@@ -54,18 +54,6 @@ def run_rules(results: Path, out: Path, show_progress: bool = True) -> None:
             run_rule_batch(env, action, cfg.eval_episodes, cfg.test_seed, dest, show_progress)
 
 
-def outcome_matrix(folders: list[Path], outcome: str) -> pd.DataFrame:
-    """(episodes x folders) 1 where the episode ended in `outcome`, indexed by PAIR_ON."""
-    columns = [
-        pd.read_csv(f / "episodes.csv").set_index(PAIR_ON)["outcome"].eq(outcome).astype(float)
-        for f in folders
-    ]
-    table = pd.concat(columns, axis=1)
-    if table.isna().any().any():
-        raise ConfigError(f"{folders[0].parent}: these evaluations are not the same episodes")
-    return table
-
-
 def policies(results: Path, out: Path, scenario: str, seeds) -> dict[str, list[Path]]:
     """{policy: its folders}: the agents, the rules, the fixed actions found on disk."""
     found = {AGENT: _agent_folders(results, scenario, seeds)}
@@ -85,11 +73,11 @@ def table(results: Path, out: Path) -> pd.DataFrame:
         found = policies(results, out, scenario, cfg.seeds)
         if not found[AGENT]:
             raise ConfigError(f"{results}/evals: no final MPC evaluation of {scenario!r}")
-        agent = {o: outcome_matrix(found[AGENT], o) for o in OUTCOMES}
+        agent = {o: outcome_matrix(found[AGENT], o, PAIR_ON) for o in OUTCOMES}
         for name, folders in found.items():
             row = {"scenario": scenario, "policy": name, "seeds": len(folders)}
             for outcome in OUTCOMES:
-                m = outcome_matrix(folders, outcome)
+                m = outcome_matrix(folders, outcome, PAIR_ON)
                 rate, lo, hi = bootstrap_rate(
                     [m[c].to_numpy() for c in m.columns], BOOTSTRAP, np.random.default_rng(0)
                 )

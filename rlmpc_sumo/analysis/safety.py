@@ -30,11 +30,7 @@ from rlmpc_sumo.analysis.mask import reproduce_config
 from rlmpc_sumo.config import to_dict
 from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.experiment.protocol import run_name
-from rlmpc_sumo.experiment.statistics import (
-    SAME_EPISODE_COLUMNS,
-    bootstrap_rate,
-    paired_difference,
-)
+from rlmpc_sumo.experiment.statistics import bootstrap_rate, outcome_matrix, paired_difference
 from rlmpc_sumo.experiment.summaries import markdown_table
 from rlmpc_sumo.rollout.simulate import run_action_batch
 from rlmpc_sumo.scenario.ood_sets import TEST_SETS, sets_for
@@ -260,17 +256,6 @@ def safety_table(plan: list[Evaluation]) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def _outcome_matrix(folders: list[Path]) -> np.ndarray:
-    """(episodes x folders) 1 where an episode succeeded; the folders' episodes must match."""
-    columns = [
-        _episodes(f).set_index(list(SAME_EPISODE_COLUMNS))["outcome"].eq("success") for f in folders
-    ]
-    table = pd.concat(columns, axis=1)
-    if table.isna().any().any():
-        raise ConfigError(f"{folders[0].parent}: the evaluations are not the same episodes")
-    return table.to_numpy(float)
-
-
 def paired_table(plan: list[Evaluation], out: Path, layer: str) -> pd.DataFrame:
     """The MPC agent in `layer` minus each rule, in distribution: success, paired."""
     rows = []
@@ -281,9 +266,9 @@ def paired_table(plan: list[Evaluation], out: Path, layer: str) -> pd.DataFrame:
             if (e.controller, e.scenario, e.layer, e.test_set)
             == ("mpc", scenario, layer, "in_distribution")
         ]
-        a = _outcome_matrix(agent)
+        a = outcome_matrix(agent).to_numpy()
         for rule in RULES:
-            b = _outcome_matrix([rule_folder(out, scenario, rule)])
+            b = outcome_matrix([rule_folder(out, scenario, rule)]).to_numpy()
             if len(b) != len(a):
                 raise ConfigError(f"{rule_folder(out, scenario, rule)}: not the agent's episodes")
             diff, lo, hi = paired_difference(a, b, BOOTSTRAP, np.random.default_rng(0))

@@ -32,7 +32,7 @@ from rlmpc_sumo.analysis.safety import (
 from rlmpc_sumo.analysis.safety import run_evaluation as run_agent
 from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.experiment.protocol import run_name
-from rlmpc_sumo.experiment.statistics import bootstrap_rate, paired_difference
+from rlmpc_sumo.experiment.statistics import bootstrap_rate, outcome_matrix, paired_difference
 from rlmpc_sumo.scenario.ood_sets import TEST_SETS, apply_test_set
 
 SETS = ("sumo_drivers", "sumo_impatient")
@@ -111,27 +111,14 @@ def run_rules(results: Path, out: Path, episodes: int, show_progress: bool) -> N
                 )
 
 
-def outcome_matrix(folders: tuple[Path, ...], outcome: str, episodes: int) -> pd.DataFrame:
-    """(episodes x folders) 1 where the episode ended in `outcome`, the first `episodes` of
-    each folder, indexed by the spawn columns (PAIR_ON)."""
-    columns = []
-    for folder in folders:
-        path = folder / "episodes.csv"
-        if not path.is_file():
-            raise ConfigError(f"{folder}: no episodes.csv (run the study that makes it first)")
-        frame = pd.read_csv(path).sort_values("episode").head(episodes).set_index(PAIR_ON)
-        columns.append(frame["outcome"].eq(outcome).astype(float))
-    return pd.concat(columns, axis=1)
-
-
 def score(s: Scored, episodes: int) -> dict:
     """Rates with two-level bootstrap intervals, and the paired differences (SUMO's drivers
     minus the scripted cars: the same agents, the same episodes)."""
     row = {"scenario": s.scenario, "test_set": s.test_set, "agent": s.agent,
            "seeds": len(s.folders)}  # fmt: skip
     for outcome in OUTCOMES:
-        a = outcome_matrix(s.folders, outcome, episodes)
-        b = outcome_matrix(s.baseline, outcome, episodes)
+        a = outcome_matrix(s.folders, outcome, PAIR_ON, episodes)
+        b = outcome_matrix(s.baseline, outcome, PAIR_ON, episodes)
         if not a.index.equals(b.index):
             raise ConfigError(f"{s.folders[0]}: not the episodes of {s.baseline[0].parent}")
         per_seed = [a[c].to_numpy() for c in a.columns]

@@ -27,6 +27,26 @@ def bootstrap_rate(per_seed: list[np.ndarray], n: int, rng: np.random.Generator)
 SAME_EPISODE_COLUMNS = ("episode", "n_cars", "intentions")  # what makes two rows one episode
 
 
+def outcome_matrix(
+    folders, outcome: str = "success", on=SAME_EPISODE_COLUMNS, episodes: int | None = None
+) -> pd.DataFrame:
+    """(episodes x folders) 1.0 where an episode of each folder's episodes.csv ended in
+    `outcome`, indexed by the columns `on` (with `episodes`: each folder's first that many);
+    a ConfigError when a folder has no episodes.csv or the folders hold other episodes."""
+    columns = []
+    for folder in folders:
+        path = Path(folder) / "episodes.csv"
+        if not path.is_file():
+            raise ConfigError(f"{folder}: no episodes.csv (run the study that makes it first)")
+        frame = pd.read_csv(path).sort_values("episode")
+        frame = frame if episodes is None else frame.head(episodes)
+        columns.append(frame.set_index(list(on))["outcome"].eq(outcome).astype(float))
+    table = pd.concat(columns, axis=1)
+    if table.isna().any().any():
+        raise ConfigError(f"{Path(folders[0]).parent}: the evaluations are not the same episodes")
+    return table
+
+
 def episode_outcomes(
     results: Path, controller: str, scenario: str, which: str, column: str = "outcome"
 ) -> pd.DataFrame:

@@ -19,9 +19,9 @@ from rlmpc_sumo.scenario.geometry import ScenarioGeometry
 from rlmpc_sumo.sim.collision import box_gap_m, crossing_gap_m, pose_box
 from rlmpc_sumo.sim.starts import ego_stoppable_speed, within_limit
 from rlmpc_sumo.sim.sumo_drivers import (
-    DEFAULT_DRIVER,
     DRIVER_VTYPE_ID,
     check_routes_file,
+    driver_attributes,
     driver_vtype_xml,
     flows_xml,
 )
@@ -120,7 +120,7 @@ class CoSimulation:
             else None
         )
         self._drivers_for = None  # the geometry SUMO's drivers' files were written for
-        self._driver = DEFAULT_DRIVER | self.traffic_cfg.driver  # their vType attributes
+        self._driver = driver_attributes(self.traffic_cfg.driver)  # their vType
         self.unobserved: set[str] = set()  # SUMO-driven cars on no traffic route of the spec
 
     def close(self) -> None:
@@ -146,9 +146,11 @@ class CoSimulation:
         if switch:
             self.geometry = geometry
             self.session.geometry = geometry
+        if self.sumo_drives:
+            self._write_drivers()  # before any load: its flows name this geometry's routes
         if self.sumo_cfg.outputs:
             self.session.open_outputs(output_name or f"reset_{self._resets:06d}")
-        elif switch and self.session.started:
+        elif switch and self.session.started and not self.sumo_drives:  # (theirs: the reload)
             self.session.switch(geometry)
         self._resets += 1
         if not self.session.started:
@@ -211,18 +213,21 @@ class CoSimulation:
         self.goal_m = self._goal_m()  # [m] (constant over the episode)
 
     # --- SUMO's own drivers (traffic.model "sumo") -----------------------------------------
+    def _write_drivers(self) -> None:
+        """The drivers' files (vType, flows, the user's route file) for this geometry."""
+        if self._drivers_for is self.geometry:
+            return
+        routes = [f"x{c.index}_route" for c in self.geometry.crossings]
+        self.session.use_sumo_drivers(
+            driver_vtype_xml(self.traffic_cfg.driver),
+            flows_xml(self.traffic_cfg.flow, routes, self.episode_cfg.timeout_s + 1.0),
+            self._routes_file,
+        )
+        self._drivers_for = self.geometry
+
     def _reload_for_drivers(self, rng: np.random.Generator) -> None:
-        """Load the scenario afresh with this episode's SUMO seed (drawn after the spawns, so
-        the cars start where the scripted ones would) and the drivers' files."""
-        if self._drivers_for is not self.geometry:
-            cfg = self.traffic_cfg
-            routes = [f"x{c.index}_route" for c in self.geometry.crossings]
-            self.session.use_sumo_drivers(
-                driver_vtype_xml(cfg.driver),
-                flows_xml(cfg.flow, routes, self.episode_cfg.timeout_s + 1.0),
-                self._routes_file,
-            )
-            self._drivers_for = self.geometry
+        """Load the scenario afresh with this episode's SUMO seed, drawn after the spawns so
+        that the cars start where the scripted ones would."""
         self.session.reload(int(rng.integers(2**31 - 1)))
         for car in self.cars:
             car.intention = None  # SUMO drives it: no scripted intention
@@ -238,8 +243,8 @@ class CoSimulation:
         """Read the cars SUMO drives: their route positions, speeds and accelerations (and on
         an own network their poses: they may change lanes); add the cars SUMO departed."""
         present = set(self.session.vehicle_ids())
-        for veh_id in self.session.departed_ids():
-            if veh_id != EGO_ID and veh_id not in self._car_depart_m:
+        for veh_id in self.session.departed_ids():  # each car once, in its insertion step
+            if veh_id != EGO_ID and veh_id not in self._car_depart_m:  # not a spawned one
                 self._add_departed(veh_id)
         for car in self.cars:
             if not car.in_network:
@@ -266,16 +271,14 @@ class CoSimulation:
         )
         if crossing is None:
             self.unobserved.add(veh_id)
-            self._car_depart_m[veh_id] = math.nan
             return
         lane, lane_pos = self.session.lane_position(veh_id)
         lanes = crossing.path.lane_ids if crossing.path is not None else ()
         start = crossing.path.lane_starts_m[lanes.index(lane)] if lane in lanes else 0.0
         position = start + lane_pos - self.session.distance_driven(veh_id)
         self._car_depart_m[veh_id] = position
-        car = BackgroundCar(veh_id, crossing, None, position, 0.0, 0.0, crossing.p_cross_own_m)
-        car.set_speed_mps = car.spawn_distance_m = math.nan  # SUMO's: unknown here
-        self.cars.append(car)
+        # its set speed and spawn distance are SUMO's, unknown here
+        self.cars.append(BackgroundCar(veh_id, crossing, None, position, 0.0, math.nan, math.nan))
 
     def _draw_ego_start(self, rng: np.random.Generator) -> EgoState:
         """The paper's draw of the ego's start (speed, then distance); with feasible_start the
@@ -441,8 +444,10 @@ class CoSimulation:
                     f"SUMO has the ego at {sumo_p:.6f} m, the model at "
                     f"{ego_p:.6f} m (tolerance {tol} m)"
                 )
+        if self.sumo_drives:
+            return  # SUMO is the state of the cars it drives (_sync_driven)
         for car in self.cars:
-            if not car.in_network or car.intention is None:  # SUMO drives it: nothing to check
+            if not car.in_network:
                 continue
             if car.position_m >= car.crossing.route_length_m - ARRIVAL_EPS_M:
                 car.in_network = False  # SUMO removes it at its route end

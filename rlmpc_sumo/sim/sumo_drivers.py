@@ -129,9 +129,14 @@ def _element(tag: str, attrs: dict) -> str:
     return f"  <{tag} {body}/>"
 
 
+def driver_attributes(driver: dict) -> dict:
+    """The drivers' vType attributes: SUMO's passenger defaults, then the user's `driver`."""
+    return DEFAULT_DRIVER | driver
+
+
 def driver_vtype_xml(driver: dict) -> str:
     """The additional file of the drivers' vType: SUMO's passenger defaults, then `driver`."""
-    vtype = {"id": DRIVER_VTYPE_ID} | DEFAULT_DRIVER | driver
+    vtype = {"id": DRIVER_VTYPE_ID} | driver_attributes(driver)
     return "\n".join(["<additional>", _element("vType", vtype), "</additional>", ""])
 
 

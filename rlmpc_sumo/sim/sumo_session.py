@@ -170,7 +170,7 @@ class SumoSession:
         # step on: ([m/s] their speed then, [m] their driver's minGap)
         self._seed: int | None = None  # this episode's SUMO seed (SUMO's drivers); None: cfg's
         self._drivers_dir: tempfile.TemporaryDirectory | None = None  # their files (below)
-        self._drivers_files: tuple[Path | None, Path | None, Path | None] = (None, None, None)
+        self._drivers_args: list[str] = []  # SUMO options that load them ([]: none)
 
     # --- lifecycle -------------------------------------------------------------------------
     def _args(self) -> list[str]:
@@ -196,24 +196,21 @@ class SumoSession:
             "--duration-log.disable",
             "true",
             *self._output_args(),
-            *self._drivers_args(),
+            *self._drivers_args,
         ]
 
     def use_sumo_drivers(self, vtype_xml: str, flows_xml: str, routes_file: Path | None) -> None:
         """SUMO's own drivers (traffic.model "sumo", sim/sumo_drivers.py): from the next (re)load
-        on, SUMO loads their vType, their flows and a user's route file beside the scenario's."""
+        on, SUMO loads their vType, their flows and a user's route file beside the scenario's
+        (of the session's geometry: call again after a switch)."""
         self._drivers_dir = self._drivers_dir or tempfile.TemporaryDirectory(prefix="rlmpc_")
         folder = Path(self._drivers_dir.name)
-        (folder / "drivers.add.xml").write_text(vtype_xml)
-        (folder / "flows.rou.xml").write_text(flows_xml)
-        self._drivers_files = (folder / "drivers.add.xml", folder / "flows.rou.xml", routes_file)
-
-    def _drivers_args(self) -> list[str]:
-        vtype, flows, user = self._drivers_files
-        if vtype is None:
-            return []
-        routes = [*_route_files(self.geometry.sumocfg_file), flows] + ([user] if user else [])
-        return [
+        vtype, flows = folder / "drivers.add.xml", folder / "flows.rou.xml"
+        vtype.write_text(vtype_xml)
+        flows.write_text(flows_xml)
+        user = [routes_file] if routes_file is not None else []
+        routes = [*_route_files(self.geometry.sumocfg_file), flows, *user]
+        self._drivers_args = [
             "--additional-files",
             str(vtype),
             "--route-files",
@@ -324,7 +321,7 @@ class SumoSession:
     def close(self) -> None:
         if self._drivers_dir is not None:
             self._drivers_dir.cleanup()
-            self._drivers_dir, self._drivers_files = None, (None, None, None)
+            self._drivers_dir, self._drivers_args = None, []
         if self._started:
             try:
                 self._api.close()

@@ -140,3 +140,18 @@ def test_sumos_tripinfo_holds_every_car_of_trips_csv_flows_included(tmp_path):
         xml = (tmp_path / "run" / "sumo" / f"episode_{episode:06d}.tripinfo.xml").read_text()
         assert xml.count("<tripinfo ") == rows["car_id"].nunique() > 2  # the ego, spawns, flow
         assert all(f'id="{car}"' in xml for car in rows["car_id"])
+
+
+def test_a_scenario_switch_loads_the_flows_of_the_new_scenario(make_sim):
+    # the double crossing's flows name x1_route, which the single crossing has not
+    from rlmpc_sumo.scenario.catalog import load_scenario
+
+    sim = make_sim("double_d8", traffic_cfg=replace(SUMO, flow={"vehsPerHour": 900}))
+    rng = np.random.default_rng(0)
+    sim.reset(rng)
+    sim.step(0.0)
+    sim.reset(rng, geometry=load_scenario("single")[1])
+    for _ in range(60):
+        sim.step(0.0)
+    assert {c.crossing.index for c in sim.cars} == {0}
+    assert any(c.veh_id == "x0_route_flow.0" for c in sim.cars)
