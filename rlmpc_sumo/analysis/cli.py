@@ -486,3 +486,38 @@ def rules(results, out, force) -> None:
         raise ConfigError("give --out FOLDER: the rule batches are run and kept there")
     text, files = analysis.study(results, out)
     _emit(text, files, out, force)
+
+
+@analyze.command(short_help="Agents scored in another reproduction's world (runs them).")
+@results_option("A `rlmpc-sumo reproduce` output folder with final checkpoints (only read).")
+@_folder_option(
+    "--env-of",
+    "(Needed.) Another reproduction folder: its world (SUMO, traffic, episodes), test seed set "
+    "and test episodes are used (only read).",
+)
+@study_out_option(
+    "evals/ (one evaluation per final checkpoint; the missing ones are run, the finished "
+    "kept), config.json and transfer.md"
+)
+@click.option(
+    "--episodes", type=click.IntRange(min=1), default=None,
+    help="Test episodes per checkpoint. Default: those of --env-of (its eval_episodes).",
+)  # fmt: skip
+@workers_option(1)
+@force_option
+def transfer(results, env_of, out, episodes, workers, force) -> None:
+    """The final checkpoints of --results (MPC behind the infeasible mask with the
+    least-violation fallback, SM as trained), each with its own observation, controller and
+    prediction, on the test episodes of --env-of: OUT then pairs with --env-of in `analyze
+    compare --results ENV_OF --against OUT`."""
+    from rlmpc_sumo.analysis import transfer as analysis
+    from rlmpc_sumo.analysis.output import require_folder
+
+    for folder in (results, env_of):
+        if folder is None:
+            raise ConfigError("give --env-of FOLDER: the reproduction whose episodes are used")
+        require_folder(folder, "a `rlmpc-sumo reproduce` output folder", ("config.json",))
+    if out is None:
+        raise ConfigError("give --out FOLDER: the evaluations are run and kept there")
+    text, files = analysis.study(results, env_of, out, episodes, workers)
+    _emit(text, files, out, force)

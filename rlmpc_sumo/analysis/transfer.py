@@ -1,0 +1,164 @@
+"""One reproduction's agents scored in another's world, so that the two can be paired.
+
+Two reproductions trained in different envs (protocol v3 before issue 46's feasible starts,
+protocol v4 after) have different test episodes under the same seed set, so
+`analyze compare --against` cannot pair them. This scores the final checkpoints of
+`--results` on the test episodes of `--env-of`: each agent keeps its own observation, reward,
+controller and prediction (the MPC agents behind the default safety layer, the infeasible mask
+with the least-violation fallback; the SM agents as trained), and takes the other folder's
+world (`WORLD`: SUMO options, background traffic, where episodes start and end), test seed set
+and number of test episodes.
+
+    rlmpc-sumo analyze transfer --results results/protocol_v3 --env-of results/protocol_v4 \\
+        --out results/protocol_v3_in_v4
+    rlmpc-sumo analyze compare --results results/protocol_v4 --against results/protocol_v3_in_v4
+
+OUT/evals/<run>_final/ has one evaluation per checkpoint (resumable: one with its summary.json
+and all its episodes is kept); OUT/config.json is the resolved config these evaluations ran
+under (the agents' own with the other world), transfer.md their rates.
+"""
+
+import json
+import shutil
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from rlmpc_sumo.analysis.mask import reproduce_config
+from rlmpc_sumo.analysis.safety import MASK, agents
+from rlmpc_sumo.config import to_dict
+from rlmpc_sumo.env.intersection_env import EnvConfig
+from rlmpc_sumo.errors import ConfigError
+from rlmpc_sumo.experiment.protocol import ReproduceConfig, run_name
+from rlmpc_sumo.experiment.statistics import bootstrap_rate
+from rlmpc_sumo.experiment.summaries import markdown_table
+from rlmpc_sumo.train.evaluate import deployed, evaluate, load_policy
+
+WORLD = ("sumo", "traffic", "episode")  # EnvConfig fields that make the episodes; the rest
+# (observation, reward, mpc, constraints, prediction, ...) is the agent's
+BOOTSTRAP = 2000  # resamples per interval
+
+
+def in_world(agent_env: EnvConfig, world: EnvConfig) -> EnvConfig:
+    """The agent's env with the episodes of `world`."""
+    return replace(agent_env, **{name: getattr(world, name) for name in WORLD})
+
+
+def transferred_config(source: ReproduceConfig, target: ReproduceConfig) -> ReproduceConfig:
+    """`source`'s agents on `target`'s test episodes: what OUT/config.json records."""
+    scenarios = tuple(s for s in source.scenarios if s in target.scenarios)
+    if not scenarios:
+        raise ConfigError(
+            f"no scenario in both folders ({', '.join(source.scenarios)} against "
+            f"{', '.join(target.scenarios)}): the agents have no test episodes there"
+        )
+    env = in_world(source.train.env, target.train.env)
+    return replace(
+        source,
+        scenarios=scenarios,
+        test_seed=target.test_seed,
+        eval_episodes=target.eval_episodes,
+        train=replace(source.train, env=env),
+    )
+
+
+def scored_env(checkpoint: Path, controller: str, world: EnvConfig):
+    """(env, dqn) a checkpoint is scored with: its deployed ones, the MPC agents behind the
+    default safety layer, in `world`."""
+    env, dqn = deployed(load_policy(checkpoint)[1])
+    if controller == "mpc":
+        env = replace(env, **MASK)
+    return in_world(env, world), dqn
+
+
+def run(
+    results: Path,
+    env_of: Path,
+    out: Path,
+    episodes: int | None = None,
+    workers: int = 1,
+    show_progress: bool = True,
+) -> ReproduceConfig:
+    """Evaluate what OUT is missing (`episodes`: the first of the test set; default all of
+    `env_of`'s); returns the config they ran under."""
+    source, target = reproduce_config(results), reproduce_config(env_of)
+    cfg = transferred_config(source, target)
+    if episodes is not None:
+        cfg = replace(cfg, eval_episodes=episodes)
+    found = [a for a in agents(results) if a[1] in cfg.scenarios]
+    if not found:
+        raise ConfigError(f"{results}: no run with a final checkpoint in {cfg.scenarios}")
+    for controller, scenario, seed in found:
+        name = run_name(controller, scenario, seed)
+        dest = out / "evals" / f"{name}_final"
+        if _finished(dest, cfg.eval_episodes):
+            continue
+        shutil.rmtree(dest, ignore_errors=True)
+        checkpoint = results / "runs" / name / "checkpoints" / "final.pt"
+        env, dqn = scored_env(checkpoint, controller, target.train.env)
+        evaluate(
+            checkpoint, dest, episodes=cfg.eval_episodes, seed=cfg.test_seed, workers=workers,
+            show_progress=show_progress, env=env, dqn=dqn,
+        )  # fmt: skip
+    return cfg
+
+
+def _finished(folder: Path, episodes: int) -> bool:
+    """An evaluation with its summary and `episodes` episodes (else it is run again)."""
+    done = (folder / "summary.json").is_file() and (folder / "episodes.csv").is_file()
+    return done and len(pd.read_csv(folder / "episodes.csv")) == episodes
+
+
+def rates(out: Path) -> pd.DataFrame:
+    """Per agent and scenario: the outcome rates over its seeds, with 95 % intervals."""
+    rows = []
+    groups: dict[tuple[str, str], list[pd.DataFrame]] = {}
+    for folder in sorted((out / "evals").glob("*_final")):
+        controller, rest = folder.name.removesuffix("_final").split("_", 1)
+        scenario = rest.rsplit("_s", 1)[0]
+        groups.setdefault((controller, scenario), []).append(pd.read_csv(folder / "episodes.csv"))
+    rng = np.random.default_rng(0)
+    for (controller, scenario), frames in groups.items():
+        row = {"agent": controller.upper(), "scenario": scenario, "seeds": len(frames)}
+        for outcome in ("success", "collision", "timeout"):
+            per_seed = [f["outcome"].eq(outcome).to_numpy(float) for f in frames]
+            rate, lo, hi = bootstrap_rate(per_seed, BOOTSTRAP, rng)
+            row[outcome] = f"{rate:.3f} [{lo:.3f}, {hi:.3f}]"
+        times = pd.concat([f.loc[f["outcome"] == "success", "time_to_cross_s"] for f in frames])
+        row["median time to cross"] = f"{times.median():.2f} s"
+        row["episodes"] = sum(len(f) for f in frames)
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def markdown(table: pd.DataFrame, results: Path, env_of: Path) -> str:
+    return (
+        f"# {results.name}'s final agents on {env_of.name}'s test episodes\n\n"
+        f"Each agent with its own observation, controller and prediction (MPC: the infeasible "
+        f"mask with the least-violation fallback; SM as trained), in {env_of.name}'s world "
+        f"({', '.join(WORLD)}); rates over the seeds with 95 % intervals (seeds, then "
+        f"episodes). Pair them with `rlmpc-sumo analyze compare --results {env_of.name} "
+        f"--against <this folder>`.\n\n" + markdown_table(table.to_dict("records"))
+    )
+
+
+def study(
+    results: Path,
+    env_of: Path,
+    out: Path,
+    episodes: int | None = None,
+    workers: int = 1,
+    show_progress: bool = True,
+) -> tuple[str, dict[str, str]]:
+    """Run what is missing into `out`, then the table ({name: text} under `out`)."""
+    if Path(results).resolve() == Path(env_of).resolve():
+        raise ConfigError("--results and --env-of are the same folder: nothing to transfer")
+    cfg = run(results, env_of, out, episodes, workers, show_progress)
+    text = markdown(rates(out), Path(results), Path(env_of))
+    files = {
+        "config.json": json.dumps(to_dict(cfg), indent=2) + "\n",
+        "transfer.md": text,
+    }
+    return text, files
