@@ -63,6 +63,14 @@ which_option = click.option(
     show_default=True,
     help="Which checkpoints' evaluations.",
 )
+seed_set_option = click.option(
+    "--seed-set",
+    type=click.Choice(["test", "validation"]),
+    default="test",
+    show_default=True,
+    help="The reproduction's test episodes (test_seed: what results are reported on) or its "
+    "validation ones (eval_seed: what a choice is made on).",
+)
 
 
 class AnalysisGroup(click.Group):
@@ -389,12 +397,13 @@ def prediction(scenario, episodes, seed, fit_file, delta, threshold, out, force)
     help="Test episodes per seed. Default: the reproduction's eval_episodes (300).",
 )  # fmt: skip
 @workers_option(1)
+@seed_set_option
 @force_option
-def rescore(results, out, predictions, episodes, workers, force) -> None:
+def rescore(results, out, predictions, episodes, workers, seed_set, force) -> None:
     """The final MPC checkpoints with the default safety layer (the infeasible mask, the
     least-violation fallback) and the rules "take way unless masked" and a random allowed
-    action, on the test episodes under each prediction (EnvConfig.prediction), paired against
-    constant velocity (rescore.md, rescore.csv, paired.csv). No retraining."""
+    action, on the test (or validation) episodes under each prediction (EnvConfig.prediction),
+    paired against constant velocity (rescore.md, rescore.csv, paired.csv). No retraining."""
     from rlmpc_sumo.analysis import rescore as analysis
     from rlmpc_sumo.analysis.output import require_folder
 
@@ -402,7 +411,7 @@ def rescore(results, out, predictions, episodes, workers, force) -> None:
     if out is None:
         raise ConfigError("give --out FOLDER: the study's evaluations are run and kept there")
     chosen = tuple(p.strip() for p in predictions.split(",") if p.strip())
-    text, files = analysis.study(results, out, chosen, episodes, workers)
+    text, files = analysis.study(results, out, chosen, episodes, workers, seed_set=seed_set)
     _emit(text, files, out, force)
 
 
@@ -504,8 +513,9 @@ def rules(results, out, force) -> None:
     help="Test episodes per checkpoint. Default: those of --env-of (its eval_episodes).",
 )  # fmt: skip
 @workers_option(1)
+@seed_set_option
 @force_option
-def transfer(results, env_of, out, episodes, workers, force) -> None:
+def transfer(results, env_of, out, episodes, workers, seed_set, force) -> None:
     """The final checkpoints of --results (MPC behind the infeasible mask with the
     least-violation fallback, SM as trained), each with its own observation, controller and
     prediction, on the test episodes of --env-of: OUT then pairs with --env-of in `analyze
@@ -519,5 +529,5 @@ def transfer(results, env_of, out, episodes, workers, force) -> None:
         require_folder(folder, "a `rlmpc-sumo reproduce` output folder", ("config.json",))
     if out is None:
         raise ConfigError("give --out FOLDER: the evaluations are run and kept there")
-    text, files = analysis.study(results, env_of, out, episodes, workers)
+    text, files = analysis.study(results, env_of, out, episodes, workers, seed_set=seed_set)
     _emit(text, files, out, force)

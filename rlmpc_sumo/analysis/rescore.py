@@ -44,6 +44,8 @@ PREDICTIONS = {
     "intention": PredictionConfig(model="intention"),
     "intention_calibrated": PredictionConfig(model="intention", calibrated=True),
 }
+SEED_SETS = ("test", "validation")  # --seed-set: the reproduction's test_seed (what results
+# are reported on) or its eval_seed (what choices are made on)
 BASE = "constant_velocity"  # what every prediction is paired against
 AGENT = "MPC agent + mask"
 BOOTSTRAP = 2000  # resamples per interval
@@ -63,6 +65,13 @@ class Scored:
     folders: tuple[Path, ...]  # one per training seed (a rule: one)
 
 
+def seed_of(cfg, seed_set: str) -> int:
+    """The seed set `seed_set` names in a reproduction's config."""
+    if seed_set not in SEED_SETS:
+        raise ConfigError(f"unknown seed set {seed_set!r}; choose from {', '.join(SEED_SETS)}")
+    return cfg.test_seed if seed_set == "test" else cfg.eval_seed
+
+
 def plan(results: Path, out: Path, predictions: tuple[str, ...]) -> list[Scored]:
     """Every MPC agent set and rule, per scenario and prediction, with its folders in `out`."""
     mpc = [(s, seed) for c, s, seed in agents(results) if c == "mpc"]
@@ -80,9 +89,10 @@ def plan(results: Path, out: Path, predictions: tuple[str, ...]) -> list[Scored]
     return scored
 
 
-def run(results: Path, s: Scored, episodes: int, workers: int, show_progress: bool) -> None:
-    """Run what `s` is missing (an unfinished folder starts over)."""
-    cfg = reproduce_config(results)
+def run(
+    results: Path, s: Scored, episodes: int, workers: int, show_progress: bool, seed: int
+) -> None:
+    """Run what `s` is missing on seed set `seed` (an unfinished folder starts over)."""
     prediction = PREDICTIONS[s.prediction]
     for folder in s.folders:
         if s.agent == AGENT:
@@ -93,7 +103,7 @@ def run(results: Path, s: Scored, episodes: int, workers: int, show_progress: bo
             env, dqn = deployed(load_policy(checkpoint)[1])  # its own safety layer, then
             env = replace(env, **MASK, prediction=prediction)  # the default one on top
             evaluate(
-                checkpoint, folder, episodes=episodes, seed=cfg.test_seed, workers=workers,
+                checkpoint, folder, episodes=episodes, seed=seed, workers=workers,
                 show_progress=show_progress, env=env, dqn=dqn,
             )  # fmt: skip
             continue
@@ -102,11 +112,12 @@ def run(results: Path, s: Scored, episodes: int, workers: int, show_progress: bo
             continue
         shutil.rmtree(folder, ignore_errors=True)
         env = replace(
-            cfg.train.env, scenario=s.scenario, controller="mpc", **MASK, prediction=prediction
-        )
+            reproduce_config(results).train.env, scenario=s.scenario, controller="mpc", **MASK,
+            prediction=prediction,
+        )  # fmt: skip
         action = RULES[s.agent]
         info = {"env": to_dict(env), "action": action, "episodes": episodes}
-        run_action_batch(env, action, episodes, cfg.test_seed, folder, info, show_progress)
+        run_action_batch(env, action, episodes, seed, folder, info, show_progress)
 
 
 def _episodes(s: Scored) -> list[pd.DataFrame]:
@@ -124,14 +135,15 @@ def _matrix(frames: list[pd.DataFrame], outcome: str, where: str) -> np.ndarray:
     return table.to_numpy(float)
 
 
-def unstoppable_starts(results: Path, scenario: str, episodes: int) -> dict[int, bool]:
-    """{test episode: its ego starts where it cannot stop} in the reproduction's env."""
+def unstoppable_starts(results: Path, scenario: str, episodes: int, seed: int) -> dict[int, bool]:
+    """{episode of seed set `seed`: its ego starts where it cannot stop} in the reproduction's
+    env."""
     cfg = reproduce_config(results)
     env = IntersectionEnv(replace(cfg.train.env, scenario=scenario, controller="sm"))
     flags = {}
     try:
         for i in range(episodes):
-            env.reset(seed=episode_seed(cfg.test_seed, i))
+            env.reset(seed=episode_seed(seed, i))
             flags[i] = unstoppable_start(env)[0]
     finally:
         env.close()
@@ -203,13 +215,15 @@ def _pct(r, name: str) -> str:
     return f"{v:+.1f} [{lo:+.1f}, {hi:+.1f}]" if "diff" in name else f"{v:.1f} [{lo:.1f}, {hi:.1f}]"
 
 
-def markdown(rates: pd.DataFrame, paired: pd.DataFrame, episodes: int) -> str:
+def markdown(
+    rates: pd.DataFrame, paired: pd.DataFrame, episodes: int, seed_set: str = "test"
+) -> str:
     """rescore.md: per scenario, each agent under each prediction, and what it changes."""
     lines = [
         "# The committed agents re-scored with each prediction (no retraining)", "",
         f"Final checkpoints with the infeasible mask and least-violation fallback, {episodes} "
-        "test episodes per seed; % with two-level bootstrap 95 % intervals; paired: the same "
-        "checkpoints on the same episodes, minus constant velocity. Collisions and decisions "
+        f"{seed_set} episodes per seed; % with two-level bootstrap 95 % intervals; paired: the "
+        "same checkpoints on the same episodes, minus constant velocity. Collisions and decisions "
         "with every allowed action infeasible (count; of them in episodes that start where the "
         "ego cannot stop: no prediction saves those).", "",
     ]  # fmt: skip
@@ -247,21 +261,25 @@ def study(
     episodes: int | None = None,
     workers: int = 1,
     show_progress: bool = True,
+    seed_set: str = "test",
 ) -> tuple[str, dict[str, str]]:
-    """Run what is missing into `out`, then the tables ({name: text} under `out`)."""
+    """Run what is missing into `out` on the reproduction's test (or validation) seed set,
+    then the tables ({name: text} under `out`)."""
     unknown = [p for p in predictions if p not in PREDICTIONS]
     if unknown or BASE not in predictions:
         raise ConfigError(
             f"--predictions must include {BASE} and name only {', '.join(PREDICTIONS)}; "
             f"got {', '.join(predictions)}"
         )
-    n = episodes or reproduce_config(results).eval_episodes
+    cfg = reproduce_config(results)
+    n, seed = episodes or cfg.eval_episodes, seed_of(cfg, seed_set)
     scored = plan(results, out, predictions)
     for s in scored:
-        run(results, s, n, workers, show_progress)
-    unstoppable = {sc: unstoppable_starts(results, sc, n) for sc in {s.scenario for s in scored}}
+        run(results, s, n, workers, show_progress, seed)
+    scenarios = {s.scenario for s in scored}
+    unstoppable = {sc: unstoppable_starts(results, sc, n, seed) for sc in scenarios}
     rates, paired = tables(scored, unstoppable)
-    text = markdown(rates, paired, n)
+    text = markdown(rates, paired, n, seed_set)
     files = {
         "rescore.csv": rates.to_csv(index=False, float_format="%.5f"),
         "paired.csv": paired.to_csv(index=False, float_format="%.5f"),

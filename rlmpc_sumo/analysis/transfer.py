@@ -27,6 +27,7 @@ import numpy as np
 import pandas as pd
 
 from rlmpc_sumo.analysis.mask import reproduce_config
+from rlmpc_sumo.analysis.rescore import seed_of
 from rlmpc_sumo.analysis.safety import MASK, agents
 from rlmpc_sumo.config import to_dict
 from rlmpc_sumo.env.intersection_env import EnvConfig
@@ -80,11 +81,13 @@ def run(
     episodes: int | None = None,
     workers: int = 1,
     show_progress: bool = True,
+    seed_set: str = "test",
 ) -> ReproduceConfig:
-    """Evaluate what OUT is missing (`episodes`: the first of the test set; default all of
-    `env_of`'s); returns the config they ran under."""
+    """Evaluate what OUT is missing (`episodes`: the first of the seed set; default as many as
+    `env_of` tests on) on `env_of`'s test (or validation) seed set; returns the config they ran
+    under (its test_seed: the seed set used)."""
     source, target = reproduce_config(results), reproduce_config(env_of)
-    cfg = transferred_config(source, target)
+    cfg = replace(transferred_config(source, target), test_seed=seed_of(target, seed_set))
     if episodes is not None:
         cfg = replace(cfg, eval_episodes=episodes)
     found = [a for a in agents(results) if a[1] in cfg.scenarios]
@@ -93,7 +96,7 @@ def run(
     for controller, scenario, seed in found:
         name = run_name(controller, scenario, seed)
         dest = out / "evals" / f"{name}_final"
-        if _finished(dest, cfg.eval_episodes):
+        if _finished(dest, cfg.eval_episodes, cfg.test_seed):
             continue
         shutil.rmtree(dest, ignore_errors=True)
         checkpoint = results / "runs" / name / "checkpoints" / "final.pt"
@@ -105,10 +108,13 @@ def run(
     return cfg
 
 
-def _finished(folder: Path, episodes: int) -> bool:
-    """An evaluation with its summary and `episodes` episodes (else it is run again)."""
-    done = (folder / "summary.json").is_file() and (folder / "episodes.csv").is_file()
-    return done and len(pd.read_csv(folder / "episodes.csv")) == episodes
+def _finished(folder: Path, episodes: int, seed: int) -> bool:
+    """An evaluation with its summary and `episodes` episodes of seed set `seed` (else it is
+    run again)."""
+    if not ((folder / "summary.json").is_file() and (folder / "episodes.csv").is_file()):
+        return False
+    frame = pd.read_csv(folder / "episodes.csv")
+    return len(frame) == episodes and bool(frame["seed"].eq(seed).all())
 
 
 def rates(out: Path) -> pd.DataFrame:
@@ -133,9 +139,9 @@ def rates(out: Path) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def markdown(table: pd.DataFrame, results: Path, env_of: Path) -> str:
+def markdown(table: pd.DataFrame, results: Path, env_of: Path, seed_set: str = "test") -> str:
     return (
-        f"# {results.name}'s final agents on {env_of.name}'s test episodes\n\n"
+        f"# {results.name}'s final agents on {env_of.name}'s {seed_set} episodes\n\n"
         f"Each agent with its own observation, controller and prediction (MPC: the infeasible "
         f"mask with the least-violation fallback; SM as trained), in {env_of.name}'s world "
         f"({', '.join(WORLD)}); rates over the seeds with 95 % intervals (seeds, then "
@@ -151,12 +157,13 @@ def study(
     episodes: int | None = None,
     workers: int = 1,
     show_progress: bool = True,
+    seed_set: str = "test",
 ) -> tuple[str, dict[str, str]]:
     """Run what is missing into `out`, then the table ({name: text} under `out`)."""
     if Path(results).resolve() == Path(env_of).resolve():
         raise ConfigError("--results and --env-of are the same folder: nothing to transfer")
-    cfg = run(results, env_of, out, episodes, workers, show_progress)
-    text = markdown(rates(out), Path(results), Path(env_of))
+    cfg = run(results, env_of, out, episodes, workers, show_progress, seed_set)
+    text = markdown(rates(out), Path(results), Path(env_of), seed_set)
     files = {
         "config.json": json.dumps(to_dict(cfg), indent=2) + "\n",
         "transfer.md": text,

@@ -1,6 +1,7 @@
 """`rlmpc-sumo analyze transfer` for real: protocol v3's committed checkpoint on protocol v4's
 test episodes keeps its own prediction and takes v4's world, its episodes are v4's (the pairing
-`analyze compare --against` checks), a second call runs nothing, and bad input is refused."""
+`analyze compare --against` checks), a second call runs nothing, --seed-set validation runs
+v4's validation episodes, and bad input is refused."""
 
 import json
 import shutil
@@ -49,6 +50,12 @@ def test_transfer_takes_the_world_keeps_the_agent_and_pairs(tmp_path, v3_single_
     again = rlmpc_main(*args, cwd=tmp_path)  # finished: only the table again
     assert again.returncode == 0, again.stderr
     assert (run / "episodes.csv").stat().st_mtime_ns == stamp
+    args[args.index("out")] = "val"
+    val = rlmpc_main(*args, "--seed-set", "validation", cwd=tmp_path)
+    assert val.returncode == 0, val.stderr
+    episodes = pd.read_csv(tmp_path / "val/evals/mpc_single_s1_final/episodes.csv")
+    assert episodes["seed"].tolist() == [2019, 2019]  # v4's eval_seed, never its test set
+    assert json.loads((tmp_path / "val/config.json").read_text())["test_seed"] == 2019
 
 
 def test_transfer_refuses_bad_folders(tmp_path, v3_single_run, rlmpc_main):

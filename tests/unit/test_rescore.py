@@ -85,3 +85,12 @@ def test_the_plan_covers_every_scenario_prediction_agent_and_rule(tmp_path):
         rescore.study(results, tmp_path / "out", ("intention",))
     with pytest.raises(ConfigError, match="must include"):
         rescore.study(results, tmp_path / "out", ("constant_velocity", "kalman"))
+
+
+def test_seed_sets_name_the_reproductions_test_and_validation_seeds():
+    from rlmpc_sumo.experiment.protocol import ReproduceConfig
+
+    cfg = ReproduceConfig(test_seed=7, eval_seed=2019)
+    assert (rescore.seed_of(cfg, "test"), rescore.seed_of(cfg, "validation")) == (7, 2019)
+    with pytest.raises(ConfigError, match="unknown seed set 'train'"):
+        rescore.seed_of(cfg, "train")
