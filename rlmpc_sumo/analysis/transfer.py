@@ -140,13 +140,18 @@ def rates(out: Path) -> pd.DataFrame:
 
 
 def markdown(table: pd.DataFrame, results: Path, env_of: Path, seed_set: str = "test") -> str:
+    pairing = (
+        f" Pair them with `rlmpc-sumo analyze compare --results {env_of.name} --against <this "
+        "folder>`."
+        if seed_set == "test"
+        else ""
+    )  # compare reads the test evaluations (evals/<run>_final) of both folders
     return (
         f"# {results.name}'s final agents on {env_of.name}'s {seed_set} episodes\n\n"
         f"Each agent with its own observation, controller and prediction (MPC: the infeasible "
         f"mask with the least-violation fallback; SM as trained), in {env_of.name}'s world "
         f"({', '.join(WORLD)}); rates over the seeds with 95 % intervals (seeds, then "
-        f"episodes). Pair them with `rlmpc-sumo analyze compare --results {env_of.name} "
-        f"--against <this folder>`.\n\n" + markdown_table(table.to_dict("records"))
+        f"episodes).{pairing}\n\n" + markdown_table(table.to_dict("records"))
     )
 
 

@@ -56,6 +56,8 @@ def test_transfer_takes_the_world_keeps_the_agent_and_pairs(tmp_path, v3_single_
     episodes = pd.read_csv(tmp_path / "val/evals/mpc_single_s1_final/episodes.csv")
     assert episodes["seed"].tolist() == [2019, 2019]  # v4's eval_seed, never its test set
     assert json.loads((tmp_path / "val/config.json").read_text())["test_seed"] == 2019
+    assert "analyze compare" in (tmp_path / "out/transfer.md").read_text()
+    assert "analyze compare" not in (tmp_path / "val/transfer.md").read_text()  # test sets only
 
 
 def test_transfer_refuses_bad_folders(tmp_path, v3_single_run, rlmpc_main):
