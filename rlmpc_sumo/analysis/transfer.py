@@ -74,22 +74,19 @@ def scored_env(checkpoint: Path, controller: str, world: EnvConfig):
     return in_world(env, world), dqn
 
 
-def run(
-    results: Path,
-    env_of: Path,
-    out: Path,
-    episodes: int | None = None,
-    workers: int = 1,
-    show_progress: bool = True,
-    seed_set: str = "test",
+def planned_config(
+    results: Path, env_of: Path, episodes: int | None, seed_set: str
 ) -> ReproduceConfig:
-    """Evaluate what OUT is missing (`episodes`: the first of the seed set; default as many as
-    `env_of` tests on) on `env_of`'s test (or validation) seed set; returns the config they ran
-    under (its test_seed: the seed set used)."""
+    """The config `results`' agents are scored under: `env_of`'s world and its test (or
+    validation) seed set as test_seed, `episodes` of it (default: as many as `env_of` tests
+    on)."""
     source, target = reproduce_config(results), reproduce_config(env_of)
     cfg = replace(transferred_config(source, target), test_seed=seed_of(target, seed_set))
-    if episodes is not None:
-        cfg = replace(cfg, eval_episodes=episodes)
+    return cfg if episodes is None else replace(cfg, eval_episodes=episodes)
+
+
+def run(results: Path, cfg: ReproduceConfig, out: Path, workers: int, show_progress: bool):
+    """Evaluate what OUT is missing of `results`' final checkpoints under `cfg`."""
     found = [a for a in agents(results) if a[1] in cfg.scenarios]
     if not found:
         raise ConfigError(f"{results}: no run with a final checkpoint in {cfg.scenarios}")
@@ -100,12 +97,11 @@ def run(
             continue
         shutil.rmtree(dest, ignore_errors=True)
         checkpoint = results / "runs" / name / "checkpoints" / "final.pt"
-        env, dqn = scored_env(checkpoint, controller, target.train.env)
+        env, dqn = scored_env(checkpoint, controller, cfg.train.env)
         evaluate(
             checkpoint, dest, episodes=cfg.eval_episodes, seed=cfg.test_seed, workers=workers,
             show_progress=show_progress, env=env, dqn=dqn,
         )  # fmt: skip
-    return cfg
 
 
 def _finished(folder: Path, episodes: int, seed: int) -> bool:
@@ -167,7 +163,8 @@ def study(
     """Run what is missing into `out`, then the table ({name: text} under `out`)."""
     if Path(results).resolve() == Path(env_of).resolve():
         raise ConfigError("--results and --env-of are the same folder: nothing to transfer")
-    cfg = run(results, env_of, out, episodes, workers, show_progress, seed_set)
+    cfg = planned_config(results, env_of, episodes, seed_set)
+    run(results, cfg, out, workers, show_progress)
     text = markdown(rates(out), Path(results), Path(env_of), seed_set)
     files = {
         "config.json": json.dumps(to_dict(cfg), indent=2) + "\n",
