@@ -48,7 +48,8 @@ def in_world(agent_env: EnvConfig, world: EnvConfig) -> EnvConfig:
 
 
 def transferred_config(source: ReproduceConfig, target: ReproduceConfig) -> ReproduceConfig:
-    """`source`'s agents on `target`'s test episodes: what OUT/config.json records."""
+    """`source`'s agents on `target`'s test episodes behind the default safety layer: what
+    OUT/config.json records (so `analyze rules` on OUT runs the rules behind that layer too)."""
     scenarios = tuple(s for s in source.scenarios if s in target.scenarios)
     if not scenarios:
         raise ConfigError(
@@ -56,12 +57,13 @@ def transferred_config(source: ReproduceConfig, target: ReproduceConfig) -> Repr
             f"{', '.join(target.scenarios)}): the agents have no test episodes there"
         )
     env = in_world(source.train.env, target.train.env)
+    safety = replace(source.train.safety, **MASK)  # what the MPC agents are scored behind
     return replace(
         source,
         scenarios=scenarios,
         test_seed=target.test_seed,
         eval_episodes=target.eval_episodes,
-        train=replace(source.train, env=env),
+        train=replace(source.train, env=env, safety=safety),
     )
 
 

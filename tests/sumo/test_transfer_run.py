@@ -45,6 +45,7 @@ def test_transfer_takes_the_world_keeps_the_agent_and_pairs(tmp_path, v3_single_
     recorded = json.loads((tmp_path / "out/config.json").read_text())
     assert recorded["test_seed"] == 7 and recorded["eval_episodes"] == 2
     assert recorded["train"]["env"]["episode"]["feasible_start"] is True
+    assert recorded["train"]["safety"]["infeasible_fallback"] == "least_violation"
     assert "| MPC | single | 1 |" in (tmp_path / "out/transfer.md").read_text()
     stamp = (run / "episodes.csv").stat().st_mtime_ns
     again = rlmpc_main(*args, cwd=tmp_path)  # finished: only the table again
