@@ -277,6 +277,7 @@ SUBCOMMANDS = (
     "safety",
     "sumo-drivers",
     "table1",
+    "transfer",
 )
 
 
