@@ -523,10 +523,11 @@ def transfer(results, env_of, out, episodes, workers, seed_set, force) -> None:
     from rlmpc_sumo.analysis import transfer as analysis
     from rlmpc_sumo.analysis.output import require_folder
 
-    for folder in (results, env_of):
-        if folder is None:
-            raise ConfigError("give --env-of FOLDER: the reproduction whose episodes are used")
-        require_folder(folder, "a `rlmpc-sumo reproduce` output folder", ("config.json",))
+    what = "a `rlmpc-sumo reproduce` output folder"
+    require_folder(results, what, ("config.json",))
+    if env_of is None:
+        raise ConfigError("give --env-of FOLDER: the reproduction whose episodes are used")
+    require_folder(env_of, what, ("config.json",))
     if out is None:
         raise ConfigError("give --out FOLDER: the evaluations are run and kept there")
     text, files = analysis.study(results, env_of, out, episodes, workers, seed_set=seed_set)

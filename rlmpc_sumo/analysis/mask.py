@@ -77,6 +77,17 @@ def reproduce_config(results: Path) -> ReproduceConfig:
     return from_dict(ReproduceConfig, json.loads(path.read_text()), str(path))
 
 
+SEED_SETS = ("test", "validation")  # --seed-set: the reproduction's test_seed (what results
+# are reported on) or its eval_seed (what choices are made on)
+
+
+def seed_of(cfg: ReproduceConfig, seed_set: str) -> int:
+    """The seed set `seed_set` names in a reproduction's config."""
+    if seed_set not in SEED_SETS:
+        raise ConfigError(f"unknown seed set {seed_set!r}; choose from {', '.join(SEED_SETS)}")
+    return cfg.test_seed if seed_set == "test" else cfg.eval_seed
+
+
 def seeds_on_disk(results: Path) -> list[int]:
     """The seeds of the folder's runs (config.json lists those of its last command only)."""
     return sorted({int(p.name.rsplit("_s", 1)[1]) for p in (results / "runs").glob("*_s*")})

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from rlmpc_sumo.analysis.mask import reproduce_config
+from rlmpc_sumo.analysis.mask import reproduce_config, seed_of
 from rlmpc_sumo.analysis.safety import MASK, RULES, agents
 from rlmpc_sumo.config import to_dict
 from rlmpc_sumo.env.intersection_env import IntersectionEnv
@@ -44,8 +44,6 @@ PREDICTIONS = {
     "intention": PredictionConfig(model="intention"),
     "intention_calibrated": PredictionConfig(model="intention", calibrated=True),
 }
-SEED_SETS = ("test", "validation")  # --seed-set: the reproduction's test_seed (what results
-# are reported on) or its eval_seed (what choices are made on)
 BASE = "constant_velocity"  # what every prediction is paired against
 AGENT = "MPC agent + mask"
 BOOTSTRAP = 2000  # resamples per interval
@@ -63,13 +61,6 @@ class Scored:
     scenario: str
     prediction: str  # a PREDICTIONS key
     folders: tuple[Path, ...]  # one per training seed (a rule: one)
-
-
-def seed_of(cfg, seed_set: str) -> int:
-    """The seed set `seed_set` names in a reproduction's config."""
-    if seed_set not in SEED_SETS:
-        raise ConfigError(f"unknown seed set {seed_set!r}; choose from {', '.join(SEED_SETS)}")
-    return cfg.test_seed if seed_set == "test" else cfg.eval_seed
 
 
 def plan(results: Path, out: Path, predictions: tuple[str, ...]) -> list[Scored]:

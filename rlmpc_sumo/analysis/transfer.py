@@ -26,14 +26,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from rlmpc_sumo.analysis.mask import reproduce_config
-from rlmpc_sumo.analysis.rescore import seed_of
+from rlmpc_sumo.analysis.mask import reproduce_config, seed_of
 from rlmpc_sumo.analysis.safety import MASK, agents
 from rlmpc_sumo.config import to_dict
 from rlmpc_sumo.env.intersection_env import EnvConfig
 from rlmpc_sumo.errors import ConfigError
-from rlmpc_sumo.experiment.protocol import ReproduceConfig, run_name
-from rlmpc_sumo.experiment.statistics import bootstrap_rate
+from rlmpc_sumo.experiment.protocol import ReproduceConfig, run_name, scenario_label
+from rlmpc_sumo.experiment.statistics import bootstrap_rate, episode_outcomes
 from rlmpc_sumo.experiment.summaries import markdown_table
 from rlmpc_sumo.train.evaluate import deployed, evaluate, load_policy
 
@@ -115,25 +114,27 @@ def _finished(folder: Path, episodes: int, seed: int) -> bool:
     return len(frame) == episodes and bool(frame["seed"].eq(seed).all())
 
 
-def rates(out: Path) -> pd.DataFrame:
+def rates(out: Path, cfg: ReproduceConfig) -> pd.DataFrame:
     """Per agent and scenario: the outcome rates over its seeds, with 95 % intervals."""
     rows = []
-    groups: dict[tuple[str, str], list[pd.DataFrame]] = {}
-    for folder in sorted((out / "evals").glob("*_final")):
-        controller, rest = folder.name.removesuffix("_final").split("_", 1)
-        scenario = rest.rsplit("_s", 1)[0]
-        groups.setdefault((controller, scenario), []).append(pd.read_csv(folder / "episodes.csv"))
     rng = np.random.default_rng(0)
-    for (controller, scenario), frames in groups.items():
-        row = {"agent": controller.upper(), "scenario": scenario, "seeds": len(frames)}
-        for outcome in ("success", "collision", "timeout"):
-            per_seed = [f["outcome"].eq(outcome).to_numpy(float) for f in frames]
-            rate, lo, hi = bootstrap_rate(per_seed, BOOTSTRAP, rng)
-            row[outcome] = f"{rate:.3f} [{lo:.3f}, {hi:.3f}]"
-        times = pd.concat([f.loc[f["outcome"] == "success", "time_to_cross_s"] for f in frames])
-        row["median time to cross"] = f"{times.median():.2f} s"
-        row["episodes"] = sum(len(f) for f in frames)
-        rows.append(row)
+    for controller in sorted(cfg.controllers):
+        for scenario in sorted(cfg.scenarios, key=scenario_label):
+            outcomes = episode_outcomes(out, controller, scenario, "final")
+            if outcomes.empty:
+                continue
+            row = {"agent": controller.upper(), "scenario": scenario_label(scenario)}
+            row["seeds"] = outcomes.shape[1]
+            for outcome in ("success", "collision", "timeout"):
+                per_seed = [outcomes[s].eq(outcome).to_numpy(float) for s in outcomes]
+                rate, lo, hi = bootstrap_rate(per_seed, BOOTSTRAP, rng)
+                row[outcome] = f"{rate:.3f} [{lo:.3f}, {hi:.3f}]"
+            times = episode_outcomes(out, controller, scenario, "final", "time_to_cross_s")
+            row["median time to cross"] = (
+                f"{times.where(outcomes == 'success').stack().median():.2f} s"
+            )
+            row["episodes"] = outcomes.size
+            rows.append(row)
     return pd.DataFrame(rows)
 
 
@@ -167,7 +168,7 @@ def study(
         raise ConfigError("--results and --env-of are the same folder: nothing to transfer")
     cfg = planned_config(results, env_of, episodes, seed_set)
     run(results, cfg, out, workers, show_progress)
-    text = markdown(rates(out), Path(results), Path(env_of), seed_set)
+    text = markdown(rates(out, cfg), Path(results), Path(env_of), seed_set)
     files = {
         "config.json": json.dumps(to_dict(cfg), indent=2) + "\n",
         "transfer.md": text,
