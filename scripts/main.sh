@@ -3,8 +3,9 @@
 # is replaced):
 #  1. a brief real training of the MPC agent on the single crossing (the pipeline: CSVs,
 #     checkpoints), scored on the first N held-out test episodes;
-#  2. the committed protocol-v3 MPC agent (seed 1, final checkpoint) with the infeasible mask
-#     and the least-violation fallback, re-evaluated on the same N test episodes;
+#  2. the committed protocol-v4 MPC agent (seed 1, final checkpoint; intention prediction) with
+#     the infeasible mask and the least-violation fallback, re-evaluated on the same N test
+#     episodes;
 #  3. one of those episodes replayed as a GIF;
 #  4. one table: brief agent, committed agent, always take way, the paper
 #     (`rlmpc-sumo analyze quickstart`; it also checks that the committed agent's episodes
@@ -15,7 +16,8 @@ bash scripts/setup.sh
 OUT=${1:-runs/quickstart}
 N=${MAIN_TEST_EPISODES:-100}  # test episodes per evaluation (the committed records hold 300)
 BIN=.venv/bin/rlmpc-sumo
-AGENT=results/protocol_v3/runs/mpc_single_s1/checkpoints/final.pt
+RESULTS=results/protocol_v4
+AGENT=$RESULTS/runs/mpc_single_s1/checkpoints/final.pt
 MASK=(--set env.infeasible_mask=true --set env.infeasible_fallback=least_violation)
 rm -rf "$OUT"
 mkdir -p "$OUT"
@@ -35,6 +37,6 @@ echo "== 3/4 one test episode of the committed agent as a GIF"
 $BIN replay --checkpoint "$AGENT" --seed 7 --episode 8 "${MASK[@]}" --out "$OUT/episode"
 
 echo "== 4/4 the table"
-$BIN analyze quickstart --run "$OUT" --results results/protocol_v3 | tee "$OUT/table.md"
+$BIN analyze quickstart --run "$OUT" --results "$RESULTS" | tee "$OUT/table.md"
 echo "results in $OUT: train/ (train_episodes.csv, evals.csv, checkpoints), brief_eval/ and"
 echo "committed_eval/ (episodes.csv, trips.csv, summary.json), episode/episode.gif, table.md"

@@ -325,10 +325,10 @@ def safety(results, out, workers, validation_episodes, test_episodes, ood_episod
 )
 @results_option("The committed reproduction the agent comes from.")
 def quickstart(run: Path, results: Path) -> None:
-    """The brief agent the main job trained and the committed protocol-v3 MPC agent (with the
-    infeasible mask and the least-violation fallback) on the same test episodes, beside always
-    take way and the paper; checks that the committed agent's episodes re-ran exactly (exit
-    code 1 if not)."""
+    """The brief agent the main job trained and the committed MPC agent of --results (single
+    crossing, seed 1, with the infeasible mask and the least-violation fallback) on the same
+    test episodes, beside always take way and the paper; checks that the committed agent's
+    episodes re-ran exactly (exit code 1 if not)."""
     from rlmpc_sumo.analysis import quickstart as analysis
 
     text, reproduced = analysis.analyse(run, results)

@@ -5,8 +5,9 @@ fixed action "always take way" and the paper, on the same held-out test episodes
 
 Reads RUN/brief_eval/episodes.csv and RUN/committed_eval/episodes.csv (both `rlmpc-sumo
 evaluate --seed 7`, the reproduction's test set, so episode k is the same episode everywhere),
-and from the committed reproduction (--results, default results/protocol_v3): the same
-agent's evaluation on all 300 test episodes and the take-way baseline. Every rate of this run
+and from the committed reproduction (--results: results/protocol_v4, or an older one such as
+results/protocol_v3): the same agent's evaluation on all 300 test episodes and the take-way
+baseline. Every rate of this run
 is on its first N test episodes (N = the evaluations' length) and says so; the committed rates
 are on all 300. It also checks that the committed agent's episodes re-ran exactly: the
 outcome and the decision sequence of each of the N episodes equal the committed record's.
@@ -22,9 +23,13 @@ from rlmpc_sumo.analysis.output import require_folder
 from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.experiment.protocol import PAPER
 
-# the committed agent: protocol v3's MPC agent (single crossing, seed 1, final checkpoint)
-# evaluated with the infeasible mask and the least-violation fallback
-COMMITTED_EVAL = "infeasible_mask_least_violation/evals/mpc_single_s1_final"
+# the committed agent: the reproduction's MPC agent (single crossing, seed 1, final checkpoint)
+# with the infeasible mask and the least-violation fallback; protocol v4 scored its agents with
+# that layer (evals/), protocol v3 without it and then with it in a folder of its own
+COMMITTED_EVALS = (
+    "infeasible_mask_least_violation/evals/mpc_single_s1_final",  # protocol v3
+    "evals/mpc_single_s1_final",  # protocol v4 on
+)
 TAKE_WAY = "baselines/mpc_single_take_way"
 SAME_EPISODE = ["episode", "n_cars", "intentions", "outcome", "action_sequence"]
 
@@ -54,11 +59,12 @@ def reproduced(mine: pd.DataFrame, committed: pd.DataFrame) -> int:
 def analyse(run: Path, results: Path) -> tuple[str, bool]:
     """The markdown table of a main-job folder with the reproduction check, and whether every
     episode of the committed agent re-ran exactly."""
-    needs = (f"{COMMITTED_EVAL}/episodes.csv", f"{TAKE_WAY}/episodes.csv")
-    require_folder(results, "the committed reproduction (results/protocol_v3)", needs)
+    require_folder(results, "the committed reproduction (results/protocol_v4)")
+    evaluation = committed_eval(results)
+    require_folder(results, "the committed reproduction", (f"{TAKE_WAY}/episodes.csv",))
     require_folder(run, "a main-job folder (bash scripts/main.sh)")
     brief, mine = _episodes(run / "brief_eval"), _episodes(run / "committed_eval")
-    committed, take_way = _episodes(results / COMMITTED_EVAL), _episodes(results / TAKE_WAY)
+    committed, take_way = _episodes(results / evaluation), _episodes(results / TAKE_WAY)
     n = len(mine)
     first = take_way[take_way.episode < n]
     trained = _trained_episodes(run)
@@ -70,8 +76,8 @@ def analyse(run: Path, results: Path) -> tuple[str, bool]:
             "-",
         ),  # fmt: skip
         (
-            "committed MPC agent + infeasible mask + least-violation fallback",
-            "protocol v3, seed 1, 10,000 episodes",
+            f"committed MPC agent{_prediction(results / evaluation)}{_layer(results / evaluation)}",
+            f"{results.name.replace('_', ' ')}, seed 1, {_trained(results / evaluation)}",
             _rates(mine),
             _rates(committed),
         ),
@@ -92,11 +98,43 @@ def analyse(run: Path, results: Path) -> tuple[str, bool]:
     same = reproduced(mine, committed)
     check = (
         f"\nThe committed agent re-ran {same} of its {n} episodes exactly as committed "
-        f"(outcome and every decision; {results / COMMITTED_EVAL}/episodes.csv)."
+        f"(outcome and every decision; {results / evaluation}/episodes.csv)."
         + ("" if same == n else " MISMATCH: this machine or code does not reproduce the record.")
         + "\n"
     )
     return head + table + check, same == n
+
+
+def committed_eval(results: Path) -> str:
+    """The committed agent's evaluation in `results` (a path inside it), or a clear error."""
+    for evaluation in COMMITTED_EVALS:
+        if (results / evaluation / "episodes.csv").is_file():
+            return evaluation
+    raise ConfigError(
+        f"{results} holds no evaluation of the MPC agent (single crossing, seed 1) with the "
+        f"infeasible mask: none of {', '.join(COMMITTED_EVALS)}; give a committed "
+        "reproduction, e.g. --results results/protocol_v4"
+    )
+
+
+def _summary(evaluation: Path) -> dict:
+    path = evaluation / "summary.json"
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def _trained(evaluation: Path) -> str:
+    """'10,000 episodes': how long the committed agent trained (its summary.json)."""
+    episodes = _summary(evaluation).get("trained_episodes")
+    return f"{episodes:,} episodes" if episodes else "its full run"
+
+
+def _prediction(evaluation: Path) -> str:
+    """' (intention prediction)' where the evaluation's MPC predicted beyond constant velocity
+    (config.json; older records: constant velocity)."""
+    path = evaluation / "config.json"
+    env = json.loads(path.read_text()).get("env", {}) if path.is_file() else {}
+    model = env.get("prediction", {}).get("model", "constant_velocity")
+    return "" if model == "constant_velocity" else f" ({model.replace('_', ' ')} prediction)"
 
 
 def _feasible_starts(evaluation: Path) -> bool:
@@ -122,8 +160,7 @@ def _env_note(run: Path) -> str:
 
 def _layer(evaluation: Path) -> str:
     """The safety layer an evaluation ran with, as the table names it ("" for none)."""
-    path = evaluation / "summary.json"
-    s = json.loads(path.read_text()) if path.is_file() else {}
+    s = _summary(evaluation)
     parts = ["infeasible mask"] if s.get("infeasible_mask") else []
     if s.get("infeasible_fallback", "all") != "all":
         parts.append(f"{s['infeasible_fallback'].replace('_', '-')} fallback")

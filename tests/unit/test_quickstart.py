@@ -19,7 +19,7 @@ RESULTS = ROOT / "results" / "protocol_v3"
 def _main_job(folder: Path, n: int) -> pd.DataFrame:
     """A main-job folder whose committed-agent evaluation is the committed record's first n
     episodes and whose brief agent is the take-way baseline's."""
-    committed = pd.read_csv(RESULTS / quickstart.COMMITTED_EVAL / "episodes.csv").head(n)
+    committed = pd.read_csv(RESULTS / quickstart.COMMITTED_EVALS[0] / "episodes.csv").head(n)
     for name, frame in (
         ("committed_eval", committed),
         ("brief_eval", pd.read_csv(RESULTS / quickstart.TAKE_WAY / "episodes.csv").head(n)),
@@ -114,3 +114,35 @@ def test_the_table_says_when_the_brief_agent_ran_in_another_env(tmp_path):
     text, _ = quickstart.analyse(tmp_path, RESULTS)
     assert "The brief agent ran in the default env (feasible starts), the committed" in text
     assert "in protocol v3's env, the env each was trained in" in text
+
+
+V4 = ROOT / "results" / "protocol_v4"
+
+
+def test_the_main_jobs_protocol_v4_agent_is_named_with_its_prediction_and_env(tmp_path):
+    """The main job's committed agent (protocol v4: intention prediction, trained and scored
+    with the mask in the default env): the row names its prediction and protocol, its rates on
+    all 300 committed test episodes, and the brief agent (default env) shares its episodes."""
+    committed = pd.read_csv(V4 / quickstart.COMMITTED_EVALS[1] / "episodes.csv").head(12)
+    for name, frame in (("committed_eval", committed), ("brief_eval", committed)):
+        (tmp_path / name).mkdir()
+        frame.to_csv(tmp_path / name / "episodes.csv")
+        (tmp_path / name / "config.json").write_text(
+            '{"env": {"episode": {"feasible_start": true}}}'
+        )
+    (tmp_path / "train").mkdir()
+    pd.DataFrame({"episode": range(3)}).to_csv(tmp_path / "train" / "train_episodes.csv")
+    text, reproduced = quickstart.analyse(tmp_path, V4)
+    assert reproduced and "re-ran 12 of its 12 episodes exactly" in text
+    label = (
+        "committed MPC agent (intention prediction) + infeasible mask + least-violation fallback"
+    )
+    row = next(line for line in text.splitlines() if line.startswith(f"| {label} |"))
+    assert "| protocol v4, seed 1, 10,000 episodes |" in row
+    assert row.endswith("| 1.000 / 0.000 / 0.000 |")  # 300 of 300 committed
+    assert "different episode" not in text  # the same env: the same episodes
+
+
+def test_a_results_folder_without_the_agents_evaluation_is_one_clear_message(tmp_path):
+    with pytest.raises(ConfigError, match="no evaluation of the MPC agent"):
+        quickstart.analyse(tmp_path, tmp_path)
