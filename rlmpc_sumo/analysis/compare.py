@@ -67,12 +67,12 @@ def compare_against(
         episode_outcomes(f, agent, scenario, which, "time_to_cross_s").where(t == "success")
         for f, t in ((results, new), (against, old))
     ]
-    row.update(_time_change(*times, n))
+    row.update(time_change(*times, n))
     row["test episodes"] = len(new)
     return row
 
 
-def _time_change(new, old, n: int) -> dict:
+def time_change(new, old, n: int) -> dict:
     """The median time to cross over the episodes both succeed in (each episode: its seeds'
     mean over their successes), new over old - 1 in %, with a 95 % interval resampling them."""
     a, b = new.mean(axis=1).to_numpy(), old.mean(axis=1).to_numpy()  # NaN: no seed succeeded

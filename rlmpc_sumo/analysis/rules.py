@@ -6,7 +6,8 @@ reproduction's own safety layer (`deployed`: its mask and fallback, its predicto
 episodes (seed set `test_seed`, `eval_episodes` of them); the fixed actions are its
 `baselines/` (reproduce runs them, without the mask). Per scenario: each policy's rates with
 two-level bootstrap intervals (seeds, then episodes), and the final agents (seeds pooled)
-minus each policy, paired on the same episodes (the episodes resampled once for both).
+minus each policy, paired on the same episodes (the episodes resampled once for both), and
+the median time to cross over the episodes both succeed in (where the records have it).
 
     rlmpc-sumo analyze rules --results results/own_tjunction_sumo --out results/own_tjunction_sumo
 
@@ -19,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from rlmpc_sumo.analysis.compare import time_change
 from rlmpc_sumo.analysis.mask import reproduce_config
 from rlmpc_sumo.analysis.safety import RULES, run_rule_batch
 from rlmpc_sumo.errors import ConfigError
@@ -65,6 +67,27 @@ def policies(results: Path, out: Path, scenario: str, seeds) -> dict[str, list[P
     return found
 
 
+def success_times(folders) -> pd.DataFrame | None:
+    """(episodes x folders) the time to cross of each successful episode (NaN otherwise),
+    indexed by PAIR_ON; None where a record has no time_to_cross_s."""
+    columns = []
+    for folder in folders:
+        frame = pd.read_csv(Path(folder) / "episodes.csv")
+        if "time_to_cross_s" not in frame:
+            return None
+        frame = frame.set_index(PAIR_ON)
+        columns.append(frame["time_to_cross_s"].where(frame["outcome"] == "success"))
+    return pd.concat(columns, axis=1)
+
+
+def _time_row(agent_times, folders) -> dict:
+    """The agents' median time to cross against the policy's (compare.time_change)."""
+    times = success_times(folders)
+    if agent_times is None or times is None:
+        return {}
+    return time_change(agent_times, times.loc[agent_times.index], BOOTSTRAP)
+
+
 def table(results: Path, out: Path) -> pd.DataFrame:
     """Per scenario and policy: rates with intervals and the agents' paired differences."""
     cfg = reproduce_config(results)
@@ -74,6 +97,7 @@ def table(results: Path, out: Path) -> pd.DataFrame:
         if not found[AGENT]:
             raise ConfigError(f"{results}/evals: no final MPC evaluation of {scenario!r}")
         agent = {o: outcome_matrix(found[AGENT], o, PAIR_ON) for o in OUTCOMES}
+        agent_times = success_times(found[AGENT])
         for name, folders in found.items():
             row = {"scenario": scenario, "policy": name, "seeds": len(folders)}
             for outcome in OUTCOMES:
@@ -92,6 +116,8 @@ def table(results: Path, out: Path) -> pd.DataFrame:
                 )
                 row |= dict(zip((f"agent_{outcome}_minus", f"agent_{outcome}_lo",
                                  f"agent_{outcome}_hi"), diff, strict=True))  # fmt: skip
+            if name != AGENT:
+                row |= _time_row(agent_times, folders)
             rows.append(row)
     return pd.DataFrame(rows)
 
@@ -108,26 +134,34 @@ def _paired(r, name: str) -> str:
     return f"{r[f'agent_{name}_minus']:+.3f} [{lo:+.3f}, {hi:+.3f}]{clear}"
 
 
+def _text(r, name: str) -> str:
+    value = r.get(name)
+    return "-" if value is None or pd.isna(value) else str(value)
+
+
 def markdown(tab: pd.DataFrame) -> str:
     lines = [
         "# The final MPC agents against the rules and the fixed actions",
         "",
         "The same test episodes; rates with two-level bootstrap 95 % intervals; 'agent minus': "
         "the final agents (seeds pooled) minus the policy, paired on the episodes. The rules "
-        "run behind the reproduction's safety layer, the fixed actions without it.",
+        "run behind the reproduction's safety layer, the fixed actions without it. Time to "
+        "cross: the agents' median against the policy's over the episodes both succeed in "
+        "(each episode: the agents' mean over the seeds that succeed), with the change in %.",
         "",
     ]
     for scenario, group in tab.groupby("scenario", sort=False):
         lines += [f"## {scenario}", ""]
         lines.append(
             "| policy | seeds | success | collision | timeout | agent minus: success | "
-            "agent minus: collision |"
+            "agent minus: collision | time to cross: agent vs policy | time change |"
         )
-        lines.append("|---" * 7 + "|")
+        lines.append("|---" * 9 + "|")
         for _, r in group.iterrows():
             lines.append(
                 f"| {r.policy} | {r.seeds} | {_cell(r, 'success')} | {_cell(r, 'collision')} "
-                f"| {_cell(r, 'timeout')} | {_paired(r, 'success')} | {_paired(r, 'collision')} |"
+                f"| {_cell(r, 'timeout')} | {_paired(r, 'success')} | {_paired(r, 'collision')} "
+                f"| {_text(r, 'median time to cross')} | {_text(r, 'time change')} |"
             )
         lines.append("")
     return "\n".join(lines)

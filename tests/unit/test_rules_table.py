@@ -54,3 +54,22 @@ def test_other_episodes_than_the_agents_are_refused(results):
     _write(results / "baselines/mpc_single_take_way", ["success"] * N, seed=2019)
     with pytest.raises(ConfigError, match="not the agents' test episodes"):
         rules.table(results, results)
+
+
+def test_the_time_to_cross_is_compared_over_the_episodes_both_succeed_in(results):
+    """The agents cross in 4 s, the rule in 5 s where it succeeds: -20 %; the episode the rule
+    times out in does not count; records without times leave the columns empty."""
+    for name, seconds in (("evals/mpc_single_s1_final", 4.0), ("evals/mpc_single_s2_final", 4.0),
+                          ("rules/mpc_single_random", 5.0)):  # fmt: skip
+        path = results / name / "episodes.csv"
+        frame = pd.read_csv(path)
+        frame["time_to_cross_s"] = seconds
+        frame.loc[frame.index[: N // 2], "time_to_cross_s"] += 1.0 if "rules" in name else 0.0
+        frame.to_csv(path, index=False)
+    tab = rules.table(results, results).set_index("policy")
+    rule = tab.loc["random allowed action"]
+    assert rule["median time to cross"] == "4.00 s vs 6.00 s"  # 39 pairs: 20 at 6 s, 19 at 5 s
+    assert rule["time change"].startswith("-33.3 % [")
+    assert pd.isna(tab.loc["take way unless masked"].get("time change"))  # no times recorded
+    text = rules.markdown(tab.reset_index())
+    assert "| 4.00 s vs 6.00 s | -33.3 % [" in text
