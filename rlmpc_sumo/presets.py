@@ -24,6 +24,7 @@ from rlmpc_sumo.env.chosen import (
     chosen_constraints,
     chosen_episode,
     chosen_mpc,
+    chosen_prediction,
     chosen_traffic,
 )
 from rlmpc_sumo.env.intersection_env import EnvConfig, IntersectionEnv
@@ -68,6 +69,7 @@ def chosen_env() -> EnvConfig:
         mpc=chosen_mpc(),
         episode=chosen_episode(),
         traffic=chosen_traffic(),
+        prediction=chosen_prediction(),
     )
 
 

@@ -3,6 +3,7 @@ chosen), in a module that needs no torch: `rlmpc-sumo simulate --ego mpc` runs t
 
 from rlmpc_sumo.control.constraints import ConstraintConfig
 from rlmpc_sumo.control.mpc import MPCConfig
+from rlmpc_sumo.prediction import PredictionConfig
 from rlmpc_sumo.sim.cosim import EpisodeConfig
 from rlmpc_sumo.sim.traffic import TrafficConfig
 from rlmpc_sumo.vehicle.sliding_mode import SlidingModeConfig
@@ -49,3 +50,11 @@ def chosen_traffic() -> TrafficConfig:
         see_each_other=True,
         sm=SlidingModeConfig(brake_envelope_mps2=2.5),
     )
+
+
+def chosen_prediction() -> PredictionConfig:
+    """The intention predictor with raw windows, mode threshold 0.1 (protocol v4's agents
+    trained with it and score higher with it than with constant velocity on the validation
+    episodes, results/protocol_v4/validation; the calibrated windows made 1.2-4.6x more
+    decisions all-infeasible, results/prediction_closed_loop). The SM ego never reads it."""
+    return PredictionConfig(model="intention", calibrated=False, mode_threshold=0.1, delta=0.05)

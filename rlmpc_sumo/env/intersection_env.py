@@ -99,8 +99,9 @@ class EnvConfig:
     constraints: ConstraintConfig = field(default_factory=ConstraintConfig)  # MPC bounds
     sm_ego: SMEgoConfig = field(default_factory=SMEgoConfig)  # SM ego (baseline)
     prediction: PredictionConfig = field(default_factory=PredictionConfig)  # the crossing
-    # cars' predicted zone occupancy the MPC's bounds come from (default: constant velocity,
-    # the paper's; docs/design.md "Prediction")
+    # cars' predicted zone occupancy the MPC's bounds come from (here constant velocity, the
+    # paper's; the default preset's: env/chosen.py; docs/design.md "Prediction"); the SM ego,
+    # which has no MPC, never reads it
 
     # configs saved before these fields existed ran with these values (config.from_dict); each
     # entry is kept for the committed runs whose saved config lacks the key
@@ -128,15 +129,10 @@ def validate_config(cfg: EnvConfig) -> None:
             f"unknown invalid_action {cfg.invalid_action!r}; choose from "
             f"{', '.join(INVALID_ACTION_MODES)}"
         )
-    if not cfg.prediction.is_constant_velocity and cfg.controller != "mpc":
-        raise ConfigError(
-            f"prediction.model = {cfg.prediction.model!r} (or calibrated) binds the MPC's "
-            "bounds: it needs the MPC ego (controller = 'mpc')"
-        )
     if cfg.infeasible_mask and cfg.controller != "mpc":
         raise ConfigError("infeasible_mask needs the MPC ego (controller = 'mpc')")
-    if cfg.controller == "mpc":  # the SM ego never runs the MPC: its mpc settings are a record
-        check_braking_rule(cfg.mpc)
+    if cfg.controller == "mpc":  # the SM ego never runs the MPC: its mpc settings (and its
+        check_braking_rule(cfg.mpc)  # prediction, which binds only the MPC) are a record
     if cfg.infeasible_fallback not in INFEASIBLE_FALLBACKS:
         raise ConfigError(
             f"unknown infeasible_fallback {cfg.infeasible_fallback!r}; choose from "
@@ -261,8 +257,8 @@ class IntersectionEnv(gym.Env):
         self.slots = []
         self._mask = np.ones(N_ACTIONS, dtype=bool)
         self.stats = EpisodeStats()
-        self._predictor = self._histories = None  # constant velocity: neither
-        if not self.cfg.prediction.is_constant_velocity:
+        self._predictor = self._histories = None  # constant velocity or the SM ego: neither
+        if self.cfg.controller == "mpc" and not self.cfg.prediction.is_constant_velocity:
             self._predictor = make_predictor(self.cfg.prediction)
             dt = self.cfg.sumo.step_length_s
             self._histories = CarHistories(

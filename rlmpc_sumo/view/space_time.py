@@ -99,7 +99,7 @@ def draw_space_time(trace: pd.DataFrame, env, episode_label: str, out: Path) -> 
         2, 1, figsize=(10, 6.5), sharex=True, gridspec_kw={"height_ratios": [12, 1]}
     )
     t = trace.time_s.to_numpy()
-    model = not env.cfg.prediction.is_constant_velocity
+    model = env.cfg.controller == "mpc" and not env.cfg.prediction.is_constant_velocity
     shown = set()  # the intentions of the cars drawn (the legend's colours)
     for j, car in enumerate(sim.cars):
         c = car.crossing

@@ -8,6 +8,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from rlmpc_sumo.config import with_env_of
@@ -105,9 +106,13 @@ def test_simulate_and_a_reproduce_toml_take_the_prediction(tmp_path, rlmpc_main)
                    "prediction.model=kalman", "--out", tmp_path / "bad")  # fmt: skip
     assert r.returncode != 0
     assert "unknown prediction model 'kalman'" in r.stderr and r.stderr.strip().count("\n") == 0
-    r = rlmpc_main("simulate", "--ego", "sm", "--episodes", "1", "--set",
-                   "prediction.model=intention", "--out", tmp_path / "sm")  # fmt: skip
-    assert r.returncode != 0 and "needs the MPC ego" in r.stderr
+    episodes = []  # the SM ego has no MPC: a prediction is a record, the episode the same
+    for model in ("intention", "constant_velocity"):
+        r = rlmpc_main("simulate", "--ego", "sm", "--episodes", "1", "--set",
+                       f"prediction.model={model}", "--out", tmp_path / model)  # fmt: skip
+        assert r.returncode == 0, r.stderr
+        episodes.append(pd.read_csv(tmp_path / model / "episodes.csv").drop(columns="ego_policy"))
+    pd.testing.assert_frame_equal(*episodes)
     toml = tmp_path / "r.toml"
     toml.write_text('[train.env.prediction]\nmodel = "intention"\nmode_threshold = 0.2\n')
     cfg = with_env_of(EnvConfig(), toml)

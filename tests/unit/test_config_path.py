@@ -17,6 +17,7 @@ from rlmpc_sumo.env.intersection_env import EnvConfig
 from rlmpc_sumo.env.observation import ObservationConfig, n_features
 from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.experiment.protocol import ReproduceConfig
+from rlmpc_sumo.prediction import PredictionConfig
 from rlmpc_sumo.presets import PRESETS, dqn_config, env_config, net_config
 from rlmpc_sumo.sim.cosim import EpisodeConfig
 from rlmpc_sumo.sim.traffic import TrafficConfig
@@ -29,7 +30,8 @@ PAPER_TOML = Path(__file__).resolve().parents[2] / "results/configs/paper_litera
 # --- presets ------------------------------------------------------------------------------
 def old_default_train_config() -> TrainConfig:
     """TrainConfig as train/trainer.py assembled it before presets.py (chosen_env, chosen_dqn,
-    chosen_net written out), with issue 46's feasible starts in protocol v3's distances."""
+    chosen_net written out), with issue 46's feasible starts in protocol v3's distances and
+    protocol v4's prediction (the intention model, raw windows)."""
     near = (45.0, 90.0)
     return TrainConfig(
         env=EnvConfig(
@@ -48,6 +50,7 @@ def old_default_train_config() -> TrainConfig:
                 see_each_other=True,
                 sm=SlidingModeConfig(brake_envelope_mps2=2.5),
             ),
+            prediction=PredictionConfig(model="intention", mode_threshold=0.1, delta=0.05),
         ),
         dqn=DQNConfig(target_update_every=1000, n_step=3, lr_decay_episodes=10000, lr_end=5e-5),
         net=QNetConfig(ensemble_size=3),

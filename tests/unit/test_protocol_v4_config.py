@@ -1,6 +1,7 @@
-"""results/configs/protocol_v4.toml: the default preset's env, learner and safety layer with the
-intention predictor for the MPC runs; the SM runs and baselines of the same reproduction get
-constant velocity (their ego has no MPC), and both envs pass the env's own checks."""
+"""results/configs/protocol_v4.toml: the default preset's env (the intention predictor for the
+MPC runs: chosen on protocol v4's validation episodes), learner and safety layer; the SM runs
+and baselines of the same reproduction get constant velocity (their ego has no MPC), and both
+envs pass the env's own checks."""
 
 from dataclasses import replace
 from pathlib import Path
@@ -10,7 +11,6 @@ import pytest
 from rlmpc_sumo.cli_config import load_toml
 from rlmpc_sumo.config import to_dict, with_overrides
 from rlmpc_sumo.env.intersection_env import validate_config
-from rlmpc_sumo.errors import ConfigError
 from rlmpc_sumo.experiment.protocol import ReproduceConfig
 from rlmpc_sumo.experiment.tasks import run_env
 from rlmpc_sumo.prediction import PredictionConfig
@@ -20,11 +20,11 @@ pytestmark = pytest.mark.unit
 TOML = Path(__file__).resolve().parents[2] / "results/configs/protocol_v4.toml"
 
 
-def test_protocol_v4_is_the_default_preset_with_the_intention_predictor():
+def test_protocol_v4_is_the_default_preset():
     default = ReproduceConfig(train=train_config())
     v4 = with_overrides(default, load_toml(TOML), str(TOML))
     assert v4.train.env.prediction == PredictionConfig(model="intention")
-    assert replace(v4.train.env, prediction=PredictionConfig()) == default.train.env
+    assert v4.train.env == default.train.env  # the validation made its predictor the default
     for part in ("dqn", "net", "safety"):
         assert to_dict(getattr(v4.train, part)) == to_dict(getattr(default.train, part)), part
     assert v4.train.safety.infeasible_mask and v4.train.safety.infeasible_fallback == (
@@ -41,5 +41,4 @@ def test_the_sm_runs_of_a_prediction_reproduction_predict_at_constant_velocity()
     assert (sm.controller, sm.prediction) == ("sm", PredictionConfig())
     validate_config(mpc)
     validate_config(sm)
-    with pytest.raises(ConfigError, match="needs the MPC ego"):  # what run_env spares them
-        validate_config(replace(v4.train.env, controller="sm"))
+    validate_config(replace(v4.train.env, controller="sm"))  # a record there, never read

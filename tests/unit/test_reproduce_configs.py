@@ -15,6 +15,7 @@ from rlmpc_sumo.experiment.protocol import ReproduceConfig, prepare_reproduction
 from rlmpc_sumo.experiment.protocol import check_same_config as _check_same_config
 from rlmpc_sumo.experiment.runners import reproduce as run_all
 from rlmpc_sumo.experiment.summaries import table
+from rlmpc_sumo.prediction import PredictionConfig
 from rlmpc_sumo.train.trainer import TrainConfig
 
 
@@ -166,6 +167,7 @@ def test_the_mpc_confirmation_config_uses_the_chosen_learner():
     assert cfg.train.env == replace(
         chosen_env(), episode=cfg.train.env.episode, traffic=cfg.train.env.traffic,
         mpc=cfg.train.env.mpc, constraints=cfg.train.env.constraints, observation=observation,
+        prediction=PredictionConfig(),  # constant velocity, as run
     )  # fmt: skip
     # the MPC as it ran then (OSQP, the slack rule): the folder's runs resume with it
     assert (cfg.train.env.mpc.backend, cfg.train.env.mpc.p_crash_rule) == ("osqp", "slack")
