@@ -62,7 +62,9 @@ def chosen_env() -> EnvConfig:
     prediction, braking terminal condition: always give way collides in 9.3 % of the single
     crossing's test episodes instead of 22.7 %, results/give_way_study) with the braking rule
     "tangent" (the same outcomes as "grow", 0.5 % of the steps re-solved instead of 4.8 %:
-    solve median 0.28 ms, p99 0.93 ms with random actions, scripts/bench/bench_env.py)."""
+    solve median 0.28 ms, p99 0.93 ms with random actions, scripts/bench/bench_env.py), in
+    issue 46's feasible starts with cars that yield to each other, and the MPC's bounds from
+    the intention predictor (protocol v4, chosen on its validation episodes)."""
     return EnvConfig(
         observation=ObservationConfig(time_to_cross=True, time_scale_s=3.0, conflict_gaps=True),
         constraints=chosen_constraints(),

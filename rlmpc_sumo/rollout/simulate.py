@@ -17,6 +17,7 @@ from rlmpc_sumo.env.chosen import (
     chosen_constraints,
     chosen_episode,
     chosen_mpc,
+    chosen_prediction,
     chosen_traffic,
 )
 from rlmpc_sumo.env.intersection_env import EnvConfig, IntersectionEnv
@@ -62,8 +63,8 @@ class SimulateConfig:
     # for mpc: the MPC and its position bounds, as `train` runs them by default
     mpc: MPCConfig = field(default_factory=chosen_mpc)
     constraints: ConstraintConfig = field(default_factory=chosen_constraints)
-    # for mpc: the crossing cars' prediction its bounds come from (default: constant velocity)
-    prediction: PredictionConfig = field(default_factory=PredictionConfig)
+    # for mpc: the crossing cars' prediction its bounds come from (default: the preset's)
+    prediction: PredictionConfig = field(default_factory=chosen_prediction)
 
 
 def run_scripted_episode(sim: CoSimulation, scenarios, cfg: SimulateConfig, episode: int):

@@ -8,7 +8,16 @@ from rlmpc_sumo.presets import env_config
 from rlmpc_sumo.rollout.simulate import SimulateConfig, simulation_env
 from rlmpc_sumo.train.trainer import train_config
 
-SHARED = ("sumo", "traffic", "episode", "mpc", "constraints", "decision_steps", "scenario")
+SHARED = (
+    "sumo",
+    "traffic",
+    "episode",
+    "mpc",
+    "constraints",
+    "prediction",
+    "decision_steps",
+    "scenario",
+)
 
 
 def test_train_gym_make_and_simulate_build_the_default_presets_env():

@@ -1,34 +1,32 @@
 """The README's results table and its sentence on what learning adds are the committed tables'
-numbers (results/protocol_v3): every cell copied, none typed in, and the rules without a DQN
-with the same least-violation fallback as the agent they are set against (issue 50)."""
+numbers (results/protocol_v4, and protocol v3's agents in its world): every cell copied, none
+typed in, and every rule behind the same safety layer as the agent it is set against."""
 
 import re
 from pathlib import Path
 
-import pandas as pd
-
 ROOT = Path(__file__).resolve().parents[2]
-RESULTS = ROOT / "results" / "protocol_v3"
-FALLBACK = " + least-violation fallback"
-# README row -> its row in table1_full.md (`rlmpc-sumo analyze table1`), or in table.md
-TABLE1_ROWS = {
-    "SM agent": "SM",
-    "MPC agent": "MPC",
-    "MPC agent + infeasible mask" + FALLBACK: "MPC + infeasible mask (evaluation only)" + FALLBACK,
-    "no DQN: take way unless masked, then give way" + FALLBACK: "no DQN: take way unless masked, "
-    "then give way" + FALLBACK,
-    "no DQN: random among the allowed actions" + FALLBACK: "no DQN: random among the allowed "
-    "actions" + FALLBACK,
+V4 = ROOT / "results" / "protocol_v4"
+V3_HERE = ROOT / "results" / "protocol_v3_in_v4" / "transfer.md"
+# README row -> (file, its label there); table1.md and transfer.md rows are (agent, scenario),
+# rules.md's are per scenario section, table.md's (controller, scenario, checkpoint)
+ROWS = {
+    "SM agent": ("table1", "SM"),
+    "MPC agent + same layer": ("table1", "MPC"),
+    "protocol v3's MPC agent + same layer, here": ("transfer", "MPC"),
+    "no DQN: take way unless masked + same layer": ("rules", "take way unless masked"),
+    "no DQN: random allowed action + same layer": ("rules", "random allowed action"),
+    "always give way (MPC ego)": ("table", "always give_way"),
+    "always take way (MPC ego)": ("table", "always take_way"),
 }
-FIXED_ROWS = {"always take way (MPC ego)": ("mpc", "always take_way")}
-SIGNED_CI = r"[+-]\d\.\d{3} \[[+-]\d\.\d{3}, [+-]\d\.\d{3}\]"
+SECONDS = r"\d+\.\d{2} s"
 
 
 def _markdown(text: str) -> list[list[str]]:
     """The rows of the markdown tables in `text` (header and separator rows left out)."""
     rows = [[c.strip() for c in line.strip().strip("|").split("|")] for line in text.splitlines()]
     rows = [r for r in rows if len(r) > 1 and not set(r[0]) <= {"-"}]
-    return [r for r in rows if r[0] not in ("agent", "controller")]
+    return [r for r in rows if r[0] not in ("agent", "controller", "policy")]
 
 
 def _results_section() -> str:
@@ -36,45 +34,53 @@ def _results_section() -> str:
     return text.split("\n## Results\n", 1)[1].split("\n## ", 1)[0]
 
 
+def _rules() -> dict[tuple[str, str], list[str]]:
+    """rules.md's rows by (policy, scenario)."""
+    sections = (V4 / "rules.md").read_text().split("\n## ")[1:]
+    return {
+        (row[0], section.split("\n", 1)[0].strip()): row
+        for section in sections
+        for row in _markdown(section)
+    }
+
+
+def _expected(label: str, scenario: str) -> tuple[str, str]:
+    """(success [95% CI], paper) of a README row in its committed file."""
+    kind, name = ROWS[label]
+    if kind == "table1":
+        row = {(r[0], r[1]): r for r in _markdown((V4 / "table1.md").read_text())}[(name, scenario)]
+        return row[2], row[3]
+    if kind == "transfer":
+        row = {(r[0], r[1]): r for r in _markdown(V3_HERE.read_text())}[(name, scenario)]
+        return row[3], "-"
+    if kind == "rules":
+        return _rules()[(name, scenario)][2], "-"
+    table = {(r[0], r[1], r[2]): r for r in _markdown((V4 / "table.md").read_text())}
+    return table[("mpc", scenario, name)][3], "-"
+
+
 def test_the_readme_results_table_is_the_committed_tables():
-    table1 = {(r[0], r[1]): r for r in _markdown((RESULTS / "table1_full.md").read_text())}
-    fixed = {(r[0], r[1], r[2]): r for r in _markdown((RESULTS / "table.md").read_text())}
     readme = _markdown(_results_section())
-    assert [r[0] for r in readme] == [*TABLE1_ROWS, *FIXED_ROWS]  # no row unaccounted for
+    assert [r[0] for r in readme] == list(ROWS)  # no row unaccounted for
     for label, *cells in readme:  # single crossing, paper, double crossing, paper
         for scenario, cell, paper in (("single", *cells[:2]), ("double", *cells[2:])):
-            if label in TABLE1_ROWS:
-                row = table1[(TABLE1_ROWS[label], scenario)]
-                expected = (row[2], row[3])  # success [95% CI], paper
-            else:
-                controller, checkpoint = FIXED_ROWS[label]
-                row = fixed[(controller, scenario, checkpoint)]
-                expected = (row[3], row[4])
-            assert (cell.replace("**", ""), paper) == expected, (label, scenario)
+            assert (cell.replace("**", ""), paper) == _expected(label, scenario), (label, scenario)
 
 
-def test_the_rules_without_a_dqn_have_the_agents_fallback():
-    """Before: the agent with the fallback against the rule without it (0.977 / 0.967, the rule
-    with it 0.977 / 0.943), and the strongest rule (random among the allowed actions with the
-    fallback, 0.993 on the single crossing) left out."""
-    labels = [r[0] for r in _markdown(_results_section())]
-    agent = [x for x in labels if x.startswith("MPC agent + infeasible mask")]
-    rules = [x for x in labels if x.startswith("no DQN")]
-    assert agent and all(x.endswith(FALLBACK) for x in agent)
-    assert len(rules) == 2 and all(x.endswith(FALLBACK) for x in rules)
-    assert any("random among the allowed actions" in x for x in rules)
-
-
-def test_what_learning_adds_is_the_paired_differences_of_the_mask_study():
-    """The sentence under the table: the agent minus random among the allowed actions and
-    minus the rule, single then double crossing, as the mask study paired them."""
-    study = pd.read_csv(RESULTS / "infeasible_mask_least_violation" / "table_final.csv")
-    agent = study[study["agent"] == "MPC + infeasible mask"].set_index("scenario")
-    expected = []
-    for scenario in ("single", "double"):
-        for col in ("success_minus_random", "success_minus_rule"):
-            r = agent.loc[scenario]
-            expected.append(f"{r[col]:+.3f} [{r[col + '_lo']:+.3f}, {r[col + '_hi']:+.3f}]")
+def test_what_learning_adds_is_the_paired_times_to_cross():
+    """The sentence under the table: the agents' median time to cross against a random allowed
+    action and always give way (rules.md), single then double, and the change against
+    protocol v3's agents (compare_against_protocol_v3_in_v4.md)."""
     sentence = [p for p in _results_section().split("\n\n") if "learned decision adds" in p]
     assert len(sentence) == 1
-    assert re.findall(SIGNED_CI, sentence[0]) == expected
+    text = " ".join(sentence[0].split())
+    rules = _rules()
+    times = []
+    for policy in ("random allowed action", "always give_way"):
+        pairs = [rules[(policy, s)][7].split(" vs ") for s in ("single", "double")]
+        times.append([pairs[0][0], pairs[1][0], pairs[0][1], pairs[1][1]])
+    assert times[0][:2] == times[1][:2]  # the agents' median: the same pairs in both
+    assert re.findall(SECONDS, text) == [*times[0], *times[1][2:]]
+    compare = _markdown((V4 / "compare_against_protocol_v3_in_v4.md").read_text())
+    change = {(r[0], r[1]): r[8].split(" ")[0] for r in compare}
+    assert f"{change[('MPC', 'single')]} % / {change[('MPC', 'double')]} %" in text
