@@ -1,7 +1,8 @@
 """Digest of every MPC plan, mask, observation and reward of a few masked episodes (infeasible
 mask, least-violation fallback) under random allowed actions, in the default preset's env and
-protocol v3's, single and double crossing, with the default (constant velocity) prediction. Run
-at two revisions: equal digests = byte-identical episodes.
+protocol v3's, single and double crossing, at constant velocity (the default preset's prediction
+when this ran; since protocol v4 it is the intention model, so "default" pins constant velocity).
+Run at two revisions: equal digests = byte-identical episodes.
 
     PYTHONPATH=<checkout> python results/prediction_closed_loop/cv_digest.py <checkout> 4
 
@@ -19,6 +20,7 @@ import numpy as np
 from rlmpc_sumo.config import with_env_of
 from rlmpc_sumo.control import mpc
 from rlmpc_sumo.env.intersection_env import EnvConfig, IntersectionEnv
+from rlmpc_sumo.prediction import PredictionConfig
 from rlmpc_sumo.train.trainer import chosen_env
 
 ROOT = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(".")
@@ -42,7 +44,7 @@ def masked(cfg, s):
 
 
 envs = {
-    "default": lambda s: masked(chosen_env(), s),
+    "default": lambda s: masked(replace(chosen_env(), prediction=PredictionConfig()), s),
     "protocol_v3": lambda s: masked(
         with_env_of(EnvConfig(), ROOT / "results/configs/protocol_v3.toml"), s
     ),

@@ -7,10 +7,10 @@ Reads RUN/brief_eval/episodes.csv and RUN/committed_eval/episodes.csv (both `rlm
 evaluate --seed 7`, the reproduction's test set, so episode k is the same episode everywhere),
 and from the committed reproduction (--results: results/protocol_v4, or an older one such as
 results/protocol_v3): the same agent's evaluation on all 300 test episodes and the take-way
-baseline. Every rate of this run
-is on its first N test episodes (N = the evaluations' length) and says so; the committed rates
-are on all 300. It also checks that the committed agent's episodes re-ran exactly: the
-outcome and the decision sequence of each of the N episodes equal the committed record's.
+baseline. Every rate of this run is on its first N test episodes (N = the evaluations'
+length) and says so; the committed rates are on all 300. It also checks that the committed
+agent's episodes re-ran exactly: the outcome and the decision sequence of each of the N
+episodes equal the committed record's.
 Writes nothing (main.sh saves the printout as RUN/table.md).
 """
 

@@ -342,9 +342,12 @@ def test_infeasible_fallback_keeps_only_the_least_violation_action_when_all_are_
     from rlmpc_sumo.control.mpc import MPCController
     from rlmpc_sumo.env.intersection_env import control_input, validate_config
     from rlmpc_sumo.env.observation import action_mask
+    from rlmpc_sumo.prediction import PredictionConfig
     from rlmpc_sumo.train.trainer import chosen_env
 
-    base = replace(chosen_env(), scenario="double", controller="mpc", infeasible_mask=True)
+    # at constant velocity: the episode below was found so
+    cv = PredictionConfig()
+    base = replace(chosen_env(), scenario="double", infeasible_mask=True, prediction=cv)
     with pytest.raises(ConfigError, match="unknown infeasible_fallback 'least'"):
         validate_config(replace(base, infeasible_fallback="least"))
     with pytest.raises(ConfigError, match="needs infeasible_mask = true"):

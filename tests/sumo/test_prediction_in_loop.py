@@ -29,17 +29,19 @@ def masked(cfg: EnvConfig, scenario: str, **kw) -> EnvConfig:
                    infeasible_fallback="least_violation", **kw)  # fmt: skip
 
 
-def test_constant_velocity_keeps_no_history_and_runs_no_predictor(monkeypatch):
+def test_constant_velocity_and_the_sm_ego_keep_no_history_and_run_no_predictor(monkeypatch):
     def forbidden(*_, **__):
         raise AssertionError("prediction work under constant velocity")
 
     monkeypatch.setattr(intersection_env, "predict_decision", forbidden)
     monkeypatch.setattr(intersection_env, "make_predictor", forbidden)
     monkeypatch.setattr(car_history.CarHistories, "note", forbidden)
+    assert chosen_env().prediction.model == "intention"  # the default preset's
     for cfg in (
-        masked(chosen_env(), "double"),
+        masked(replace(chosen_env(), prediction=PredictionConfig()), "double"),
         masked(with_env_of(EnvConfig(), PROTOCOL_V3), "single"),
-    ):
+        replace(chosen_env(), scenario="double", controller="sm"),  # the intention model: a
+    ):  # record the SM ego never reads
         env = IntersectionEnv(cfg)
         try:
             _, info = env.reset(seed=3)
