@@ -122,6 +122,12 @@ def _summary(evaluation: Path) -> dict:
     return json.loads(path.read_text()) if path.is_file() else {}
 
 
+def _env(evaluation: Path) -> dict:
+    """The env an evaluation ran in, as its config.json records it ({} for older records)."""
+    path = evaluation / "config.json"
+    return json.loads(path.read_text()).get("env", {}) if path.is_file() else {}
+
+
 def _trained(evaluation: Path) -> str:
     """'10,000 episodes': how long the committed agent trained (its summary.json)."""
     episodes = _summary(evaluation).get("trained_episodes")
@@ -131,17 +137,13 @@ def _trained(evaluation: Path) -> str:
 def _prediction(evaluation: Path) -> str:
     """' (intention prediction)' where the evaluation's MPC predicted beyond constant velocity
     (config.json; older records: constant velocity)."""
-    path = evaluation / "config.json"
-    env = json.loads(path.read_text()).get("env", {}) if path.is_file() else {}
-    model = env.get("prediction", {}).get("model", "constant_velocity")
+    model = _env(evaluation).get("prediction", {}).get("model", "constant_velocity")
     return "" if model == "constant_velocity" else f" ({model.replace('_', ' ')} prediction)"
 
 
 def _feasible_starts(evaluation: Path) -> bool:
     """Did the evaluation's env have feasible starts (config.json; older records: no)?"""
-    path = evaluation / "config.json"
-    env = json.loads(path.read_text()).get("env", {}) if path.is_file() else {}
-    return bool(env.get("episode", {}).get("feasible_start", False))
+    return bool(_env(evaluation).get("episode", {}).get("feasible_start", False))
 
 
 def _env_note(run: Path) -> str:
